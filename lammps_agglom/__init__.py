@@ -1,0 +1,1 @@
+"""lammps-agglom: agglomeration and refragmentation in microscale granular flows."""
