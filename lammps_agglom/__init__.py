@@ -1,1 +1,20 @@
 """lammps-agglom: agglomeration and refragmentation in microscale granular flows."""
+import hashlib as _hashlib
+import os as _os
+from pathlib import Path as _Path
+
+
+def _cache_dir():
+    # numba invalidates a cached kernel only when its own file changes, not when a kernel it
+    # calls in another file does: key the cache on all compiled sources together.
+    here = _Path(__file__).resolve().parent
+    files = [here / "scene.py"] + sorted((here / "engine").glob("*.py"))
+    digest = _hashlib.sha1()
+    for f in files:
+        digest.update(f.read_bytes())
+    base = _os.environ.get("XDG_CACHE_HOME") or _os.path.join(_os.path.expanduser("~"), ".cache")
+    return _os.path.join(base, "lammps-agglom", "numba-" + digest.hexdigest()[:16])
+
+
+if "NUMBA_CACHE_DIR" not in _os.environ:
+    _os.environ["NUMBA_CACHE_DIR"] = _cache_dir()

@@ -1,0 +1,56 @@
+"""Contacts of one step: candidate pairs from LAMMPS -> touching pairs of different bodies.
+
+The candidates are every pair LAMMPS lists within 2 a_max + skin (compute property/local on
+its neighbor list), gathered from all ranks, made unique and sorted by (min tag, max tag):
+the fixed, rank-independent order of MODEL.md section 6. They stay valid until some sphere
+may have moved skin/2, tracked from the replicated speeds. Distances are recomputed here from
+the replicated tables, so every rank takes the same decisions bit for bit.
+"""
+import numpy as np
+from numba import njit
+
+
+def candidate_pairs(pairs, n):
+    """(m, 2) tag pairs (any order, duplicates, 1-based floats from LAMMPS) -> sorted unique
+    (k, 2) int64 pairs of 0-based indices with i < j."""
+    if len(pairs) == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    p = np.asarray(pairs).astype(np.int64) - 1
+    i = np.minimum(p[:, 0], p[:, 1])
+    j = np.maximum(p[:, 0], p[:, 1])
+    key = np.unique(i * n + j)
+    key = key[(key // n) != (key % n)]
+    return np.stack([key // n, key % n], axis=1)
+
+
+@njit(cache=True)
+def minimum_image(d, box, shift):
+    """Wrap the separation d into the nearest image in place; shift gets the box vectors
+    removed (integers)."""
+    for r in range(3):
+        s = np.floor(d[r] / box[r] + 0.5)
+        shift[r] = np.int64(s)
+        d[r] -= s * box[r]
+
+
+@njit(cache=True)
+def touching(t, cand, out):
+    """Rows of cand (sorted) whose spheres overlap and belong to different aggregates;
+    writes them to out in the same order and returns their number."""
+    d = np.empty(3)
+    sh = np.empty(3, dtype=np.int64)
+    m = 0
+    for q in range(cand.shape[0]):
+        i = cand[q, 0]
+        j = cand[q, 1]
+        if t.agg[i] == t.agg[j]:
+            continue
+        for r in range(3):
+            d[r] = t.pos[j, r] - t.pos[i, r]
+        minimum_image(d, t.box, sh)
+        rs = t.rad[i] + t.rad[j]
+        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rs * rs:
+            out[m, 0] = i
+            out[m, 1] = j
+            m += 1
+    return m

@@ -1,0 +1,77 @@
+"""Moving values between the replicated tables and LAMMPS's per-atom arrays ("arrays back").
+
+Plain data movement, compiled so that it costs little next to a LAMMPS step. Image flags are
+decoded as in LAMMPS with 32-bit imageint: 10 bits per dimension, offset 512.
+"""
+import numpy as np
+from numba import njit
+
+IMGMAX = 512
+IMGMASK = 1023
+IMGBITS = 10
+IMG2BITS = 20
+
+
+@njit(cache=True)
+def decode_image(img):
+    return ((img & IMGMASK) - IMGMAX, ((img >> IMGBITS) & IMGMASK) - IMGMAX,
+            (img >> IMG2BITS) - IMGMAX)
+
+
+@njit(cache=True)
+def encode_image(ix, iy, iz):
+    return ((iz + IMGMAX) << IMG2BITS) | ((iy + IMGMAX) << IMGBITS) | (ix + IMGMAX)
+
+
+@njit(cache=True)
+def write_positions(t, x, tag, image, nlocal):
+    """x of the local atoms from the unwrapped table positions: x = pos - image * box."""
+    for k in range(nlocal):
+        s = tag[k] - 1
+        ix, iy, iz = decode_image(image[k])
+        x[k, 0] = t.pos[s, 0] - ix * t.box[0]
+        x[k, 1] = t.pos[s, 1] - iy * t.box[1]
+        x[k, 2] = t.pos[s, 2] - iz * t.box[2]
+
+
+@njit(cache=True)
+def apply_image_changes(t, tag, image, nlocal):
+    """Add the pending image-flag changes of re-imaged spheres to the local atoms' flags."""
+    for k in range(nlocal):
+        s = tag[k] - 1
+        d = t.imgdelta[s]
+        if d[0] != 0 or d[1] != 0 or d[2] != 0:
+            ix, iy, iz = decode_image(image[k])
+            image[k] = encode_image(ix + d[0], iy + d[1], iz + d[2])
+
+
+@njit(cache=True)
+def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
+    """Durable per-atom copy for dumps, restarts and data files: velocity v = V + W x (c - X),
+    spin omega = W, aggregate id, body-frame offset, bond partners (tags, 0 = none) and the
+    aggregate's rigid state (X, V, W, L, Q, Ib) on every one of its atoms."""
+    K = bonds.shape[1]
+    for k in range(nlocal):
+        s = tag[k] - 1
+        a = t.agg[s]
+        d0 = t.pos[s, 0] - t.X[a, 0]
+        d1 = t.pos[s, 1] - t.X[a, 1]
+        d2 = t.pos[s, 2] - t.X[a, 2]
+        W = t.W[a]
+        v[k, 0] = t.V[a, 0] + W[1] * d2 - W[2] * d1
+        v[k, 1] = t.V[a, 1] + W[2] * d0 - W[0] * d2
+        v[k, 2] = t.V[a, 2] + W[0] * d1 - W[1] * d0
+        for r in range(3):
+            omega[k, r] = W[r]
+            off[k, r] = t.off[s, r]
+            body[k, r] = t.X[a, r]
+            body[k, 3 + r] = t.V[a, r]
+            body[k, 6 + r] = t.W[a, r]
+            body[k, 9 + r] = t.L[a, r]
+            body[k, 21 + r] = t.Ib[a, r]
+        for r in range(3):
+            for c in range(3):
+                body[k, 12 + 3 * r + c] = t.Q[a, r, c]
+        agg[k] = a + 1
+        for b in range(K):
+            bonds[k, b] = t.bonds[s, b] + 1 if b < t.bonds.shape[1] else 0

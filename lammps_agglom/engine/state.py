@@ -1,0 +1,129 @@
+"""The replicated tables: every rank holds the same copy and applies the same events.
+
+Spheres are indexed by LAMMPS tag - 1; an aggregate lives in the slot of its id - 1, its id
+being the smallest tag among its spheres (a free sphere is its own aggregate). Ids are thus
+unique, independent of the number of ranks, and reproducible after a restart.
+"""
+from collections import namedtuple
+
+import numpy as np
+
+# Counters in Tables.count
+IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, NCOUNT = range(6)
+
+Tables = namedtuple("Tables", [
+    # spheres, by tag-1
+    "pos",      # (N,3) unwrapped centre, m
+    "rad",      # (N,) radius, m
+    "mass",     # (N,) mass, kg
+    "agg",      # (N,) aggregate slot (= id-1)
+    "off",      # (N,3) body-frame offset from the aggregate's centre of mass, m
+    "nxt",      # (N,) next sphere of the same aggregate (-1 ends the list)
+    "bonds",    # (N,K) bond partners (tag-1), -1 empty
+    "nbond",    # (N,) number of bonds
+    "imgdelta", # (N,3) image-flag changes not yet written to LAMMPS
+    "dirty",    # (N,) sphere changed aggregate/offset/bonds/images since last write-back
+    # aggregates, by slot
+    "size",     # (N,) number of spheres, 0 = slot unused
+    "head",     # (N,) first sphere of the aggregate
+    "M",        # (N,) mass, kg
+    "X",        # (N,3) unwrapped centre of mass, m
+    "V",        # (N,3) velocity, m/s
+    "W",        # (N,3) angular velocity, rad/s
+    "L",        # (N,3) angular momentum about X, kg m^2/s
+    "Q",        # (N,3,3) orientation: lab = Q @ body (principal axes)
+    "Ib",       # (N,3) principal moments of inertia, kg m^2
+    "extent",   # (N,) largest |offset| + radius, m
+    # global
+    "count",    # (NCOUNT,) int64 event counters
+    "dL_img",   # (3,) angular momentum moved by re-imaging a body by a box vector
+    "box",      # (3,) periodic box lengths, m
+    "scratch",  # (N,) int64 work array, kept at -1 between uses
+])
+
+
+def empty_tables(n, max_bonds, box):
+    """Allocate tables for n spheres; O(n) memory (about 60 doubles per sphere)."""
+    q = np.zeros((n, 3, 3))
+    q[:, 0, 0] = q[:, 1, 1] = q[:, 2, 2] = 1.0
+    return Tables(
+        pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),
+        agg=np.arange(n, dtype=np.int64), off=np.zeros((n, 3)),
+        nxt=np.full(n, -1, dtype=np.int64), bonds=np.full((n, max_bonds), -1, dtype=np.int64),
+        nbond=np.zeros(n, dtype=np.int64), imgdelta=np.zeros((n, 3), dtype=np.int64),
+        dirty=np.zeros(n, dtype=np.bool_),
+        size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64), M=np.zeros(n),
+        X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)), L=np.zeros((n, 3)),
+        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n),
+        count=np.zeros(NCOUNT, dtype=np.int64), dL_img=np.zeros(3),
+        box=np.asarray(box, dtype=np.float64).copy(), scratch=np.full(n, -1, dtype=np.int64))
+
+
+def free_spheres(pos, rad, vel, omega, rho, box, max_bonds):
+    """Tables of free spheres (every sphere its own aggregate). SI units."""
+    n = len(rad)
+    t = empty_tables(n, max_bonds, box)
+    t.pos[:] = pos
+    t.rad[:] = rad
+    t.mass[:] = 4.0 / 3.0 * np.pi * rad ** 3 * rho
+    t.M[:] = t.mass
+    t.X[:] = pos
+    t.V[:] = vel
+    t.W[:] = omega
+    t.Ib[:] = (0.4 * t.mass * rad ** 2)[:, None]
+    t.L[:] = t.Ib * t.W
+    t.extent[:] = rad
+    return t
+
+
+# Per-atom durable copy: the body state of each aggregate is stored on its root atom (the
+# sphere whose tag is the aggregate id) so that a restart rebuilds the tables bit for bit.
+BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3  # X, V, W, L, Q, Ib
+
+
+def body_record(t, slots):
+    """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib for the given slots."""
+    return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
+                           t.Q[slots].reshape(-1, 9), t.Ib[slots]], axis=1)
+
+
+def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds):
+    """Rebuild the tables from gathered per-atom data (global, any order): the inverse of
+    what the glue writes back. tag, agg_id and bonds are 1-based LAMMPS tags (0 = none)."""
+    n = len(tag)
+    order = np.argsort(tag)
+    tag = tag[order]
+    if not np.array_equal(tag, np.arange(1, n + 1)):
+        raise ValueError("atom ids must be exactly 1..N (use reset_atom_ids)")
+    t = empty_tables(n, max_bonds, box)
+    t.rad[:] = rad[order]
+    t.mass[:] = mass[order]
+    t.agg[:] = agg_id[order] - 1
+    t.off[:] = off[order]
+    b = bonds[order] - 1
+    t.bonds[:, :b.shape[1]] = b
+    t.nbond[:] = (b >= 0).sum(axis=1)
+    body = body[order]
+    t.size[:] = 0
+    slots, counts = np.unique(t.agg, return_counts=True)
+    t.size[slots] = counts
+    if np.any(t.agg[slots] != slots):
+        raise ValueError("aggregate ids must be the smallest atom id of each aggregate")
+    # linked lists in increasing tag order, built backwards
+    t.head[:] = -1
+    for s in range(n - 1, -1, -1):
+        a = t.agg[s]
+        t.nxt[s] = t.head[a]
+        t.head[a] = s
+    rec = body[slots]
+    t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
+    t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
+    t.Ib[slots] = rec[:, 21:24]
+    t.M[:] = 0.0
+    np.add.at(t.M, t.agg, t.mass)
+    t.extent[:] = 0.0
+    ext = np.linalg.norm(t.off, axis=1) + t.rad
+    np.maximum.at(t.extent, t.agg, ext)
+    from .flight import place_all
+    place_all(t)  # positions exactly as free flight computes them
+    return t

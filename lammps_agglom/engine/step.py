@@ -1,0 +1,155 @@
+"""Sequential resolution of one step's contacts (MODEL.md section 6), compiled."""
+import numpy as np
+from numba import njit
+
+from . import params as P_
+from .contacts import minimum_image
+from .impacts import ADHESION, NOT_APPROACHING, REBOUND, solve_impact
+from .state import ADHESIONS, IMPACTS, REBOUNDS
+from .topology import merge, restructure
+
+OK, ERR_BONDS_FULL = 0, 1
+
+
+@njit(cache=True)
+def inverse_inertia(t, a, out):
+    """Lab-frame I^-1 of slot a: Q diag(1/Ib) Q^T (isotropic for a free sphere)."""
+    Q = t.Q[a]
+    if t.size[a] == 1:
+        for r in range(3):
+            for c in range(3):
+                out[r, c] = 0.0
+            out[r, r] = 1.0 / t.Ib[a, 0]
+        return
+    for r in range(3):
+        for c in range(3):
+            acc = 0.0
+            for k in range(3):
+                acc += Q[r, k] * Q[c, k] / t.Ib[a, k]
+            out[r, c] = acc
+
+
+@njit(cache=True)
+def _mark_owner(t, a, owner, value):
+    s = t.head[a]
+    while s >= 0:
+        owner[s] = value
+        s = t.nxt[s]
+
+
+@njit(cache=True)
+def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
+    """Resolve contacts[:ncontacts] one after another, each from the current states (a
+    contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
+    owner (int64, N) and broken (bool, N) are scratch arrays. log receives one row per impact
+    (i, j, status, e, duration, mu_used) while fewer than nlog_max rows; returns
+    (error code, number of impacts, number of rows logged)."""
+    Iinv1 = np.empty((3, 3))
+    Iinv2 = np.empty((3, 3))
+    d = np.empty(3)
+    sh = np.empty(3, dtype=np.int64)
+    C = np.empty(3)
+    n = np.empty(3)
+    X2 = np.empty(3)
+    P = np.empty(3)
+    Vb = np.empty((2, 3))
+    Wb = np.empty((2, 3))
+    Xb = np.empty((2, 3))
+    slots = np.empty(2, dtype=np.int64)
+    restructuring = p[P_.RESTRUCTURE] != 0.0
+    nimp = 0
+    nlog = 0
+    for q in range(ncontacts):
+        i = contacts[q, 0]
+        j = contacts[q, 1]
+        A = t.agg[i]
+        B = t.agg[j]
+        if A == B:
+            continue
+        for r in range(3):
+            d[r] = t.pos[j, r] - t.pos[i, r]
+        minimum_image(d, t.box, sh)
+        dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        ai = t.rad[i]
+        aj = t.rad[j]
+        if dist >= ai + aj:
+            continue
+        f = ai / (ai + aj)
+        for r in range(3):
+            n[r] = d[r] / dist
+            C[r] = t.pos[i, r] + f * d[r]
+            # body B seen in the image where sphere j touches sphere i
+            X2[r] = t.X[B, r] - sh[r] * t.box[r]
+        inverse_inertia(t, A, Iinv1)
+        inverse_inertia(t, B, Iinv2)
+        free_pair = t.size[A] == 1 and t.size[B] == 1
+        status, e, duration, mu_used, k = solve_impact(
+            t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
+            C, n, min(ai, aj), free_pair, p, P)
+        if status == NOT_APPROACHING:
+            continue
+        nimp += 1
+        t.count[IMPACTS] += 1
+        if nlog < nlog_max:
+            log[nlog, 0] = i
+            log[nlog, 1] = j
+            log[nlog, 2] = status
+            log[nlog, 3] = e
+            log[nlog, 4] = duration
+            log[nlog, 5] = mu_used
+            nlog += 1
+        bonded = t.nbond[i] > 0 or t.nbond[j] > 0 or t.size[A] > 1 or t.size[B] > 1
+        check = restructuring and (bonded or p[P_.BONDS_ALL] != 0.0)
+        if check:
+            for r in range(3):
+                Vb[0, r] = t.V[A, r]
+                Wb[0, r] = t.W[A, r]
+                Xb[0, r] = t.X[A, r]
+                Vb[1, r] = t.V[B, r]
+                Wb[1, r] = t.W[B, r]
+                Xb[1, r] = X2[r]
+            _mark_owner(t, A, owner, 0)
+            _mark_owner(t, B, owner, 1)
+        if status == REBOUND:
+            t.count[REBOUNDS] += 1
+            R = np.empty(3)
+            tq = np.empty(3)
+            for body in range(2):
+                a = A if body == 0 else B
+                sign = 1.0 if body == 0 else -1.0
+                Xa = t.X[A] if body == 0 else X2
+                Iinv = Iinv1 if body == 0 else Iinv2
+                for r in range(3):
+                    R[r] = C[r] - Xa[r]
+                tq[0] = R[1] * P[2] - R[2] * P[1]
+                tq[1] = R[2] * P[0] - R[0] * P[2]
+                tq[2] = R[0] * P[1] - R[1] * P[0]
+                for r in range(3):
+                    t.V[a, r] += sign * P[r] / t.M[a]
+                    t.L[a, r] += sign * tq[r]
+                for r in range(3):
+                    t.W[a, r] += sign * (Iinv[r, 0] * tq[0] + Iinv[r, 1] * tq[1] + Iinv[r, 2] * tq[2])
+            if sh[0] != 0 or sh[1] != 0 or sh[2] != 0:
+                # B was pushed in the image touching A: sum X x MV books (sh box) x (-P) that
+                # the periodic images, not the impact, account for (see docs: conservation)
+                for r in range(3):
+                    R[r] = sh[r] * t.box[r]
+                t.dL_img[0] -= R[1] * P[2] - R[2] * P[1]
+                t.dL_img[1] -= R[2] * P[0] - R[0] * P[2]
+                t.dL_img[2] -= R[0] * P[1] - R[1] * P[0]
+            if check:
+                # positions of B's spheres are in B's own image: use B's unshifted centre
+                for r in range(3):
+                    Xb[1, r] = t.X[B, r]
+                slots[0] = A
+                slots[1] = B
+                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken)
+        else:
+            t.count[ADHESIONS] += 1
+            keep = merge(t, A, B, i, j, sh)
+            if keep < 0:
+                return ERR_BONDS_FULL, nimp, nlog
+            if check:
+                slots[0] = keep
+                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken)
+    return OK, nimp, nlog

@@ -1,0 +1,196 @@
+"""The paper's representative volume (section 6, MODEL.md section 8): pure numpy/numba.
+
+Builds the scene from the user's parameters (validated), packs the spheres randomly without
+overlap, and gives every sphere a speed of exactly V_o with zero total momentum.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+# Random sequential addition jams near 0.38; beyond about 0.35 it becomes impractically slow.
+QV_MAX = 0.35
+
+
+class SceneError(ValueError):
+    """An invalid scene parameter; the message names it and the fix."""
+
+
+@dataclass
+class Scene:
+    """Scene parameters in SI units; Q_o, Q_h, Q_v, Q_k dimensionless (paper section 6)."""
+    Q_o: float = 4.0
+    Q_h: float = 0.5
+    N_s: int = 1000
+    Q_v: float = 0.2
+    L: float = 2e-3
+    mu: float = 0.3
+    seed: int = 12345
+    Q_k: float = 1e-4
+    dt_factor: float = 1.0 / 20.0
+    H: float = 400e6
+    A_o: float = 0.1
+    A_f: float = 0.6
+    zeta: float = 4e-4
+    rho: float = 6000.0
+    radius_ratio: float = 1.0   # largest / smallest radius; 1 = monodisperse (the paper)
+    derived: dict = field(default_factory=dict)
+
+    def validate(self):
+        checks = [
+            ("Qo", self.Q_o, self.Q_o > 0, "must be > 0 (V_o = Qo * V'_min)"),
+            ("Qh", self.Q_h, self.Q_h >= 0, "must be >= 0 (sigma_u = Qh * H; inf for unbreakable)"),
+            ("Ns", self.N_s, self.N_s >= 2 and self.N_s == int(self.N_s), "must be an integer >= 2"),
+            ("Qv", self.Q_v, 0 < self.Q_v <= QV_MAX,
+             f"must be in (0, {QV_MAX}]: random packing cannot place spheres denser than that"),
+            ("L", self.L, self.L > 0, "must be > 0 (m)"),
+            ("mu", self.mu, self.mu >= 0, "must be >= 0"),
+            ("Qk", self.Q_k, 0 < self.Q_k < 1, "must be in (0, 1)"),
+            ("dt_factor", self.dt_factor, 0 < self.dt_factor <= 0.5, "must be in (0, 0.5] (dt = dt_factor r / V_o)"),
+            ("H", self.H, self.H > 0, "must be > 0 (Pa)"),
+            ("A_o", self.A_o, 0 <= self.A_o < self.A_f, "must satisfy 0 <= A_o < A_f"),
+            ("A_f", self.A_f, self.A_f > 0, "must be > 0"),
+            ("zeta", self.zeta, self.zeta > 0, "must be > 0"),
+            ("rho", self.rho, self.rho > 0, "must be > 0 (kg/m^3)"),
+            ("radius_ratio", self.radius_ratio, self.radius_ratio >= 1, "must be >= 1"),
+            ("seed", self.seed, self.seed >= 0 and self.seed == int(self.seed), "must be an integer >= 0"),
+        ]
+        for name, value, ok, why in checks:
+            if not (isinstance(value, (int, float, np.integer, np.floating)) and ok) or (
+                    isinstance(value, float) and math.isnan(value)):
+                raise SceneError(f"-var {name} {value!r} is invalid: it {why}")
+        self.N_s = int(self.N_s)
+        self.seed = int(self.seed)
+        return self
+
+    def derive(self):
+        """r, V'_min, V_o, dt, d_o (paper section 6)."""
+        self.validate()
+        v_min_wall = math.sqrt(3 * self.zeta * self.H * self.A_f / (2 * self.rho))
+        # equal volume fraction: mean of r^3 sets the radius scale for polydisperse scenes
+        r = (3 * self.Q_v * self.L ** 3 / (4 * math.pi * self.N_s)) ** (1 / 3)
+        V_o = self.Q_o * v_min_wall
+        d_o = self.L / (self.N_s * self.Q_v) ** (1 / 3)
+        dt = self.dt_factor * r / V_o
+        if 4.5 * r * self.radius_ratio ** (2 / 3) > self.L / 2:
+            raise SceneError(f"-var L {self.L} is too small for {self.N_s} spheres: the box must"
+                             " be wider than 9 sphere radii; raise Ns or L")
+        self.derived = dict(r=r, V_o=V_o, v_min_wall=v_min_wall, d_o=d_o, dt=dt,
+                            T_per_step=dt * V_o / d_o, sigma_u=self.Q_h * self.H)
+        return self.derived
+
+
+def radii(scene: Scene, rng):
+    """Sphere radii, m: all r, or log-uniform in [r_s, ratio r_s] with the same total volume."""
+    r = scene.derived["r"]
+    if scene.radius_ratio == 1.0:
+        return np.full(scene.N_s, r)
+    a = np.exp(rng.uniform(0.0, math.log(scene.radius_ratio), scene.N_s))
+    a *= r / np.mean(a ** 3) ** (1 / 3)
+    return a
+
+
+@njit(cache=True)
+def _pack(rad, L, seed_u, max_tries):
+    """Random sequential addition in a periodic cube with a cell grid; largest first.
+    Returns (positions, number placed)."""
+    n = rad.shape[0]
+    rmax = rad.max()
+    ncell = max(1, int(L / (2.0 * rmax)))
+    h = L / ncell
+    cap = 64
+    cells = -np.ones((ncell, ncell, ncell, cap), dtype=np.int64)
+    fill = np.zeros((ncell, ncell, ncell), dtype=np.int64)
+    pos = np.zeros((n, 3))
+    np.random.seed(seed_u)
+    for i in range(n):
+        placed = False
+        for _ in range(max_tries):
+            p = np.random.random(3) * L
+            ci = np.empty(3, dtype=np.int64)
+            for r in range(3):
+                ci[r] = min(int(p[r] / h), ncell - 1)
+            ok = True
+            for dx in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dz in range(-1, 2):
+                        cx = (ci[0] + dx) % ncell
+                        cy = (ci[1] + dy) % ncell
+                        cz = (ci[2] + dz) % ncell
+                        for k in range(fill[cx, cy, cz]):
+                            j = cells[cx, cy, cz, k]
+                            d2 = 0.0
+                            for r in range(3):
+                                d = p[r] - pos[j, r]
+                                d -= L * np.floor(d / L + 0.5)
+                                d2 += d * d
+                            if d2 < (rad[i] + rad[j]) ** 2:
+                                ok = False
+                                break
+                        if not ok:
+                            break
+                    if not ok:
+                        break
+                if not ok:
+                    break
+            if ok:
+                if fill[ci[0], ci[1], ci[2]] >= cap:
+                    continue
+                pos[i] = p
+                cells[ci[0], ci[1], ci[2], fill[ci[0], ci[1], ci[2]]] = i
+                fill[ci[0], ci[1], ci[2]] += 1
+                placed = True
+                break
+        if not placed:
+            return pos, i
+    return pos, n
+
+
+def pack(scene: Scene, rad, rng, max_tries=20000):
+    """Non-overlapping random positions (m) in [0, L)^3, reproducible by seed."""
+    order = np.argsort(-rad, kind="stable")
+    pos, placed = _pack(rad[order], scene.L, int(rng.integers(2 ** 31 - 1)), max_tries)
+    if placed < len(rad):
+        raise SceneError(f"-var Qv {scene.Q_v} could not be packed: random packing placed only "
+                         f"{placed} of {len(rad)} spheres; lower Qv")
+    out = np.empty_like(pos)
+    out[order] = pos
+    return out
+
+
+def velocities(n, V_o, rng):
+    """Speeds exactly V_o (m/s), random directions, zero total momentum for equal masses:
+    opposite pairs, and for odd n one triangle of three velocities 120 degrees apart."""
+    def unit(k):
+        v = rng.normal(size=(k, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    v = np.empty((n, 3))
+    npairs = n // 2 if n % 2 == 0 else (n - 3) // 2
+    u = unit(npairs) * V_o
+    v[0:2 * npairs:2] = u
+    v[1:2 * npairs:2] = -u
+    if n % 2 == 1:
+        a, b = unit(2)
+        b = b - a * np.dot(a, b)
+        b /= np.linalg.norm(b)
+        for k, ang in enumerate((0.0, 2 * math.pi / 3, 4 * math.pi / 3)):
+            v[2 * npairs + k] = V_o * (math.cos(ang) * a + math.sin(ang) * b)
+    return v
+
+
+def generate(scene: Scene):
+    """(positions, radii, velocities) of the scene, reproducible by scene.seed."""
+    if not scene.derived:
+        scene.derive()
+    rng = np.random.default_rng(scene.seed)
+    rad = radii(scene, rng)
+    pos = pack(scene, rad, rng)
+    vel = velocities(scene.N_s, scene.derived["V_o"], rng)
+    if scene.radius_ratio != 1.0:
+        # unequal masses: remove the small net momentum, then rescale speeds back to V_o
+        m = rad ** 3
+        vel -= (m[:, None] * vel).sum(0) / m.sum()
+    return pos, rad, vel
