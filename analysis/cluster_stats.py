@@ -1,0 +1,358 @@
+#!/usr/bin/env python3
+"""Aggregate statistics and plots from the engine's LAMMPS dump files.
+
+    python analysis/cluster_stats.py DUMP [DUMP ...] --csv OUT.csv --plot OUT.png
+
+Per frame: T, Q_a, Q_b, aggregate count, size distribution, radii of gyration (unwrapped),
+fractal dimensions and a contact-cluster cross-check; CSV rows are written as frames are read.
+--plot OUT.png writes OUT.png (Q_a, Q_b against T, runs overlaid, as the paper's Figs. 3-4),
+OUT_sizes.png (final size distributions) and OUT_largest.png (largest aggregate in 3-D).
+Exit status: 0 on success, 1 if any dump could not be analysed to its end (one ERROR line
+each; results before the bad frame are kept), 2 on bad usage. See docs/analysis.md.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import os
+import sys
+import warnings
+
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if _REPO not in sys.path:  # run from a checkout without installing the package
+    sys.path.insert(0, _REPO)
+
+import numpy as np  # noqa: E402
+
+from lammps_agglom.analysis import (  # noqa: E402
+    AGGREGATE_COLUMNS, DEFAULT_CONTACT_TOL, DEFAULT_FRACTAL_MIN_SIZE, FRAME_COLUMNS,
+    AggregateAnalysis, DumpError, read_meta,
+)
+
+#: Scene parameters that may label a run, in order of preference.
+LABEL_KEYS = ("Q_o", "Q_h", "Q_v", "N_s", "mu", "seed")
+#: At most this many runs get a 3-D panel of their largest aggregate.
+MAX_3D_PANELS = 6
+
+
+def run_labels(dumps, metas):
+    """Legend labels: the FILE.json parameters that differ between runs (all of Q_o, Q_h,
+    seed for a single run); the file name where a run has no FILE.json. Also returns the
+    parameters common to all runs, for the title."""
+    keys = [k for k in LABEL_KEYS if any(m and k in m for m in metas)]
+    with_meta = [m for m in metas if m]
+    varying = [k for k in keys if len({repr(m.get(k)) for m in with_meta}) > 1]
+    if not varying:
+        varying = [k for k in ("Q_o", "Q_h", "seed") if k in keys]
+    common = [k for k in keys if k not in varying and with_meta
+              and len({repr(m.get(k)) for m in with_meta}) == 1 and k in with_meta[0]]
+    labels = []
+    for path, m in zip(dumps, metas):
+        if m:
+            labels.append(", ".join(f"{k}={m[k]:g}" if isinstance(m.get(k), (int, float))
+                                    else f"{k}={m.get(k)}" for k in varying if k in m))
+        else:
+            labels.append(os.path.basename(path))
+    if len(set(labels)) < len(labels):  # identical parameters: disambiguate by file name
+        labels = [f"{lab} ({os.path.basename(p)})" if lab else os.path.basename(p)
+                  for lab, p in zip(labels, dumps)]
+    title = ", ".join(f"{k}={with_meta[0][k]:g}" if isinstance(with_meta[0][k], (int, float))
+                      else f"{k}={with_meta[0][k]}" for k in common) if with_meta else ""
+    return labels, title
+
+
+def read_history(path):
+    """The engine's history CSV as a dict of float arrays (columns step, T, Q_a, Q_b, ...)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows:
+        return {}
+    out = {}
+    for k in rows[0]:
+        try:
+            out[k] = np.array([float(r[k]) for r in rows])
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def _fmt(v):
+    if isinstance(v, (np.floating, np.integer)):
+        v = v.item()
+    return v
+
+
+class CsvStreams:
+    """Frame and aggregate CSVs, one row written (and flushed) per frame."""
+
+    def __init__(self, frame_path, agg_path):
+        self.frame_fh = open(frame_path, "w", newline="") if frame_path else None
+        self.agg_fh = open(agg_path, "w", newline="") if agg_path else None
+        self.frame_w = self.agg_w = None
+        if self.frame_fh:
+            self.frame_w = csv.writer(self.frame_fh)
+            self.frame_w.writerow(FRAME_COLUMNS)
+        if self.agg_fh:
+            self.agg_w = csv.writer(self.agg_fh)
+            self.agg_w.writerow(AGGREGATE_COLUMNS)
+
+    def callback(self, label, dump):
+        def on_frame(row, aggs):
+            if self.frame_w:
+                self.frame_w.writerow([_fmt(row[c]) for c in FRAME_COLUMNS])
+                self.frame_fh.flush()
+            if self.agg_w:
+                n = len(aggs["agg_id"])
+                cols = []
+                for c in AGGREGATE_COLUMNS:
+                    if c == "run":
+                        cols.append([label] * n)
+                    elif c == "dump":
+                        cols.append([dump] * n)
+                    else:
+                        v = aggs[c]
+                        cols.append(v.tolist() if isinstance(v, np.ndarray) else [_fmt(v)] * n)
+                self.agg_w.writerows(zip(*cols))
+                self.agg_fh.flush()
+        return on_frame
+
+    def close(self):
+        for fh in (self.frame_fh, self.agg_fh):
+            if fh:
+                fh.close()
+
+
+# ------------------------------------------------------------------------------------------
+# Plots
+# ------------------------------------------------------------------------------------------
+
+def _plot_paths(out_png):
+    root, ext = os.path.splitext(out_png)
+    ext = ext or ".png"
+    return root + ext, root + "_sizes" + ext, root + "_largest" + ext
+
+
+def plot_histories(runs, histories, title, path):
+    """Q_a (top) and Q_b (bottom) against T, one line per run (paper Figs. 3 and 4)."""
+    import matplotlib.pyplot as plt
+
+    use_T = all(np.all(np.isfinite(r["T"])) for r in runs if len(r["T"]))
+    fig, (ax_a, ax_b) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 6.4))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, r in enumerate(runs):
+        if not len(r["T"]):
+            continue
+        col = colors[i % len(colors)]
+        x = r["T"] if use_T else r["step"]
+        ax_a.plot(x, r["Q_a"], "-", color=col, label=r["label"])
+        ax_b.plot(x, r["Q_b"], "-", color=col, label=r["label"])
+    for j, (hpath, h, pair) in enumerate(histories):
+        if not h or "Q_a" not in h:
+            continue
+        col = colors[pair % len(colors)] if pair is not None else "k"
+        x = h.get("T") if use_T else h.get("step")
+        if x is None:
+            continue
+        lab = f"history {os.path.basename(hpath)}"
+        ax_a.plot(x, h["Q_a"], "--", color=col, lw=1, label=lab)
+        ax_b.plot(x, h["Q_b"], "--", color=col, lw=1, label=lab)
+    ax_a.set_ylabel("$Q_a = N_a/N_s$")
+    ax_b.set_ylabel("$Q_b = N_b/N_s$")
+    ax_b.set_xlabel("$T = t\\,V_o/d_o$" if use_T else "timestep")
+    for ax in (ax_a, ax_b):
+        ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+    ax_a.legend(fontsize=8, loc="best")
+    if title:
+        ax_a.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_sizes(runs, path):
+    """Final-frame size distribution: number of aggregates of each size, and the fraction of
+    spheres they hold."""
+    import matplotlib.pyplot as plt
+
+    fig, (ax_n, ax_f) = plt.subplots(1, 2, figsize=(10, 4))
+    for r in runs:
+        fin = r["final"]
+        if fin is None:
+            continue
+        s, c = np.unique(fin.stats.sizes, return_counts=True)
+        n_s = fin.stats.sizes.sum()
+        tag = f"{r['label']} (T={fin.T:.3g})" if math.isfinite(fin.T) else \
+            f"{r['label']} (step {fin.step})"
+        ax_n.loglog(s, c, "o-", ms=4, label=tag)
+        ax_f.semilogx(s, s * c / n_s, "o-", ms=4, label=tag)
+    ax_n.set_xlabel("aggregate size $N$ (spheres)")
+    ax_n.set_ylabel("number of aggregates")
+    ax_f.set_xlabel("aggregate size $N$ (spheres)")
+    ax_f.set_ylabel("fraction of spheres in aggregates of size $N$")
+    for ax in (ax_n, ax_f):
+        ax.grid(alpha=0.3, which="both")
+    ax_n.legend(fontsize=8)
+    fig.suptitle("size distribution, final frame")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_largest(runs, path):
+    """3-D scatter of each run's largest final aggregate, spheres drawn (approximately) to
+    scale, in micrometres about the centre of mass (paper Fig. 1)."""
+    import matplotlib.pyplot as plt
+
+    runs = [r for r in runs if r["final"] is not None][:MAX_3D_PANELS]
+    n = max(len(runs), 1)
+    ncol = min(n, 3)
+    nrow = math.ceil(n / ncol)
+    panel = 4.5
+    fig = plt.figure(figsize=(panel * ncol, panel * nrow))
+    for i, r in enumerate(runs):
+        fin = r["final"]
+        ax = fig.add_subplot(nrow, ncol, i + 1, projection="3d")
+        c = fin.largest_centres
+        a = fin.largest_radii
+        m = a ** 3
+        c = (c - (m[:, None] * c).sum(0) / m.sum()) * 1e6  # um about the centre of mass
+        a_um = a * 1e6
+        half = max(float(np.max(np.abs(c) + a_um[:, None])), float(a_um.max()))
+        for set_lim in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
+            set_lim(-half, half)
+        ax.set_box_aspect((1, 1, 1))
+        # marker diameter in points: the cube (side 2*half) spans ~65% of the panel width
+        pts_per_um = 0.65 * panel * 72 / (2 * half)
+        ax.scatter(c[:, 0], c[:, 1], c[:, 2], s=(2 * a_um * pts_per_um) ** 2, c=c[:, 2],
+                   cmap="viridis", edgecolors="k", linewidths=0.3, alpha=0.9, depthshade=True)
+        ax.set_xlabel("x (µm)")
+        ax.set_ylabel("y (µm)")
+        ax.set_zlabel("z (µm)")
+        tinfo = f"T={fin.T:.3g}" if math.isfinite(fin.T) else f"step {fin.step}"
+        ax.set_title(f"{r['label']}\nlargest: {len(a)} spheres, {tinfo}", fontsize=9, pad=14)
+    if not runs:
+        fig.text(0.5, 0.5, "no frame analysed", ha="center")
+    fig.subplots_adjust(left=0.02, right=0.95, bottom=0.04, top=0.9, wspace=0.15, hspace=0.2)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="cluster_stats.py",
+        description="Aggregate statistics (Q_a, Q_b, sizes, radii of gyration, fractal "
+                    "dimension, contact cross-check) from lammps-agglom dump files.")
+    p.add_argument("dumps", nargs="+", metavar="DUMP",
+                   help="dump files (dump custom ... id i_agg x y z vx vy vz radius ix iy iz); "
+                        "FILE.json beside each gives T and the run's parameters")
+    p.add_argument("--csv", metavar="OUT.csv", help="per-frame CSV (one row per frame and dump)")
+    p.add_argument("--agg-csv", metavar="PATH",
+                   help="per-aggregate CSV (default: OUT_aggregates.csv beside --csv)")
+    p.add_argument("--no-agg-csv", action="store_true", help="do not write the per-aggregate CSV")
+    p.add_argument("--agg-min-size", type=int, default=2, metavar="N",
+                   help="per-aggregate CSV rows for aggregates of at least N spheres (default 2)")
+    p.add_argument("--plot", metavar="OUT.png",
+                   help="write OUT.png (Q_a, Q_b vs T), OUT_sizes.png, OUT_largest.png")
+    p.add_argument("--history", nargs="+", default=[], metavar="HIST.csv",
+                   help="engine history CSVs to overlay (dashed); paired with the dumps in "
+                        "order when as many are given")
+    p.add_argument("--time-per-step", type=float, metavar="X",
+                   help="T per timestep when FILE.json is absent (else the step is reported)")
+    p.add_argument("--radius", type=float, metavar="A",
+                   help="sphere radius (m) if the dump has no radius column and no FILE.json")
+    p.add_argument("--contact-tol", type=float, default=DEFAULT_CONTACT_TOL, metavar="TOL",
+                   help="touching if distance < (a_i+a_j)(1+TOL) (default %(default)g)")
+    p.add_argument("--no-contacts", action="store_true",
+                   help="skip the contact-cluster cross-check (faster)")
+    p.add_argument("--unwrap", choices=("images", "contacts"),
+                   help="unwrap aggregates by image flags (default when ix iy iz are dumped) "
+                        "or by a BFS over touching spheres with minimum image")
+    p.add_argument("--fractal-min-size", type=int, default=DEFAULT_FRACTAL_MIN_SIZE, metavar="N",
+                   help="aggregates of at least N spheres enter the fractal fits (default %(default)d)")
+    p.add_argument("--stride", type=int, default=1, metavar="K", help="analyse every K-th frame")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
+                   help="progress bar on stderr (default: when stderr is a terminal)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.no_contacts and args.unwrap == "contacts":
+        print("ERROR: --unwrap contacts needs the contact detection; drop --no-contacts",
+              file=sys.stderr)
+        return 2
+    agg_path = None
+    if args.csv and not args.no_agg_csv:
+        agg_path = args.agg_csv or os.path.splitext(args.csv)[0] + "_aggregates.csv"
+    elif args.agg_csv and not args.no_agg_csv:
+        agg_path = args.agg_csv
+    progress = sys.stderr.isatty() if args.progress is None else args.progress
+
+    metas = [read_meta(d) for d in args.dumps]
+    labels, title = run_labels(args.dumps, metas)
+    try:
+        streams = CsvStreams(args.csv, agg_path)
+    except OSError as exc:
+        print(f"ERROR: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
+        return 1
+    runs, n_failed = [], 0
+    try:
+        for dump, label in zip(args.dumps, labels):
+            run = {"label": label, "dump": dump, "T": np.zeros(0), "step": np.zeros(0),
+                   "Q_a": np.zeros(0), "Q_b": np.zeros(0), "final": None}
+            try:
+                ana = AggregateAnalysis.from_dump(
+                    dump, time_per_step=args.time_per_step, radius=args.radius,
+                    contact_tol=args.contact_tol, contacts=not args.no_contacts,
+                    unwrap=args.unwrap, fractal_min_size=args.fractal_min_size,
+                    agg_min_size=args.agg_min_size, run_label=label,
+                    on_frame=streams.callback(label, dump))
+                if ana.time_per_step is None:
+                    print(f"warning: {dump}: no {dump}.json and no --time-per-step; T is "
+                          "reported as NaN, plots use the timestep", file=sys.stderr)
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)  # MDAnalysis reader chatter
+                    try:
+                        ana.run(step=args.stride, verbose=progress)
+                    finally:
+                        if getattr(ana, "_has_run", False):
+                            t = ana.table
+                            run.update(T=t["T"], step=t["step"], Q_a=t["Q_a"], Q_b=t["Q_b"],
+                                       final=ana.final)
+            except DumpError as exc:
+                n_failed += 1
+                print(f"ERROR: {exc.one_line()}", file=sys.stderr)
+            except OSError as exc:
+                n_failed += 1
+                print(f"ERROR: {dump}: {exc.strerror or exc}", file=sys.stderr)
+            runs.append(run)
+    finally:
+        streams.close()
+
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        histories = []
+        for j, h in enumerate(args.history):
+            try:
+                hist = read_history(h)
+            except OSError as exc:
+                print(f"ERROR: history {h}: {exc.strerror}", file=sys.stderr)
+                n_failed += 1
+                continue
+            pair = j if len(args.history) == len(args.dumps) else None
+            histories.append((h, hist, pair))
+        p_hist, p_sizes, p_big = _plot_paths(args.plot)
+        plot_histories(runs, histories, title, p_hist)
+        plot_sizes(runs, p_sizes)
+        plot_largest(runs, p_big)
+    return 1 if n_failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
