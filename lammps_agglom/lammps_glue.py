@@ -31,6 +31,7 @@ from .stats import aggregate_stats
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
 PAIRS_COMPUTE = "agglom_pairs"   # compute property/local patom1 patom2
+DUMP_COLUMNS = "id i_agg x y z vx vy vz radius ix iy iz"
 HISTORY_COLUMNS = ["step", "T", "Q_a", "Q_b", "ke_ratio", "aggregates", "impacts",
                    "adhesions", "rebounds", "bonds_broken"]
 
@@ -83,6 +84,7 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "history": ("history", str), "dump_file": ("dump_file", str),
     "stress_factor": ("stress_factor", float), "bonds_tested": ("bonds_tested", str),
     "friction_cap": ("friction_cap", float), "restitution": ("restitution", str),
+    "scene": ("scene", str), "N": ("N", float), "V": ("V", float),
 }
 
 
@@ -121,6 +123,12 @@ def _read_vars(lmp):
 
 def configure(values):
     """Scene and run options from -var values; raises SceneError naming the bad one."""
+    values = dict(values)
+    kind = values.get("scene", "volume")
+    if kind == "chain":
+        values.update(chain_values(values))
+    elif kind != "volume":
+        raise SceneError(f"-var scene {kind!r} is invalid: it must be volume or chain")
     scene = Scene(**{k: values[k] for k in Scene.__dataclass_fields__ if k in values})
     scene.derive()
     cfg = dict(Tmax=values.get("Tmax", 50.0), steps=values.get("steps", 1e8),
@@ -131,7 +139,7 @@ def configure(values):
                stress_factor=values.get("stress_factor", 2.0),
                bonds_tested=values.get("bonds_tested", "pre-existing"),
                friction_cap=values.get("friction_cap", 1.0),
-               restitution=values.get("restitution", "exact"))
+               restitution=values.get("restitution", "exact"), kind=kind)
     for name, ok, why in [
         ("Tmax", cfg["Tmax"] > 0, "must be > 0 (dimensionless time T = t V_o / d_o)"),
         ("steps", cfg["steps"] >= 1 and cfg["steps"] == int(cfg["steps"]), "must be an integer >= 1"),
@@ -151,6 +159,42 @@ def configure(values):
     d = scene.derived
     cfg["nsteps"] = int(min(cfg["steps"], math.ceil(cfg["Tmax"] / d["T_per_step"])))
     return scene, cfg
+
+
+CHAIN_RADIUS = 7.255663357195624e-05  # m, the paper scene's radius
+
+
+def chain_values(values):
+    """MODEL.md section 7's experiment as scene values: a sphere (tag 1) meets a straight
+    chain of N touching, bonded spheres (tags 2..N+1) head-on along its axis, both at V."""
+    N, V = values.get("N", 4.0), values.get("V", 5.0)
+    if not (N >= 1 and N == int(N)):
+        raise SceneError(f"-var N {N!r} is invalid: it must be an integer >= 1")
+    if not V > 0:
+        raise SceneError(f"-var V {V!r} is invalid: it must be > 0 (m/s)")
+    r = CHAIN_RADIUS
+    L = 4.0 * (N + 3) * 2 * r
+    zeta, H, A_f, rho = (values.get(k, d) for k, d in
+                         (("zeta", 4e-4), ("H", 400e6), ("A_f", 0.6), ("rho", 6000.0)))
+    v_min_wall = math.sqrt(3 * zeta * H * A_f / (2 * rho))
+    return dict(N_s=N + 1, L=L, Q_v=4 / 3 * math.pi * r ** 3 * (N + 1) / L ** 3,
+                Q_o=V / v_min_wall, Tmax=values.get("Tmax", 1e9),
+                steps=values.get("steps", 60.0))
+
+
+def chain_scene(scene):
+    """Positions, radii, velocities of the chain experiment (tag order), SI units."""
+    n = scene.N_s
+    r = scene.derived["r"]
+    V = scene.derived["V_o"]
+    c = 0.5 * scene.L
+    pos = np.full((n, 3), c)
+    pos[1:, 0] = c + 2 * r * np.arange(n - 1)
+    pos[0, 0] = c - 2 * r - 0.2 * r
+    vel = np.zeros((n, 3))
+    vel[0, 0] = V
+    vel[1:, 0] = -V
+    return pos, np.full(n, r), vel
 
 
 def material_of(scene, cfg):
@@ -178,7 +222,8 @@ def setup(ptr):
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", cfg["cut"]),
                         ("agglom_skin", 0.3 * 2 * rmax), ("agglom_nsteps", cfg["nsteps"]),
                         ("agglom_dump_every", cfg["dump_every"]), ("agglom_Vo", d["V_o"]),
-                        ("agglom_r", d["r"]), ("agglom_thermo", cfg["thermo_every"])]:
+                        ("agglom_r", d["r"]), ("agglom_thermo", cfg["thermo_every"]),
+                        ("agglom_L", scene.L)]:
         lmp.command(f"variable {name} equal {value!r}")
     lmp.command(f"variable agglom_dump_file string {cfg['dump_file']}")
     if lmp.extract_setting("world_rank") == 0:
@@ -211,7 +256,7 @@ def create_scene(ptr):
     lmp = _lmp(ptr)
     scene, cfg = _RUN["scene"], _RUN["cfg"]
     try:
-        pos, rad, vel = generate(scene)
+        pos, rad, vel = chain_scene(scene) if cfg["kind"] == "chain" else generate(scene)
     except SceneError as exc:
         _fail_setup(lmp, str(exc))
         return
@@ -226,6 +271,8 @@ def create_scene(ptr):
         return
     box = [scene.L] * 3
     t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, box, cfg["max_bonds"])
+    if cfg["kind"] == "chain" and n > 2:
+        kstate.bond_chain(t, np.arange(1, n))
     _RUN["tables"] = t
     nlocal = lmp.extract_global("nlocal")
     try:
@@ -473,6 +520,11 @@ def finish(ptr):
     sync_atoms(lmp)
     step = lmp.extract_global("ntimestep")
     _history_row(lmp, step)
+    every = r["cfg"]["dump_every"]
+    if every and step % every:
+        # a run stopped by the energy test: its final state still ends the dump
+        lmp.command(f"write_dump all custom {r['cfg']['dump_file']} {DUMP_COLUMNS} "
+                    "modify sort id append yes")
     if r["rank"] != 0:
         return
     t = r["tables"]

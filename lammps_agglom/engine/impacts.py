@@ -33,19 +33,18 @@ def restitution_exact(k, A_o, A_f):
 
 @njit(cache=True)
 def restitution_fixed_point(k, A_o, A_f, tol, relax, max_iter):
-    """The paper's iteration e <- g(e) (eqs. 6-8), relaxed: e <- (1-w) e + w g(e), from e = 1.
-    Returns (e, iterations). k >= A_f has the fixed point e = 0 exactly."""
-    if k >= A_f:
-        return 0.0, 0
+    """The paper's iteration for e (eqs. 6-8), relaxed: e <- e + w (g(e) - e) from e = 1,
+    stopping at the first |g(e) - e| <= tol (then |e - e*| <= tol since g is non-increasing);
+    e is returned as 0 when g(e) = 0 there. Same as lammps_agglom.impact's fixed point.
+    Returns (e, iterations)."""
     e = 1.0
     for it in range(1, max_iter + 1):
         g = 1.0 - k * (1.0 + e) ** 2 / (A_f - (A_f - A_o) * e)
         if g < 0.0:
             g = 0.0
-        e_new = (1.0 - relax) * e + relax * g
-        if abs(e_new - e) < tol:
-            return e_new, it
-        e = e_new
+        if abs(g - e) <= tol:
+            return (0.0 if g == 0.0 else e), it
+        e = e + relax * (g - e)
     return e, max_iter
 
 

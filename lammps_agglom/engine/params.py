@@ -17,8 +17,8 @@ def pack_params(material, stress_factor=2.0, bonds_tested="pre-existing"):
     p[SIGMA_U] = material.sigma_u if math.isfinite(material.sigma_u) else np.inf
     p[FRICTION_CAP] = 1.0 if material.friction_cap else 0.0
     p[MODE] = 0.0 if material.restitution == "exact" else 1.0
-    p[FP_RELAX] = getattr(material, "fp_relax", 0.5)
-    p[FP_MAXIT] = getattr(material, "fp_max_iter", 200)
+    p[FP_RELAX] = material.fixed_point_relaxation
+    p[FP_MAXIT] = material.fixed_point_max_iter
     p[STRESS_FACTOR] = stress_factor
     p[BONDS_ALL] = 1.0 if bonds_tested == "all" else 0.0
     p[RESTRUCTURE] = 1.0 if math.isfinite(material.sigma_u) else 0.0

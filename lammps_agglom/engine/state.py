@@ -76,6 +76,27 @@ def free_spheres(pos, rad, vel, omega, rho, box, max_bonds):
     return t
 
 
+def bond_chain(t, members):
+    """Bond consecutive spheres of `members` (increasing indices) into one rigid aggregate
+    that keeps the motion of its first sphere."""
+    from .topology import set_body_from_members
+    members = np.asarray(members, dtype=np.int64)
+    a = members[0]
+    for s, b in zip(members[:-1], members[1:]):
+        t.bonds[s, t.nbond[s]] = b
+        t.nbond[s] += 1
+        t.bonds[b, t.nbond[b]] = s
+        t.nbond[b] += 1
+    t.head[a] = members[0]
+    for s, nxt in zip(members, list(members[1:]) + [-1]):
+        t.agg[s] = a
+        t.nxt[s] = nxt
+        if s != a:
+            t.size[s] = 0
+            t.head[s] = -1
+    set_body_from_members(t, a, t.V[a].copy(), t.W[a].copy(), t.X[a].copy())
+
+
 # Per-atom durable copy: the body state of each aggregate is stored on its root atom (the
 # sphere whose tag is the aggregate id) so that a restart rebuilds the tables bit for bit.
 BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3  # X, V, W, L, Q, Ib

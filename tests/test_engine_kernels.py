@@ -1,0 +1,119 @@
+"""The compiled hot path (lammps_agglom.engine) against the reference pure core
+(lammps_agglom.impact.resolve_impact and lammps_agglom.aggregates.collide): same outcome
+(rebound or adhesion, bonds broken, resulting aggregates) and the same post-impact rigid
+motions to round-off, on random pairs of aggregates of 1-8 spheres."""
+import numpy as np
+import pytest
+
+from lammps_agglom import aggregates as ref
+from lammps_agglom.engine import params, state
+from lammps_agglom.engine.flight import advance, totals
+from lammps_agglom.engine.step import resolve_contacts
+from lammps_agglom.engine.topology import set_body_from_members, sym_eig3
+from lammps_agglom.impact import Material
+
+BOX = 1.0  # m: far larger than the clusters, so no periodic image is involved
+
+
+def tables_of(aggs, max_bonds=12):
+    """Replicated tables holding the given reference aggregates (ids 0..N-1 in order)."""
+    n = sum(a.n_spheres for a in aggs)
+    t = state.empty_tables(n, max_bonds, [BOX] * 3)
+    for a in aggs:
+        ids = np.sort(np.asarray(a.ids))
+        order = [a.index_of(i) for i in ids]
+        t.pos[ids] = a.centres[order]
+        t.rad[ids] = a.radii[order]
+        t.mass[ids] = a.masses[order]
+        root = ids[0]
+        t.size[ids] = 0
+        t.head[ids] = -1
+        t.head[root] = root
+        for s, nxt in zip(ids, list(ids[1:]) + [-1]):
+            t.agg[s] = root
+            t.nxt[s] = nxt
+        for (i, j) in a.bonds:
+            t.bonds[i, t.nbond[i]] = j
+            t.nbond[i] += 1
+            t.bonds[j, t.nbond[j]] = i
+            t.nbond[j] += 1
+        b = a.body
+        set_body_from_members(t, root, b.velocity.copy(), b.omega.copy(), b.com.copy())
+    return t
+
+
+def run_kernel(t, i, j, material, **opts):
+    p = params.pack_params(material, **opts)
+    n = len(t.rad)
+    contacts = np.array([[min(i, j), max(i, j)]], dtype=np.int64)
+    log = np.zeros((1, 6))
+    code, nimp, nlog = resolve_contacts(t, contacts, 1, p, np.zeros(n, dtype=np.int64),
+                                        np.zeros(n, dtype=np.bool_), log, 1)
+    assert code == 0
+    return nimp, log[0]
+
+
+@pytest.mark.parametrize("mode", ["head-on", "glancing", "random"])
+@pytest.mark.parametrize("mu", [0.0, 0.3, 1.0])
+def test_kernel_equals_reference_collide(mode, mu):
+    rng = np.random.default_rng(hash((mode, mu)) % 2 ** 32)
+    material = Material(mu=mu)
+    counts = dict(adhered=0, rebound=0, broke=0)
+    for trial in range(150):
+        speed = rng.choice([1.0, 3.0, 8.0, 20.0])
+        A, B, i, j = ref.random_contact_pair(rng, speed, mode=mode)
+        col = ref.collide(A, B, i, j, material)
+        t = tables_of([A, B])
+        P0, L0, ke0, _, pscale = totals(t)
+        nimp, row = run_kernel(t, i, j, material)
+        if col.impact is None:
+            assert nimp == 0
+            continue
+        assert nimp == 1
+        assert (row[2] == 2) == col.adhered
+        assert row[3] == pytest.approx(col.impact.e, rel=1e-9, abs=1e-12)
+        assert t.count[state.BONDS_BROKEN] == col.bonds_broken
+        counts["adhered"] += col.adhered
+        counts["rebound"] += col.rebound
+        counts["broke"] += col.bonds_broken > 0
+        for agg in col.aggregates:
+            root = int(np.min(agg.ids))
+            members = np.flatnonzero(t.agg == root)
+            assert sorted(members) == sorted(int(x) for x in agg.ids)
+            vs = max(np.linalg.norm(agg.body.velocity), speed)
+            np.testing.assert_allclose(t.V[root], agg.body.velocity, rtol=0, atol=1e-11 * vs)
+            ws = vs / 1e-4 + np.linalg.norm(agg.body.omega)
+            np.testing.assert_allclose(t.W[root], agg.body.omega, rtol=0, atol=1e-10 * ws)
+        P1, L1, ke1, _, _ = totals(t)
+        np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-13 * pscale)
+        lsc = pscale * BOX + np.abs(L0).sum()
+        np.testing.assert_allclose(L1, L0, rtol=0, atol=1e-13 * lsc)
+        assert ke1 <= ke0 * (1 + 1e-12)
+    assert counts["adhered"] > 0 and counts["rebound"] > 0 and counts["broke"] > 0, counts
+
+
+def test_free_flight_conserves_momenta_and_keeps_body_rigid():
+    rng = np.random.default_rng(7)
+    A = ref.random_cluster(rng, 7, velocity=rng.normal(size=3), omega=rng.normal(size=3) * 1e4)
+    t = tables_of([A])
+    d0 = np.linalg.norm(t.pos[:, None] - t.pos[None], axis=2)
+    P0, L0, ke0, _, _ = totals(t)
+    for _ in range(2000):
+        advance(t, 1e-7)
+    P1, L1, ke1, _, _ = totals(t)
+    d1 = np.linalg.norm(t.pos[:, None] - t.pos[None], axis=2)
+    np.testing.assert_allclose(d1, d0, rtol=0, atol=1e-12 * d0.max())
+    np.testing.assert_allclose(P1, P0, rtol=1e-14, atol=1e-20)
+    np.testing.assert_allclose(L1, L0, rtol=1e-12, atol=1e-25)
+    assert abs(ke1 - ke0) <= 1e-6 * ke0  # bounded splitting error, no drift at this dt
+
+
+def test_sym_eig3_is_exact_and_right_handed():
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        B = rng.normal(size=(3, 3))
+        A = B @ B.T if k % 3 else np.diag([2.0, 2.0, 5.0])
+        w, v = sym_eig3(A)
+        np.testing.assert_allclose(v @ np.diag(w) @ v.T, A, atol=1e-13 * np.abs(A).max())
+        np.testing.assert_allclose(v.T @ v, np.eye(3), atol=1e-14)
+        assert np.linalg.det(v) > 0 and np.all(np.diff(w) >= 0)

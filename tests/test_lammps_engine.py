@@ -1,0 +1,119 @@
+"""The engine inside LAMMPS: lmp -in inputs/agglom.in and inputs/chain_impact.in."""
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from lammps_agglom import impact
+from lammps_agglom.impact import Material, RigidBody
+
+pytestmark = pytest.mark.lammps
+MAT = Material()
+
+
+def read_history(path):
+    with open(path) as fh:
+        return list(csv.DictReader(fh))
+
+
+def read_last_dump_frame(path):
+    lines = open(path).read().splitlines()
+    start = max(i for i, l in enumerate(lines) if l.startswith("ITEM: ATOMS"))
+    cols = lines[start].split()[2:]
+    rows = np.array([[float(x) for x in l.split()] for l in lines[start + 1:]])
+    return {c: rows[:, k] for k, c in enumerate(cols)}
+
+
+def chain(lmp_run, N, V, Qh=0.5, **extra):
+    _, s = lmp_run("chain_impact.in", dict(N=N, V=V, Qh=Qh, **extra))
+    return s
+
+
+@pytest.mark.parametrize("N,Qh", [(2, 2.0), (4, 1.0), (8, 0.5), (16, 0.5)])
+def test_chain_reproduces_v_stick_and_v_break_within_1_percent(lmp_run, N, Qh):
+    """MODEL.md section 7 through the whole engine (V_break > V_stick needs Qh > 2/N)."""
+    mat = Material(sigma_u=Qh * MAT.H)
+    vs, vb = impact.v_stick(N, mat), impact.v_break(N, mat)
+    assert vb > 1.02 * vs
+    below = chain(lmp_run, N, 0.99 * vs, Qh)
+    above = chain(lmp_run, N, 1.01 * vs, Qh)
+    assert (below["impacts"], below["adhesions"], below["rebounds"]) == (1, 0, 1)
+    assert (above["impacts"], above["adhesions"], above["bonds_broken"]) == (1, 1, 0)
+    assert above["aggregates"] == 1
+    holds = chain(lmp_run, N, 0.99 * vb, Qh)
+    breaks = chain(lmp_run, N, 1.01 * vb, Qh)
+    assert (holds["adhesions"], holds["bonds_broken"]) == (1, 0)
+    # a merge then a split in one run: both end spheres of the chain debond (for N = 2 they
+    # share their one bond)
+    nb = 1 if N == 2 else 2
+    assert (breaks["adhesions"], breaks["bonds_broken"], breaks["aggregates"]) == (1, nb, nb + 1)
+    for s in (below, above, holds, breaks):
+        assert s["momentum_drift"] <= 1e-14 and s["angular_momentum_drift"] <= 1e-14
+
+
+@pytest.mark.parametrize("V", [2.0, 5.0])
+def test_two_sphere_impact_in_lammps_equals_pure_core(lmp_run, V):
+    """N = 1: two free spheres head-on, with the dump read back against resolve_impact."""
+    s = chain(lmp_run, 1, V, dump_every=20, steps=20)
+    frame = read_last_dump_frame(lmp_run.dir / "dump.chain")
+    r = s["scene"]["r"]
+    m = 4 / 3 * math.pi * r ** 3 * MAT.rho
+    I = 0.4 * m * r * r * np.eye(3)
+    b1 = RigidBody(m, I, np.zeros(3), np.array([V, 0, 0]), np.zeros(3))
+    b2 = RigidBody(m, I, np.array([2 * r, 0, 0]), np.array([-V, 0, 0]), np.zeros(3))
+    ref = impact.resolve_impact(b1, b2, b1.com, r, b2.com, r, MAT)
+    assert s["adhesions"] == int(ref.adhered)
+    order = np.argsort(frame["id"])
+    vx = frame["vx"][order]
+    np.testing.assert_allclose(vx, [ref.body1.velocity[0], ref.body2.velocity[0]],
+                               rtol=1e-5, atol=1e-6 * V)  # dump text keeps 6 digits
+    assert frame["i_agg"][order].tolist() == ([1, 1] if ref.adhered else [1, 2])
+
+
+def test_small_paper_scene_conserves_and_never_gains_energy(lmp_run):
+    proc, s = lmp_run("agglom.in", dict(Ns=300, Tmax=10, Qh=4))
+    assert s["impacts"] > 500 and s["adhesions"] > 0 and s["bonds_broken"] > 0
+    assert s["momentum_drift"] <= 1e-12
+    assert s["angular_momentum_drift"] <= 1e-12
+    h = read_history(lmp_run.dir / "history.csv")
+    ke = np.array([float(r["ke_ratio"]) for r in h])
+    assert ke[0] == 1.0 and np.all(np.diff(ke) <= 1e-12)
+    assert s["Q_b"] > 0.01  # strong bonds: aggregates beyond dimers
+
+
+def test_below_v_min_no_bond_can_form(lmp_run):
+    """Q_o = 0.6: 2 V_o < 2 V_min, so no impact can reach e = 0."""
+    _, s = lmp_run("agglom.in", dict(Ns=300, Qo=0.6, Tmax=20))
+    h = read_history(lmp_run.dir / "history.csv")
+    assert s["impacts"] > 100 and s["adhesions"] == 0
+    assert all(float(r["Q_a"]) == 0.0 for r in h)
+
+
+@pytest.mark.mpi
+def test_results_do_not_depend_on_rank_count(tmp_path):
+    """np 1, 2 and 4 (oversubscribed): identical event counts and history, bit for bit, on a
+    scene where aggregates form across rank and periodic boundaries."""
+    from conftest import run_lmp
+    runs = []
+    for np_ in (1, 2, 4):
+        d = tmp_path / f"np{np_}"
+        d.mkdir()
+        _, s = run_lmp(d, "agglom.in", dict(Ns=400, Qh=4, Tmax=8, dump_every=200), np=np_)
+        runs.append((s, (d / "history.csv").read_text(), read_last_dump_frame(d / "dump.agglom")))
+    s1, h1, f1 = runs[0]
+    assert s1["adhesions"] > 50
+    # some aggregate straddles the periodic box: its spheres carry different image flags
+    straddle = False
+    for a in np.unique(f1["i_agg"]):
+        sel = f1["i_agg"] == a
+        if sel.sum() > 1 and any(len(np.unique(f1[c][sel])) > 1 for c in ("ix", "iy", "iz")):
+            straddle = True
+    assert straddle
+    for s, h, f in runs[1:]:
+        assert h == h1
+        for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "aggregates", "Q_a", "Q_b",
+                  "ke_ratio"):
+            assert s[k] == s1[k], k
+        assert s["ranks"] > 1
+        np.testing.assert_array_equal(f["i_agg"], f1["i_agg"])
