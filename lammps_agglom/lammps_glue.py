@@ -21,9 +21,9 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, touching
+from .engine.contacts import candidate_pairs, max_displacement, touching
 from .engine.exchange import apply_image_changes, write_atoms, write_positions
-from .engine.flight import advance, max_sphere_speed, totals
+from .engine.flight import advance, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
 from .engine.step import ERR_BONDS_FULL, resolve_contacts
 from .scene import Scene, SceneError, generate
@@ -223,7 +223,7 @@ def setup(ptr):
                         ("agglom_skin", 0.3 * 2 * rmax), ("agglom_nsteps", cfg["nsteps"]),
                         ("agglom_dump_every", cfg["dump_every"]), ("agglom_Vo", d["V_o"]),
                         ("agglom_r", d["r"]), ("agglom_thermo", cfg["thermo_every"]),
-                        ("agglom_L", scene.L)]:
+                        ("agglom_L", scene.L), ("agglom_cut_plain", 2 * rmax)]:
         lmp.command(f"variable {name} equal {value!r}")
     lmp.command(f"variable agglom_dump_file string {cfg['dump_file']}")
     if lmp.extract_setting("world_rank") == 0:
@@ -356,8 +356,6 @@ def _init_run(lmp):
     r.setdefault("broken", np.zeros(n, dtype=np.bool_))
     r.setdefault("log", np.zeros((1, 6)))
     r["cand"] = None
-    r["travel"] = 0.0
-    r["vmax"] = max_sphere_speed(t)
     r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
     if "P0" not in r:
         P0, L0, ke0, mt, pscale = totals(t)
@@ -367,7 +365,7 @@ def _init_run(lmp):
         r.update(P0=P0, L0=L0, ke0=ke0 - 0.5 * np.dot(P0, P0) / mt, mtot=mt, pscale=pscale,
                  lscale=lscale, ke=ke0 - 0.5 * np.dot(P0, P0) / mt, wall0=time.time(),
                  step0=lmp.extract_global("ntimestep"), hist_rows=0)
-        r["hist_every"] = max(1, cfg["nsteps"] // 200)
+        r["hist_every"] = max(1, cfg["nsteps"] // 100)  # at least every 1 % of the run
         if r["rank"] == 0:
             with open(cfg["history"], "w") as fh:
                 fh.write(",".join(HISTORY_COLUMNS) + "\n")
@@ -388,7 +386,7 @@ def _rebuild_candidates(lmp, r):
     r["cand"] = cand
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
-    r["travel"] = 0.0
+    r["pos0"] = r["tables"].pos.copy()
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -414,8 +412,8 @@ def post_force(ptr, vflag=0):
 
 def _post_force(lmp, r):
     t = r["tables"]
-    r["travel"] += r["vmax"] * r["dt"]
-    if r["cand"] is None or r["travel"] > 0.45 * r["skin_c"]:
+    # candidates hold every pair within 2 a_max + skin_c: valid while no sphere moved skin_c/2
+    if r["cand"] is None or max_displacement(t, r["pos0"]) > 0.45 * r["skin_c"]:
         _rebuild_candidates(lmp, r)
     step = lmp.extract_global("ntimestep")
     m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
@@ -430,7 +428,6 @@ def _post_force(lmp, r):
             if t.imgdelta.any():
                 apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"), nlocal)
                 t.imgdelta[:] = 0
-            r["vmax"] = max_sphere_speed(t)
             P, Lt, ke, mt, _ = totals(t)
             r["ke"] = ke - 0.5 * np.dot(P, P) / mt
     cfg = r["cfg"]

@@ -29,7 +29,11 @@ def aggregate_stats(agg_ids) -> AggregateStats:
     n_s = agg_ids.size
     if n_s == 0:
         raise ValueError("aggregate_stats: no spheres (empty aggregate-id array)")
-    _, sizes = np.unique(agg_ids, return_counts=True)
+    if agg_ids.dtype.kind in "iu" and agg_ids.min() >= 0 and agg_ids.max() < 4 * n_s + 16:
+        sizes = np.bincount(agg_ids)  # O(N): the engine's ids are small non-negative ints
+        sizes = sizes[sizes > 0]
+    else:
+        _, sizes = np.unique(agg_ids, return_counts=True)
     sizes = np.sort(sizes)[::-1]
     n_a = int(sizes[sizes >= 2].sum())
     return AggregateStats(Q_a=n_a / n_s, Q_b=int(sizes[0]) / n_s if sizes[0] >= 2 else 0.0,

@@ -54,3 +54,20 @@ def touching(t, cand, out):
             out[m, 1] = j
             m += 1
     return m
+
+
+@njit(cache=True)
+def max_displacement(t, pos0):
+    """Largest distance any sphere moved since pos0 (minimum image, so re-imaging a body at
+    a merge does not count), m."""
+    d = np.empty(3)
+    sh = np.empty(3, dtype=np.int64)
+    worst = 0.0
+    for s in range(pos0.shape[0]):
+        for r in range(3):
+            d[r] = t.pos[s, r] - pos0[s, r]
+        minimum_image(d, t.box, sh)
+        m = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        if m > worst:
+            worst = m
+    return np.sqrt(worst)
