@@ -360,8 +360,7 @@ def _init_run(lmp):
     if "P0" not in r:
         P0, L0, ke0, mt, pscale = totals(t)
         c = 0.5 * t.box
-        lscale = float(np.sum(t.M[:, None] * 0) + np.sum(
-            t.M * np.linalg.norm(t.X - c, axis=1) * np.linalg.norm(t.V, axis=1)))
+        lscale = float(np.sum(t.M * np.linalg.norm(t.X - c, axis=1) * np.linalg.norm(t.V, axis=1)))
         r.update(P0=P0, L0=L0, ke0=ke0 - 0.5 * np.dot(P0, P0) / mt, mtot=mt, pscale=pscale,
                  lscale=lscale, ke=ke0 - 0.5 * np.dot(P0, P0) / mt, wall0=time.time(),
                  step0=lmp.extract_global("ntimestep"), hist_rows=0)
@@ -458,7 +457,7 @@ def observables(step=None):
     st = aggregate_stats(t.agg)
     c = t.count
     d = r["scene"].derived
-    obs = dict(step=step, T=(step - 0) * r.get("dt", d["dt"]) * d["V_o"] / d["d_o"], Q_a=st.Q_a,
+    obs = dict(step=step, T=step * r.get("dt", d["dt"]) * d["V_o"] / d["d_o"], Q_a=st.Q_a,
                Q_b=st.Q_b, aggregates=st.n_aggregates,
                ke_ratio=r["ke"] / r["ke0"] if r.get("ke0") else 1.0, impacts=int(c[IMPACTS]),
                adhesions=int(c[ADHESIONS]), rebounds=int(c[REBOUNDS]),
