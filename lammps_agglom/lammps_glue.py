@@ -16,6 +16,7 @@ import math
 import os
 import sys
 import time
+import zlib
 
 import numpy as np
 
@@ -32,6 +33,9 @@ from .stats import aggregate_stats
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
 PAIRS_COMPUTE = "agglom_pairs"   # compute property/local patom1 patom2
 DUMP_COLUMNS = "id i_agg x y z vx vy vz radius ix iy iz"
+RESTART_FILE = "restart.agglom"  # restart files restart.agglom.<step>, sidecars <file>.json
+SIDECAR_FORMAT = "lammps-agglom restart sidecar 1"
+RESTARTS_KEPT = 2                # committed restarts a run keeps (older ones it wrote go)
 HISTORY_COLUMNS = ["step", "T", "Q_a", "Q_b", "ke_ratio", "aggregates", "impacts",
                    "adhesions", "rebounds", "bonds_broken"]
 
@@ -85,7 +89,16 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "stress_factor": ("stress_factor", float), "bonds_tested": ("bonds_tested", str),
     "friction_cap": ("friction_cap", float), "restitution": ("restitution", str),
     "scene": ("scene", str), "N": ("N", float), "V": ("V", float),
+    "H": ("H", float), "zeta": ("zeta", float), "Ao": ("A_o", float), "Af": ("A_f", float),
+    "rho": ("rho", float), "check_energy": ("check_energy", float), "restart_every": ("restart_every", float), "resume": ("resume", str),
 }
+# what defines a scene: a resumed run must repeat these (-var name, Scene field or cfg key)
+SCENE_KEYS = [("Qo", "Q_o"), ("Qh", "Q_h"), ("Ns", "N_s"), ("Qv", "Q_v"), ("L", "L"),
+              ("mu", "mu"), ("seed", "seed"), ("dt_factor", "dt_factor"), ("H", "H"),
+              ("Ao", "A_o"), ("Af", "A_f"), ("zeta", "zeta"), ("rho", "rho"),
+              ("radius_ratio", "radius_ratio"), ("max_bonds", "max_bonds"),
+              ("stress_factor", "stress_factor"), ("bonds_tested", "bonds_tested"),
+              ("friction_cap", "friction_cap"), ("restitution", "restitution"), ("scene", "kind")]
 
 
 def _string_variable(lmp, name):
@@ -139,7 +152,9 @@ def configure(values):
                stress_factor=values.get("stress_factor", 2.0),
                bonds_tested=values.get("bonds_tested", "pre-existing"),
                friction_cap=values.get("friction_cap", 1.0),
-               restitution=values.get("restitution", "exact"), kind=kind)
+               restitution=values.get("restitution", "exact"), kind=kind,
+               restart_every=values.get("restart_every", 0.0), resume=values.get("resume", "none"),
+               check_energy=values.get("check_energy", 0.0))
     for name, ok, why in [
         ("Tmax", cfg["Tmax"] > 0, "must be > 0 (dimensionless time T = t V_o / d_o)"),
         ("steps", cfg["steps"] >= 1 and cfg["steps"] == int(cfg["steps"]), "must be an integer >= 1"),
@@ -151,10 +166,13 @@ def configure(values):
         ("stress_factor", cfg["stress_factor"] > 0, "must be > 0"),
         ("bonds_tested", cfg["bonds_tested"] in ("pre-existing", "all"), "must be pre-existing or all"),
         ("restitution", cfg["restitution"] in ("exact", "fixed-point"), "must be exact or fixed-point"),
+        ("restart_every", cfg["restart_every"] >= 0 and cfg["restart_every"] == int(cfg["restart_every"]),
+         "must be an integer >= 0 (0 = no restart files)"),
+        ("check_energy", cfg["check_energy"] in (0, 1), "must be 0 or 1"),
     ]:
         if not ok:
             raise SceneError(f"-var {name} {cfg[name]!r} is invalid: it {why}")
-    for k in ("steps", "dump_every", "thermo_every", "max_bonds"):
+    for k in ("steps", "dump_every", "thermo_every", "max_bonds", "restart_every", "check_energy"):
         cfg[k] = int(cfg[k])
     d = scene.derived
     cfg["nsteps"] = int(min(cfg["steps"], math.ceil(cfg["Tmax"] / d["T_per_step"])))
@@ -210,15 +228,18 @@ def setup(ptr):
     lmp = _lmp(ptr)
     try:
         scene, cfg = configure(_read_vars(lmp))
-    except (SceneError, ValueError) as exc:
+        resume = read_sidecar(cfg["resume"], scene_id(scene, cfg)) if cfg["resume"] != "none" else None
+    except (SceneError, ValueError, OverflowError) as exc:
         _fail_setup(lmp, str(exc))
         return
+    if resume is not None:
+        cfg["nsteps"] = max(cfg["nsteps"], resume["step"])
     d = scene.derived
     rmax = d["r"] * (scene.radius_ratio ** (2 / 3) if scene.radius_ratio != 1 else 1.0)
     cfg["rmax"] = rmax
     cfg["cut"] = 2 * rmax * (1 + 0.5 * cfg["contact_skin"])
     _RUN.clear()
-    _RUN.update(scene=scene, cfg=cfg)
+    _RUN.update(scene=scene, cfg=cfg, resume=resume)
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", cfg["cut"]),
                         ("agglom_skin", 0.3 * 2 * rmax), ("agglom_nsteps", cfg["nsteps"]),
                         ("agglom_dump_every", cfg["dump_every"]), ("agglom_Vo", d["V_o"]),
@@ -226,9 +247,178 @@ def setup(ptr):
                         ("agglom_L", scene.L), ("agglom_cut_plain", 2 * rmax)]:
         lmp.command(f"variable {name} equal {value!r}")
     lmp.command(f"variable agglom_dump_file string {cfg['dump_file']}")
+    lmp.command(f"variable agglom_restart_every equal {cfg['restart_every']}")
+    lmp.command(f"variable agglom_restart_file string {RESTART_FILE}")
+    lmp.command(f"variable agglom_resume equal {0 if resume is None else 1}")
+    lmp.command(f"variable agglom_resume_file string {cfg['resume']}")
+    lmp.command(f"variable agglom_dump_append string {'no' if resume is None else 'yes'}")
     if lmp.extract_setting("world_rank") == 0:
         print(f"agglom: Ns={scene.N_s} r={d['r']:.6g} m V_o={d['V_o']:.6g} m/s dt={d['dt']:.6g} s "
               f"d_o={d['d_o']:.6g} m, {cfg['nsteps']} steps at most (T <= {cfg['Tmax']})", flush=True)
+
+
+# ---------------------------------------------------------------------------- restarts
+def scene_id(scene, cfg):
+    """The values that define a scene, by -var name: a resume must repeat them exactly."""
+    out = {}
+    for name, key in SCENE_KEYS:
+        v = getattr(scene, key) if hasattr(scene, key) else cfg[key]
+        out[name] = v if isinstance(v, str) else float(v)
+    return out
+
+
+def _crc(path):
+    crc = 0
+    with open(path, "rb") as fh:
+        while True:
+            chunk = fh.read(1 << 22)
+            if not chunk:
+                return crc
+            crc = zlib.crc32(chunk, crc)
+
+
+def read_sidecar(path, here):
+    """Validate `-var resume FILE` before anything is opened: FILE and its sidecar FILE.json
+    exist, FILE is the complete file the sidecar describes (size, CRC-32), and the scene is
+    this one. Returns the sidecar dict; raises SceneError naming the problem and the fix."""
+    if not os.path.isfile(path):
+        raise SceneError(f"-var resume {path}: no such file; give a restart file written by "
+                         f"-var restart_every ({RESTART_FILE}.<step>)")
+    side_path = path + ".json"
+    if not os.path.isfile(side_path):
+        raise SceneError(f"-var resume {path} has no sidecar {side_path}: it was not written "
+                         "by -var restart_every, or its run was killed while writing it; "
+                         "resume from an earlier restart")
+    try:
+        with open(side_path) as fh:
+            side = json.load(fh)
+        assert side.get("format") == SIDECAR_FORMAT
+    except Exception:
+        raise SceneError(f"-var resume {path}: sidecar {side_path} is unreadable or not a "
+                         "lammps-agglom sidecar; resume from an earlier restart")
+    if os.path.getsize(path) != side["bytes"] or _crc(path) != side["crc32"]:
+        raise SceneError(f"-var resume {path} is corrupt: its size or checksum differs from "
+                         f"{side_path}; resume from an earlier restart")
+    for name, value in here.items():
+        there = side["scene"].get(name)
+        if there != value:
+            raise SceneError(f"-var resume {path} is from another scene: {name} is {there!r} "
+                             f"there and {value!r} here; resume with that run's -var values")
+    return side
+
+
+def _atomic_write(path, text):
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open(tmp, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def _snapshot(r, step):
+    """The run state that is not per-atom, at the end of `step` (rank 0), for the sidecar."""
+    t = r["tables"]
+    with open(r["cfg"]["history"]) as fh:
+        history = fh.read()
+    return dict(format=SIDECAR_FORMAT, step=int(step), natoms=int(len(t.rad)),
+                scene=scene_id(r["scene"], r["cfg"]), count=[int(c) for c in t.count],
+                dL_img=[float(x) for x in t.dL_img], P0=[float(x) for x in r["P0"]],
+                L0=[float(x) for x in r["L0"]], ke0=float(r["ke0"]), mtot=float(r["mtot"]),
+                pscale=float(r["pscale"]), lscale=float(r["lscale"]), ke=float(r["ke"]),
+                step0=int(r["step0"]), hist_every=int(r["hist_every"]),
+                last_hist=r.get("last_hist"), rebuilds=int(r.get("rebuilds", 0)),
+                energy=[float(x) for x in r["energy"]],
+                wall_seconds=r["wall_prev"] + time.time() - r["wall0"], history=history)
+
+
+def _commit_restart(r):
+    """Rank 0, once LAMMPS has closed restart.agglom.<step>: write its sidecar (atomically),
+    with the file's size and CRC, so that only complete restart files are ever resumed."""
+    side = r.pop("pending", None)
+    if side is None:
+        return
+    path = f"{RESTART_FILE}.{side['step']}"
+    if not os.path.isfile(path):
+        return
+    side.update(file=path, bytes=os.path.getsize(path), crc32=_crc(path))
+    _atomic_write(path + ".json", json.dumps(side, indent=1))
+    kept = r.setdefault("committed", [])
+    kept.append(path)
+    while len(kept) > RESTARTS_KEPT:
+        old = kept.pop(0)
+        for f in (old + ".json", old):  # sidecar first: a restart without one is never used
+            if os.path.exists(f):
+                os.remove(f)
+
+
+def _truncate_dump(path, step, every):
+    """Drop the frames a killed run wrote after the restart `step` (and the frame at `step`
+    when the resumed run writes it again), so that the dump continues without duplicates."""
+    if not os.path.isfile(path):
+        return
+    last = step - 1 if step % every == 0 else step
+    with open(path, "rb+") as fh:
+        pos = 0
+        cut = None
+        expect = False
+        for line in fh:
+            if expect:
+                if int(line) > last:
+                    cut = frame
+                    break
+                expect = False
+            if line.startswith(b"ITEM: TIMESTEP"):
+                frame = pos
+                expect = True
+            pos += len(line)
+        if cut is not None:
+            fh.truncate(cut)
+
+
+def _gather_atoms(lmp, cfg):
+    """Per-atom durable state of all ranks -> rebuilt replicated tables (tables_from_atoms)."""
+    nlocal = lmp.extract_global("nlocal")
+    arr = _atom_arrays(lmp, nlocal, cfg["max_bonds"])
+    local = [np.array(arr[k][:nlocal]) for k in ("tag", "radius", "rmass", "agg", "off",
+                                                 "bonds", "body", "nxt")]
+    comm = _comm(lmp)
+    if lmp.extract_setting("world_size") > 1:
+        parts = comm.allgather(local)
+        local = [np.concatenate([p[k] for p in parts]) for k in range(len(local))]
+    tag, rad, mass, agg, off, bonds, body, nxt = local
+    box = [_RUN["scene"].L] * 3
+    return kstate.tables_from_atoms(tag, None, rad, mass, agg, off, bonds, body, box,
+                                    cfg["max_bonds"], nxt=nxt)
+
+
+def _resume(lmp):
+    """Tables from the restart's per-atom data, run state from its sidecar; the history is
+    rewritten to the rows up to the restart step (a killed run may have written more)."""
+    r, cfg, side = _RUN, _RUN["cfg"], _RUN["resume"]
+    if lmp.get_natoms() != side["natoms"]:
+        raise AgglomError(f"-var resume {cfg['resume']} holds {lmp.get_natoms()} atoms, its "
+                          f"sidecar {side['natoms']}; resume from an earlier restart")
+    if lmp.extract_global("ntimestep") != side["step"]:
+        raise AgglomError(f"-var resume {cfg['resume']} is at step "
+                          f"{lmp.extract_global('ntimestep')}, its sidecar at {side['step']}")
+    try:
+        t = _gather_atoms(lmp, cfg)
+    except ValueError as exc:
+        raise AgglomError(f"-var resume {cfg['resume']}: {exc}; resume from an earlier restart")
+    t.count[:] = side["count"]
+    t.dL_img[:] = side["dL_img"]
+    r["tables"] = t
+    r.update(P0=np.array(side["P0"]), L0=np.array(side["L0"]), ke0=side["ke0"],
+             mtot=side["mtot"], pscale=side["pscale"], lscale=side["lscale"], ke=side["ke"],
+             step0=side["step0"], hist_every=side["hist_every"], rebuilds=side["rebuilds"],
+             energy=np.array(side["energy"]), wall0=time.time(), wall_prev=side["wall_seconds"])
+    if side["last_hist"] is not None:
+        r["last_hist"] = side["last_hist"]
+    if lmp.extract_setting("world_rank") == 0:
+        _atomic_write(cfg["history"], side["history"])
+        if cfg["dump_every"]:
+            _truncate_dump(cfg["dump_file"], side["step"], cfg["dump_every"])
 
 
 def _atom_arrays(lmp, nlocal, max_bonds):
@@ -244,26 +434,51 @@ def _atom_arrays(lmp, nlocal, max_bonds):
     arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
     arr["bonds"] = npy.extract_atom("i2_bond", LAMMPS_INT_2D, nlocal, max_bonds)
     arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, kstate.BODY_FIELDS)
-    if any(arr[k] is None for k in ("agg", "off", "bonds", "body")):
-        raise AgglomError(
-            f"fix property/atom is missing: add 'fix {FIX_PROPERTY} all property/atom i_agg "
-            f"d2_off 3 i2_bond {max_bonds} d2_body {kstate.BODY_FIELDS}' before the atoms exist")
+    arr["nxt"] = npy.extract_atom("i_nxt")
+    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "nxt")):
+        raise AgglomError(f"fix property/atom is missing or incomplete: {FIX_PROPERTY_HINT}")
     return arr
 
 
+FIX_PROPERTY_HINT = ("define 'fix agglom all property/atom i_agg d2_off 3 i2_bond ${max_bonds} "
+                     f"d2_body {kstate.BODY_FIELDS} i_nxt' before agglom_scene, as "
+                     "inputs/agglom.in does")
+
+
+def check_input(lmp):
+    """The parts of a user's own input the glue relies on: atom style and durable storage."""
+    for flag in ("radius_flag", "rmass_flag", "omega_flag"):
+        if not lmp.extract_setting(flag):
+            raise AgglomError("the atom style has no per-atom radius, mass and spin: use "
+                              "'atom_style sphere' (inputs/agglom.in)")
+    if not lmp.has_id("fix", FIX_PROPERTY):
+        raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: {FIX_PROPERTY_HINT}")
+
+
 def create_scene(ptr):
-    """`python agglom_scene invoke`: create the scene's atoms and their durable state."""
+    """`python agglom_scene invoke`: create the scene's atoms and their durable state, or
+    with -var resume rebuild them from the restart file and its sidecar."""
     lmp = _lmp(ptr)
+    if "scene" not in _RUN:
+        _fail_setup(lmp, "agglom_setup was not run before agglom_scene: use inputs/agglom.in "
+                         "as the template")
+        return
     scene, cfg = _RUN["scene"], _RUN["cfg"]
+    try:
+        check_input(lmp)
+        if _RUN["resume"] is not None:
+            _resume(lmp)
+            _write_meta(lmp, scene, cfg)
+            return
+    except AgglomError as exc:
+        _fail_setup(lmp, str(exc))
+        return
     try:
         pos, rad, vel = chain_scene(scene) if cfg["kind"] == "chain" else generate(scene)
     except SceneError as exc:
         _fail_setup(lmp, str(exc))
         return
     n = scene.N_s
-    if lmp.extract_atom("radius") is None:
-        _fail_setup(lmp, "atom_style has no radius: use atom_style sphere")
-        return
     lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, pos.ravel().tolist(),
                      vel.ravel().tolist())
     if lmp.get_natoms() != n:
@@ -288,8 +503,10 @@ def create_scene(ptr):
 
 
 def _write_back(t, arr, nlocal):
-    write_atoms(t, arr["tag"][:nlocal], nlocal, arr["v"], arr["omega"], arr["agg"],
+    tag = arr["tag"][:nlocal]
+    write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
                 arr["off"], arr["bonds"], arr["body"])
+    arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
 def _write_meta(lmp, scene, cfg):
@@ -355,6 +572,8 @@ def _init_run(lmp):
     r.setdefault("owner", np.zeros(n, dtype=np.int64))
     r.setdefault("broken", np.zeros(n, dtype=np.bool_))
     r.setdefault("log", np.zeros((1, 6)))
+    r.setdefault("energy", np.zeros(3))  # check_energy: impacts checked, rises, largest rise
+    r.setdefault("wall_prev", 0.0)       # wall seconds of the runs this one resumes
     r["cand"] = None
     r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
     if "P0" not in r:
@@ -411,14 +630,19 @@ def post_force(ptr, vflag=0):
 
 def _post_force(lmp, r):
     t = r["tables"]
+    if "pending" in r and r["rank"] == 0:
+        _commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     # candidates hold every pair within 2 a_max + skin_c: valid while no sphere moved skin_c/2
     if r["cand"] is None or max_displacement(t, r["pos0"]) > 0.45 * r["skin_c"]:
         _rebuild_candidates(lmp, r)
     step = lmp.extract_global("ntimestep")
     m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
     if m:
-        code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"], r["broken"],
-                                         r["log"], 0)
+        if r["cfg"]["check_energy"]:
+            code, nimp = _resolve_checked(t, r, m)
+        else:
+            code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"],
+                                             r["broken"], r["log"], 0)
         if code == ERR_BONDS_FULL:
             raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
                               "raise -var max_bonds (polydisperse scenes need more)")
@@ -434,6 +658,44 @@ def _post_force(lmp, r):
         sync_atoms(lmp)
     if (step - r["step0"]) % r["hist_every"] == 0:
         _history_row(lmp, step)
+    every = cfg["restart_every"]
+    if every and step % every == 0:
+        # LAMMPS writes restart.agglom.<step> at the end of this step: per-atom state first
+        if not (cfg["dump_every"] and step % cfg["dump_every"] == 0):
+            sync_atoms(lmp)
+        if r["rank"] == 0:
+            r["pending"] = _snapshot(r, step)
+
+
+def _resolve_checked(t, r, m):
+    """resolve_contacts one contact at a time (the same operations in the same order), with
+    the kinetic energy of the touched bodies before and after each impact."""
+    from .engine.checks import members_energy, pair_members
+    if "mark" not in r:
+        r["mark"] = np.zeros(len(t.rad), dtype=np.bool_)
+        r["members"] = np.empty(len(t.rad), dtype=np.int64)
+    mem, mark, en = r["members"], r["mark"], r["energy"]
+    nimp = 0
+    for q in range(m):
+        A, B = t.agg[r["buf"][q, 0]], t.agg[r["buf"][q, 1]]
+        if A == B:
+            continue
+        n = pair_members(t, A, B, mem)
+        before = members_energy(t, mem, n, mark)
+        code, k, _ = resolve_contacts(t, r["buf"][q:q + 1], 1, r["params"], r["owner"],
+                                      r["broken"], r["log"], 0)
+        nimp += k
+        if code:
+            return code, nimp
+        if k:
+            rise = (members_energy(t, mem, n, mark) - before) / before
+            en[0] += 1
+            en[1] += rise > ENERGY_ROUNDOFF
+            en[2] = max(en[2], rise)
+    return 0, nimp
+
+
+ENERGY_ROUNDOFF = 1e-12  # relative KE rise of one impact that counts as a rise, not round-off
 
 
 def sync_atoms(lmp):
@@ -509,6 +771,12 @@ def v_done():
     return 1.0 if r.get("ke0") and r["ke"] <= r["scene"].Q_k * r["ke0"] else 0.0
 
 
+def nonfinite(t):
+    """Number of NaN or infinite values in the live rigid state (a stress-run check)."""
+    live = t.size > 0
+    return int(sum(np.count_nonzero(~np.isfinite(a[live])) for a in (t.X, t.V, t.W, t.L, t.Q)))
+
+
 def finish(ptr):
     """`python agglom_finish invoke` after the run: per-atom state back, summary JSON."""
     lmp = _lmp(ptr)
@@ -523,6 +791,7 @@ def finish(ptr):
                     "modify sort id append yes")
     if r["rank"] != 0:
         return
+    _commit_restart(r)
     t = r["tables"]
     P, Lt, ke, mt, _ = totals(t)
     o = observables(step)
@@ -532,12 +801,16 @@ def finish(ptr):
                    adhesions=o["adhesions"], rebounds=o["rebounds"],
                    bonds_broken=o["bonds_broken"], aggregates=o["aggregates"], Q_a=o["Q_a"],
                    Q_b=o["Q_b"], ke_ratio=o["ke_ratio"], momentum_drift=mom,
-                   angular_momentum_drift=ang, wall_seconds=time.time() - r["wall0"],
+                   angular_momentum_drift=ang, wall_seconds=r["wall_prev"] + time.time() - r["wall0"],
+                   nonfinite=nonfinite(t),
                    ranks=r["nranks"], largest_aggregates=[int(s) for s in aggregate_stats(t.agg).sizes[:10]],
                    candidate_rebuilds=r.get("rebuilds", 0),
                    scene=dict(Q_o=r["scene"].Q_o, Q_h=r["scene"].Q_h, N_s=r["scene"].N_s,
                               Q_v=r["scene"].Q_v, L=r["scene"].L, mu=r["scene"].mu,
                               seed=r["scene"].seed, **r["scene"].derived))
+    if r["cfg"]["check_energy"]:
+        summary.update(energy_checked_impacts=int(r["energy"][0]), energy_rises=int(r["energy"][1]),
+                       max_energy_rise=float(r["energy"][2]))
     with open(r["cfg"]["summary"], "w") as fh:
         json.dump(summary, fh, indent=1)
     print(f"agglom: done in {summary['steps']} steps, T = {o['T']:.4g}, KE/KE0 = {o['ke_ratio']:.3g}, "

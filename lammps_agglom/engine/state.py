@@ -108,9 +108,13 @@ def body_record(t, slots):
                            t.Q[slots].reshape(-1, 9), t.Ib[slots]], axis=1)
 
 
-def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds):
+def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None):
     """Rebuild the tables from gathered per-atom data (global, any order): the inverse of
-    what the glue writes back. tag, agg_id and bonds are 1-based LAMMPS tags (0 = none)."""
+    what the glue writes back. tag, agg_id, bonds and nxt are 1-based LAMMPS tags (0 = none).
+    nxt (the next sphere of each aggregate's member list) restores the list order, which
+    fixes the order of the sums over members (M, centre of mass, inertia) and so makes the
+    rebuilt tables continue bit for bit; without it the lists are in increasing tag order.
+    pos is not used: positions follow from the rigid state exactly as free flight places them."""
     n = len(tag)
     order = np.argsort(tag)
     tag = tag[order]
@@ -120,8 +124,12 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     t.rad[:] = rad[order]
     t.mass[:] = mass[order]
     t.agg[:] = agg_id[order] - 1
+    if t.agg.min() < 0 or t.agg.max() >= n:
+        raise ValueError("aggregate ids must be atom ids (i_agg is unset or corrupt)")
     t.off[:] = off[order]
     b = bonds[order] - 1
+    if b.shape[1] > max_bonds:
+        raise ValueError(f"the atoms hold {b.shape[1]} bond slots, more than max_bonds {max_bonds}")
     t.bonds[:, :b.shape[1]] = b
     t.nbond[:] = (b >= 0).sum(axis=1)
     body = body[order]
@@ -130,21 +138,40 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     t.size[slots] = counts
     if np.any(t.agg[slots] != slots):
         raise ValueError("aggregate ids must be the smallest atom id of each aggregate")
-    # linked lists in increasing tag order, built backwards
     t.head[:] = -1
-    for s in range(n - 1, -1, -1):
-        a = t.agg[s]
-        t.nxt[s] = t.head[a]
-        t.head[a] = s
+    if nxt is None:
+        # linked lists in increasing tag order, built backwards
+        for s in range(n - 1, -1, -1):
+            a = t.agg[s]
+            t.nxt[s] = t.head[a]
+            t.head[a] = s
+    else:
+        t.nxt[:] = np.asarray(nxt)[order] - 1
+        t.head[slots] = slots  # an aggregate's list starts at its id sphere (merge keeps it)
     rec = body[slots]
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
     t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
     t.Ib[slots] = rec[:, 21:24]
-    t.M[:] = 0.0
-    np.add.at(t.M, t.agg, t.mass)
-    t.extent[:] = 0.0
     ext = np.linalg.norm(t.off, axis=1) + t.rad
-    np.maximum.at(t.extent, t.agg, ext)
+    t.M[:] = 0.0
+    t.extent[:] = 0.0
+    single = slots[counts == 1]
+    t.M[single] = t.mass[single]
+    t.extent[single] = t.rad[single]
+    for a in slots[counts > 1]:
+        # M summed in list order, as topology.set_body_from_members sums it
+        M, e, k, s = 0.0, 0.0, 0, t.head[a]
+        while s >= 0 and k <= n:
+            if t.agg[s] != a:
+                raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
+            M += t.mass[s]
+            e = max(e, ext[s])
+            k += 1
+            s = t.nxt[s]
+        if k != t.size[a]:
+            raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
+        t.M[a] = M
+        t.extent[a] = e
     from .flight import place_all
     place_all(t)  # positions exactly as free flight computes them
     return t
