@@ -376,20 +376,29 @@ def _truncate_dump(path, step, every):
             fh.truncate(cut)
 
 
-def _gather_atoms(lmp, cfg):
-    """Per-atom durable state of all ranks -> rebuilt replicated tables (tables_from_atoms)."""
+def tables_from_lammps(lmp, max_bonds, box, data_file=False):
+    """Per-atom durable state of all ranks -> rebuilt replicated tables (tables_from_atoms).
+    A restart (-var resume) continues bit for bit from d2_body. After read_data
+    (data_file=True) the bodies are rebuilt from x, image, v and omega, to round-off, since
+    write_data keeps the custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
+    from .engine.exchange import decode_image
     nlocal = lmp.extract_global("nlocal")
-    arr = _atom_arrays(lmp, nlocal, cfg["max_bonds"])
-    local = [np.array(arr[k][:nlocal]) for k in ("tag", "radius", "rmass", "agg", "off",
-                                                 "bonds", "body", "nxt")]
-    comm = _comm(lmp)
+    arr = _atom_arrays(lmp, nlocal, max_bonds)
+    img = np.array([decode_image(i) for i in arr["image"][:nlocal]]).reshape(-1, 3)
+    arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
+    arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal]], axis=1)
+    keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
+            "v", "omega")
+    local = [np.array(arr[k][:nlocal]) for k in keys]
     if lmp.extract_setting("world_size") > 1:
-        parts = comm.allgather(local)
+        parts = _comm(lmp).allgather(local)
         local = [np.concatenate([p[k] for p in parts]) for k in range(len(local))]
-    tag, rad, mass, agg, off, bonds, body, nxt = local
-    box = [_RUN["scene"].L] * 3
+    tag, rad, mass, agg, off, bonds, body, nxt, pos, vel, omega = local
+    if data_file:
+        return kstate.tables_from_atoms(tag, pos, rad, mass, agg, off, bonds, None, box,
+                                        max_bonds, nxt=nxt, vel=vel, omega=omega)
     return kstate.tables_from_atoms(tag, None, rad, mass, agg, off, bonds, body, box,
-                                    cfg["max_bonds"], nxt=nxt)
+                                    max_bonds, nxt=nxt)
 
 
 def _resume(lmp):
@@ -403,7 +412,7 @@ def _resume(lmp):
         raise AgglomError(f"-var resume {cfg['resume']} is at step "
                           f"{lmp.extract_global('ntimestep')}, its sidecar at {side['step']}")
     try:
-        t = _gather_atoms(lmp, cfg)
+        t = tables_from_lammps(lmp, cfg["max_bonds"], [_RUN["scene"].L] * 3)
     except ValueError as exc:
         raise AgglomError(f"-var resume {cfg['resume']}: {exc}; resume from an earlier restart")
     t.count[:] = side["count"]
@@ -433,15 +442,19 @@ def _atom_arrays(lmp, nlocal, max_bonds):
     arr["agg"] = npy.extract_atom("i_agg")
     arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
     arr["bonds"] = npy.extract_atom("i2_bond", LAMMPS_INT_2D, nlocal, max_bonds)
-    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, kstate.BODY_FIELDS)
+    # the rigid state (kstate.BODY_FIELDS = 24) in two 12-column halves: X V W L and Q Ib, so
+    # that write_data lines stay under the 256 characters read_data of LAMMPS 2021 accepts
+    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, 12)
+    arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, 12)
     arr["nxt"] = npy.extract_atom("i_nxt")
-    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "nxt")):
+    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "nxt")):
         raise AgglomError(f"fix property/atom is missing or incomplete: {FIX_PROPERTY_HINT}")
     return arr
 
 
 FIX_PROPERTY_HINT = ("define 'fix agglom all property/atom i_agg d2_off 3 i2_bond ${max_bonds} "
-                     f"d2_body {kstate.BODY_FIELDS} i_nxt' before agglom_scene, as "
+                     "i_nxt', 'fix agglom_body all property/atom d2_body 12' and 'fix "
+                     "agglom_axes all property/atom d2_axes 12' before agglom_scene, as "
                      "inputs/agglom.in does")
 
 
@@ -504,8 +517,11 @@ def create_scene(ptr):
 
 def _write_back(t, arr, nlocal):
     tag = arr["tag"][:nlocal]
+    body = np.empty((nlocal, kstate.BODY_FIELDS))
     write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
-                arr["off"], arr["bonds"], arr["body"])
+                arr["off"], arr["bonds"], body)
+    arr["body"][:nlocal] = body[:, :12]
+    arr["axes"][:nlocal] = body[:, 12:]
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 

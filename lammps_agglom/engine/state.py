@@ -108,13 +108,17 @@ def body_record(t, slots):
                            t.Q[slots].reshape(-1, 9), t.Ib[slots]], axis=1)
 
 
-def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None):
+def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None,
+                      vel=None, omega=None):
     """Rebuild the tables from gathered per-atom data (global, any order): the inverse of
     what the glue writes back. tag, agg_id, bonds and nxt are 1-based LAMMPS tags (0 = none).
     nxt (the next sphere of each aggregate's member list) restores the list order, which
     fixes the order of the sums over members (M, centre of mass, inertia) and so makes the
     rebuilt tables continue bit for bit; without it the lists are in increasing tag order.
-    pos is not used: positions follow from the rigid state exactly as free flight places them."""
+    With body (a restart: d2_body holds X, V, W, L, Q, Ib at full precision) pos is not used:
+    positions follow from the rigid state exactly as free flight places them. With body None
+    (a data file: write_data keeps custom doubles to 6 digits only) each aggregate is rebuilt
+    from its members' unwrapped positions pos, velocities vel and spins omega, to round-off."""
     n = len(tag)
     order = np.argsort(tag)
     tag = tag[order]
@@ -132,7 +136,7 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         raise ValueError(f"the atoms hold {b.shape[1]} bond slots, more than max_bonds {max_bonds}")
     t.bonds[:, :b.shape[1]] = b
     t.nbond[:] = (b >= 0).sum(axis=1)
-    body = body[order]
+    body = None if body is None else body[order]
     t.size[:] = 0
     slots, counts = np.unique(t.agg, return_counts=True)
     t.size[slots] = counts
@@ -148,6 +152,8 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     else:
         t.nxt[:] = np.asarray(nxt)[order] - 1
         t.head[slots] = slots  # an aggregate's list starts at its id sphere (merge keeps it)
+    if body is None:
+        return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
     rec = body[slots]
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
     t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
@@ -174,4 +180,24 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         t.extent[a] = e
     from .flight import place_all
     place_all(t)  # positions exactly as free flight computes them
+    return t
+
+
+def _bodies_from_members(t, slots, counts, pos, vel, omega):
+    """Rigid state of every aggregate from its spheres (data files): mass, centre, axes and
+    offsets as a merge computes them, V = sum m v / M, W = the spheres' common spin."""
+    from .topology import set_body_from_members
+    t.pos[:] = pos
+    for a, n in zip(slots, counts):
+        s, members = t.head[a], []
+        while s >= 0:
+            members.append(s)
+            s = t.nxt[s]
+        if len(members) != n:
+            raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
+        m = t.mass[members]
+        M = m.sum()
+        Xref = (m[:, None] * pos[members]).sum(0) / M
+        Vref = (m[:, None] * vel[members]).sum(0) / M
+        set_body_from_members(t, a, Vref, omega[a].copy(), Xref)
     return t
