@@ -156,8 +156,9 @@ def configure(values):
                restart_every=values.get("restart_every", 0.0), resume=values.get("resume", "none"),
                check_energy=values.get("check_energy", 0.0))
     for name, ok, why in [
-        ("Tmax", cfg["Tmax"] > 0, "must be > 0 (dimensionless time T = t V_o / d_o)"),
-        ("steps", cfg["steps"] >= 1 and cfg["steps"] == int(cfg["steps"]), "must be an integer >= 1"),
+        ("Tmax", 0 < cfg["Tmax"] < math.inf, "must be finite and > 0 (T = t V_o / d_o)"),
+        ("steps", 1 <= cfg["steps"] < math.inf and cfg["steps"] == int(cfg["steps"]),
+         "must be an integer >= 1"),
         ("dump_every", cfg["dump_every"] >= 0 and cfg["dump_every"] == int(cfg["dump_every"]),
          "must be an integer >= 0 (0 = no dump)"),
         ("thermo_every", cfg["thermo_every"] >= 1, "must be an integer >= 1"),
@@ -448,14 +449,14 @@ def _atom_arrays(lmp, nlocal, max_bonds):
     arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, 12)
     arr["nxt"] = npy.extract_atom("i_nxt")
     if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "nxt")):
-        raise AgglomError(f"fix property/atom is missing or incomplete: {FIX_PROPERTY_HINT}")
+        raise AgglomError(f"fix property/atom is missing or incomplete: {fix_hint(max_bonds)}")
     return arr
 
 
-FIX_PROPERTY_HINT = ("define 'fix agglom all property/atom i_agg d2_off 3 i2_bond ${max_bonds} "
-                     "i_nxt', 'fix agglom_body all property/atom d2_body 12' and 'fix "
-                     "agglom_axes all property/atom d2_axes 12' before agglom_scene, as "
-                     "inputs/agglom.in does")
+def fix_hint(max_bonds):
+    return (f"define 'fix agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt', "
+            "'fix agglom_body all property/atom d2_body 12' and 'fix agglom_axes all "
+            "property/atom d2_axes 12' before agglom_scene, as inputs/agglom.in does")
 
 
 def check_input(lmp):
@@ -465,7 +466,8 @@ def check_input(lmp):
             raise AgglomError("the atom style has no per-atom radius, mass and spin: use "
                               "'atom_style sphere' (inputs/agglom.in)")
     if not lmp.has_id("fix", FIX_PROPERTY):
-        raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: {FIX_PROPERTY_HINT}")
+        raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: "
+                          f"{fix_hint(_RUN['cfg']['max_bonds'])}")
 
 
 def create_scene(ptr):
