@@ -590,7 +590,8 @@ def _init_run(lmp):
     r.setdefault("owner", np.zeros(n, dtype=np.int64))
     r.setdefault("broken", np.zeros(n, dtype=np.bool_))
     r.setdefault("log", np.zeros((1, 6)))
-    r.setdefault("energy", np.zeros(3))  # check_energy: impacts checked, rises, largest rise
+    # check_energy: impacts checked, rises beyond round-off, largest relative change
+    r.setdefault("energy", np.array([0.0, 0.0, -np.inf]))
     r.setdefault("wall_prev", 0.0)       # wall seconds of the runs this one resumes
     r["cand"] = None
     r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
@@ -686,31 +687,14 @@ def _post_force(lmp, r):
 
 
 def _resolve_checked(t, r, m):
-    """resolve_contacts one contact at a time (the same operations in the same order), with
-    the kinetic energy of the touched bodies before and after each impact."""
-    from .engine.checks import members_energy, pair_members
+    """-var check_energy 1: the same resolution, one contact at a time, with every impact's
+    energy balance in r["energy"] (engine/checks.py)."""
+    from .engine.checks import resolve_checked
     if "mark" not in r:
         r["mark"] = np.zeros(len(t.rad), dtype=np.bool_)
         r["members"] = np.empty(len(t.rad), dtype=np.int64)
-    mem, mark, en = r["members"], r["mark"], r["energy"]
-    nimp = 0
-    for q in range(m):
-        A, B = t.agg[r["buf"][q, 0]], t.agg[r["buf"][q, 1]]
-        if A == B:
-            continue
-        n = pair_members(t, A, B, mem)
-        before = members_energy(t, mem, n, mark)
-        code, k, _ = resolve_contacts(t, r["buf"][q:q + 1], 1, r["params"], r["owner"],
-                                      r["broken"], r["log"], 0)
-        nimp += k
-        if code:
-            return code, nimp
-        if k:
-            rise = (members_energy(t, mem, n, mark) - before) / before
-            en[0] += 1
-            en[1] += rise > ENERGY_ROUNDOFF
-            en[2] = max(en[2], rise)
-    return 0, nimp
+    return resolve_checked(t, r["buf"], m, r["params"], r["owner"], r["broken"], r["log"],
+                           r["members"], r["mark"], r["energy"], ENERGY_ROUNDOFF)
 
 
 ENERGY_ROUNDOFF = 1e-12  # relative KE rise of one impact that counts as a rise, not round-off
@@ -828,7 +812,7 @@ def finish(ptr):
                               seed=r["scene"].seed, **r["scene"].derived))
     if r["cfg"]["check_energy"]:
         summary.update(energy_checked_impacts=int(r["energy"][0]), energy_rises=int(r["energy"][1]),
-                       max_energy_rise=float(r["energy"][2]))
+                       max_energy_change=float(r["energy"][2]))
     with open(r["cfg"]["summary"], "w") as fh:
         json.dump(summary, fh, indent=1)
     print(f"agglom: done in {summary['steps']} steps, T = {o['T']:.4g}, KE/KE0 = {o['ke_ratio']:.3g}, "

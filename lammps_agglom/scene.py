@@ -149,13 +149,93 @@ def _pack(rad, L, seed_u, max_tries):
     return pos, n
 
 
-def pack(scene: Scene, rad, rng, max_tries=20000):
-    """Non-overlapping random positions (m) in [0, L)^3, reproducible by seed."""
+@njit(cache=True)
+def _relax(pos, rad, L, placed, seed_u, max_sweeps):
+    """Finish a packing that random sequential addition could not: put spheres placed..n-1
+    at random points, then push every overlapping pair apart along its line of centres
+    (half the overlap each, plus a margin), sweep after sweep, until no pair overlaps.
+    Returns True on success. Used only above the density RSA reaches (about 0.3)."""
+    n = rad.shape[0]
+    np.random.seed(seed_u)
+    for i in range(placed, n):
+        for r in range(3):
+            pos[i, r] = np.random.random() * L
+    rmax = rad.max()
+    ncell = max(1, int(L / (2.0 * rmax)))
+    h = L / ncell
+    head = np.empty(ncell * ncell * ncell, dtype=np.int64)
+    nxt = np.empty(n, dtype=np.int64)
+    cell = np.empty((n, 3), dtype=np.int64)
+    disp = np.zeros((n, 3))
+    d = np.empty(3)
+    for sweep in range(max_sweeps):
+        head[:] = -1
+        for i in range(n):
+            for r in range(3):
+                cell[i, r] = min(int(pos[i, r] / h), ncell - 1)
+            c = (cell[i, 0] * ncell + cell[i, 1]) * ncell + cell[i, 2]
+            nxt[i] = head[c]
+            head[c] = i
+        disp[:] = 0.0
+        overlaps = 0
+        for i in range(n):
+            for dx in range(-1, 2):
+                for dy in range(-1, 2):
+                    for dz in range(-1, 2):
+                        if ncell < 3 and (dx != 0 or dy != 0 or dz != 0):
+                            continue  # a small grid: every sphere is in the one cell walk below
+                        cx = (cell[i, 0] + dx) % ncell
+                        cy = (cell[i, 1] + dy) % ncell
+                        cz = (cell[i, 2] + dz) % ncell
+                        j = head[(cx * ncell + cy) * ncell + cz] if ncell >= 3 else -2
+                        while j != -1:
+                            if j == -2:  # ncell < 3: test against all spheres
+                                for k in range(n):
+                                    if k != i:
+                                        overlaps += _push(pos, rad, L, i, k, d, disp)
+                                break
+                            if j != i:
+                                overlaps += _push(pos, rad, L, i, j, d, disp)
+                            j = nxt[j]
+        if overlaps == 0:
+            return True
+        for i in range(n):
+            for r in range(3):
+                pos[i, r] = (pos[i, r] + disp[i, r]) % L
+    return False
+
+
+@njit(cache=True)
+def _push(pos, rad, L, i, j, d, disp):
+    """Half of the overlap of spheres i and j (plus 1e-6 of their radii) as a move of i."""
+    d2 = 0.0
+    for r in range(3):
+        d[r] = pos[i, r] - pos[j, r]
+        d[r] -= L * np.floor(d[r] / L + 0.5)
+        d2 += d[r] * d[r]
+    s = rad[i] + rad[j]
+    if d2 >= s * s:
+        return 0
+    dist = np.sqrt(d2)
+    if dist == 0.0:
+        d[0] = 1.0
+        dist = 1.0
+    f = 0.5 * (s - dist + 1e-6 * s) / dist
+    for r in range(3):
+        disp[i, r] += f * d[r]
+    return 1
+
+
+def pack(scene: Scene, rad, rng, max_tries=20000, max_sweeps=20000):
+    """Non-overlapping random positions (m) in [0, L)^3, reproducible by seed: random
+    sequential addition, finished by overlap relaxation where RSA stalls (Q_v above ~0.3)."""
     order = np.argsort(-rad, kind="stable")
     pos, placed = _pack(rad[order], scene.L, int(rng.integers(2 ** 31 - 1)), max_tries)
-    if placed < len(rad):
+    if placed < len(rad) and not _relax(pos, rad[order], scene.L, placed,
+                                        int(rng.integers(2 ** 31 - 1)), max_sweeps):
         raise SceneError(f"-var Qv {scene.Q_v} could not be packed: random packing placed only "
-                         f"{placed} of {len(rad)} spheres; lower Qv")
+                         f"{placed} of {len(rad)} spheres and relaxation did not remove the "
+                         "overlaps; lower Qv")
     out = np.empty_like(pos)
     out[order] = pos
     return out

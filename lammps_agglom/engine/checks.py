@@ -2,6 +2,8 @@
 impact touches, before and after it. Not on the hot path of a normal run."""
 from numba import njit
 
+from .step import resolve_contacts
+
 
 @njit(cache=True)
 def pair_members(t, A, B, out):
@@ -31,3 +33,32 @@ def members_energy(t, members, n, mark):
     for q in range(n):
         mark[t.agg[members[q]]] = False
     return ke
+
+
+@njit(cache=True)
+def resolve_checked(t, contacts, ncontacts, p, owner, broken, log, members, mark, en,
+                    roundoff):
+    """step.resolve_contacts one contact at a time (the same operations in the same order,
+    hence the same results), with the kinetic energy of the bodies each impact touches
+    before and after it. en: [impacts checked, rises above roundoff (relative), largest
+    relative change]. Returns (error code, number of impacts)."""
+    nimp = 0
+    for q in range(ncontacts):
+        A = t.agg[contacts[q, 0]]
+        B = t.agg[contacts[q, 1]]
+        if A == B:
+            continue
+        n = pair_members(t, A, B, members)
+        before = members_energy(t, members, n, mark)
+        code, k, _ = resolve_contacts(t, contacts[q:q + 1], 1, p, owner, broken, log, 0)
+        nimp += k
+        if code != 0:
+            return code, nimp
+        if k > 0:
+            change = (members_energy(t, members, n, mark) - before) / before
+            en[0] += 1.0
+            if change > roundoff:
+                en[1] += 1.0
+            if change > en[2]:
+                en[2] = change
+    return 0, nimp
