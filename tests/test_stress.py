@@ -36,8 +36,8 @@ CASES = {
     "a_long_1e5_impacts": dict(Ns=4000, Qo=50, Tmax=40),
 }
 SLOW = {
-    "a_long_1e6_impacts": dict(Ns=20000, Qo=50, Tmax=50, thermo_every=1000),
-    "h_two_spheres_long": dict(Ns=2, Qv=0.01, Qo=1, Tmax=2000, thermo_every=100000),
+    "a_long_1e6_impacts": dict(Ns=30000, Qo=50, Tmax=90, thermo_every=1000),
+    "h_two_spheres_long": dict(Ns=2, Qv=0.01, Qo=1, Tmax=1000, thermo_every=100000),
     "i_1e5_spheres_np2": dict(Ns=100000, steps=200, thermo_every=20),
 }
 PARAMS = [pytest.param(k, v, id=k) for k, v in CASES.items()] + [
