@@ -27,7 +27,7 @@ from .engine.flight import advance, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
 from .engine.step import ERR_BONDS_FULL, resolve_contacts
 from .scene import Scene, SceneError, generate
-from .stats import aggregate_stats
+from .stats import aggregate_fractions, aggregate_stats
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
 PAIRS_COMPUTE = "agglom_pairs"   # compute property/local patom1 patom2
@@ -454,11 +454,11 @@ def observables(step=None):
     if cache and cache["step"] == step and cache["impacts"] == r["tables"].count[IMPACTS]:
         return cache
     t = r["tables"]
-    st = aggregate_stats(t.agg)
+    Q_a, Q_b, n_agg = aggregate_fractions(t.agg)
     c = t.count
     d = r["scene"].derived
-    obs = dict(step=step, T=step * r.get("dt", d["dt"]) * d["V_o"] / d["d_o"], Q_a=st.Q_a,
-               Q_b=st.Q_b, aggregates=st.n_aggregates,
+    obs = dict(step=step, T=step * r.get("dt", d["dt"]) * d["V_o"] / d["d_o"], Q_a=Q_a,
+               Q_b=Q_b, aggregates=n_agg,
                ke_ratio=r["ke"] / r["ke0"] if r.get("ke0") else 1.0, impacts=int(c[IMPACTS]),
                adhesions=int(c[ADHESIONS]), rebounds=int(c[REBOUNDS]),
                bonds_broken=int(c[BONDS_BROKEN]))

@@ -23,18 +23,33 @@ class AggregateStats:
     sizes: np.ndarray
 
 
+def _sizes(agg_ids):
+    agg_ids = np.asarray(agg_ids)
+    if agg_ids.size == 0:
+        raise ValueError("aggregate_stats: no spheres (empty aggregate-id array)")
+    if agg_ids.dtype.kind in "iu" and agg_ids.min() >= 0 and agg_ids.max() < 4 * agg_ids.size + 16:
+        sizes = np.bincount(agg_ids)  # O(N): the engine's ids are small non-negative ints
+        return agg_ids.size, sizes[sizes > 0]
+    _, sizes = np.unique(agg_ids, return_counts=True)
+    return agg_ids.size, sizes
+
+
+def _fractions(n_s, sizes, largest):
+    n_a = int(sizes[sizes >= 2].sum())
+    return n_a / n_s, (int(largest) / n_s if largest >= 2 else 0.0)
+
+
 def aggregate_stats(agg_ids) -> AggregateStats:
     """Statistics of one configuration from its per-sphere aggregate ids (any integers)."""
-    agg_ids = np.asarray(agg_ids)
-    n_s = agg_ids.size
-    if n_s == 0:
-        raise ValueError("aggregate_stats: no spheres (empty aggregate-id array)")
-    if agg_ids.dtype.kind in "iu" and agg_ids.min() >= 0 and agg_ids.max() < 4 * n_s + 16:
-        sizes = np.bincount(agg_ids)  # O(N): the engine's ids are small non-negative ints
-        sizes = sizes[sizes > 0]
-    else:
-        _, sizes = np.unique(agg_ids, return_counts=True)
+    n_s, sizes = _sizes(agg_ids)
     sizes = np.sort(sizes)[::-1]
-    n_a = int(sizes[sizes >= 2].sum())
-    return AggregateStats(Q_a=n_a / n_s, Q_b=int(sizes[0]) / n_s if sizes[0] >= 2 else 0.0,
-                          n_aggregates=int(sizes.size), sizes=sizes)
+    Q_a, Q_b = _fractions(n_s, sizes, sizes[0])
+    return AggregateStats(Q_a=Q_a, Q_b=Q_b, n_aggregates=int(sizes.size), sizes=sizes)
+
+
+def aggregate_fractions(agg_ids):
+    """(Q_a, Q_b, number of aggregates) as aggregate_stats gives them, without sorting the
+    sizes: what a history row or a thermo column needs, O(N)."""
+    n_s, sizes = _sizes(agg_ids)
+    Q_a, Q_b = _fractions(n_s, sizes, sizes.max())
+    return Q_a, Q_b, int(sizes.size)

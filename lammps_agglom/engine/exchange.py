@@ -12,13 +12,13 @@ IMGBITS = 10
 IMG2BITS = 20
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def decode_image(img):
     return ((img & IMGMASK) - IMGMAX, ((img >> IMGBITS) & IMGMASK) - IMGMAX,
             (img >> IMG2BITS) - IMGMAX)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def encode_image(ix, iy, iz):
     return ((iz + IMGMAX) << IMG2BITS) | ((iy + IMGMAX) << IMGBITS) | (ix + IMGMAX)
 
@@ -39,10 +39,13 @@ def apply_image_changes(t, tag, image, nlocal):
     """Add the pending image-flag changes of re-imaged spheres to the local atoms' flags."""
     for k in range(nlocal):
         s = tag[k] - 1
-        d = t.imgdelta[s]
-        if d[0] != 0 or d[1] != 0 or d[2] != 0:
+        # element reads, not a row view: a view per atom costs a reference count (measured 6x)
+        d0 = t.imgdelta[s, 0]
+        d1 = t.imgdelta[s, 1]
+        d2 = t.imgdelta[s, 2]
+        if d0 != 0 or d1 != 0 or d2 != 0:
             ix, iy, iz = decode_image(image[k])
-            image[k] = encode_image(ix + d[0], iy + d[1], iz + d[2])
+            image[k] = encode_image(ix + d0, iy + d1, iz + d2)
 
 
 @njit(cache=True)
@@ -57,12 +60,11 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
         d0 = t.pos[s, 0] - t.X[a, 0]
         d1 = t.pos[s, 1] - t.X[a, 1]
         d2 = t.pos[s, 2] - t.X[a, 2]
-        W = t.W[a]
-        v[k, 0] = t.V[a, 0] + W[1] * d2 - W[2] * d1
-        v[k, 1] = t.V[a, 1] + W[2] * d0 - W[0] * d2
-        v[k, 2] = t.V[a, 2] + W[0] * d1 - W[1] * d0
+        v[k, 0] = t.V[a, 0] + t.W[a, 1] * d2 - t.W[a, 2] * d1
+        v[k, 1] = t.V[a, 1] + t.W[a, 2] * d0 - t.W[a, 0] * d2
+        v[k, 2] = t.V[a, 2] + t.W[a, 0] * d1 - t.W[a, 1] * d0
         for r in range(3):
-            omega[k, r] = W[r]
+            omega[k, r] = t.W[a, r]
             off[k, r] = t.off[s, r]
             body[k, r] = t.X[a, r]
             body[k, 3 + r] = t.V[a, r]
@@ -74,4 +76,4 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
                 body[k, 12 + 3 * r + c] = t.Q[a, r, c]
         agg[k] = a + 1
         for b in range(K):
-            bonds[k, b] = t.bonds[s, b] + 1 if b < t.bonds.shape[1] else 0
+            bonds[k, b] = t.bonds[s, b] + 1

@@ -57,7 +57,7 @@ def _restitution(k, p):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_K(K, v, out):
     for r in range(3):
         out[r] = K[r, 0] * v[0] + K[r, 1] * v[1] + K[r, 2] * v[2]
@@ -104,6 +104,19 @@ def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K):
             K[r, col] -= c[r]
 
 
+@njit(cache=True, inline="always")
+def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
+    """Relative velocity u of body 1 to body 2 at the contact point C (R = C - X written to
+    R1, R2) and its normal component u.n, m/s: > 0 means approaching."""
+    for r in range(3):
+        R1[r] = C[r] - X1[r]
+        R2[r] = C[r] - X2[r]
+    u[0] = V1[0] + (W1[1] * R1[2] - W1[2] * R1[1]) - (V2[0] + (W2[1] * R2[2] - W2[2] * R2[1]))
+    u[1] = V1[1] + (W1[2] * R1[0] - W1[0] * R1[2]) - (V2[1] + (W2[2] * R2[0] - W2[0] * R2[2]))
+    u[2] = V1[2] + (W1[0] * R1[1] - W1[1] * R1[0]) - (V2[2] + (W2[0] * R2[1] - W2[1] * R2[0]))
+    return u[0] * n[0] + u[1] * n[1] + u[2] * n[2]
+
+
 @njit(cache=True)
 def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free_pair, p,
                  P_out):
@@ -119,17 +132,7 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     R1 = np.empty(3)
     R2 = np.empty(3)
     u = np.empty(3)
-    tmp = np.empty(3)
-    for r in range(3):
-        R1[r] = C[r] - X1[r]
-        R2[r] = C[r] - X2[r]
-    _cross(W1, R1, tmp)
-    for r in range(3):
-        u[r] = V1[r] + tmp[r]
-    _cross(W2, R2, tmp)
-    for r in range(3):
-        u[r] -= V2[r] + tmp[r]
-    un = u[0] * n[0] + u[1] * n[1] + u[2] * n[2]
+    un = contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u)
     if un <= 0.0:
         return NOT_APPROACHING, 1.0, 0.0, 0.0, 0.0
     K = np.empty((3, 3))

@@ -7,6 +7,8 @@ unique, independent of the number of ranks, and reproducible after a restart.
 from collections import namedtuple
 
 import numpy as np
+from numba import njit, types
+from numba.experimental import structref
 
 # Counters in Tables.count
 IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, NCOUNT = range(6)
@@ -40,6 +42,29 @@ Tables = namedtuple("Tables", [
     "box",      # (3,) periodic box lengths, m
     "scratch",  # (N,) int64 work array, kept at -1 between uses
 ])
+
+
+@structref.register
+class TablesRefType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class TablesRef(structref.StructRefProxy):
+    """The same arrays as a Tables, behind one reference, for use inside the kernels only."""
+
+
+structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
+
+
+@njit(cache=True)
+def as_ref(t):
+    """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
+    helpers: handing a 24-array tuple to a compiled function costs 24 reference-count
+    updates each way (about 0.4 us a call, measured), a struct reference costs one."""
+    return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
+                     t.dirty, t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
+                     t.count, t.dL_img, t.box, t.scratch)
 
 
 def empty_tables(n, max_bonds, box):

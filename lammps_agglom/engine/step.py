@@ -4,17 +4,16 @@ from numba import njit
 
 from . import params as P_
 from .contacts import minimum_image
-from .impacts import ADHESION, NOT_APPROACHING, REBOUND, solve_impact
-from .state import ADHESIONS, IMPACTS, REBOUNDS
+from .impacts import ADHESION, NOT_APPROACHING, REBOUND, contact_velocity, solve_impact
+from .state import ADHESIONS, IMPACTS, REBOUNDS, as_ref
 from .topology import merge, restructure
 
 OK, ERR_BONDS_FULL = 0, 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inverse_inertia(t, a, out):
     """Lab-frame I^-1 of slot a: Q diag(1/Ib) Q^T (isotropic for a free sphere)."""
-    Q = t.Q[a]
     if t.size[a] == 1:
         for r in range(3):
             for c in range(3):
@@ -25,11 +24,11 @@ def inverse_inertia(t, a, out):
         for c in range(3):
             acc = 0.0
             for k in range(3):
-                acc += Q[r, k] * Q[c, k] / t.Ib[a, k]
+                acc += t.Q[a, r, k] * t.Q[a, c, k] / t.Ib[a, k]
             out[r, c] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mark_owner(t, a, owner, value):
     s = t.head[a]
     while s >= 0:
@@ -39,6 +38,12 @@ def _mark_owner(t, a, owner, value):
 
 @njit(cache=True)
 def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
+    """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts."""
+    return _resolve_contacts(as_ref(t), contacts, ncontacts, p, owner, broken, log, nlog_max)
+
+
+@njit(cache=True)
+def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
     owner (int64, N) and broken (bool, N) are scratch arrays. log receives one row per impact
@@ -56,6 +61,9 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     Wb = np.empty((2, 3))
     Xb = np.empty((2, 3))
     slots = np.empty(2, dtype=np.int64)
+    R1 = np.empty(3)
+    R2 = np.empty(3)
+    u = np.empty(3)
     restructuring = p[P_.RESTRUCTURE] != 0.0
     nimp = 0
     nlog = 0
@@ -80,6 +88,9 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             C[r] = t.pos[i, r] + f * d[r]
             # body B seen in the image where sphere j touches sphere i
             X2[r] = t.X[B, r] - sh[r] * t.box[r]
+        # most touching pairs are separating after an earlier impact: test that first
+        if contact_velocity(t.X[A], t.V[A], t.W[A], X2, t.V[B], t.W[B], C, n, R1, R2, u) <= 0.0:
+            continue
         inverse_inertia(t, A, Iinv1)
         inverse_inertia(t, B, Iinv2)
         free_pair = t.size[A] == 1 and t.size[B] == 1

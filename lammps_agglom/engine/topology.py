@@ -238,7 +238,6 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
     A_f = p[P_.A_F]
     test_all = p[P_.BONDS_ALL] != 0.0
     nmarked = 0
-    marked = np.empty(0, dtype=np.int64)
     count = 0
     for q in range(nslots):
         count += t.size[slots[q]]
