@@ -320,13 +320,21 @@ class AgglomFix:
 
     def initial_integrate(self, vflag):
         r = _RUN
-        t = r["tables"]
-        advance(t, r["dt"])
-        lmp = self.lmp
-        nlocal = lmp.extract_global("nlocal")
-        npy = lmp.numpy
-        write_positions(t, npy.extract_atom("x"), npy.extract_atom("id"),
-                        npy.extract_atom("image"), nlocal)
+        if r.get("failed"):
+            return
+        try:
+            _fault_point("move", r, self.lmp)
+            t = r["tables"]
+            advance(t, r["dt"])
+            lmp = self.lmp
+            nlocal = lmp.extract_global("nlocal")
+            npy = lmp.numpy
+            write_positions(t, npy.extract_atom("x"), npy.extract_atom("id"),
+                            npy.extract_atom("image"), nlocal)
+        except Exception as exc:
+            # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
+            # waits for the others, which wait in post_force's gather): hand it to post_force
+            r["pending_error"] = _error_text(exc)
 
     def final_integrate(self):
         pass
@@ -389,24 +397,46 @@ def _rebuild_candidates(lmp, r):
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
+def _error_text(exc):
+    if isinstance(exc, AgglomError):
+        return str(exc)
+    return f"internal error {type(exc).__name__}: {exc}"  # a bug: still one line, every rank
+
+
+def _fault_point(where, r, lmp):
+    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> raises on that rank at that step, so that
+    tests can check that a Python exception on one rank ends every rank cleanly."""
+    spec = os.environ.get("AGGLOM_FAULT")
+    if spec:
+        w, rank, step = spec.split(":")
+        if w == where and int(rank) == r["rank"] and int(step) == lmp.extract_global("ntimestep"):
+            raise RuntimeError(f"fault injected by AGGLOM_FAULT={spec}")
+
+
 def post_force(ptr, vflag=0):
-    """fix python/invoke post_force: this step's contacts, resolved in global tag order."""
+    """fix python/invoke post_force: this step's contacts, resolved in global tag order.
+
+    An error on any rank is gathered here, so that all ranks agree on it; rank 0 prints it
+    as the one ERROR line, v_done then halts the run (fix halt) and agglom_finish quits
+    with status 1. LAMMPS's own error path is the fallback for inputs without fix halt."""
     r = _RUN
     lmp = r["fix"].lmp
-    err = None
-    try:
-        _post_force(lmp, r)
-    except AgglomError as exc:
-        err = str(exc)
-    except Exception as exc:  # a bug: still stop every rank cleanly, with its type and text
-        err = f"internal error {type(exc).__name__}: {exc}"
+    if r.get("failed"):
+        raise AgglomError(r["failed"])  # the input has no fix halt on v_done: stop the hard way
+    err = r.pop("pending_error", None)
+    if err is None:
+        try:
+            _fault_point("post_force", r, lmp)
+            _post_force(lmp, r)
+        except Exception as exc:
+            err = _error_text(exc)
     if r["nranks"] > 1:
         errs = r["comm"].allgather(err)
         err = next((e for e in errs if e), None)
     if err:
         if r["rank"] == 0:
             print(f"ERROR: {err}", flush=True)
-        raise AgglomError(err)
+        r["failed"] = err
 
 
 def _post_force(lmp, r):
@@ -506,6 +536,8 @@ def v_impacts():
 
 def v_done():
     r = _RUN
+    if r.get("failed"):
+        return 1.0
     return 1.0 if r.get("ke0") and r["ke"] <= r["scene"].Q_k * r["ke0"] else 0.0
 
 
@@ -513,6 +545,10 @@ def finish(ptr):
     """`python agglom_finish invoke` after the run: per-atom state back, summary JSON."""
     lmp = _lmp(ptr)
     r = _RUN
+    if r.get("failed"):
+        # the ERROR line is printed; what was written (history rows, dump frames) stays
+        lmp.command("quit 1")
+        return
     sync_atoms(lmp)
     step = lmp.extract_global("ntimestep")
     _history_row(lmp, step)

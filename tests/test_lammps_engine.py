@@ -117,3 +117,27 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
             assert s[k] == s1[k], k
         assert s["ranks"] > 1
         np.testing.assert_array_equal(f["i_agg"], f1["i_agg"])
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("where,rank", [("post_force", 1), ("move", 1), ("post_force", 0)])
+def test_exception_on_one_rank_ends_every_rank(tmp_path, where, rank):
+    """A Python exception on one rank (injected by the AGGLOM_FAULT test hook, in the contact
+    callback or in the free-flight callback) stops all ranks within seconds: exit status 1,
+    one ERROR line, no traceback, and the history rows written before it stay."""
+    from conftest import run_lmp
+    import os
+    os.environ["AGGLOM_FAULT"] = f"{where}:{rank}:20"
+    try:
+        proc, summary = run_lmp(tmp_path, "agglom.in", dict(Ns=200, L=1.17e-3, Tmax=2), np=2,
+                                timeout=120, check=False)
+    finally:
+        del os.environ["AGGLOM_FAULT"]
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    errors = [l for l in out.splitlines() if "ERROR" in l]
+    assert len(errors) == 1 and "fault injected" in errors[0], errors
+    assert "Traceback" not in out
+    assert summary is None
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    assert len(rows) >= 2 and rows[0].startswith("step,")

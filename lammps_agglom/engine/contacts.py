@@ -65,9 +65,12 @@ def minimum_image(d, box, shift):
     """Wrap the separation d into the nearest image in place; shift gets the box vectors
     removed (integers)."""
     for r in range(3):
-        s = np.floor(d[r] / box[r] + 0.5)
-        shift[r] = np.int64(s)
-        d[r] -= s * box[r]
+        if -0.5 * box[r] <= d[r] < 0.5 * box[r]:
+            shift[r] = 0  # the common case, without the division
+        else:
+            s = np.floor(d[r] / box[r] + 0.5)
+            shift[r] = np.int64(s)
+            d[r] -= s * box[r]
 
 
 @njit(cache=True)

@@ -10,6 +10,7 @@ from numba import njit
 from . import params as P_
 
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
+WORK_IMPACT = 36  # doubles of scratch solve_impact needs
 
 
 @njit(cache=True, inline="always")
@@ -78,12 +79,12 @@ def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
 
 
 @njit(cache=True)
-def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K):
+def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk):
     """K = (1/M1 + 1/M2) 1 - [R1]x I1^-1 [R1]x - [R2]x I2^-1 [R2]x (impulse on body 1 at C
-    changes the relative contact velocity by K P)."""
-    e = np.empty(3)
-    c = np.empty(3)
-    w = np.empty(3)
+    changes the relative contact velocity by K P). wk: 9 doubles of scratch."""
+    e = wk[0:3]
+    c = wk[3:6]
+    w = wk[6:9]
     inv_m = 1.0 / M1 + 1.0 / M2
     for col in range(3):
         for r in range(3):
@@ -119,7 +120,7 @@ def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
 
 @njit(cache=True)
 def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free_pair, p,
-                 P_out):
+                 P_out, wk):
     """Impulse of one impact (MODEL.md section 4).
 
     Units SI. X are the centres of mass (in the image of the contact point C), V, W the
@@ -127,17 +128,18 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     normal from sphere 1 to sphere 2, a_min the smaller radius. free_pair: both bodies are
     single spheres (K has no normal-tangential coupling, so the friction cap is closed form).
     Writes the impulse on body 1 into P_out (zero for adhesion) and returns
-    (status, e, duration, mu_used, k).
+    (status, e, duration, mu_used, k). wk: WORK_IMPACT doubles of scratch (the engine resolves
+    ~10^5 impacts a second: no allocation here).
     """
-    R1 = np.empty(3)
-    R2 = np.empty(3)
-    u = np.empty(3)
+    R1 = wk[0:3]
+    R2 = wk[3:6]
+    u = wk[6:9]
     un = contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u)
     if un <= 0.0:
         return NOT_APPROACHING, 1.0, 0.0, 0.0, 0.0
-    K = np.empty((3, 3))
-    collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K)
-    t = np.zeros(3)
+    K = wk[9:18].reshape((3, 3))
+    collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk[18:27])
+    t = wk[27:30]
     ut_mag = 0.0
     for r in range(3):
         t[r] = u[r] - un * n[r]
@@ -153,8 +155,8 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
         for r in range(3):
             t[r] = 0.0
     scale_k = 1.0 / (2.0 * p[P_.H] * np.pi * a_min * a_min * p[P_.ZETA] * a_min)
-    d = np.empty(3)
-    Kd = np.empty(3)
+    d = wk[30:33]
+    Kd = wk[33:36]
     e, Pn, slip, k = _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd)
     if mu > 0.0 and p[P_.FRICTION_CAP] != 0.0 and slip < 0.0:
         if free_pair:

@@ -4,9 +4,9 @@ from numba import njit
 
 from . import params as P_
 from .contacts import minimum_image
-from .impacts import ADHESION, NOT_APPROACHING, REBOUND, contact_velocity, solve_impact
+from .impacts import ADHESION, NOT_APPROACHING, REBOUND, WORK_IMPACT, contact_velocity, solve_impact
 from .state import ADHESIONS, IMPACTS, REBOUNDS, as_ref
-from .topology import merge, restructure
+from .topology import WORK_TOPOLOGY, merge, restructure
 
 OK, ERR_BONDS_FULL = 0, 1
 
@@ -64,6 +64,10 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     R1 = np.empty(3)
     R2 = np.empty(3)
     u = np.empty(3)
+    R = np.empty(3)
+    tq = np.empty(3)
+    wk_impact = np.empty(WORK_IMPACT)
+    wk_topology = np.empty(WORK_TOPOLOGY)
     restructuring = p[P_.RESTRUCTURE] != 0.0
     nimp = 0
     nlog = 0
@@ -96,7 +100,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
         free_pair = t.size[A] == 1 and t.size[B] == 1
         status, e, duration, mu_used, k = solve_impact(
             t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
-            C, n, min(ai, aj), free_pair, p, P)
+            C, n, min(ai, aj), free_pair, p, P, wk_impact)
         if status == NOT_APPROACHING:
             continue
         nimp += 1
@@ -123,8 +127,6 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             _mark_owner(t, B, owner, 1)
         if status == REBOUND:
             t.count[REBOUNDS] += 1
-            R = np.empty(3)
-            tq = np.empty(3)
             for body in range(2):
                 a = A if body == 0 else B
                 sign = 1.0 if body == 0 else -1.0
@@ -154,13 +156,15 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
                     Xb[1, r] = t.X[B, r]
                 slots[0] = A
                 slots[1] = B
-                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken)
+                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken,
+                            wk_topology)
         else:
             t.count[ADHESIONS] += 1
-            keep = merge(t, A, B, i, j, sh)
+            keep = merge(t, A, B, i, j, sh, wk_topology)
             if keep < 0:
                 return ERR_BONDS_FULL, nimp, nlog
             if check:
                 slots[0] = keep
-                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken)
+                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken,
+                            wk_topology)
     return OK, nimp, nlog

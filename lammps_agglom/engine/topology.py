@@ -20,8 +20,20 @@ def sym_eig3(A):
     symmetric 3x3 matrix by cyclic Jacobi rotations. Written out rather than LAPACK: LAPACK's
     result for degenerate moments (every dimer) depends on its threading, and the tables
     must come out bit-identical on every rank and every launch."""
-    a = A.copy()
-    v = np.eye(3)
+    w = np.empty(3)
+    vec = np.empty((3, 3))
+    _sym_eig3(A, np.empty((3, 3)), np.empty((3, 3)), w, vec)
+    return w, vec
+
+
+@njit(cache=True)
+def _sym_eig3(A, a, v, w, vec):
+    """sym_eig3 into w (3,) and vec (3, 3); a and v are (3, 3) scratch."""
+    for r in range(3):
+        for c in range(3):
+            a[r, c] = A[r, c]
+            v[r, c] = 0.0
+        v[r, r] = 1.0
     for sweep in range(50):
         off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
         scale = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
@@ -49,20 +61,30 @@ def sym_eig3(A):
                 vkq = v[k, q]
                 v[k, p] = c * vkp - sn * vkq
                 v[k, q] = sn * vkp + c * vkq
-    w = np.array([a[0, 0], a[1, 1], a[2, 2]])
-    order = np.argsort(w)
-    w = w[order]
-    vec = np.empty((3, 3))
-    for c in range(3):
-        for r in range(3):
-            vec[r, c] = v[r, order[c]]
+    # ascending order of the diagonal, ties kept in index order (as a stable argsort)
+    d0, d1, d2 = a[0, 0], a[1, 1], a[2, 2]
+    i0, i1, i2 = 0, 1, 2
+    if d1 < d0:
+        d0, d1, i0, i1 = d1, d0, i1, i0
+    if d2 < d1:
+        d1, d2, i1, i2 = d2, d1, i2, i1
+        if d1 < d0:
+            d0, d1, i0, i1 = d1, d0, i1, i0
+    w[0], w[1], w[2] = d0, d1, d2
+    for r in range(3):
+        vec[r, 0] = v[r, i0]
+        vec[r, 1] = v[r, i1]
+        vec[r, 2] = v[r, i2]
     det = (vec[0, 0] * (vec[1, 1] * vec[2, 2] - vec[1, 2] * vec[2, 1])
            - vec[0, 1] * (vec[1, 0] * vec[2, 2] - vec[1, 2] * vec[2, 0])
            + vec[0, 2] * (vec[1, 0] * vec[2, 1] - vec[1, 1] * vec[2, 0]))
     if det < 0.0:
         for r in range(3):
             vec[r, 2] = -vec[r, 2]
-    return w, vec
+
+
+WORK_BODY = 45  # doubles of scratch _set_body needs
+WORK_TOPOLOGY = 32 + WORK_BODY  # merge / restructure / split: their own 32, then _set_body's
 
 
 @njit(cache=True)
@@ -70,8 +92,16 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
     """Mass, centre of mass, principal axes, offsets and extent of slot a from its spheres
     (already listed under t.head[a]); rigid motion inherited from (Vref, Wref) about Xref:
     V = Vref + Wref x (X - Xref), W = Wref, L = I W. Positions t.pos are unchanged."""
+    _set_body(t, a, Vref, Wref, Xref, np.empty(WORK_BODY))
+
+
+@njit(cache=True)
+def _set_body(t, a, Vref, Wref, Xref, wk):
+    """set_body_from_members with WORK_BODY doubles of scratch wk."""
     M = 0.0
-    X = np.zeros(3)
+    X = wk[0:3]
+    for r in range(3):
+        X[r] = 0.0
     s = t.head[a]
     n = 0
     while s >= 0:
@@ -85,7 +115,7 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
         X[r] /= M
     t.M[a] = M
     t.size[a] = n
-    d = np.empty(3)
+    d = wk[3:6]
     for r in range(3):
         d[r] = X[r] - Xref[r]
     t.V[a, 0] = Vref[0] + (Wref[1] * d[2] - Wref[2] * d[1])
@@ -96,7 +126,10 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
         t.W[a, r] = Wref[r]
     if n == 1:
         s = t.head[a]
-        t.Q[a] = np.eye(3)
+        for r in range(3):
+            for c in range(3):
+                t.Q[a, r, c] = 0.0
+            t.Q[a, r, r] = 1.0
         iso = 0.4 * t.mass[s] * t.rad[s] ** 2
         for r in range(3):
             t.Ib[a, r] = iso
@@ -105,7 +138,10 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
             t.pos[s, r] = X[r]  # identical, not just close: free flight places it at X
         t.extent[a] = t.rad[s]
         return
-    I = np.zeros((3, 3))
+    I = wk[6:15].reshape((3, 3))
+    for r in range(3):
+        for c in range(3):
+            I[r, c] = 0.0
     s = t.head[a]
     while s >= 0:
         m = t.mass[s]
@@ -118,8 +154,12 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
             for c in range(3):
                 I[r, c] -= m * d[r] * d[c]
         s = t.nxt[s]
-    w, vec = sym_eig3(I)
-    t.Q[a] = vec
+    w = wk[15:18]
+    vec = wk[18:27].reshape((3, 3))
+    _sym_eig3(I, wk[27:36].reshape((3, 3)), wk[36:45].reshape((3, 3)), w, vec)
+    for r in range(3):
+        for c in range(3):
+            t.Q[a, r, c] = vec[r, c]
     for r in range(3):
         t.Ib[a, r] = w[r]
         t.L[a, r] = I[r, 0] * Wref[0] + I[r, 1] * Wref[1] + I[r, 2] * Wref[2]
@@ -141,15 +181,16 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
 
 
 @njit(cache=True)
-def merge(t, A, B, i, j, shift):
+def merge(t, A, B, i, j, shift, wk):
     """Adhesion of aggregates A and B through spheres i (of A) and j (of B), paper eq. 9.
     B is first moved by the box vector -shift into the image where j touches i. Returns the
-    merged slot (the smaller id) or -1 if sphere i or j has no room for another bond."""
+    merged slot (the smaller id) or -1 if sphere i or j has no room for another bond.
+    wk: WORK_TOPOLOGY doubles of scratch."""
     K = t.bonds.shape[1]
     if t.nbond[i] >= K or t.nbond[j] >= K:
         return -1
     if shift[0] != 0 or shift[1] != 0 or shift[2] != 0:
-        sv = np.empty(3)
+        sv = wk[0:3]
         for r in range(3):
             sv[r] = shift[r] * t.box[r]
         s = t.head[B]
@@ -170,14 +211,14 @@ def merge(t, A, B, i, j, shift):
     M1 = t.M[A]
     M2 = t.M[B]
     M3 = M1 + M2
-    X3 = np.empty(3)
-    V3 = np.empty(3)
+    X3 = wk[3:6]
+    V3 = wk[6:9]
     for r in range(3):
         X3[r] = (M1 * t.X[A, r] + M2 * t.X[B, r]) / M3
         V3[r] = (M1 * t.V[A, r] + M2 * t.V[B, r]) / M3
-    L3 = np.empty(3)
-    d1 = np.empty(3)
-    d2 = np.empty(3)
+    L3 = wk[9:12]
+    d1 = wk[12:15]
+    d2 = wk[15:18]
     for r in range(3):
         d1[r] = t.X[A, r] - X3[r]
         d2[r] = t.X[B, r] - X3[r]
@@ -207,8 +248,10 @@ def merge(t, A, B, i, j, shift):
     while s >= 0:
         t.dirty[s] = True
         s = t.nxt[s]
-    zero = np.zeros(3)
-    set_body_from_members(t, keep, V3, zero, X3)  # sets M, X (= X3), axes, offsets
+    zero = wk[18:21]
+    for r in range(3):
+        zero[r] = 0.0
+    _set_body(t, keep, V3, zero, X3, wk[32:32 + WORK_BODY])  # sets M, X (= X3), axes, offsets
     for r in range(3):
         t.L[keep, r] = L3[r]
     omega_from_L(t, keep)
@@ -227,11 +270,11 @@ def _remove_bond(t, s, b):
 
 
 @njit(cache=True)
-def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken):
+def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken, wk):
     """MODEL.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
     the spheres involved; owner[s] in {0, 1} tells which pre-impact body (Vb, Wb, Xb rows)
     sphere s belonged to; (new_i, new_j) is the bond this impact made (-1 if none), not tested
-    unless p[BONDS_ALL]. broken: scratch bool (N,). Returns the number of bonds broken; the
+    unless p[BONDS_ALL]. broken: scratch bool (N,); wk: WORK_TOPOLOGY doubles. Returns the number of bonds broken; the
     aggregates that lost bonds are split into their connected components."""
     sigma_u = p[P_.SIGMA_U]
     factor = p[P_.STRESS_FACTOR]
@@ -257,9 +300,9 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
                     area += A_f * np.pi * amin * amin
                 if area > 0.0:
                     o = owner[s]
-                    dv = np.empty(3)
-                    dpb = np.empty(3)
-                    dpa = np.empty(3)
+                    dv = wk[0:3]
+                    dpb = wk[3:6]
+                    dpa = wk[6:9]
                     for r in range(3):
                         dpb[r] = t.pos[s, r] - Xb[o, r]
                         dpa[r] = t.pos[s, r] - t.X[a, r]
@@ -295,14 +338,15 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
         broken[marked[q]] = False
     t.count[BONDS_BROKEN] += nbroken
     for q in range(nslots):
-        split(t, slots[q])
+        split(t, slots[q], wk)
     return nbroken
 
 
 @njit(cache=True)
-def split(t, a):
+def split(t, a, wk):
     """Split slot a into the connected components of its bond graph; each keeps the rigid
-    motion of a (V + W x (X_new - X), W). Component ids are their smallest tags."""
+    motion of a (V + W x (X_new - X), W). Component ids are their smallest tags.
+    wk: WORK_TOPOLOGY doubles of scratch."""
     label = t.scratch  # -1 everywhere on entry and on exit
     members = np.empty(t.size[a], dtype=np.int64)
     n = 0
@@ -335,9 +379,13 @@ def split(t, a):
         for q in range(n):
             label[members[q]] = -1
         return 1
-    Vref = t.V[a].copy()
-    Wref = t.W[a].copy()
-    Xref = t.X[a].copy()
+    Vref = wk[21:24]
+    Wref = wk[24:27]
+    Xref = wk[27:30]
+    for r in range(3):
+        Vref[r] = t.V[a, r]
+        Wref[r] = t.W[a, r]
+        Xref[r] = t.X[a, r]
     # members are in increasing tag order within each component list built below, so the
     # first member met of each component is its smallest tag (members is a sorted list? no:
     # take the minimum explicitly).
@@ -359,7 +407,7 @@ def split(t, a):
         t.agg[s] = r
         t.dirty[s] = True
     for c in range(ncomp):
-        set_body_from_members(t, root[c], Vref, Wref, Xref)
+        _set_body(t, root[c], Vref, Wref, Xref, wk[32:32 + WORK_BODY])
     for q in range(n):
         label[members[q]] = -1
     t.count[SPLITS] += ncomp - 1
