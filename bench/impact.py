@@ -17,37 +17,19 @@ import numpy as np
 from lammps_agglom import aggregates as ref
 from lammps_agglom.engine import params, state
 from lammps_agglom.engine.step import resolve_contacts
-from lammps_agglom.engine.topology import set_body_from_members
 from lammps_agglom.impact import Material
 
 
 def build(pairs, spacing):
-    n = sum(A.n_spheres + B.n_spheres for A, B, _, _ in pairs)
+    """Tables with each contact pair in its own cell of a cubic lattice, far from the others."""
     side = int(np.ceil(len(pairs) ** (1 / 3)))
-    t = state.empty_tables(n, 12, [side * spacing * 2] * 3)
-    contacts = []
-    base = 0
+    placed, contacts, base = [], [], 0
     for k, (A, B, i, j) in enumerate(pairs):
         offset = spacing * np.array([k % side, (k // side) % side, k // side ** 2], float)
-        for agg in (A, B):
-            ids = np.sort(agg.ids) + base
-            order = [agg.index_of(x - base) for x in ids]
-            t.pos[ids] = agg.centres[order] + offset
-            t.rad[ids], t.mass[ids] = agg.radii[order], agg.masses[order]
-            t.size[ids], t.head[ids] = 0, -1
-            t.head[ids[0]] = ids[0]
-            for s, nxt in zip(ids, list(ids[1:]) + [-1]):
-                t.agg[s], t.nxt[s] = ids[0], nxt
-            for (p, q) in agg.bonds:
-                p, q = p + base, q + base
-                t.bonds[p, t.nbond[p]] = q
-                t.nbond[p] += 1
-                t.bonds[q, t.nbond[q]] = p
-                t.nbond[q] += 1
-            b = agg.body
-            set_body_from_members(t, ids[0], b.velocity.copy(), b.omega.copy(), b.com + offset)
+        placed += [(A, base, offset), (B, base, offset)]
         contacts.append((min(i, j) + base, max(i, j) + base))
         base += A.n_spheres + B.n_spheres
+    t = state.tables_from_aggregates(placed, 12, [side * spacing * 2] * 3)
     return t, np.array(contacts, dtype=np.int64)
 
 

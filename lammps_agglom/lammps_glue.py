@@ -21,7 +21,7 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, max_displacement, touching
+from .engine.contacts import candidate_pairs, max_displacement, pair_gaps, touching
 from .engine.exchange import apply_image_changes, write_atoms, write_positions
 from .engine.flight import advance, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
@@ -394,6 +394,8 @@ def _rebuild_candidates(lmp, r):
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
     r["pos0"] = r["tables"].pos.copy()
+    r["gap0"] = np.empty(len(cand))
+    pair_gaps(r["tables"], cand, r["gap0"])
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -442,10 +444,12 @@ def post_force(ptr, vflag=0):
 def _post_force(lmp, r):
     t = r["tables"]
     # candidates hold every pair within 2 a_max + skin_c: valid while no sphere moved skin_c/2
-    if r["cand"] is None or max_displacement(t, r["pos0"]) > 0.45 * r["skin_c"]:
+    moved = max_displacement(t, r["pos0"]) if r["cand"] is not None else np.inf
+    if moved > 0.45 * r["skin_c"]:
         _rebuild_candidates(lmp, r)
+        moved = 0.0
     step = lmp.extract_global("ntimestep")
-    m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
+    m = touching(t, r["cand"], r["buf"], r["gap0"], moved) if len(r["cand"]) else 0
     if m:
         code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"], r["broken"],
                                          r["log"], 0)

@@ -9,7 +9,7 @@ from lammps_agglom import aggregates as ref
 from lammps_agglom.engine import params, state
 from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.step import resolve_contacts
-from lammps_agglom.engine.topology import set_body_from_members, sym_eig3
+from lammps_agglom.engine.topology import sym_eig3
 from lammps_agglom.impact import Material
 
 BOX = 1.0  # m: far larger than the clusters, so no periodic image is involved
@@ -17,29 +17,7 @@ BOX = 1.0  # m: far larger than the clusters, so no periodic image is involved
 
 def tables_of(aggs, max_bonds=12):
     """Replicated tables holding the given reference aggregates (ids 0..N-1 in order)."""
-    n = sum(a.n_spheres for a in aggs)
-    t = state.empty_tables(n, max_bonds, [BOX] * 3)
-    for a in aggs:
-        ids = np.sort(np.asarray(a.ids))
-        order = [a.index_of(i) for i in ids]
-        t.pos[ids] = a.centres[order]
-        t.rad[ids] = a.radii[order]
-        t.mass[ids] = a.masses[order]
-        root = ids[0]
-        t.size[ids] = 0
-        t.head[ids] = -1
-        t.head[root] = root
-        for s, nxt in zip(ids, list(ids[1:]) + [-1]):
-            t.agg[s] = root
-            t.nxt[s] = nxt
-        for (i, j) in a.bonds:
-            t.bonds[i, t.nbond[i]] = j
-            t.nbond[i] += 1
-            t.bonds[j, t.nbond[j]] = i
-            t.nbond[j] += 1
-        b = a.body
-        set_body_from_members(t, root, b.velocity.copy(), b.omega.copy(), b.com.copy())
-    return t
+    return state.tables_from_aggregates([(a, 0, 0.0) for a in aggs], max_bonds, [BOX] * 3)
 
 
 def run_kernel(t, i, j, material, **opts):
@@ -54,7 +32,7 @@ def run_kernel(t, i, j, material, **opts):
 
 
 @pytest.mark.parametrize("mode", ["head-on", "glancing", "random"])
-@pytest.mark.parametrize("mu", [0.0, 0.3, 1.0])
+@pytest.mark.parametrize("mu", [0.0, 0.3, 1.0, 2.0])
 def test_kernel_equals_reference_collide(mode, mu):
     rng = np.random.default_rng(hash((mode, mu)) % 2 ** 32)
     material = Material(mu=mu)

@@ -66,11 +66,16 @@ def _apply_K(K, v, out):
 
 @njit(cache=True)
 def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
-    """Restitution law at friction coefficient mu: returns (e, P_n, slip after, k)."""
+    """Restitution law at friction coefficient mu: returns (e, P_n, slip after, k), or
+    e = -1 and slip = -inf when n.K(n + mu t) <= 0 (the rigid-body Painleve case, possible
+    for aggregates at mu > 2/sqrt(3): no impulse of that direction stops the approach)."""
     for r in range(3):
         d[r] = n[r] + mu * t[r]
     _apply_K(K, d, Kd)
-    meff = 1.0 / (n[0] * Kd[0] + n[1] * Kd[1] + n[2] * Kd[2])
+    denom = n[0] * Kd[0] + n[1] * Kd[1] + n[2] * Kd[2]
+    if not denom > 0.0:
+        return -1.0, 0.0, -np.inf, 0.0
+    meff = 1.0 / denom
     k = un * un * meff * scale_k
     e = _restitution(k, p)
     Pn = -(1.0 + e) * un * meff
@@ -158,7 +163,9 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     d = wk[30:33]
     Kd = wk[33:36]
     e, Pn, slip, k = _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd)
-    if mu > 0.0 and p[P_.FRICTION_CAP] != 0.0 and slip < 0.0:
+    # the cap, and in the Painleve case (e < 0) the cap even when it is switched off, as the
+    # reference does (lammps_agglom.impact.resolve_impact; docs/physics-core.md)
+    if mu > 0.0 and (e < 0.0 or (p[P_.FRICTION_CAP] != 0.0 and slip < 0.0)):
         if free_pair:
             # No n-t coupling: e and P_n do not depend on mu and the slip is linear in mu.
             e0, Pn0, slip0, k0 = _law(0.0, n, t, K, un, ut_mag, scale_k, p, d, Kd)

@@ -122,6 +122,42 @@ def bond_chain(t, members):
     set_body_from_members(t, a, t.V[a].copy(), t.W[a].copy(), t.X[a].copy())
 
 
+def tables_from_aggregates(placed, max_bonds, box):
+    """Tables holding reference aggregates (lammps_agglom.aggregates.Aggregate).
+
+    placed: (aggregate, first_index, shift) triples; sphere k of an aggregate with ids
+    [0..n) goes to table index first_index + id and is moved by the vector shift (m). Used
+    by the kernel tests and benchmarks that compare the engine with the reference core."""
+    from .topology import set_body_from_members
+    placed = [(a, int(first), np.asarray(shift, dtype=float) + np.zeros(3))
+              for a, first, shift in placed]
+    n = max(first + int(np.max(a.ids)) + 1 for a, first, _ in placed)
+    t = empty_tables(n, max_bonds, box)
+    for a, first, shift in placed:
+        ids = np.sort(np.asarray(a.ids))
+        order = [a.index_of(i) for i in ids]
+        idx = ids + first
+        t.pos[idx] = a.centres[order] + shift
+        t.rad[idx] = a.radii[order]
+        t.mass[idx] = a.masses[order]
+        root = idx[0]
+        t.size[idx] = 0
+        t.head[idx] = -1
+        t.head[root] = root
+        for s, nxt in zip(idx, list(idx[1:]) + [-1]):
+            t.agg[s] = root
+            t.nxt[s] = nxt
+        for (i, j) in a.bonds:
+            i, j = i + first, j + first
+            t.bonds[i, t.nbond[i]] = j
+            t.nbond[i] += 1
+            t.bonds[j, t.nbond[j]] = i
+            t.nbond[j] += 1
+        b = a.body
+        set_body_from_members(t, root, b.velocity.copy(), b.omega.copy(), b.com + shift)
+    return t
+
+
 # Per-atom durable copy: the body state of each aggregate is stored on its root atom (the
 # sphere whose tag is the aggregate id) so that a restart rebuilds the tables bit for bit.
 BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3  # X, V, W, L, Q, Ib
