@@ -10,6 +10,7 @@ from numba import njit
 from . import params as P_
 
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
+WORK_IMPACT = 36  # doubles of scratch solve_impact needs
 
 
 @njit(cache=True, inline="always")
@@ -57,7 +58,7 @@ def _restitution(k, p):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _apply_K(K, v, out):
     for r in range(3):
         out[r] = K[r, 0] * v[0] + K[r, 1] * v[1] + K[r, 2] * v[2]
@@ -65,11 +66,16 @@ def _apply_K(K, v, out):
 
 @njit(cache=True)
 def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
-    """Restitution law at friction coefficient mu: returns (e, P_n, slip after, k)."""
+    """Restitution law at friction coefficient mu: returns (e, P_n, slip after, k), or
+    e = -1 and slip = -inf when n.K(n + mu t) <= 0 (the rigid-body Painleve case, possible
+    for aggregates at mu > 2/sqrt(3): no impulse of that direction stops the approach)."""
     for r in range(3):
         d[r] = n[r] + mu * t[r]
     _apply_K(K, d, Kd)
-    meff = 1.0 / (n[0] * Kd[0] + n[1] * Kd[1] + n[2] * Kd[2])
+    denom = n[0] * Kd[0] + n[1] * Kd[1] + n[2] * Kd[2]
+    if not denom > 0.0:
+        return -1.0, 0.0, -np.inf, 0.0
+    meff = 1.0 / denom
     k = un * un * meff * scale_k
     e = _restitution(k, p)
     Pn = -(1.0 + e) * un * meff
@@ -78,12 +84,12 @@ def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
 
 
 @njit(cache=True)
-def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K):
+def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk):
     """K = (1/M1 + 1/M2) 1 - [R1]x I1^-1 [R1]x - [R2]x I2^-1 [R2]x (impulse on body 1 at C
-    changes the relative contact velocity by K P)."""
-    e = np.empty(3)
-    c = np.empty(3)
-    w = np.empty(3)
+    changes the relative contact velocity by K P). wk: 9 doubles of scratch."""
+    e = wk[0:3]
+    c = wk[3:6]
+    w = wk[6:9]
     inv_m = 1.0 / M1 + 1.0 / M2
     for col in range(3):
         for r in range(3):
@@ -104,9 +110,22 @@ def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K):
             K[r, col] -= c[r]
 
 
+@njit(cache=True, inline="always")
+def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
+    """Relative velocity u of body 1 to body 2 at the contact point C (R = C - X written to
+    R1, R2) and its normal component u.n, m/s: > 0 means approaching."""
+    for r in range(3):
+        R1[r] = C[r] - X1[r]
+        R2[r] = C[r] - X2[r]
+    u[0] = V1[0] + (W1[1] * R1[2] - W1[2] * R1[1]) - (V2[0] + (W2[1] * R2[2] - W2[2] * R2[1]))
+    u[1] = V1[1] + (W1[2] * R1[0] - W1[0] * R1[2]) - (V2[1] + (W2[2] * R2[0] - W2[0] * R2[2]))
+    u[2] = V1[2] + (W1[0] * R1[1] - W1[1] * R1[0]) - (V2[2] + (W2[0] * R2[1] - W2[1] * R2[0]))
+    return u[0] * n[0] + u[1] * n[1] + u[2] * n[2]
+
+
 @njit(cache=True)
 def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free_pair, p,
-                 P_out):
+                 P_out, wk):
     """Impulse of one impact (MODEL.md section 4).
 
     Units SI. X are the centres of mass (in the image of the contact point C), V, W the
@@ -114,27 +133,18 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     normal from sphere 1 to sphere 2, a_min the smaller radius. free_pair: both bodies are
     single spheres (K has no normal-tangential coupling, so the friction cap is closed form).
     Writes the impulse on body 1 into P_out (zero for adhesion) and returns
-    (status, e, duration, mu_used, k).
+    (status, e, duration, mu_used, k). wk: WORK_IMPACT doubles of scratch (the engine resolves
+    ~10^5 impacts a second: no allocation here).
     """
-    R1 = np.empty(3)
-    R2 = np.empty(3)
-    u = np.empty(3)
-    tmp = np.empty(3)
-    for r in range(3):
-        R1[r] = C[r] - X1[r]
-        R2[r] = C[r] - X2[r]
-    _cross(W1, R1, tmp)
-    for r in range(3):
-        u[r] = V1[r] + tmp[r]
-    _cross(W2, R2, tmp)
-    for r in range(3):
-        u[r] -= V2[r] + tmp[r]
-    un = u[0] * n[0] + u[1] * n[1] + u[2] * n[2]
+    R1 = wk[0:3]
+    R2 = wk[3:6]
+    u = wk[6:9]
+    un = contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u)
     if un <= 0.0:
         return NOT_APPROACHING, 1.0, 0.0, 0.0, 0.0
-    K = np.empty((3, 3))
-    collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K)
-    t = np.zeros(3)
+    K = wk[9:18].reshape((3, 3))
+    collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk[18:27])
+    t = wk[27:30]
     ut_mag = 0.0
     for r in range(3):
         t[r] = u[r] - un * n[r]
@@ -150,10 +160,12 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
         for r in range(3):
             t[r] = 0.0
     scale_k = 1.0 / (2.0 * p[P_.H] * np.pi * a_min * a_min * p[P_.ZETA] * a_min)
-    d = np.empty(3)
-    Kd = np.empty(3)
+    d = wk[30:33]
+    Kd = wk[33:36]
     e, Pn, slip, k = _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd)
-    if mu > 0.0 and p[P_.FRICTION_CAP] != 0.0 and slip < 0.0:
+    # the cap, and in the Painleve case (e < 0) the cap even when it is switched off, as the
+    # reference does (lammps_agglom.impact.resolve_impact; docs/physics-core.md)
+    if mu > 0.0 and (e < 0.0 or (p[P_.FRICTION_CAP] != 0.0 and slip < 0.0)):
         if free_pair:
             # No n-t coupling: e and P_n do not depend on mu and the slip is linear in mu.
             e0, Pn0, slip0, k0 = _law(0.0, n, t, K, un, ut_mag, scale_k, p, d, Kd)

@@ -7,6 +7,8 @@ unique, independent of the number of ranks, and reproducible after a restart.
 from collections import namedtuple
 
 import numpy as np
+from numba import njit, types
+from numba.experimental import structref
 
 # Counters in Tables.count
 IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, NCOUNT = range(6)
@@ -40,6 +42,29 @@ Tables = namedtuple("Tables", [
     "box",      # (3,) periodic box lengths, m
     "scratch",  # (N,) int64 work array, kept at -1 between uses
 ])
+
+
+@structref.register
+class TablesRefType(types.StructRef):
+    def preprocess_fields(self, fields):
+        return tuple((name, types.unliteral(typ)) for name, typ in fields)
+
+
+class TablesRef(structref.StructRefProxy):
+    """The same arrays as a Tables, behind one reference, for use inside the kernels only."""
+
+
+structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
+
+
+@njit(cache=True)
+def as_ref(t):
+    """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
+    helpers: handing a 24-array tuple to a compiled function costs 24 reference-count
+    updates each way (about 0.4 us a call, measured), a struct reference costs one."""
+    return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
+                     t.dirty, t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
+                     t.count, t.dL_img, t.box, t.scratch)
 
 
 def empty_tables(n, max_bonds, box):
@@ -95,6 +120,42 @@ def bond_chain(t, members):
             t.size[s] = 0
             t.head[s] = -1
     set_body_from_members(t, a, t.V[a].copy(), t.W[a].copy(), t.X[a].copy())
+
+
+def tables_from_aggregates(placed, max_bonds, box):
+    """Tables holding reference aggregates (lammps_agglom.aggregates.Aggregate).
+
+    placed: (aggregate, first_index, shift) triples; sphere k of an aggregate with ids
+    [0..n) goes to table index first_index + id and is moved by the vector shift (m). Used
+    by the kernel tests and benchmarks that compare the engine with the reference core."""
+    from .topology import set_body_from_members
+    placed = [(a, int(first), np.asarray(shift, dtype=float) + np.zeros(3))
+              for a, first, shift in placed]
+    n = max(first + int(np.max(a.ids)) + 1 for a, first, _ in placed)
+    t = empty_tables(n, max_bonds, box)
+    for a, first, shift in placed:
+        ids = np.sort(np.asarray(a.ids))
+        order = [a.index_of(i) for i in ids]
+        idx = ids + first
+        t.pos[idx] = a.centres[order] + shift
+        t.rad[idx] = a.radii[order]
+        t.mass[idx] = a.masses[order]
+        root = idx[0]
+        t.size[idx] = 0
+        t.head[idx] = -1
+        t.head[root] = root
+        for s, nxt in zip(idx, list(idx[1:]) + [-1]):
+            t.agg[s] = root
+            t.nxt[s] = nxt
+        for (i, j) in a.bonds:
+            i, j = i + first, j + first
+            t.bonds[i, t.nbond[i]] = j
+            t.nbond[i] += 1
+            t.bonds[j, t.nbond[j]] = i
+            t.nbond[j] += 1
+        b = a.body
+        set_body_from_members(t, root, b.velocity.copy(), b.omega.copy(), b.com + shift)
+    return t
 
 
 # Per-atom durable copy: the body state of each aggregate is stored on its root atom (the

@@ -4,17 +4,16 @@ from numba import njit
 
 from . import params as P_
 from .contacts import minimum_image
-from .impacts import ADHESION, NOT_APPROACHING, REBOUND, solve_impact
-from .state import ADHESIONS, IMPACTS, REBOUNDS
-from .topology import merge, restructure
+from .impacts import ADHESION, NOT_APPROACHING, REBOUND, WORK_IMPACT, contact_velocity, solve_impact
+from .state import ADHESIONS, IMPACTS, REBOUNDS, as_ref
+from .topology import WORK_TOPOLOGY, merge, restructure
 
 OK, ERR_BONDS_FULL = 0, 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def inverse_inertia(t, a, out):
     """Lab-frame I^-1 of slot a: Q diag(1/Ib) Q^T (isotropic for a free sphere)."""
-    Q = t.Q[a]
     if t.size[a] == 1:
         for r in range(3):
             for c in range(3):
@@ -25,11 +24,11 @@ def inverse_inertia(t, a, out):
         for c in range(3):
             acc = 0.0
             for k in range(3):
-                acc += Q[r, k] * Q[c, k] / t.Ib[a, k]
+                acc += t.Q[a, r, k] * t.Q[a, c, k] / t.Ib[a, k]
             out[r, c] = acc
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mark_owner(t, a, owner, value):
     s = t.head[a]
     while s >= 0:
@@ -39,6 +38,12 @@ def _mark_owner(t, a, owner, value):
 
 @njit(cache=True)
 def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
+    """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts."""
+    return _resolve_contacts(as_ref(t), contacts, ncontacts, p, owner, broken, log, nlog_max)
+
+
+@njit(cache=True)
+def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
     owner (int64, N) and broken (bool, N) are scratch arrays. log receives one row per impact
@@ -56,6 +61,13 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     Wb = np.empty((2, 3))
     Xb = np.empty((2, 3))
     slots = np.empty(2, dtype=np.int64)
+    R1 = np.empty(3)
+    R2 = np.empty(3)
+    u = np.empty(3)
+    R = np.empty(3)
+    tq = np.empty(3)
+    wk_impact = np.empty(WORK_IMPACT)
+    wk_topology = np.empty(WORK_TOPOLOGY)
     restructuring = p[P_.RESTRUCTURE] != 0.0
     nimp = 0
     nlog = 0
@@ -80,12 +92,15 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             C[r] = t.pos[i, r] + f * d[r]
             # body B seen in the image where sphere j touches sphere i
             X2[r] = t.X[B, r] - sh[r] * t.box[r]
+        # most touching pairs are separating after an earlier impact: test that first
+        if contact_velocity(t.X[A], t.V[A], t.W[A], X2, t.V[B], t.W[B], C, n, R1, R2, u) <= 0.0:
+            continue
         inverse_inertia(t, A, Iinv1)
         inverse_inertia(t, B, Iinv2)
         free_pair = t.size[A] == 1 and t.size[B] == 1
         status, e, duration, mu_used, k = solve_impact(
             t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
-            C, n, min(ai, aj), free_pair, p, P)
+            C, n, min(ai, aj), free_pair, p, P, wk_impact)
         if status == NOT_APPROACHING:
             continue
         nimp += 1
@@ -112,8 +127,6 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             _mark_owner(t, B, owner, 1)
         if status == REBOUND:
             t.count[REBOUNDS] += 1
-            R = np.empty(3)
-            tq = np.empty(3)
             for body in range(2):
                 a = A if body == 0 else B
                 sign = 1.0 if body == 0 else -1.0
@@ -143,13 +156,15 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
                     Xb[1, r] = t.X[B, r]
                 slots[0] = A
                 slots[1] = B
-                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken)
+                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken,
+                            wk_topology)
         else:
             t.count[ADHESIONS] += 1
-            keep = merge(t, A, B, i, j, sh)
+            keep = merge(t, A, B, i, j, sh, wk_topology)
             if keep < 0:
                 return ERR_BONDS_FULL, nimp, nlog
             if check:
                 slots[0] = keep
-                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken)
+                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken,
+                            wk_topology)
     return OK, nimp, nlog
