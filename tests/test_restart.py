@@ -16,7 +16,7 @@ import pytest
 from conftest import INPUTS, ROOT, run_lmp
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.exchange import write_atoms
-from lammps_agglom.engine.topology import merge
+from lammps_agglom.engine.topology import set_body_from_members
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
@@ -53,16 +53,18 @@ def assert_history_continuous(rows, every):
 
 # ---------------------------------------------------------------- tables_from_atoms, no LAMMPS
 def _scrambled_tables():
-    """Six spheres: a chain {0, 4} then merged with {1} (member list 0, 4, 1, not in tag
-    order), a dimer {2, 5}, a free sphere 3; spinning bodies."""
+    """Six spheres: a chain {0, 1, 4} with member list 0, 4, 1 (not in tag order, as merges
+    leave it), a dimer {2, 5}, a free sphere 3; spinning bodies."""
     rng = np.random.default_rng(3)
     n, r = 6, 1e-4
     pos = np.array([[0, 0, 0], [4.1, 0, 0], [0, 3, 0], [9, 9, 9], [2, 0, 0], [0, 5, 0]]) * r
     t = kstate.free_spheres(pos + 1e-3, np.full(n, r), rng.normal(size=(n, 3)),
                             rng.normal(size=(n, 3)) * 1e3, 6000.0, [0.01] * 3, 4)
-    kstate.bond_chain(t, [0, 4])
+    kstate.bond_chain(t, [0, 1, 4])
     kstate.bond_chain(t, [2, 5])
-    assert merge(t, 0, 1, 4, 1, np.zeros(3, dtype=np.int64)) == 0
+    # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1
+    t.nxt[0], t.nxt[4], t.nxt[1] = 4, 1, -1
+    set_body_from_members(t, 0, t.V[0].copy(), t.W[0].copy(), t.X[0].copy())
     return t
 
 
