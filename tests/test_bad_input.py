@@ -3,8 +3,6 @@
 and the fix, no Python traceback, serial and under mpirun -np 2, and leaves the files already
 in the folder as they were."""
 import shutil
-import subprocess
-from pathlib import Path
 
 import pytest
 

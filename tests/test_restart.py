@@ -3,7 +3,6 @@ per-atom rebuild of the tables (tables_from_atoms) and the write_data / read_dat
 import csv
 import json
 import math
-import os
 import shutil
 import signal
 import subprocess
@@ -13,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import INPUTS, ROOT, run_lmp
+from conftest import INPUTS, run_lmp
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.exchange import write_atoms
 from lammps_agglom.engine.topology import set_body_from_members
