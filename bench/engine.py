@@ -24,18 +24,26 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
            OMP_NUM_THREADS="1")
 
 
-def loop_time(inp, nranks, variables, cwd):
+def loop_time(inp, nranks, variables, cwd, with_memory=False):
+    """Run lmp once; returns (loop seconds, steps, summary or None[, peak RSS in bytes of the
+    largest process: rank or mpirun, from wait4])."""
     cmd = ["lmp", "-in", str(inp), "-log", "log.lammps"]
     for k, v in variables.items():
         cmd += ["-var", k, str(v)]
     if nranks > 1:
         cmd = ["mpirun", "-np", str(nranks), "--oversubscribe"] + cmd
-    out = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True, env=ENV)
-    if out.returncode:
-        sys.exit(f"benchmark run failed: {' '.join(cmd)}\n{out.stdout[-2000:]}")
-    m = re.search(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", out.stdout)
+    with open(Path(cwd, "stdout.txt"), "w") as out_fh:
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out_fh, stderr=subprocess.STDOUT, env=ENV)
+        _, status, usage = os.wait4(proc.pid, 0)
+        proc.returncode = os.waitstatus_to_exitcode(status)
+    out = Path(cwd, "stdout.txt").read_text()
+    if proc.returncode:
+        sys.exit(f"benchmark run failed: {' '.join(cmd)}\n{out[-2000:]}")
+    m = re.search(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", out)
     summary = Path(cwd, "summary.json")
-    return float(m.group(1)), int(m.group(2)), (json.loads(summary.read_text()) if summary.exists() else None)
+    res = (float(m.group(1)), int(m.group(2)),
+           json.loads(summary.read_text()) if summary.exists() else None)
+    return res + (usage.ru_maxrss * 1024,) if with_memory else res
 
 
 def main(argv=None):

@@ -1,0 +1,102 @@
+"""Cost against N_s: the engine against plain LAMMPS granular on the same atoms, serial and np 2.
+
+    python bench/scale.py [--sizes 1000 10000 100000 1000000] [--np 1 2] [--steps 200]
+                          [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
+
+For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius) and rank count, in this one
+invocation: the baseline (bench/baseline.in: pair_style zero + fix nve/sphere, same atoms,
+skin and steps), the engine's first --steps steps (impacts densest), and for N_s <= --late-max
+a late window (steps --late .. --late + --steps, as a difference of two runs). Printed per
+row: microseconds per step, the ratios engine/baseline, impacts per second in the early window,
+peak memory per sphere (largest process's peak RSS x ranks / N_s, from wait4), and the
+np 1 -> np 2 speed-up. Loop times come from the LAMMPS log, so start-up is excluded.
+"""
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from engine import ROOT, loop_time  # noqa: E402
+
+
+def measure(n, nranks, steps, late, do_late):
+    L = 2e-3 * (n / 1000) ** (1 / 3)
+    common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9)
+    with tempfile.TemporaryDirectory() as d:
+        loop_time(ROOT / "inputs/agglom.in", 1, dict(common, Ns=1000, L=2e-3, steps=5), d)  # warm cache
+        tb, sb, _, mb = loop_time(ROOT / "bench/baseline.in", nranks, dict(common, steps=steps), d, True)
+        te, se, s, me = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=steps), d, True)
+        row = dict(N_s=n, np=nranks, base_us=tb / sb * 1e6, early_us=te / se * 1e6,
+                   impacts_early=s["impacts"], impacts_per_s=s["impacts"] / te,
+                   mem_base_B_per_sphere=mb * nranks / n, mem_engine_B_per_sphere=me * nranks / n)
+        if do_late:
+            t0, _, _ = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late), d)
+            t1, _, _ = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late + steps), d)
+            row["late_us"] = (t1 - t0) / steps * 1e6
+    row["early_ratio"] = row["early_us"] / row["base_us"]
+    if "late_us" in row:
+        row["late_ratio"] = row["late_us"] / row["base_us"]
+    return row
+
+
+def plot(rows, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for nranks, style in ((1, "-"), (2, "--")):
+        sel = sorted((r for r in rows if r["np"] == nranks), key=lambda r: r["N_s"])
+        if not sel:
+            continue
+        ns = [r["N_s"] for r in sel]
+        ax.loglog(ns, [r["base_us"] for r in sel], "k" + style, marker="o", label=f"baseline np {nranks}")
+        ax.loglog(ns, [r["early_us"] for r in sel], "C0" + style, marker="s", label=f"engine, early, np {nranks}")
+        late = [(r["N_s"], r["late_us"]) for r in sel if "late_us" in r]
+        if late:
+            ax.loglog(*zip(*late), "C1" + style, marker="^", label=f"engine, late, np {nranks}")
+    ax.set_xlabel("N_s (spheres)")
+    ax.set_ylabel("cost per step (us)")
+    ax.legend(fontsize=8)
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
+    ap.add_argument("--np", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--late", type=int, default=1500)
+    ap.add_argument("--late-max", type=int, default=100000, help="largest N_s given a late window")
+    ap.add_argument("--json", help="write the rows here")
+    ap.add_argument("--plot", help="write the log-log cost plot here (PNG)")
+    args = ap.parse_args(argv)
+    print(f"{'N_s':>8} {'np':>3} {'base us':>10} {'early us':>10} {'late us':>10} {'early/base':>10} "
+          f"{'late/base':>9} {'impacts/s':>10} {'B/sphere base':>13} {'B/sphere eng':>12}", flush=True)
+    rows = []
+    for n in args.sizes:
+        for nranks in args.np:
+            r = measure(n, nranks, args.steps, args.late, n <= args.late_max)
+            rows.append(r)
+            late = f"{r['late_us']:>10.0f} " if "late_us" in r else f"{'-':>10} "
+            lr = f"{r['late_ratio']:>9.2f}" if "late_ratio" in r else f"{'-':>9}"
+            print(f"{n:>8} {nranks:>3} {r['base_us']:>10.0f} {r['early_us']:>10.0f} {late}"
+                  f"{r['early_ratio']:>10.2f} {lr} {r['impacts_per_s']:>10.3g} "
+                  f"{r['mem_base_B_per_sphere']:>13.0f} {r['mem_engine_B_per_sphere']:>12.0f}", flush=True)
+    for n in args.sizes:
+        one = [r for r in rows if r["N_s"] == n and r["np"] == 1]
+        two = [r for r in rows if r["N_s"] == n and r["np"] == 2]
+        if one and two:
+            print(f"np 1 -> 2 speed-up at N_s = {n}: baseline {one[0]['base_us'] / two[0]['base_us']:.2f}, "
+                  f"engine early {one[0]['early_us'] / two[0]['early_us']:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+    if args.plot:
+        plot(rows, args.plot)
+
+
+if __name__ == "__main__":
+    main()
