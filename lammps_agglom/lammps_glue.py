@@ -23,10 +23,10 @@ import numpy as np
 from .engine import params as kparams
 from .engine import state as kstate
 from .engine.contacts import candidate_pairs, max_displacement, pair_gaps, touching
-from .engine.exchange import apply_image_changes, write_atoms, write_positions
-from .engine.flight import advance, totals
+from .engine.exchange import apply_image_changes, fly, write_atoms
+from .engine.flight import totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
-from .engine.step import ERR_BONDS_FULL, resolve_contacts
+from .engine.step import ERR_BONDS_FULL, REBUILD, contact_step
 from .scene import Scene, SceneError, generate
 from .stats import aggregate_fractions, aggregate_stats
 
@@ -559,13 +559,10 @@ class AgglomFix:
             return
         try:
             _fault_point("move", r, self.lmp)
-            t = r["tables"]
-            advance(t, r["dt"])
             lmp = self.lmp
-            nlocal = lmp.extract_global("nlocal")
             npy = lmp.numpy
-            write_positions(t, npy.extract_atom("x"), npy.extract_atom("id"),
-                            npy.extract_atom("image"), nlocal)
+            fly(r["tables"], r["dt"], npy.extract_atom("x"), npy.extract_atom("id"),
+                npy.extract_atom("image"), lmp.extract_global("nlocal"))
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -684,28 +681,37 @@ def _post_force(lmp, r):
     if "pending" in r and r["rank"] == 0:
         _commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     # candidates hold every pair within 2 a_max + skin_c: valid while no sphere moved skin_c/2
-    moved = max_displacement(t, r["pos0"]) if r["cand"] is not None else np.inf
-    if moved > 0.45 * r["skin_c"]:
+    limit = 0.45 * r["skin_c"]
+    if r["cand"] is None:
         _rebuild_candidates(lmp, r)
-        moved = 0.0
     step = lmp.extract_global("ntimestep")
-    m = touching(t, r["cand"], r["buf"], r["gap0"], moved) if len(r["cand"]) else 0
-    if m:
-        if r["cfg"]["check_energy"]:
-            code, nimp = _resolve_checked(t, r, m)
-        else:
-            code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"],
-                                             r["broken"], r["log"], 0)
-        if code == ERR_BONDS_FULL:
-            raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
-                              "raise -var max_bonds (polydisperse scenes need more)")
+    if r["cfg"]["check_energy"]:
+        moved = max_displacement(t, r["pos0"])
+        if moved > limit:
+            _rebuild_candidates(lmp, r)
+            moved = 0.0
+        m = touching(t, r["cand"], r["buf"], r["gap0"], moved) if len(r["cand"]) else 0
+        code, nimp = _resolve_checked(t, r, m) if m else (0, 0)
+        P = None
         if nimp:
-            nlocal = lmp.extract_global("nlocal")
-            if t.imgdelta.any():
-                apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"), nlocal)
-                t.imgdelta[:] = 0
             P, Lt, ke, mt, _ = totals(t)
-            r["ke"] = ke - 0.5 * np.dot(P, P) / mt
+    else:
+        args = (r["params"], r["owner"], r["broken"], r["log"], 0)
+        code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], r["gap0"], limit,
+                                                r["buf"], *args)
+        if code == REBUILD:
+            _rebuild_candidates(lmp, r)
+            code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], r["gap0"], limit,
+                                                    r["buf"], *args)
+    if code == ERR_BONDS_FULL:
+        raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
+                          "raise -var max_bonds (polydisperse scenes need more)")
+    if nimp:
+        if t.imgdelta.any():
+            apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"),
+                                lmp.extract_global("nlocal"))
+            t.imgdelta[:] = 0
+        r["ke"] = ke - 0.5 * np.dot(P, P) / mt
     cfg = r["cfg"]
     if cfg["dump_every"] and step % cfg["dump_every"] == 0:
         sync_atoms(lmp)

@@ -6,6 +6,8 @@ decoded as in LAMMPS with 32-bit imageint: 10 bits per dimension, offset 512.
 import numpy as np
 from numba import njit
 
+from .flight import advance
+
 IMGMAX = 512
 IMGMASK = 1023
 IMGBITS = 10
@@ -21,6 +23,13 @@ def decode_image(img):
 @njit(cache=True, inline="always")
 def encode_image(ix, iy, iz):
     return ((iz + IMGMAX) << IMG2BITS) | ((iy + IMGMAX) << IMGBITS) | (ix + IMGMAX)
+
+
+@njit(cache=True)
+def fly(t, dt, x, tag, image, nlocal):
+    """Free flight over dt (s) and the local atoms' x written, in one compiled call."""
+    advance(t, dt)
+    write_positions(t, x, tag, image, nlocal)
 
 
 @njit(cache=True)
