@@ -85,6 +85,10 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "stress_factor": ("stress_factor", float), "bonds_tested": ("bonds_tested", str),
     "friction_cap": ("friction_cap", float), "restitution": ("restitution", str),
     "scene": ("scene", str), "N": ("N", float), "V": ("V", float),
+    # MODEL.md section 9 readings (engine/readings.py) and the fixed-point tolerance
+    "restructure": ("restructure", str), "stress_dt": ("stress_dt", str),
+    "stress_area": ("stress_area", str), "contacts": ("contacts", str),
+    "tol_e": ("tol_e", float),
 }
 
 
@@ -139,7 +143,9 @@ def configure(values):
                stress_factor=values.get("stress_factor", 2.0),
                bonds_tested=values.get("bonds_tested", "pre-existing"),
                friction_cap=values.get("friction_cap", 1.0),
-               restitution=values.get("restitution", "exact"), kind=kind)
+               restitution=values.get("restitution", "exact"), kind=kind,
+               tol_e=values.get("tol_e", 0.1),
+               readings={k: values.get(k, c[0]) for k, c in kparams.READING_CHOICES.items()})
     for name, ok, why in [
         ("Tmax", cfg["Tmax"] > 0, "must be > 0 (dimensionless time T = t V_o / d_o)"),
         ("steps", cfg["steps"] >= 1 and cfg["steps"] == int(cfg["steps"]), "must be an integer >= 1"),
@@ -151,9 +157,14 @@ def configure(values):
         ("stress_factor", cfg["stress_factor"] > 0, "must be > 0"),
         ("bonds_tested", cfg["bonds_tested"] in ("pre-existing", "all"), "must be pre-existing or all"),
         ("restitution", cfg["restitution"] in ("exact", "fixed-point"), "must be exact or fixed-point"),
+        ("tol_e", 0 < cfg["tol_e"] < 1, "must be in (0, 1) (used by -var restitution fixed-point)"),
     ]:
         if not ok:
             raise SceneError(f"-var {name} {cfg[name]!r} is invalid: it {why}")
+    for name, choices in kparams.READING_CHOICES.items():
+        if cfg["readings"][name] not in choices:
+            raise SceneError(f"-var {name} {cfg['readings'][name]!r} is invalid: it must be "
+                             f"{' or '.join(choices)} (MODEL.md section 9; inputs/README.md)")
     for k in ("steps", "dump_every", "thermo_every", "max_bonds"):
         cfg[k] = int(cfg[k])
     d = scene.derived
@@ -202,7 +213,7 @@ def material_of(scene, cfg):
     return Material(H=scene.H, A_o=scene.A_o, A_f=scene.A_f, zeta=scene.zeta, mu=scene.mu,
                     sigma_u=scene.Q_h * scene.H if math.isfinite(scene.Q_h) else math.inf,
                     rho=scene.rho, restitution=cfg["restitution"],
-                    friction_cap=bool(cfg["friction_cap"]))
+                    friction_cap=bool(cfg["friction_cap"]), tol_e=cfg.get("tol_e", 0.1))
 
 
 def setup(ptr):
@@ -346,8 +357,9 @@ def _init_run(lmp):
         raise AgglomError("no scene: run agglom_scene before the first run")
     t = r["tables"]
     mat = material_of(scene, cfg)
-    r["params"] = kparams.pack_params(mat, cfg["stress_factor"], cfg["bonds_tested"])
     r["dt"] = lmp.extract_global("dt")
+    r["params"] = kparams.pack_params(mat, cfg["stress_factor"], cfg["bonds_tested"],
+                                      cfg["readings"], r["dt"])
     r["comm"] = _comm(lmp)
     r["rank"] = lmp.extract_setting("world_rank")
     r["nranks"] = lmp.extract_setting("world_size")
@@ -355,6 +367,9 @@ def _init_run(lmp):
     r.setdefault("owner", np.zeros(n, dtype=np.int64))
     r.setdefault("broken", np.zeros(n, dtype=np.bool_))
     r.setdefault("log", np.zeros((1, 6)))
+    if not kparams.literal_reading(r["params"]):
+        from .engine.readings import Workspace
+        r.setdefault("ws", Workspace(n))
     r["cand"] = None
     r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
     if "P0" not in r:
@@ -417,8 +432,16 @@ def _post_force(lmp, r):
     step = lmp.extract_global("ntimestep")
     m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
     if m:
-        code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"], r["broken"],
-                                         r["log"], 0)
+        if "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
+            from .engine.readings import resolve_contacts_readings
+            ws = r["ws"]
+            code, nimp, nfall = resolve_contacts_readings(
+                t, r["buf"], m, r["params"], r["owner"], r["broken"], ws.v0, ws.dur,
+                ws.touched, ws.tlist, ws.slot_mark, ws.body0)
+            r["fallbacks"] = r.get("fallbacks", 0) + nfall
+        else:
+            code, nimp, _ = resolve_contacts(t, r["buf"], m, r["params"], r["owner"],
+                                             r["broken"], r["log"], 0)
         if code == ERR_BONDS_FULL:
             raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
                               "raise -var max_bonds (polydisperse scenes need more)")
@@ -535,6 +558,12 @@ def finish(ptr):
                    angular_momentum_drift=ang, wall_seconds=time.time() - r["wall0"],
                    ranks=r["nranks"], largest_aggregates=[int(s) for s in aggregate_stats(t.agg).sizes[:10]],
                    candidate_rebuilds=r.get("rebuilds", 0),
+                   readings=dict(r["cfg"]["readings"], stress_factor=r["cfg"]["stress_factor"],
+                                 bonds_tested=r["cfg"]["bonds_tested"],
+                                 restitution=r["cfg"]["restitution"], tol_e=r["cfg"]["tol_e"],
+                                 dt_factor=r["scene"].dt_factor,
+                                 contact_skin=r["cfg"]["contact_skin"]),
+                   prestep_fallbacks=r.get("fallbacks", 0),
                    scene=dict(Q_o=r["scene"].Q_o, Q_h=r["scene"].Q_h, N_s=r["scene"].N_s,
                               Q_v=r["scene"].Q_v, L=r["scene"].L, mu=r["scene"].mu,
                               seed=r["scene"].seed, **r["scene"].derived))
