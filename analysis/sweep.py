@@ -33,6 +33,8 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
 FIGURES = {
     "3": [dict(Qo=q, Qh=0.5) for q in (1, 2, 3, 4, 5, 6, 8)],
     "4": [dict(Qo=4, Qh=q) for q in (1, 0.75, 0.5, 0.35, 0.25)],
+    # not in the paper: stronger bonds at Q_o = 4, to find where the literal rules aggregate
+    "qh": [dict(Qo=4, Qh=q) for q in (1, 1.25, 1.5, 2, 3, 4, 5, 6, 8, 16)],
 }
 
 # MODEL.md section 9's ambiguous choices, one -var set each (inputs/README.md explains them).
@@ -43,9 +45,15 @@ READINGS = {
     "stress-dt-step": {"stress_dt": "step"},
     "area-one": {"stress_area": "one"},
     "contacts-prestep": {"contacts": "prestep"},
+    "factor-1": {"stress_factor": 1.0},
+    "factor-0.5": {"stress_factor": 0.5},
+    "factor-0.25": {"stress_factor": 0.25},
     "factor-0.2": {"stress_factor": 0.2},
-    "factor-0.02": {"stress_factor": 0.02},
-    "factor-0.002": {"stress_factor": 0.002},
+    "factor-0.1": {"stress_factor": 0.1},
+    "dtstep-factor-4": {"stress_dt": "step", "stress_factor": 4.0},
+    "dtstep-factor-8": {"stress_dt": "step", "stress_factor": 8.0},
+    "dtstep-factor-16": {"stress_dt": "step", "stress_factor": 16.0},
+    "dtstep-factor-32": {"stress_dt": "step", "stress_factor": 32.0},
 }
 
 
@@ -187,7 +195,8 @@ def cmd_plot(args):
             ax.set_ylim(0, 1)
             ax.grid(alpha=0.3)
         fixed = "Q_h = 0.5" if fig == "3" else "Q_o = 4"
-        axes[0].set_title(f"Fig. {fig} ({fixed}), reading {reading[0]}: Q_a")
+        title = f"Fig. {fig}" if fig in ("3", "4") else "Q_h scan"
+        axes[0].set_title(f"{title} ({fixed}), reading {reading[0]}: Q_a")
         axes[1].set_title("Q_b (line: seed mean, band: seed min-max)")
         axes[1].legend(fontsize=8)
         f.tight_layout()
@@ -232,7 +241,7 @@ def main(argv=None):
     sub = ap.add_subparsers(dest="cmd", required=True)
     for name in ("run", "plot", "table"):
         p = sub.add_parser(name)
-        p.add_argument("--figure", nargs="+", choices=["3", "4"], default=["3", "4"])
+        p.add_argument("--figure", nargs="+", choices=list(FIGURES), default=["3", "4"])
         p.add_argument("--out", default=str(ROOT / "runs" / "sweeps"))
         p.add_argument("--reading", default="literal",
                        help=f"one of {', '.join(READINGS)}, or 'name:var=value,...'")
