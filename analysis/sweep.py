@@ -2,7 +2,8 @@
 
     python analysis/sweep.py run   --figure 3 4 --seeds 3 [--reading literal] [--np 1] [--jobs 2]
     python analysis/sweep.py plot  --figure 3 4 [--reading literal] [--png-dir docs/img]
-    python analysis/sweep.py table --figure 3 4 [--reading literal ...]
+    python analysis/sweep.py table --figure 3 4 [--reading literal | --reading-list A B ...]
+    python analysis/sweep.py summary --figure 3 4 --reading-list A B ...   # Q_b / Q_a grid
 
 Figure 3: Q_h = 0.5, Q_o in {1, 2, 3, 4, 5, 6, 8}. Figure 4: Q_o = 4, Q_h in {1, 0.75, 0.5,
 0.35, 0.25}. N_s = 1000, seeds 1..S (one seed = one packing, shared by every point, as in the
@@ -45,9 +46,14 @@ READINGS = {
     "stress-dt-step": {"stress_dt": "step"},
     "area-one": {"stress_area": "one"},
     "contacts-prestep": {"contacts": "prestep"},
+    # the paper's own restitution solver: the (relaxed) fixed point at its TOL_e = 0.1
+    "paper-solver": {"restitution": "fixed-point", "tol_e": 0.1},
+    "paper-solver-factor-0.25": {"restitution": "fixed-point", "tol_e": 0.1, "stress_factor": 0.25},
+    "paper-solver-factor-0.5": {"restitution": "fixed-point", "tol_e": 0.1, "stress_factor": 0.5},
     "factor-1": {"stress_factor": 1.0},
     "factor-0.5": {"stress_factor": 0.5},
     "factor-0.25": {"stress_factor": 0.25},
+    "factor-0.22": {"stress_factor": 0.22},
     "factor-0.2": {"stress_factor": 0.2},
     "factor-0.1": {"stress_factor": 0.1},
     "dtstep-factor-4": {"stress_dt": "step", "stress_factor": 4.0},
@@ -236,10 +242,34 @@ def cmd_table(args):
     return 0
 
 
+def cmd_summary(args):
+    """Markdown: one row per reading, one column per point: seed-mean final Q_b / Q_a."""
+    import numpy as np
+    names = args.reading_list or [args.reading]
+    cols = [(fig, pt) for fig in args.figure for pt in FIGURES[fig]]
+    print("| reading | " + " | ".join(f"F{fig} {point_name(pt)}" for fig, pt in cols) + " |")
+    print("|---|" + "---|" * len(cols))
+    for text in names:
+        reading = parse_reading(text)
+        cells = []
+        for fig in args.figure:
+            res = load(args.out, reading, fig, args.seeds)
+            for pt in FIGURES[fig]:
+                runs = res[point_name(pt)][1]
+                if not runs:
+                    cells.append("–")
+                    continue
+                qb = np.mean([s["Q_b"] for _, s in runs])
+                qa = np.mean([s["Q_a"] for _, s in runs])
+                cells.append(f"{qb:.3f} / {qa:.2f}")
+        print(f"| {reading[0]} | " + " | ".join(cells) + " |")
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
-    for name in ("run", "plot", "table"):
+    for name in ("run", "plot", "table", "summary"):
         p = sub.add_parser(name)
         p.add_argument("--figure", nargs="+", choices=list(FIGURES), default=["3", "4"])
         p.add_argument("--out", default=str(ROOT / "runs" / "sweeps"))
@@ -254,12 +284,12 @@ def main(argv=None):
             p.add_argument("--var", nargs=2, action="append", metavar=("NAME", "VALUE"))
         if name == "plot":
             p.add_argument("--png-dir", default=str(ROOT / "docs" / "img"))
-        if name == "table":
+        if name in ("table", "summary"):
             p.add_argument("--reading-list", nargs="+")
     args = ap.parse_args(argv)
     if args.cmd == "run" and (args.jobs < 1 or args.jobs * args.np > 2):
         print("WARNING: more than 2 processes at once on this 2-core machine", flush=True)
-    return dict(run=cmd_run, plot=cmd_plot, table=cmd_table)[args.cmd](args)
+    return dict(run=cmd_run, plot=cmd_plot, table=cmd_table, summary=cmd_summary)[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,8 @@
 
     python bench/accuracy.py impact [--impacts 300]            # (i) two-aggregate impacts
     python bench/accuracy.py scene  [--seeds 4] [--Tmax 20]    # (ii) the paper's scene
+    python bench/accuracy.py time   [--repeat 2]                # serial loop times, seed 1
+    python bench/accuracy.py scene-table [--seeds 4]          # the table again (uses time.json)
     python bench/accuracy.py plot   [--png-dir docs/img]
 
 Knobs: dt_factor (Delta t = f r / V_o) in {1/5, 1/10, 1/20, 1/40, 1/80}; the restitution
@@ -42,7 +44,8 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
            OMP_NUM_THREADS="1")
 REF = dict(dt_factor=1 / 80, restitution="exact", tol_e=0.1, contact_skin=0.5)
 KNOBS = {
-    "dt_factor": [dict(dt_factor=f) for f in (1 / 5, 1 / 10, 1 / 20, 1 / 40, 1 / 80)],
+    # 1/160 (finer than the reference) shows how much of the error is chaos, not dt
+    "dt_factor": [dict(dt_factor=f) for f in (1 / 5, 1 / 10, 1 / 20, 1 / 40, 1 / 80, 1 / 160)],
     "restitution": [dict(restitution="exact")] + [dict(restitution="fixed-point", tol_e=x)
                                                   for x in (0.1, 0.01, 1e-4)],
     "contact_skin": [dict(contact_skin=s) for s in (0.1, 0.25, 0.5, 1.0, 2.0)],
@@ -107,6 +110,47 @@ def impact_cases(n, seed=2026):
     return cases
 
 
+def solver_cost(n=200000, seed=5):
+    """ns per restitution solve, closed form and fixed point at each TOL_e, on the same k
+    values (log-uniform in [1e-4, 1], the range the scene's impacts span), in one run."""
+    from numba import njit
+
+    from lammps_agglom.engine.impacts import restitution_exact, restitution_fixed_point
+    k = np.exp(np.random.default_rng(seed).uniform(np.log(1e-4), 0.0, n))
+
+    @njit
+    def exact(k):
+        acc = 0.0
+        for x in k:
+            acc += restitution_exact(x, 0.1, 0.6)
+        return acc
+
+    @njit
+    def fixed(k, tol):
+        acc = 0.0
+        its = 0
+        for x in k:
+            e, it = restitution_fixed_point(x, 0.1, 0.6, tol, 0.25, 200)
+            acc += e
+            its += it
+        return acc, its
+
+    exact(k[:10])
+    fixed(k[:10], 0.1)
+    out = {}
+    for rep in range(3):
+        t0 = time.perf_counter()
+        exact(k)
+        out["exact"] = min(out.get("exact", 1e9), (time.perf_counter() - t0) / n * 1e9)
+        for tol in (0.1, 0.01, 1e-4):
+            t0 = time.perf_counter()
+            _, its = fixed(k, tol)
+            key = f"fixed-point tol_e={tol:g}"
+            out[key] = min(out.get(key, 1e9), (time.perf_counter() - t0) / n * 1e9)
+            out[key + " iterations"] = its / n
+    return out
+
+
 def cmd_impact(args):
     from lammps_agglom.engine import params
     from lammps_agglom.engine.state import BONDS_BROKEN
@@ -160,15 +204,22 @@ def cmd_impact(args):
         rows.append(dict(setting=key, knob=knob, outcome_mismatch=mism / len(finals),
                          v_err_mean=float(np.mean(verr)), v_err_max=float(np.max(verr)),
                          L_err_mean=float(np.mean(lerr)), us_per_impact=wall * 1e6))
+    cost = solver_cost()
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "impact.json").write_text(json.dumps(dict(impacts=len(cases), reference=ref_key,
-                                                     rows=rows), indent=1))
+                                                     rows=rows, solver_ns=cost), indent=1))
     print(f"(i) {len(cases)} two-aggregate impacts, reference {ref_key}, exact restitution")
     print("| setting | outcome differs | mean abs(dV)/u | max abs(dV)/u | mean abs(dL)/(M u a) | us per impact run |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['setting']} | {100 * r['outcome_mismatch']:.1f} % | {r['v_err_mean']:.2e} | "
               f"{r['v_err_max']:.2e} | {r['L_err_mean']:.2e} | {r['us_per_impact']:.0f} |")
+    print("\nrestitution solve alone (same k values, one run; best of 3):\n")
+    print("| solver | ns per solve | ratio to exact | mean iterations |")
+    print("|---|---|---|---|")
+    for key in ("exact", "fixed-point tol_e=0.1", "fixed-point tol_e=0.01", "fixed-point tol_e=0.0001"):
+        its = cost.get(key + " iterations", 0)
+        print(f"| {key} | {cost[key]:.1f} | {cost[key] / cost['exact']:.1f} | {its:.1f} |")
     return 0
 
 
@@ -218,6 +269,30 @@ def cmd_scene(args):
     return scene_table(args)
 
 
+def cmd_time(args):
+    """Serial timing pass: seed 1 of every scene config, one run at a time, best of --repeat
+    LAMMPS loop times (the sweep's own runs go two at a time on shared cores)."""
+    import tempfile
+    res = {}
+    for scene, sv in SCENES.items():
+        res[scene] = {}
+        for _, _, cfg in configs():
+            key = scene_dir(scene, cfg, 1).parent.name
+            if key in res[scene]:
+                continue
+            best = np.inf
+            for _ in range(args.repeat):
+                with tempfile.TemporaryDirectory() as tmp:
+                    p = _launch(Path(tmp), dict(sv, seed=1, Tmax=args.Tmax, **cfg))
+                    p.wait()
+                    best = min(best, loop_seconds(Path(tmp)))
+            res[scene][key] = best
+            print(f"{scene} {key}: {best:.2f} s", flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "time.json").write_text(json.dumps(res, indent=1))
+    return 0
+
+
 def loop_seconds(d):
     m = re.search(r"Loop time of ([0-9.eE+-]+)", (d / "log.lammps").read_text())
     return float(m.group(1))
@@ -236,6 +311,7 @@ def scene_stats(scene, cfg, seeds):
 
 def scene_table(args):
     out = {}
+    serial = json.loads((OUT / "time.json").read_text()) if (OUT / "time.json").exists() else {}
     for scene in SCENES:
         ref = scene_stats(scene, REF, args.seeds)
         se = {k: ref[k].std(ddof=1) / np.sqrt(len(ref[k])) for k in ref}
@@ -243,11 +319,15 @@ def scene_table(args):
               f"{args.seeds} seeds; reference {label(REF)} exact. Entries: seed mean, "
               f"|mean - ref| in brackets; last row of each knob block is the reference's "
               f"standard error.")
-        print("| knob | setting | final Q_a | final Q_b | peak Q_a | impacts | loop s |")
+        print("| knob | setting | final Q_a | final Q_b | peak Q_a | impacts | loop s "
+              f"({'serial, seed 1, best of repeats' if serial else 'seed mean, 2 runs at once'}) |")
         print("|---|---|---|---|---|---|---|")
         rows = []
         for knob, s, cfg in configs():
             st = scene_stats(scene, cfg, args.seeds)
+            key = scene_dir(scene, cfg, 1).parent.name
+            if key in serial.get(scene, {}):
+                st["loop"] = np.array([serial[scene][key]])
             dev = {k: abs(st[k].mean() - ref[k].mean()) for k in st}
             rows.append(dict(knob=knob, setting=label(cfg), **{k: float(st[k].mean()) for k in st},
                              **{f"err_{k}": float(dev[k]) for k in dev}))
@@ -323,10 +403,13 @@ def main(argv=None):
         p.add_argument("--seeds", type=int, default=4)
         p.add_argument("--Tmax", type=float, default=20.0)
         p.add_argument("--jobs", type=int, default=2)
+    p = sub.add_parser("time")
+    p.add_argument("--Tmax", type=float, default=20.0)
+    p.add_argument("--repeat", type=int, default=2)
     p = sub.add_parser("plot")
     p.add_argument("--png-dir", default=str(ROOT / "docs" / "img"))
     args = ap.parse_args(argv)
-    return dict(impact=cmd_impact, scene=cmd_scene, plot=cmd_plot,
+    return dict(impact=cmd_impact, scene=cmd_scene, plot=cmd_plot, time=cmd_time,
                 **{"scene-table": scene_table})[args.cmd](args)
 
 
