@@ -9,7 +9,8 @@ Figure 3: Q_h = 0.5, Q_o in {1, 2, 3, 4, 5, 6, 8}. Figure 4: Q_o = 4, Q_h in {1,
 0.35, 0.25}. N_s = 1000, seeds 1..S (one seed = one packing, shared by every point, as in the
 paper: "using the same initial packing"). Each run is inputs/agglom.in in its own folder
   OUT/READING/fig3/Qo4_Qh0.5/seed1/{summary.json,history.csv,log.lammps}
-and a point is finished (and skipped) when summary.json and history.csv are both there.
+and a point is finished (and skipped) when summary.json and history.csv are both there and
+its vars.json holds the same -vars (another --Tmax or --var reruns it).
 At most --jobs runs (default 2; the machine has 2 shared cores) go at once; --np runs each
 under mpirun (results do not depend on the rank count).
 
@@ -96,8 +97,18 @@ def run_dirs(out, reading, figures, seeds):
     return rows
 
 
-def finished(d):
-    return (d / "summary.json").exists() and (d / "history.csv").exists()
+def finished(d, variables=None):
+    """summary.json and history.csv are there (and, given variables, the run used exactly
+    those -vars: a sweep repeated with another --Tmax or --var reruns its points)."""
+    if not ((d / "summary.json").exists() and (d / "history.csv").exists()):
+        return False
+    if variables is None:
+        return True
+    try:
+        done = json.loads((d / "vars.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return done == json.loads(json.dumps(variables))
 
 
 def command(variables, nranks):
@@ -114,7 +125,7 @@ def cmd_run(args):
     extra = dict(args.var or [])
     rows = [(d, dict(v, Ns=args.Ns, Tmax=args.Tmax, **extra))
             for d, v in run_dirs(args.out, reading, args.figure, args.seeds)]
-    todo = [(d, v) for d, v in rows if not finished(d)]
+    todo = [(d, v) for d, v in rows if not finished(d, v)]
     print(f"sweep {reading[0]}: {len(rows)} runs, {len(rows) - len(todo)} finished, "
           f"{len(todo)} to do", flush=True)
     running = []
