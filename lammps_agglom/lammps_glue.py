@@ -91,6 +91,10 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "scene": ("scene", str), "N": ("N", float), "V": ("V", float),
     "H": ("H", float), "zeta": ("zeta", float), "Ao": ("A_o", float), "Af": ("A_f", float),
     "rho": ("rho", float), "check_energy": ("check_energy", float), "restart_every": ("restart_every", float), "resume": ("resume", str),
+    # MODEL.md section 9 readings (engine/readings.py) and the fixed-point tolerance
+    "restructure": ("restructure", str), "stress_dt": ("stress_dt", str),
+    "stress_area": ("stress_area", str), "contacts": ("contacts", str),
+    "tol_e": ("tol_e", float),
 }
 # what defines a scene: a resumed run must repeat these (-var name, Scene field or cfg key)
 SCENE_KEYS = [("Qo", "Q_o"), ("Qh", "Q_h"), ("Ns", "N_s"), ("Qv", "Q_v"), ("L", "L"),
@@ -154,7 +158,9 @@ def configure(values):
                friction_cap=values.get("friction_cap", 1.0),
                restitution=values.get("restitution", "exact"), kind=kind,
                restart_every=values.get("restart_every", 0.0), resume=values.get("resume", "none"),
-               check_energy=values.get("check_energy", 0.0))
+               check_energy=values.get("check_energy", 0.0),
+               tol_e=values.get("tol_e", 0.1),
+               readings={k: values.get(k, c[0]) for k, c in kparams.READING_CHOICES.items()})
     for name, ok, why in [
         ("Tmax", 0 < cfg["Tmax"] < math.inf, "must be finite and > 0 (T = t V_o / d_o)"),
         ("steps", 1 <= cfg["steps"] < math.inf and cfg["steps"] == int(cfg["steps"]),
@@ -170,9 +176,18 @@ def configure(values):
         ("restart_every", cfg["restart_every"] >= 0 and cfg["restart_every"] == int(cfg["restart_every"]),
          "must be an integer >= 0 (0 = no restart files)"),
         ("check_energy", cfg["check_energy"] in (0, 1), "must be 0 or 1"),
+        ("tol_e", 0 < cfg["tol_e"] < 1, "must be in (0, 1) (used by -var restitution fixed-point)"),
     ]:
         if not ok:
             raise SceneError(f"-var {name} {cfg[name]!r} is invalid: it {why}")
+    for name, choices in kparams.READING_CHOICES.items():
+        if cfg["readings"][name] not in choices:
+            raise SceneError(f"-var {name} {cfg['readings'][name]!r} is invalid: it must be "
+                             f"{' or '.join(choices)} (MODEL.md section 9; inputs/README.md)")
+    if cfg["check_energy"] and not all(cfg["readings"][n] == c[0]
+                                       for n, c in kparams.READING_CHOICES.items()):
+        raise SceneError("-var check_energy 1 checks the literal (default) readings only: "
+                         "leave restructure, stress_dt, stress_area and contacts at their defaults")
     for k in ("steps", "dump_every", "thermo_every", "max_bonds", "restart_every", "check_energy"):
         cfg[k] = int(cfg[k])
     d = scene.derived
@@ -221,7 +236,7 @@ def material_of(scene, cfg):
     return Material(H=scene.H, A_o=scene.A_o, A_f=scene.A_f, zeta=scene.zeta, mu=scene.mu,
                     sigma_u=scene.Q_h * scene.H if math.isfinite(scene.Q_h) else math.inf,
                     rho=scene.rho, restitution=cfg["restitution"],
-                    friction_cap=bool(cfg["friction_cap"]))
+                    friction_cap=bool(cfg["friction_cap"]), tol_e=cfg.get("tol_e", 0.1))
 
 
 def setup(ptr):
@@ -586,8 +601,9 @@ def _init_run(lmp):
         raise AgglomError("no scene: run agglom_scene before the first run")
     t = r["tables"]
     mat = material_of(scene, cfg)
-    r["params"] = kparams.pack_params(mat, cfg["stress_factor"], cfg["bonds_tested"])
     r["dt"] = lmp.extract_global("dt")
+    r["params"] = kparams.pack_params(mat, cfg["stress_factor"], cfg["bonds_tested"],
+                                      cfg["readings"], r["dt"])
     r["comm"] = _comm(lmp)
     r["rank"] = lmp.extract_setting("world_rank")
     r["nranks"] = lmp.extract_setting("world_size")
@@ -598,6 +614,9 @@ def _init_run(lmp):
     # check_energy: impacts checked, rises beyond round-off, largest relative change
     r.setdefault("energy", np.array([0.0, 0.0, -np.inf]))
     r.setdefault("wall_prev", 0.0)       # wall seconds of the runs this one resumes
+    if not kparams.literal_reading(r["params"]):
+        from .engine.readings import Workspace
+        r.setdefault("ws", Workspace(n))
     r["cand"] = None
     r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
     if "P0" not in r:
@@ -685,14 +704,22 @@ def _post_force(lmp, r):
     if r["cand"] is None:
         _rebuild_candidates(lmp, r)
     step = lmp.extract_global("ntimestep")
-    if r["cfg"]["check_energy"]:
+    if r["cfg"]["check_energy"] or "ws" in r:
         moved = max_displacement(t, r["pos0"])
         if moved > limit:
             _rebuild_candidates(lmp, r)
             moved = 0.0
         m = touching(t, r["cand"], r["buf"], r["gap0"], moved) if len(r["cand"]) else 0
-        code, nimp = _resolve_checked(t, r, m) if m else (0, 0)
-        P = None
+        code, nimp, P = 0, 0, None
+        if m and "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
+            from .engine.readings import resolve_contacts_readings
+            ws = r["ws"]
+            code, nimp, nfall = resolve_contacts_readings(
+                t, r["buf"], m, r["params"], r["owner"], r["broken"], ws.v0, ws.dur,
+                ws.touched, ws.tlist, ws.slot_mark, ws.body0)
+            r["fallbacks"] = r.get("fallbacks", 0) + nfall
+        elif m:
+            code, nimp = _resolve_checked(t, r, m)
         if nimp:
             P, Lt, ke, mt, _ = totals(t)
     else:
@@ -853,6 +880,12 @@ def finish(ptr):
                    nonfinite=nonfinite(t),
                    ranks=r["nranks"], largest_aggregates=[int(s) for s in aggregate_stats(t.agg).sizes[:10]],
                    candidate_rebuilds=r.get("rebuilds", 0),
+                   readings=dict(r["cfg"]["readings"], stress_factor=r["cfg"]["stress_factor"],
+                                 bonds_tested=r["cfg"]["bonds_tested"],
+                                 restitution=r["cfg"]["restitution"], tol_e=r["cfg"]["tol_e"],
+                                 dt_factor=r["scene"].dt_factor,
+                                 contact_skin=r["cfg"]["contact_skin"]),
+                   prestep_fallbacks=r.get("fallbacks", 0),
                    scene=dict(Q_o=r["scene"].Q_o, Q_h=r["scene"].Q_h, N_s=r["scene"].N_s,
                               Q_v=r["scene"].Q_v, L=r["scene"].L, mu=r["scene"].mu,
                               seed=r["scene"].seed, **r["scene"].derived))

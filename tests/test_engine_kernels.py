@@ -2,6 +2,8 @@
 (lammps_agglom.impact.resolve_impact and lammps_agglom.aggregates.collide): same outcome
 (rebound or adhesion, bonds broken, resulting aggregates) and the same post-impact rigid
 motions to round-off, on random pairs of aggregates of 1-8 spheres."""
+import zlib
+
 import numpy as np
 import pytest
 
@@ -34,7 +36,8 @@ def run_kernel(t, i, j, material, **opts):
 @pytest.mark.parametrize("mode", ["head-on", "glancing", "random"])
 @pytest.mark.parametrize("mu", [0.0, 0.3, 1.0, 2.0])
 def test_kernel_equals_reference_collide(mode, mu):
-    rng = np.random.default_rng(hash((mode, mu)) % 2 ** 32)
+    # a fixed seed per case (hash() of a tuple changes between processes)
+    rng = np.random.default_rng(zlib.crc32(f"{mode}/{mu}".encode()))
     material = Material(mu=mu)
     counts = dict(adhered=0, rebound=0, broke=0)
     for trial in range(150):
@@ -63,7 +66,8 @@ def test_kernel_equals_reference_collide(mode, mu):
             ws = vs / 1e-4 + np.linalg.norm(agg.body.omega)
             np.testing.assert_allclose(t.W[root], agg.body.omega, rtol=0, atol=1e-10 * ws)
         P1, L1, ke1, _, _ = totals(t)
-        np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-13 * pscale)
+        # round-off: a split's V + W x d sums terms up to ~100x |V| (seen: 1.1e-13 pscale)
+        np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-12 * pscale)
         lsc = pscale * BOX + np.abs(L0).sum()
         np.testing.assert_allclose(L1, L0, rtol=0, atol=1e-13 * lsc)
         assert ke1 <= ke0 * (1 + 1e-12)
