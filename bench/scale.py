@@ -6,7 +6,8 @@
 For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius) and rank count, in this one
 invocation: the baseline (bench/baseline.in: pair_style zero + fix nve/sphere, same atoms,
 skin and steps), the engine's first --steps steps (impacts densest), and for N_s <= --late-max
-a late window (steps --late .. --late + --steps, as a difference of two runs). Printed per
+a late window (steps --late .. --late + --steps, as a difference of two runs, each the
+fastest of 3 for N_s <= 10^4). Printed per
 row: microseconds per step, the ratios engine/baseline, impacts per second in the early window,
 peak memory per sphere (largest process's peak RSS x ranks / N_s, from wait4), and the
 np 1 -> np 2 speed-up. Loop times come from the LAMMPS log, so start-up is excluded.
@@ -32,8 +33,13 @@ def measure(n, nranks, steps, late, do_late):
                    impacts_early=s["impacts"], impacts_per_s=s["impacts"] / te,
                    mem_base_B_per_sphere=mb * nranks / n, mem_engine_B_per_sphere=me * nranks / n)
         if do_late:
-            t0, _, _ = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late), d)
-            t1, _, _ = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late + steps), d)
+            # a difference of two runs: each is repeated and its fastest taken, since run-to-run
+            # noise (~0.04 s here) is comparable to a late window at small N_s
+            rep = 3 if n <= 10000 else 1
+            t0 = min(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late), d)[0]
+                     for _ in range(rep))
+            t1 = min(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late + steps), d)[0]
+                     for _ in range(rep))
             row["late_us"] = (t1 - t0) / steps * 1e6
     row["early_ratio"] = row["early_us"] / row["base_us"]
     if "late_us" in row:

@@ -632,6 +632,27 @@ def _init_run(lmp):
                 fh.write(",".join(HISTORY_COLUMNS) + "\n")
         _history_row(lmp, r["step0"])
     r["buf"] = np.zeros((0, 2), dtype=np.int64)
+    _load_kernels(lmp, r)
+
+
+def _load_kernels(lmp, r):
+    """Call the per-step kernels once on a two-sphere dummy before the run: numba loads their
+    machine code from its cache at the first call (0.1-0.3 s together, measured), which would
+    otherwise land in the first step, inside LAMMPS's loop time. The run's tables are not
+    touched."""
+    t = r["tables"]
+    d = kstate.empty_tables(2, t.bonds.shape[1], t.box)
+    d.M[:], d.mass[:], d.rad[:], d.Ib[:] = 1.0, 1.0, 1e-9, 1.0
+    npy = lmp.numpy
+    x, tag, image = npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image")
+    if x is not None and tag is not None and image is not None:
+        fly(d, 0.0, x, tag, image, 0)
+        apply_image_changes(d, tag, image, 0)
+    none = np.zeros((0, 2), dtype=np.int64)
+    contact_step(d, d.pos.copy(), none, np.zeros(0), 1.0, none.copy(), r["params"],
+                 np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.bool_), r["log"], 0)
+    pair_gaps(d, none, np.zeros(0))
+    candidate_pairs(np.array([[1.0, 2.0]]), 2)
 
 
 def _rebuild_candidates(lmp, r):
