@@ -32,7 +32,7 @@ from . import params as P_
 from .contacts import minimum_image
 from .impacts import NOT_APPROACHING, REBOUND, WORK_IMPACT, solve_impact
 from .state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
-from .step import ERR_BONDS_FULL, OK, _mark_owner, inverse_inertia
+from .step import ERR_BONDS_FULL, OK, _mark_owner, apply_rebound, inverse_inertia
 from .topology import WORK_TOPOLOGY, _remove_bond, merge, split
 
 
@@ -256,30 +256,8 @@ def _geometry(t, i, j, d, sh, n, C, X2):
 
 @njit(cache=True)
 def _apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2):
-    """Impulse P on A at C, -P on B (B seen at X2), as step.resolve_contacts applies it."""
-    R = np.empty(3)
-    tq = np.empty(3)
-    for body in range(2):
-        a = A if body == 0 else B
-        sign = 1.0 if body == 0 else -1.0
-        Xa = t.X[A] if body == 0 else X2
-        Iinv = Iinv1 if body == 0 else Iinv2
-        for r in range(3):
-            R[r] = C[r] - Xa[r]
-        tq[0] = R[1] * P[2] - R[2] * P[1]
-        tq[1] = R[2] * P[0] - R[0] * P[2]
-        tq[2] = R[0] * P[1] - R[1] * P[0]
-        for r in range(3):
-            t.V[a, r] += sign * P[r] / t.M[a]
-            t.L[a, r] += sign * tq[r]
-        for r in range(3):
-            t.W[a, r] += sign * (Iinv[r, 0] * tq[0] + Iinv[r, 1] * tq[1] + Iinv[r, 2] * tq[2])
-    if sh[0] != 0 or sh[1] != 0 or sh[2] != 0:
-        for r in range(3):
-            R[r] = sh[r] * t.box[r]
-        t.dL_img[0] -= R[1] * P[2] - R[2] * P[1]
-        t.dL_img[1] -= R[2] * P[0] - R[0] * P[2]
-        t.dL_img[2] -= R[0] * P[1] - R[1] * P[0]
+    """step.apply_rebound with its own scratch."""
+    apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, np.empty(3), np.empty(3))
 
 
 @njit(cache=True)

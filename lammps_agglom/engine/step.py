@@ -30,6 +30,35 @@ def inverse_inertia(t, a, out):
 
 
 @njit(cache=True, inline="always")
+def apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq):
+    """Impulse P (N s) on body A at the contact point C, -P on body B seen at X2 (its image
+    touching A); V, L and W updated (W = I^-1 L change, lab frame). R, tq: (3,) scratch."""
+    for body in range(2):
+        a = A if body == 0 else B
+        sign = 1.0 if body == 0 else -1.0
+        Xa = t.X[A] if body == 0 else X2
+        Iinv = Iinv1 if body == 0 else Iinv2
+        for r in range(3):
+            R[r] = C[r] - Xa[r]
+        tq[0] = R[1] * P[2] - R[2] * P[1]
+        tq[1] = R[2] * P[0] - R[0] * P[2]
+        tq[2] = R[0] * P[1] - R[1] * P[0]
+        for r in range(3):
+            t.V[a, r] += sign * P[r] / t.M[a]
+            t.L[a, r] += sign * tq[r]
+        for r in range(3):
+            t.W[a, r] += sign * (Iinv[r, 0] * tq[0] + Iinv[r, 1] * tq[1] + Iinv[r, 2] * tq[2])
+    if sh[0] != 0 or sh[1] != 0 or sh[2] != 0:
+        # B was pushed in the image touching A: sum X x MV books (sh box) x (-P) that the
+        # periodic images, not the impact, account for (docs/engine.md: conservation)
+        for r in range(3):
+            R[r] = sh[r] * t.box[r]
+        t.dL_img[0] -= R[1] * P[2] - R[2] * P[1]
+        t.dL_img[1] -= R[2] * P[0] - R[0] * P[2]
+        t.dL_img[2] -= R[0] * P[1] - R[1] * P[0]
+
+
+@njit(cache=True, inline="always")
 def _mark_owner(t, a, owner, value):
     s = t.head[a]
     while s >= 0:
@@ -128,29 +157,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             _mark_owner(t, B, owner, 1)
         if status == REBOUND:
             t.count[REBOUNDS] += 1
-            for body in range(2):
-                a = A if body == 0 else B
-                sign = 1.0 if body == 0 else -1.0
-                Xa = t.X[A] if body == 0 else X2
-                Iinv = Iinv1 if body == 0 else Iinv2
-                for r in range(3):
-                    R[r] = C[r] - Xa[r]
-                tq[0] = R[1] * P[2] - R[2] * P[1]
-                tq[1] = R[2] * P[0] - R[0] * P[2]
-                tq[2] = R[0] * P[1] - R[1] * P[0]
-                for r in range(3):
-                    t.V[a, r] += sign * P[r] / t.M[a]
-                    t.L[a, r] += sign * tq[r]
-                for r in range(3):
-                    t.W[a, r] += sign * (Iinv[r, 0] * tq[0] + Iinv[r, 1] * tq[1] + Iinv[r, 2] * tq[2])
-            if sh[0] != 0 or sh[1] != 0 or sh[2] != 0:
-                # B was pushed in the image touching A: sum X x MV books (sh box) x (-P) that
-                # the periodic images, not the impact, account for (see docs: conservation)
-                for r in range(3):
-                    R[r] = sh[r] * t.box[r]
-                t.dL_img[0] -= R[1] * P[2] - R[2] * P[1]
-                t.dL_img[1] -= R[2] * P[0] - R[0] * P[2]
-                t.dL_img[2] -= R[0] * P[1] - R[1] * P[0]
+            apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq)
             if check:
                 # positions of B's spheres are in B's own image: use B's unshifted centre
                 for r in range(3):
