@@ -806,7 +806,7 @@ def observables(step=None):
     if cache and cache["step"] == step and cache["impacts"] == r["tables"].count[IMPACTS]:
         return cache
     t = r["tables"]
-    Q_a, Q_b, n_agg = aggregate_fractions(t.agg)
+    Q_a, Q_b, n_agg = aggregate_fractions(sizes=t.size)  # the engine keeps the sizes
     c = t.count
     d = r["scene"].derived
     obs = dict(step=step, T=step * r.get("dt", d["dt"]) * d["V_o"] / d["d_o"], Q_a=Q_a,

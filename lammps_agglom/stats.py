@@ -47,9 +47,17 @@ def aggregate_stats(agg_ids) -> AggregateStats:
     return AggregateStats(Q_a=Q_a, Q_b=Q_b, n_aggregates=int(sizes.size), sizes=sizes)
 
 
-def aggregate_fractions(agg_ids):
+def aggregate_fractions(agg_ids=None, sizes=None):
     """(Q_a, Q_b, number of aggregates) as aggregate_stats gives them, without sorting the
-    sizes: what a history row or a thermo column needs, O(N)."""
-    n_s, sizes = _sizes(agg_ids)
+    sizes: what a history row or a thermo column needs, O(N). Give the per-sphere ids, or the
+    aggregate sizes directly (any order; zeros, e.g. the engine's unused slots, are ignored)."""
+    if sizes is None:
+        n_s, sizes = _sizes(agg_ids)
+    else:
+        sizes = np.asarray(sizes)
+        sizes = sizes[sizes > 0]
+        n_s = int(sizes.sum())
+        if n_s == 0:
+            raise ValueError("aggregate_fractions: no spheres (all sizes zero)")
     Q_a, Q_b = _fractions(n_s, sizes, sizes.max())
     return Q_a, Q_b, int(sizes.size)
