@@ -88,7 +88,8 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "history": ("history", str), "dump_file": ("dump_file", str),
     "stress_factor": ("stress_factor", float), "bonds_tested": ("bonds_tested", str),
     "friction_cap": ("friction_cap", float), "restitution": ("restitution", str),
-    "scene": ("scene", str), "N": ("N", float), "V": ("V", float),
+    "scene": ("scene", str), "N": ("N", float), "V": ("V", float), "M": ("M", float),
+    "b": ("b", float),
     "H": ("H", float), "zeta": ("zeta", float), "Ao": ("A_o", float), "Af": ("A_f", float),
     "rho": ("rho", float), "check_energy": ("check_energy", float), "restart_every": ("restart_every", float), "resume": ("resume", str),
     # MODEL.md section 9 readings (engine/readings.py) and the fixed-point tolerance
@@ -159,7 +160,8 @@ def configure(values):
                restitution=values.get("restitution", "exact"), kind=kind,
                restart_every=values.get("restart_every", 0.0), resume=values.get("resume", "none"),
                check_energy=values.get("check_energy", 0.0),
-               tol_e=values.get("tol_e", 0.1),
+               tol_e=values.get("tol_e", 0.1), chain_M=int(values.get("M", 1)),
+               chain_b=values.get("b", 0.0),
                readings={k: values.get(k, c[0]) for k, c in kparams.READING_CHOICES.items()})
     for name, ok, why in [
         ("Tmax", 0 < cfg["Tmax"] < math.inf, "must be finite and > 0 (T = t V_o / d_o)"),
@@ -199,11 +201,19 @@ CHAIN_RADIUS = 7.255663357195624e-05  # m, the paper scene's radius
 
 
 def chain_values(values):
-    """MODEL.md section 7's experiment as scene values: a sphere (tag 1) meets a straight
-    chain of N touching, bonded spheres (tags 2..N+1) head-on along its axis, both at V."""
+    """MODEL.md section 7's experiment as scene values: a striker (tags 1..M; M = 1, the
+    section's sphere, by default) meets a straight chain of N touching, bonded spheres (tags
+    M+1..M+N) along its axis, both at V; the striker's axis is offset sideways by b radii
+    (b = 0: head-on). M > 1 or b > 0 make it an aggregate-aggregate impact with rotation."""
     N, V = values.get("N", 4.0), values.get("V", 5.0)
+    M, b = values.get("M", 1.0), values.get("b", 0.0)
     if not (N >= 1 and N == int(N)):
         raise SceneError(f"-var N {N!r} is invalid: it must be an integer >= 1")
+    if not (M >= 1 and M == int(M)):
+        raise SceneError(f"-var M {M!r} is invalid: it must be an integer >= 1 (spheres in the striker)")
+    if not 0 <= b < 2:
+        raise SceneError(f"-var b {b!r} is invalid: it must be in [0, 2) radii (the striker's "
+                         "sideways offset; 2 or more would miss the chain)")
     if not V > 0:
         raise SceneError(f"-var V {V!r} is invalid: it must be > 0 (m/s)")
     r = CHAIN_RADIUS
@@ -211,23 +221,27 @@ def chain_values(values):
     zeta, H, A_f, rho = (values.get(k, d) for k, d in
                          (("zeta", 4e-4), ("H", 400e6), ("A_f", 0.6), ("rho", 6000.0)))
     v_min_wall = math.sqrt(3 * zeta * H * A_f / (2 * rho))
-    return dict(N_s=N + 1, L=L, Q_v=4 / 3 * math.pi * r ** 3 * (N + 1) / L ** 3,
+    if M > 1:
+        L = 4.0 * (N + M + 2) * 2 * r
+    return dict(N_s=N + M, L=L, Q_v=4 / 3 * math.pi * r ** 3 * (N + M) / L ** 3,
                 Q_o=V / v_min_wall, Tmax=values.get("Tmax", 1e9),
                 steps=values.get("steps", 60.0))
 
 
-def chain_scene(scene):
-    """Positions, radii, velocities of the chain experiment (tag order), SI units."""
+def chain_scene(scene, M=1, b=0.0):
+    """Positions, radii, velocities of the chain experiment (tag order), SI units: the
+    striker's M spheres, its front one (tag M) 0.2 r short of touching the chain's first."""
     n = scene.N_s
     r = scene.derived["r"]
     V = scene.derived["V_o"]
     c = 0.5 * scene.L
     pos = np.full((n, 3), c)
-    pos[1:, 0] = c + 2 * r * np.arange(n - 1)
-    pos[0, 0] = c - 2 * r - 0.2 * r
+    pos[M:, 0] = c + 2 * r * np.arange(n - M)
+    pos[:M, 0] = c - 2 * r - 0.2 * r - 2 * r * np.arange(M - 1, -1, -1)
+    pos[:M, 1] = c + b * r
     vel = np.zeros((n, 3))
-    vel[0, 0] = V
-    vel[1:, 0] = -V
+    vel[:M, 0] = V
+    vel[M:, 0] = -V
     return pos, np.full(n, r), vel
 
 
@@ -504,7 +518,8 @@ def create_scene(ptr):
         _fail_setup(lmp, str(exc))
         return
     try:
-        pos, rad, vel = chain_scene(scene) if cfg["kind"] == "chain" else generate(scene)
+        pos, rad, vel = (chain_scene(scene, cfg["chain_M"], cfg["chain_b"])
+                         if cfg["kind"] == "chain" else generate(scene))
     except SceneError as exc:
         _fail_setup(lmp, str(exc))
         return
@@ -516,8 +531,12 @@ def create_scene(ptr):
         return
     box = [scene.L] * 3
     t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, box, cfg["max_bonds"])
-    if cfg["kind"] == "chain" and n > 2:
-        kstate.bond_chain(t, np.arange(1, n))
+    if cfg["kind"] == "chain":
+        M = cfg["chain_M"]
+        if M > 1:
+            kstate.bond_chain(t, np.arange(0, M))
+        if n - M > 1:
+            kstate.bond_chain(t, np.arange(M, n))
     _RUN["tables"] = t
     nlocal = lmp.extract_global("nlocal")
     try:

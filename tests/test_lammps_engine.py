@@ -71,6 +71,62 @@ def test_two_sphere_impact_in_lammps_equals_pure_core(lmp_run, V):
     assert frame["i_agg"][order].tolist() == ([1, 1] if ref.adhered else [1, 2])
 
 
+def dump_frame_at(path, step):
+    lines = open(path).read().splitlines()
+    for i, l in enumerate(lines):
+        if l == "ITEM: TIMESTEP" and int(lines[i + 1]) == step:
+            n = int(lines[i + 3])
+            cols = lines[i + 8].split()[2:]
+            rows = np.array([[float(x) for x in r.split()] for r in lines[i + 9:i + 9 + n]])
+            return {c: rows[:, k] for k, c in enumerate(cols)}
+    raise AssertionError(f"no frame at step {step}")
+
+
+@pytest.mark.parametrize("V", [1.0, 6.0])
+def test_two_aggregate_impact_in_lammps_equals_pure_core(lmp_run, V):
+    """A 3-chain strikes a 4-chain end to end, offset sideways by half a radius (an
+    aggregate-aggregate impact with rotation): the dump frame of the impact step against
+    aggregates.collide on the same pre-impact state (rebound at V = 1 m/s, adhesion at 6)."""
+    from lammps_agglom.aggregates import Aggregate, collide
+    from lammps_agglom.lammps_glue import CHAIN_RADIUS
+    M, N, b, Qh = 3, 4, 0.5, 0.5
+    r = CHAIN_RADIUS
+    dt = 0.05 * r / V
+    # first step whose free flight brings the striker's front sphere into contact
+    k = 1
+    while (2.2 * r - 2 * V * k * dt) ** 2 + (b * r) ** 2 >= 4 * r * r:
+        k += 1
+    s = chain(lmp_run, N, V, Qh=Qh, M=M, b=b, dump_every=1, steps=k)
+    assert s["impacts"] == 1
+    L = 4.0 * (N + M + 2) * 2 * r
+    c = 0.5 * L
+    pos = np.full((M + N, 3), c)
+    pos[M:, 0] = c + 2 * r * np.arange(N)
+    pos[:M, 0] = c - 2 * r - 0.2 * r - 2 * r * np.arange(M - 1, -1, -1)
+    pos[:M, 1] = c + b * r
+    vel = np.zeros((M + N, 3))
+    vel[:M, 0], vel[M:, 0] = V, -V
+    pos = pos + vel * (k * dt)
+    mat = Material(sigma_u=Qh * MAT.H)
+    A = Aggregate.from_spheres(np.arange(M), pos[:M], np.full(M, r), mat.rho,
+                               [(q, q + 1) for q in range(M - 1)], velocity=[V, 0, 0])
+    B = Aggregate.from_spheres(np.arange(M, M + N), pos[M:], np.full(N, r), mat.rho,
+                               [(q, q + 1) for q in range(M, M + N - 1)], velocity=[-V, 0, 0])
+    col = collide(A, B, M - 1, M, mat)
+    assert s["adhesions"] == int(col.adhered) and col.adhered == (V > 3)
+    v_ref = np.zeros((M + N, 3))
+    agg_ref = np.zeros(M + N, dtype=int)
+    for agg in col.aggregates:
+        v_ref[agg.ids] = agg.sphere_velocities()
+        agg_ref[agg.ids] = int(np.min(agg.ids)) + 1
+    f = dump_frame_at(lmp_run.dir / "dump.chain", k)
+    order = np.argsort(f["id"])
+    v = np.stack([f[c][order] for c in ("vx", "vy", "vz")], axis=1)
+    assert np.abs(v_ref).max() > 0.05 * V and np.abs(v_ref[:, 1]).max() > 1e-3 * V  # it spins
+    np.testing.assert_allclose(v, v_ref, rtol=0, atol=2e-5 * V)  # the dump keeps 6 digits
+    assert f["i_agg"][order].astype(int).tolist() == agg_ref.tolist()
+
+
 def test_small_paper_scene_conserves_and_never_gains_energy(lmp_run):
     proc, s = lmp_run("agglom.in", dict(Ns=300, Tmax=10, Qh=4))
     assert s["impacts"] > 500 and s["adhesions"] > 0 and s["bonds_broken"] > 0
