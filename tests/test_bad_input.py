@@ -40,6 +40,8 @@ CASES = {
     "resume_no_sidecar": ("agglom.in", dict(resume=RESTART), "has no sidecar restart.agglom.20.json"),
     "restart_corrupt": ("agglom.in", dict(resume=RESTART), f"-var resume {RESTART} is corrupt"),
     "restart_truncated": ("agglom.in", dict(resume=RESTART), f"-var resume {RESTART} is corrupt"),
+    "chain_striker_zero": ("chain_impact.in", dict(M=0), "-var M 0.0 is invalid: it must be an integer >= 1"),
+    "chain_offset_misses": ("chain_impact.in", dict(b=2), "-var b 2.0 is invalid: it must be in [0, 2) radii"),
 }
 
 
