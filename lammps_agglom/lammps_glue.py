@@ -22,7 +22,7 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, max_displacement, pair_gaps, touching
+from .engine.contacts import candidate_pairs, max_displacement, touching
 from .engine.exchange import apply_image_changes, fly, write_atoms
 from .engine.flight import totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
@@ -668,9 +668,8 @@ def _load_kernels(lmp, r):
         fly(d, 0.0, x, tag, image, 0)
         apply_image_changes(d, tag, image, 0)
     none = np.zeros((0, 2), dtype=np.int64)
-    contact_step(d, d.pos.copy(), none, np.zeros(0), 1.0, none.copy(), r["params"],
+    contact_step(d, d.pos.copy(), none, 1.0, none.copy(), r["params"],
                  np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.bool_), r["log"], 0)
-    pair_gaps(d, none, np.zeros(0))
     candidate_pairs(np.array([[1.0, 2.0]]), 2)
 
 
@@ -688,8 +687,6 @@ def _rebuild_candidates(lmp, r):
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
     r["pos0"] = r["tables"].pos.copy()
-    r["gap0"] = np.empty(len(cand))
-    pair_gaps(r["tables"], cand, r["gap0"])
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -745,11 +742,9 @@ def _post_force(lmp, r):
         _rebuild_candidates(lmp, r)
     step = lmp.extract_global("ntimestep")
     if r["cfg"]["check_energy"] or "ws" in r:
-        moved = max_displacement(t, r["pos0"])
-        if moved > limit:
+        if max_displacement(t, r["pos0"]) > limit:
             _rebuild_candidates(lmp, r)
-            moved = 0.0
-        m = touching(t, r["cand"], r["buf"], r["gap0"], moved) if len(r["cand"]) else 0
+        m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
         code, nimp, P = 0, 0, None
         if m and "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
             from .engine.readings import resolve_contacts_readings
@@ -764,11 +759,11 @@ def _post_force(lmp, r):
             P, Lt, ke, mt, _ = totals(t)
     else:
         args = (r["params"], r["owner"], r["broken"], r["log"], 0)
-        code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], r["gap0"], limit,
+        code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], limit,
                                                 r["buf"], *args)
         if code == REBUILD:
             _rebuild_candidates(lmp, r)
-            code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], r["gap0"], limit,
+            code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], limit,
                                                     r["buf"], *args)
     if code == ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "

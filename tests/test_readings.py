@@ -211,7 +211,6 @@ def run_scene(p, nsteps, use_default=False, seed=3):
     largest relative KE change over a contact resolution (must be <= round-off)."""
     t, cand, dt = scene_tables(seed=seed)
     buf = np.zeros_like(cand)
-    gap0 = np.zeros(len(cand))
     ws = Workspace(len(t.rad))
     worst = -np.inf
     n = len(t.rad)
@@ -219,7 +218,7 @@ def run_scene(p, nsteps, use_default=False, seed=3):
     P0, L0, _, _, ps = totals(t)
     for _ in range(nsteps):
         advance(t, dt)
-        m = touching(t, cand, buf, gap0, np.inf)  # every pair checked
+        m = touching(t, cand, buf)
         if not m:
             continue
         ke_a = totals(t)[2]

@@ -126,9 +126,8 @@ def test_checked_resolution_equals_the_engine_and_sees_every_impact():
     for _ in range(40):
         advance(t, dt)
         advance(u, dt)
-        every = np.zeros(len(cand))  # no gap-based skipping: test every candidate
-        m = touching(t, cand, buf, every, np.inf)
-        assert touching(u, cand, buf.copy(), every, np.inf) == m
+        m = touching(t, cand, buf)
+        assert touching(u, cand, buf.copy()) == m
         if m:
             code, k, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.int64),
                                           np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)

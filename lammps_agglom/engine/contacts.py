@@ -74,33 +74,13 @@ def minimum_image(d, box, shift):
 
 
 @njit(cache=True)
-def pair_gaps(t, cand, gap):
-    """gap[q] = |c_j - c_i| - (a_i + a_j) for each candidate pair (minimum image), m."""
-    d = np.empty(3)
-    sh = np.empty(3, dtype=np.int64)
-    for q in range(cand.shape[0]):
-        i = cand[q, 0]
-        j = cand[q, 1]
-        for r in range(3):
-            d[r] = t.pos[j, r] - t.pos[i, r]
-        minimum_image(d, t.box, sh)
-        gap[q] = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) - (t.rad[i] + t.rad[j])
-
-
-@njit(cache=True)
-def touching(t, cand, out, gap0, moved):
+def touching(t, cand, out):
     """Rows of cand (sorted) whose spheres overlap and belong to different aggregates;
-    writes them to out in the same order and returns their number. gap0: pair_gaps when the
-    candidates were made; moved: an upper bound of any sphere's displacement since then, m.
-    A pair whose gap was above 2 moved cannot touch, and is skipped without reading its
-    positions (most pairs, most steps)."""
+    writes them to out in the same order and returns their number."""
     d = np.empty(3)
     sh = np.empty(3, dtype=np.int64)
-    lim = 2.0 * moved * (1.0 + 1e-12) + 1e-12 * t.rad[0]
     m = 0
     for q in range(cand.shape[0]):
-        if gap0[q] > lim:
-            continue
         i = cand[q, 0]
         j = cand[q, 1]
         if t.agg[i] == t.agg[j]:

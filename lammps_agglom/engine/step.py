@@ -179,9 +179,9 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
 
 
 @njit(cache=True)
-def contact_step(t, pos0, cand, gap0, limit, out, p, owner, broken, log, nlog_max):
+def contact_step(t, pos0, cand, limit, out, p, owner, broken, log, nlog_max):
     """A step's contact work in one compiled call (each call from Python costs ~10-30 us):
-    the largest displacement since the candidates were made (pos0, gap0); REBUILD if it is
+    the largest displacement since the candidates were made (at pos0); REBUILD if it is
     above limit (m), the caller then refreshes them and calls again; else the touching pairs
     (into out) resolved by resolve_contacts. Returns (code, impacts, touching pairs, total
     momentum (3,), kinetic energy, total mass); the last three only after an impact."""
@@ -189,7 +189,7 @@ def contact_step(t, pos0, cand, gap0, limit, out, p, owner, broken, log, nlog_ma
     moved = max_displacement(t, pos0)
     if moved > limit:
         return REBUILD, 0, 0, zero, 0.0, 0.0
-    m = touching(t, cand, out, gap0, moved) if cand.shape[0] > 0 else 0
+    m = touching(t, cand, out) if cand.shape[0] > 0 else 0
     if m == 0:
         return OK, 0, 0, zero, 0.0, 0.0
     code, nimp, nlog = resolve_contacts(t, out, m, p, owner, broken, log, nlog_max)
