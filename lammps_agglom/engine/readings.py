@@ -31,9 +31,9 @@ from numba import njit
 from . import params as P_
 from .contacts import minimum_image
 from .impacts import NOT_APPROACHING, REBOUND, WORK_IMPACT, solve_impact
-from .state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
+from .state import ADHESIONS, IMPACTS, REBOUNDS
 from .step import ERR_BONDS_FULL, OK, _mark_owner, apply_rebound, inverse_inertia
-from .topology import WORK_TOPOLOGY, _remove_bond, merge, split
+from .topology import WORK_TOPOLOGY, _break_marked, _is_new, merge, split
 
 
 class Workspace:
@@ -83,14 +83,6 @@ def _touch(t, a, duration, v0, dur, touched, tlist, nt):
 
 
 @njit(cache=True)
-def _is_new(s, b, newb, nnew):
-    for q in range(nnew):
-        if (newb[q, 0] == s and newb[q, 1] == b) or (newb[q, 0] == b and newb[q, 1] == s):
-            return True
-    return False
-
-
-@njit(cache=True)
 def _bond_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
     """Area A_s of the tested bonds of sphere s (0 when none is tested), summed in the
     same order and form as topology.restructure so that the literal path is bit-identical."""
@@ -109,29 +101,6 @@ def _bond_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
         if a2 > big:
             big = a2
     return big if one else area
-
-
-@njit(cache=True)
-def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken):
-    nbroken = 0
-    for q in range(nmarked):
-        s = marked[q]
-        k = 0
-        while k < t.nbond[s]:
-            b = t.bonds[s, k]
-            if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)
-                                 or (nnew > 0 and _is_new(s, b, newb, nnew))):
-                k += 1
-                continue
-            _remove_bond(t, s, b)
-            _remove_bond(t, b, s)
-            t.dirty[b] = True
-            nbroken += 1
-        t.dirty[s] = True
-    for q in range(nmarked):
-        broken[marked[q]] = False
-    t.count[BONDS_BROKEN] += nbroken
-    return nbroken
 
 
 @njit(cache=True)

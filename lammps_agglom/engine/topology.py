@@ -270,6 +270,39 @@ def _remove_bond(t, s, b):
 
 
 @njit(cache=True)
+def _is_new(s, b, newb, nnew):
+    for q in range(nnew):
+        if (newb[q, 0] == s and newb[q, 1] == b) or (newb[q, 0] == b and newb[q, 1] == s):
+            return True
+    return False
+
+
+@njit(cache=True)
+def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken):
+    """Remove every bond of the marked spheres except the untested ones: the bond (new_i,
+    new_j) and the newb[:nnew] pairs, unless test_all. Returns the number removed."""
+    nbroken = 0
+    for q in range(nmarked):
+        s = marked[q]
+        k = 0
+        while k < t.nbond[s]:
+            b = t.bonds[s, k]
+            if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)
+                                 or (nnew > 0 and _is_new(s, b, newb, nnew))):
+                k += 1
+                continue
+            _remove_bond(t, s, b)
+            _remove_bond(t, b, s)
+            t.dirty[b] = True
+            nbroken += 1
+        t.dirty[s] = True
+    for q in range(nmarked):
+        broken[marked[q]] = False
+    t.count[BONDS_BROKEN] += nbroken
+    return nbroken
+
+
+@njit(cache=True)
 def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken, wk):
     """MODEL.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
     the spheres involved; owner[s] in {0, 1} tells which pre-impact body (Vb, Wb, Xb rows)
@@ -320,23 +353,8 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
             s = t.nxt[s]
     if nmarked == 0:
         return 0
-    nbroken = 0
-    for q in range(nmarked):
-        s = marked[q]
-        k = 0
-        while k < t.nbond[s]:
-            b = t.bonds[s, k]
-            if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)):
-                k += 1
-                continue
-            _remove_bond(t, s, b)
-            _remove_bond(t, b, s)
-            t.dirty[b] = True
-            nbroken += 1
-        t.dirty[s] = True
-    for q in range(nmarked):
-        broken[marked[q]] = False
-    t.count[BONDS_BROKEN] += nbroken
+    nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
+                            np.empty((0, 2), dtype=np.int64), 0, broken)
     for q in range(nslots):
         split(t, slots[q], wk)
     return nbroken
