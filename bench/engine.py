@@ -7,8 +7,9 @@ For each N_s and rank count it runs, in this one invocation:
             same neighbor skin and steps;
   early     inputs/agglom.in, steps 0..S (impacts densest);
   late      inputs/agglom.in, steps L..L+S, timed as run(L+S) - run(L).
-and prints microseconds per step and the ratios engine / baseline. Loop times come from the
-LAMMPS log ("Loop time of"), so start-up and the numba load are excluded.
+and prints microseconds per step and the ratios engine / baseline, through bench/scale.py
+(which adds impacts/s and memory). Loop times come from the LAMMPS log ("Loop time of"), so
+start-up and the numba load are excluded.
 """
 import argparse
 import json
@@ -16,7 +17,6 @@ import os
 import re
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -53,23 +53,10 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--late", type=int, default=1500)
     args = ap.parse_args(argv)
-    print(f"{'N_s':>8} {'np':>3} {'base us/step':>13} {'early us/step':>14} {'late us/step':>13} "
-          f"{'early/base':>11} {'late/base':>10} {'impacts early':>14} {'impacts/s early':>16}")
-    for n in args.sizes:
-        L = 2e-3 * (n / 1000) ** (1 / 3)  # the paper's volume fraction and radius
-        common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9)
-        for nranks in args.np:
-            with tempfile.TemporaryDirectory() as d:
-                loop_time(ROOT / "inputs/agglom.in", 1, dict(common, Ns=1000, L=2e-3, steps=5), d)  # numba cache warm
-                tb, sb, _ = loop_time(ROOT / "bench/baseline.in", nranks, dict(common, steps=args.steps), d)
-                te, se, s_early = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=args.steps), d)
-                tl0, _, _ = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=args.late), d)
-                tl1, _, s_late = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=args.late + args.steps), d)
-            base = tb / sb * 1e6
-            early = te / se * 1e6
-            late = (tl1 - tl0) / args.steps * 1e6
-            print(f"{n:>8} {nranks:>3} {base:>13.1f} {early:>14.1f} {late:>13.1f} {early / base:>11.2f} "
-                  f"{late / base:>10.2f} {s_early['impacts']:>14} {s_early['impacts'] / te:>16.0f}", flush=True)
+    # the measurement itself is bench/scale.py's, with a late window at every size
+    import scale
+    scale.main(["--sizes", *map(str, args.sizes), "--np", *map(str, args.np), "--steps",
+                str(args.steps), "--late", str(args.late), "--late-max", str(max(args.sizes))])
 
 
 if __name__ == "__main__":
