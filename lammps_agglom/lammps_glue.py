@@ -22,16 +22,16 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, max_displacement, touching
+from .engine.contacts import candidate_pairs, touching
 from .engine.exchange import apply_image_changes, fly, write_atoms
-from .engine.flight import totals
+from .engine.flight import kinetic_totals, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
-from .engine.step import ERR_BONDS_FULL, REBUILD, contact_step
+from .engine.step import ERR_BONDS_FULL, contact_step
 from .scene import Scene, SceneError, generate
 from .stats import aggregate_fractions, aggregate_stats
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
-PAIRS_COMPUTE = "agglom_pairs"   # compute property/local patom1 patom2
+PAIRS_COMPUTE = "agglom_pairs"   # compute property/local natom1 natom2 (the neighbor list)
 DUMP_COLUMNS = "id i_agg x y z vx vy vz radius ix iy iz"
 RESTART_FILE = "restart.agglom"  # restart files restart.agglom.<step>, sidecars <file>.json
 SIDECAR_FORMAT = "lammps-agglom restart sidecar 1"
@@ -151,7 +151,7 @@ def configure(values):
     scene.derive()
     cfg = dict(Tmax=values.get("Tmax", 50.0), steps=values.get("steps", 1e8),
                dump_every=values.get("dump_every", 0.0), thermo_every=values.get("thermo_every", 100.0),
-               contact_skin=values.get("contact_skin", 0.5), max_bonds=values.get("max_bonds", 12.0),
+               contact_skin=values.get("contact_skin", 0.6), max_bonds=values.get("max_bonds", 12.0),
                summary=values.get("summary", "summary.json"), history=values.get("history", "history.csv"),
                dump_file=values.get("dump_file", "dump.agglom"),
                stress_factor=values.get("stress_factor", 2.0),
@@ -267,14 +267,14 @@ def setup(ptr):
     d = scene.derived
     rmax = d["r"] * (scene.radius_ratio ** (2 / 3) if scene.radius_ratio != 1 else 1.0)
     cfg["rmax"] = rmax
-    cfg["cut"] = 2 * rmax * (1 + 0.5 * cfg["contact_skin"])
+    cfg["cut"] = 2 * rmax  # contacts only: d < a_i + a_j <= 2 a_max
     _RUN.clear()
     _RUN.update(scene=scene, cfg=cfg, resume=resume)
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", cfg["cut"]),
-                        ("agglom_skin", 0.3 * 2 * rmax), ("agglom_nsteps", cfg["nsteps"]),
+                        ("agglom_skin", cfg["contact_skin"] * rmax), ("agglom_nsteps", cfg["nsteps"]),
                         ("agglom_dump_every", cfg["dump_every"]), ("agglom_Vo", d["V_o"]),
                         ("agglom_r", d["r"]), ("agglom_thermo", cfg["thermo_every"]),
-                        ("agglom_L", scene.L), ("agglom_cut_plain", 2 * rmax)]:
+                        ("agglom_L", scene.L)]:
         lmp.command(f"variable {name} equal {value!r}")
     lmp.command(f"variable agglom_dump_file string {cfg['dump_file']}")
     lmp.command(f"variable agglom_restart_every equal {cfg['restart_every']}")
@@ -637,7 +637,6 @@ def _init_run(lmp):
         from .engine.readings import Workspace
         r.setdefault("ws", Workspace(n))
     r["cand"] = None
-    r["skin_c"] = cfg["cut"] - 2 * cfg["rmax"]
     if "P0" not in r:
         P0, L0, ke0, mt, pscale = totals(t)
         c = 0.5 * t.box
@@ -668,7 +667,7 @@ def _load_kernels(lmp, r):
         fly(d, 0.0, x, tag, image, 0)
         apply_image_changes(d, tag, image, 0)
     none = np.zeros((0, 2), dtype=np.int64)
-    contact_step(d, d.pos.copy(), none, 1.0, none.copy(), r["params"],
+    contact_step(d, none, none.copy(), r["params"],
                  np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.bool_), r["log"], 0)
     candidate_pairs(np.array([[1.0, 2.0]]), 2)
 
@@ -686,7 +685,6 @@ def _rebuild_candidates(lmp, r):
     r["cand"] = cand
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
-    r["pos0"] = r["tables"].pos.copy()
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -736,14 +734,14 @@ def _post_force(lmp, r):
     t = r["tables"]
     if "pending" in r and r["rank"] == 0:
         _commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
-    # candidates hold every pair within 2 a_max + skin_c: valid while no sphere moved skin_c/2
-    limit = 0.45 * r["skin_c"]
-    if r["cand"] is None:
+    # LAMMPS's neighbor list holds every pair within 2 a_max + skin as of its last build and
+    # is rebuilt before any sphere has moved skin/2: read it again after each build
+    nbuild = lmp.get_thermo("nbuild")
+    if r["cand"] is None or nbuild != r["nbuild"]:
         _rebuild_candidates(lmp, r)
+        r["nbuild"] = nbuild
     step = lmp.extract_global("ntimestep")
     if r["cfg"]["check_energy"] or "ws" in r:
-        if max_displacement(t, r["pos0"]) > limit:
-            _rebuild_candidates(lmp, r)
         m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
         code, nimp, P = 0, 0, None
         if m and "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
@@ -756,15 +754,10 @@ def _post_force(lmp, r):
         elif m:
             code, nimp = _resolve_checked(t, r, m)
         if nimp:
-            P, Lt, ke, mt, _ = totals(t)
+            P, ke, mt = kinetic_totals(t)
     else:
-        args = (r["params"], r["owner"], r["broken"], r["log"], 0)
-        code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], limit,
-                                                r["buf"], *args)
-        if code == REBUILD:
-            _rebuild_candidates(lmp, r)
-            code, nimp, m, P, ke, mt = contact_step(t, r["pos0"], r["cand"], limit,
-                                                    r["buf"], *args)
+        code, nimp, m, P, ke, mt = contact_step(t, r["cand"], r["buf"], r["params"], r["owner"],
+                                                r["broken"], r["log"], 0)
     if code == ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
                           "raise -var max_bonds (polydisperse scenes need more)")

@@ -9,7 +9,7 @@ import pytest
 
 from lammps_agglom import aggregates as ref
 from lammps_agglom.engine import params, state
-from lammps_agglom.engine.flight import advance, totals
+from lammps_agglom.engine.flight import advance, kinetic_totals, totals
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.engine.topology import sym_eig3
 from lammps_agglom.impact import Material
@@ -88,6 +88,22 @@ def test_free_flight_conserves_momenta_and_keeps_body_rigid():
     np.testing.assert_allclose(P1, P0, rtol=1e-14, atol=1e-20)
     np.testing.assert_allclose(L1, L0, rtol=1e-12, atol=1e-25)
     assert abs(ke1 - ke0) <= 1e-6 * ke0  # bounded splitting error, no drift at this dt
+
+
+def test_kinetic_totals_are_totals_bit_for_bit():
+    """The per-step energy test uses kinetic_totals: the same momentum, energy and mass as
+    totals, to the last bit, so the stop step cannot depend on which one is called."""
+    rng = np.random.default_rng(11)
+    aggs, first = [], 0
+    for n in rng.integers(1, 6, 40):
+        aggs.append(ref.random_cluster(rng, int(n), first_id=first, velocity=rng.normal(size=3),
+                                       omega=rng.normal(size=3) * 1e4))
+        first += int(n)
+    t = tables_of(aggs)
+    t.size[3] = 0  # an unused slot, as after a merge
+    P, L, ke, mt, _ = totals(t)
+    Pk, kek, mtk = kinetic_totals(t)
+    assert P.tobytes() == Pk.tobytes() and ke == kek and mt == mtk
 
 
 def test_sym_eig3_is_exact_and_right_handed():

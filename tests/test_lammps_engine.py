@@ -176,6 +176,33 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
 
 
 @pytest.mark.mpi
+def test_results_do_not_depend_on_the_neighbor_skin(tmp_path):
+    """The candidates are LAMMPS's neighbor list, read again after each of its rebuilds: a
+    skin of 0.1 radii (rebuilt every step or two), the default 0.6 and 3 radii give the same
+    history bit for bit, also at np 2 where pairs cross ranks, and the engine re-read the list
+    exactly as often as LAMMPS rebuilt it."""
+    from conftest import run_lmp
+    runs = {}
+    for skin, np_ in ((0.6, 1), (0.1, 1), (3.0, 1), (0.1, 2)):
+        d = tmp_path / f"skin{skin}_np{np_}"
+        d.mkdir()
+        _, s = run_lmp(d, "agglom.in", dict(Ns=400, Qh=4, Tmax=8, contact_skin=skin), np=np_)
+        log = (d / "log.lammps").read_text()
+        builds = int(log.split("Neighbor list builds =")[-1].split()[0])
+        # one read per rebuild during the run, plus the list built at setup unless LAMMPS
+        # rebuilt it again at the first step
+        assert builds <= s["candidate_rebuilds"] <= builds + 1
+        runs[skin, np_] = (s, (d / "history.csv").read_text(), builds)
+    s0, h0, b0 = runs[0.6, 1]
+    assert s0["adhesions"] > 50
+    assert runs[0.1, 1][2] > 3 * b0 > 3 * runs[3.0, 1][2]  # the skins did change the rebuilds
+    for key, (s, h, _) in runs.items():
+        assert h == h0, key
+        for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "Q_a", "Q_b", "ke_ratio"):
+            assert s[k] == s0[k], (key, k)
+
+
+@pytest.mark.mpi
 @pytest.mark.parametrize("where,rank", [("post_force", 1), ("move", 1), ("post_force", 0)])
 def test_exception_on_one_rank_ends_every_rank(tmp_path, where, rank):
     """A Python exception on one rank (injected by the AGGLOM_FAULT test hook, in the contact

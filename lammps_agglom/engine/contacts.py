@@ -1,10 +1,12 @@
 """Contacts of one step: candidate pairs from LAMMPS -> touching pairs of different bodies.
 
-The candidates are every pair LAMMPS lists within 2 a_max + skin (compute property/local on
-its neighbor list), gathered from all ranks, made unique and sorted by (min tag, max tag):
-the fixed, rank-independent order of MODEL.md section 6. They stay valid until some sphere
-may have moved skin/2, tracked from the replicated speeds. Distances are recomputed here from
-the replicated tables, so every rank takes the same decisions bit for bit.
+The candidates are LAMMPS's own neighbor list (pair cutoff 2 a_max plus the neighbor skin,
+read with compute property/local natom1 natom2), gathered from all ranks, made unique and
+sorted by (min tag, max tag): the fixed, rank-independent order of MODEL.md section 6. They
+are read again after every rebuild of that list (thermo keyword nbuild); LAMMPS rebuilds it
+before any sphere has moved half the skin, so every pair within 2 a_max is in it. Distances
+are recomputed here from the replicated tables, so every rank takes the same decisions bit
+for bit.
 """
 import numpy as np
 from numba import njit
@@ -94,20 +96,3 @@ def touching(t, cand, out):
             out[m, 1] = j
             m += 1
     return m
-
-
-@njit(cache=True)
-def max_displacement(t, pos0):
-    """Largest distance any sphere moved since pos0 (minimum image, so re-imaging a body at
-    a merge does not count), m."""
-    d = np.empty(3)
-    sh = np.empty(3, dtype=np.int64)
-    worst = 0.0
-    for s in range(pos0.shape[0]):
-        for r in range(3):
-            d[r] = t.pos[s, r] - pos0[s, r]
-        minimum_image(d, t.box, sh)
-        m = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-        if m > worst:
-            worst = m
-    return np.sqrt(worst)

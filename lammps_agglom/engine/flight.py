@@ -118,3 +118,29 @@ def totals(t):
         ke += 0.5 * M * v2 + 0.5 * (t.L[a, 0] * t.W[a, 0] + t.L[a, 1] * t.W[a, 1]
                                     + t.L[a, 2] * t.W[a, 2])
     return P, Lt, ke, mt, pscale
+
+
+@njit(cache=True)
+def kinetic_totals(t):
+    """(momentum (3,), kinetic energy, total mass) as totals gives them, bit for bit (the same
+    sums in the same order), without the angular momentum: what the per-step energy test
+    needs."""
+    P0 = 0.0
+    P1 = 0.0
+    P2 = 0.0
+    ke = 0.0
+    mt = 0.0
+    for a in range(t.size.shape[0]):
+        if t.size[a] == 0:
+            continue
+        M = t.M[a]
+        V0, V1, V2 = t.V[a, 0], t.V[a, 1], t.V[a, 2]
+        mt += M
+        P0 += M * V0
+        P1 += M * V1
+        P2 += M * V2
+        ke += 0.5 * M * (V0 * V0 + V1 * V1 + V2 * V2) + 0.5 * (
+            t.L[a, 0] * t.W[a, 0] + t.L[a, 1] * t.W[a, 1] + t.L[a, 2] * t.W[a, 2])
+    P = np.empty(3)
+    P[0], P[1], P[2] = P0, P1, P2
+    return P, ke, mt

@@ -3,13 +3,13 @@ import numpy as np
 from numba import njit
 
 from . import params as P_
-from .contacts import max_displacement, minimum_image, touching
-from .flight import totals
+from .contacts import minimum_image, touching
+from .flight import kinetic_totals
 from .impacts import ADHESION, NOT_APPROACHING, REBOUND, WORK_IMPACT, contact_velocity, solve_impact
 from .state import ADHESIONS, IMPACTS, REBOUNDS, as_ref
 from .topology import WORK_TOPOLOGY, merge, restructure
 
-OK, ERR_BONDS_FULL, REBUILD = 0, 1, 2
+OK, ERR_BONDS_FULL = 0, 1
 
 
 @njit(cache=True, inline="always")
@@ -179,21 +179,17 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
 
 
 @njit(cache=True)
-def contact_step(t, pos0, cand, limit, out, p, owner, broken, log, nlog_max):
+def contact_step(t, cand, out, p, owner, broken, log, nlog_max):
     """A step's contact work in one compiled call (each call from Python costs ~10-30 us):
-    the largest displacement since the candidates were made (at pos0); REBUILD if it is
-    above limit (m), the caller then refreshes them and calls again; else the touching pairs
-    (into out) resolved by resolve_contacts. Returns (code, impacts, touching pairs, total
-    momentum (3,), kinetic energy, total mass); the last three only after an impact."""
+    the touching pairs among the candidates (into out), resolved by resolve_contacts.
+    Returns (code, impacts, touching pairs, total momentum (3,), kinetic energy, total
+    mass); the last three only after an impact."""
     zero = np.zeros(3)
-    moved = max_displacement(t, pos0)
-    if moved > limit:
-        return REBUILD, 0, 0, zero, 0.0, 0.0
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
     if m == 0:
         return OK, 0, 0, zero, 0.0, 0.0
     code, nimp, nlog = resolve_contacts(t, out, m, p, owner, broken, log, nlog_max)
     if code != OK or nimp == 0:
         return code, nimp, m, zero, 0.0, 0.0
-    P, Lt, ke, mt, pscale = totals(t)
+    P, ke, mt = kinetic_totals(t)
     return code, nimp, m, P, ke, mt
