@@ -8,8 +8,9 @@
 
 Knobs: dt_factor (Delta t = f r / V_o) in {1/5, 1/10, 1/20, 1/40, 1/80}; the restitution
 solver: the closed form ('exact') or the paper's relaxed fixed point at TOL_e in {0.1, 0.01,
-1e-4}; contact_skin (candidate-pair margin) in {0.1, 0.25, 0.5, 1, 2}. Each knob is varied
-with the others at the reference (dt_factor 1/80, exact, contact_skin 0.5).
+1e-4}; contact_skin (LAMMPS's neighbor skin, the candidate-pair margin, in largest radii) in
+{0.1, 0.3, 0.6, 1, 2}. Each knob is varied with the others at the reference (dt_factor 1/80,
+exact, contact_skin 0.6).
 
 (i) impact: random pairs of bonded aggregates (1-8 spheres each, lammps_agglom.aggregates.
 random_contact_pair, mu = 0.3, Q_h = 0.5), backed off along their free flight to 3 radii apart
@@ -42,13 +43,13 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "accuracy"
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
            OMP_NUM_THREADS="1")
-REF = dict(dt_factor=1 / 80, restitution="exact", tol_e=0.1, contact_skin=0.5)
+REF = dict(dt_factor=1 / 80, restitution="exact", tol_e=0.1, contact_skin=0.6)
 KNOBS = {
     # 1/160 (finer than the reference) shows how much of the error is chaos, not dt
     "dt_factor": [dict(dt_factor=f) for f in (1 / 5, 1 / 10, 1 / 20, 1 / 40, 1 / 80, 1 / 160)],
     "restitution": [dict(restitution="exact")] + [dict(restitution="fixed-point", tol_e=x)
                                                   for x in (0.1, 0.01, 1e-4)],
-    "contact_skin": [dict(contact_skin=s) for s in (0.1, 0.25, 0.5, 1.0, 2.0)],
+    "contact_skin": [dict(contact_skin=s) for s in (0.1, 0.3, 0.6, 1.0, 2.0)],
 }
 
 

@@ -6,7 +6,8 @@ For each N_s and rank count it runs, in this one invocation:
   baseline  bench/baseline.in: the same scene's atoms, pair_style zero + fix nve/sphere, the
             same neighbor skin and steps;
   early     inputs/agglom.in, steps 0..S (impacts densest);
-  late      inputs/agglom.in, steps L..L+S, timed as run(L+S) - run(L).
+  late      bench/late.in: the engine's steps L..L+S, then the baseline for S steps from
+            the state the engine reached, in one process.
 and prints microseconds per step and the ratios engine / baseline, through bench/scale.py
 (which adds impacts/s and memory). Loop times come from the LAMMPS log ("Loop time of"), so
 start-up and the numba load are excluded.
@@ -24,10 +25,11 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
            OMP_NUM_THREADS="1")
 
 
-def loop_time(inp, nranks, variables, cwd, with_memory=False):
+def loop_time(inp, nranks, variables, cwd, with_memory=False, run=0):
     """Run lmp once; returns (loop seconds, steps, summary or None[, peak RSS in bytes of the
-    largest process: rank or mpirun, from wait4])."""
-    cmd = ["lmp", "-in", str(inp), "-log", "log.lammps"]
+    largest process: rank or mpirun, from wait4]) of the run-th `run` command of the input
+    (-1: its last; a tuple of indices gives a tuple of seconds and of steps)."""
+    cmd = ["lmp", "-in", str(inp), "-log", "log.lammps", "-var", "agglom_root", str(ROOT)]
     for k, v in variables.items():
         cmd += ["-var", k, str(v)]
     if nranks > 1:
@@ -39,10 +41,13 @@ def loop_time(inp, nranks, variables, cwd, with_memory=False):
     out = Path(cwd, "stdout.txt").read_text()
     if proc.returncode:
         sys.exit(f"benchmark run failed: {' '.join(cmd)}\n{out[-2000:]}")
-    m = re.search(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", out)
+    loops = re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", out)
+    if isinstance(run, tuple):
+        sec, steps = tuple(float(loops[k][0]) for k in run), tuple(int(loops[k][1]) for k in run)
+    else:
+        sec, steps = float(loops[run][0]), int(loops[run][1])
     summary = Path(cwd, "summary.json")
-    res = (float(m.group(1)), int(m.group(2)),
-           json.loads(summary.read_text()) if summary.exists() else None)
+    res = (sec, steps, json.loads(summary.read_text()) if summary.exists() else None)
     return res + (usage.ru_maxrss * 1024,) if with_memory else res
 
 

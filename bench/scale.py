@@ -1,13 +1,16 @@
 """Cost against N_s: the engine against plain LAMMPS granular on the same atoms, serial and np 2.
 
-    python bench/scale.py [--sizes 1000 10000 100000 1000000] [--np 1 2] [--steps 200]
+    python bench/scale.py [--sizes 1000 10000 100000 1000000] [--np 1 2] [--steps 300]
                           [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
 
 For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius) and rank count, in this one
 invocation: the baseline (bench/baseline.in: pair_style zero + fix nve/sphere, same atoms,
 skin and steps), the engine's first --steps steps (impacts densest), and for N_s <= --late-max
-a late window (steps --late .. --late + --steps, as a difference of two runs, each the
-fastest of 3 for N_s <= 10^4). Printed per
+a late window: the engine's steps --late .. --late + --steps against the baseline run for
+--steps steps from the state the engine reached there, both in one process (bench/late.in):
+the spheres have slowed down by then and LAMMPS reneighbors less often than at the start.
+Every time is
+the fastest of 3 runs for N_s <= 10^5 (one run at 10^6). Printed per
 row: microseconds per step, the ratios engine/baseline, impacts per second in the early window,
 peak memory per sphere (largest process's peak RSS x ranks / N_s, from wait4), and the
 np 1 -> np 2 speed-up. Loop times come from the LAMMPS log, so start-up is excluded.
@@ -27,23 +30,33 @@ def measure(n, nranks, steps, late, do_late):
     common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9)
     with tempfile.TemporaryDirectory() as d:
         loop_time(ROOT / "inputs/agglom.in", 1, dict(common, Ns=1000, L=2e-3, steps=5), d)  # warm cache
-        tb, sb, _, mb = loop_time(ROOT / "bench/baseline.in", nranks, dict(common, steps=steps), d, True)
-        te, se, s, me = loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=steps), d, True)
+        # every figure is the fastest of `rep` runs, baseline and engine alternating: run-to-run
+        # noise on this VM reached 1.7x for one run (a 10^4 baseline of 1016 against 581 us)
+        rep = 3 if n <= 100000 else 1
+        base, early = [], []
+        for _ in range(rep):
+            base.append(loop_time(ROOT / "bench/baseline.in", nranks, dict(common, steps=steps), d, True))
+            early.append(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=steps), d, True))
+        tb, sb = min(b[0] for b in base), base[0][1]
+        te, se, s = min(e[0] for e in early), early[0][1], early[0][2]
+        mb, me = max(b[3] for b in base), max(e[3] for e in early)
         row = dict(N_s=n, np=nranks, base_us=tb / sb * 1e6, early_us=te / se * 1e6,
                    impacts_early=s["impacts"], impacts_per_s=s["impacts"] / te,
                    mem_base_B_per_sphere=mb * nranks / n, mem_engine_B_per_sphere=me * nranks / n)
         if do_late:
-            # a difference of two runs: each is repeated and its fastest taken, since run-to-run
-            # noise (~0.04 s here) is comparable to a late window at small N_s
-            rep = 3 if n <= 10000 else 1
-            t0 = min(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late), d)[0]
-                     for _ in range(rep))
-            t1 = min(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=late + steps), d)[0]
-                     for _ in range(rep))
-            row["late_us"] = (t1 - t0) / steps * 1e6
+            # engine steps late .. late + steps, then the baseline for `steps` steps from the
+            # engine's state there, in one process (bench/late.in); each the fastest of `rep`
+            tl = tbl = float("inf")
+            for _ in range(rep):
+                (a, b), (na, nb), _ = loop_time(ROOT / "bench/late.in", nranks,
+                                                dict(common, steps=late, window=steps), d,
+                                                run=(1, 2))
+                tl, tbl = min(tl, a / na), min(tbl, b / nb)
+            row["late_us"] = tl * 1e6
+            row["base_late_us"] = tbl * 1e6
     row["early_ratio"] = row["early_us"] / row["base_us"]
     if "late_us" in row:
-        row["late_ratio"] = row["late_us"] / row["base_us"]
+        row["late_ratio"] = row["late_us"] / row["base_late_us"]
     return row
 
 
@@ -59,9 +72,11 @@ def plot(rows, path):
         ns = [r["N_s"] for r in sel]
         ax.loglog(ns, [r["base_us"] for r in sel], "k" + style, marker="o", label=f"baseline np {nranks}")
         ax.loglog(ns, [r["early_us"] for r in sel], "C0" + style, marker="s", label=f"engine, early, np {nranks}")
-        late = [(r["N_s"], r["late_us"]) for r in sel if "late_us" in r]
+        late = [(r["N_s"], r["late_us"], r["base_late_us"]) for r in sel if "late_us" in r]
         if late:
-            ax.loglog(*zip(*late), "C1" + style, marker="^", label=f"engine, late, np {nranks}")
+            n_l, e_l, b_l = zip(*late)
+            ax.loglog(n_l, b_l, "C7" + style, marker="v", label=f"baseline, late state, np {nranks}")
+            ax.loglog(n_l, e_l, "C1" + style, marker="^", label=f"engine, late, np {nranks}")
     ax.set_xlabel("N_s (spheres)")
     ax.set_ylabel("cost per step (us)")
     ax.legend(fontsize=8)
@@ -74,20 +89,22 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
     ap.add_argument("--np", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--late", type=int, default=1500)
     ap.add_argument("--late-max", type=int, default=100000, help="largest N_s given a late window")
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--plot", help="write the log-log cost plot here (PNG)")
     args = ap.parse_args(argv)
-    print(f"{'N_s':>8} {'np':>3} {'base us':>10} {'early us':>10} {'late us':>10} {'early/base':>10} "
-          f"{'late/base':>9} {'impacts/s':>10} {'B/sphere base':>13} {'B/sphere eng':>12}", flush=True)
+    print(f"{'N_s':>8} {'np':>3} {'base us':>10} {'early us':>10} {'base late':>10} {'late us':>10} "
+          f"{'early/base':>10} {'late/base':>9} {'impacts/s':>10} {'B/sphere base':>13} "
+          f"{'B/sphere eng':>12}", flush=True)
     rows = []
     for n in args.sizes:
         for nranks in args.np:
             r = measure(n, nranks, args.steps, args.late, n <= args.late_max)
             rows.append(r)
-            late = f"{r['late_us']:>10.0f} " if "late_us" in r else f"{'-':>10} "
+            late = (f"{r['base_late_us']:>10.0f} {r['late_us']:>10.0f} " if "late_us" in r
+                    else f"{'-':>10} {'-':>10} ")
             lr = f"{r['late_ratio']:>9.2f}" if "late_ratio" in r else f"{'-':>9}"
             print(f"{n:>8} {nranks:>3} {r['base_us']:>10.0f} {r['early_us']:>10.0f} {late}"
                   f"{r['early_ratio']:>10.2f} {lr} {r['impacts_per_s']:>10.3g} "

@@ -593,10 +593,9 @@ class AgglomFix:
             return
         try:
             _fault_point("move", r, self.lmp)
-            lmp = self.lmp
-            npy = lmp.numpy
-            fly(r["tables"], r["dt"], npy.extract_atom("x"), npy.extract_atom("id"),
-                npy.extract_atom("image"), lmp.extract_global("nlocal"))
+            if r["atoms"] is None:
+                r["atoms"] = _atom_views(self.lmp)
+            fly(r["tables"], r["dt"], *r["atoms"])
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -604,6 +603,15 @@ class AgglomFix:
 
     def final_integrate(self):
         pass
+
+
+def _atom_views(lmp):
+    """(x, tag, image, nlocal) of the local atoms as numpy views of LAMMPS's arrays. Atoms
+    migrate, are sorted and are reallocated only when LAMMPS rebuilds its neighbor lists, so
+    the views are kept until then (post_force drops them): fetching image alone costs 30 us."""
+    npy = lmp.numpy
+    return (npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"),
+            lmp.extract_global("nlocal"))
 
 
 def _report(lmp, exc):
@@ -637,6 +645,7 @@ def _init_run(lmp):
         from .engine.readings import Workspace
         r.setdefault("ws", Workspace(n))
     r["cand"] = None
+    r["atoms"] = None  # set up may have moved the atoms in LAMMPS's arrays
     if "P0" not in r:
         P0, L0, ke0, mt, pscale = totals(t)
         c = 0.5 * t.box
@@ -740,6 +749,7 @@ def _post_force(lmp, r):
     if r["cand"] is None or nbuild != r["nbuild"]:
         _rebuild_candidates(lmp, r)
         r["nbuild"] = nbuild
+        r["atoms"] = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
     step = lmp.extract_global("ntimestep")
     if r["cfg"]["check_energy"] or "ws" in r:
         m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0

@@ -53,11 +53,14 @@ def aggregate_fractions(agg_ids=None, sizes=None):
     aggregate sizes directly (any order; zeros, e.g. the engine's unused slots, are ignored)."""
     if sizes is None:
         n_s, sizes = _sizes(agg_ids)
-    else:
-        sizes = np.asarray(sizes)
-        sizes = sizes[sizes > 0]
-        n_s = int(sizes.sum())
-        if n_s == 0:
-            raise ValueError("aggregate_fractions: no spheres (all sizes zero)")
-    Q_a, Q_b = _fractions(n_s, sizes, sizes.max())
-    return Q_a, Q_b, int(sizes.size)
+        Q_a, Q_b = _fractions(n_s, sizes, sizes.max())
+        return Q_a, Q_b, int(sizes.size)
+    # counts without copying the sizes (a history row or thermo column every few steps):
+    # the spheres in aggregates of >= 2 are all but the free ones
+    sizes = np.asarray(sizes)
+    n_s = int(sizes.sum())
+    if n_s == 0:
+        raise ValueError("aggregate_fractions: no spheres (all sizes zero)")
+    largest = int(sizes.max())
+    n_a = n_s - int(np.count_nonzero(sizes == 1))
+    return n_a / n_s, (largest / n_s if largest >= 2 else 0.0), int(np.count_nonzero(sizes))
