@@ -22,7 +22,7 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, touching
+from .engine.contacts import candidate_pairs, near_pairs, touching
 from .engine.exchange import apply_image_changes, fly, write_atoms
 from .engine.flight import kinetic_totals, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
@@ -595,7 +595,9 @@ class AgglomFix:
             _fault_point("move", r, self.lmp)
             if r["atoms"] is None:
                 r["atoms"] = _atom_views(self.lmp)
-            fly(r["tables"], r["dt"], *r["atoms"])
+            moved = fly(r["tables"], r["dt"], *r["atoms"])
+            r["drift"] += moved
+            r["step_drift"] = moved
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -645,7 +647,11 @@ def _init_run(lmp):
         from .engine.readings import Workspace
         r.setdefault("ws", Workspace(n))
     r["cand"] = None
+    r["near_n"] = -1  # no near-pair list (contacts.near_pairs) yet
+    r["drift"], r["step_drift"] = 0.0, np.inf
+    r["near_margin"] = NEAR_MARGIN * cfg["rmax"]
     r["atoms"] = None  # set up may have moved the atoms in LAMMPS's arrays
+    r["adhesions_seen"] = t.count[ADHESIONS]
     if "P0" not in r:
         P0, L0, ke0, mt, pscale = totals(t)
         c = 0.5 * t.box
@@ -659,6 +665,7 @@ def _init_run(lmp):
                 fh.write(",".join(HISTORY_COLUMNS) + "\n")
         _history_row(lmp, r["step0"])
     r["buf"] = np.zeros((0, 2), dtype=np.int64)
+    r["near"] = np.zeros((0, 2), dtype=np.int64)
     _load_kernels(lmp, r)
 
 
@@ -678,6 +685,7 @@ def _load_kernels(lmp, r):
     none = np.zeros((0, 2), dtype=np.int64)
     contact_step(d, none, none.copy(), r["params"],
                  np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.bool_), r["log"], 0)
+    near_pairs(d, none, 0.0, none.copy())
     candidate_pairs(np.array([[1.0, 2.0]]), 2)
 
 
@@ -694,6 +702,8 @@ def _rebuild_candidates(lmp, r):
     r["cand"] = cand
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
+        r["near"] = np.zeros((len(cand), 2), dtype=np.int64)
+    r["near_n"] = -1
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -739,6 +749,28 @@ def post_force(ptr, vflag=0):
         r["failed"] = err
 
 
+NEAR_MARGIN = 0.2  # near-pair margin, largest radii (docs/engine.md: the late window's gain)
+NEAR_MIN_LIFE = 3  # steps a near-pair list must be expected to last to be worth making
+
+
+def _pairs_to_test(r):
+    """The candidate pairs this step's contacts are looked for in: a near-pair list
+    (contacts.near_pairs, gaps below NEAR_MARGIN) while no sphere can have moved 0.45 of the
+    margin since it was made (flight.advance's bound, summed), else all the candidates. The
+    touching pairs found, and their order, are the same either way. When spheres are fast
+    (early on) a list would last a step or two and cost more than it saves: then none is
+    made, judged from the last step's bound, the same on every rank."""
+    limit = 0.45 * r["near_margin"]
+    if r["near_n"] >= 0 and r["drift"] < limit:
+        return r["near"][:r["near_n"]]
+    if r["step_drift"] * NEAR_MIN_LIFE > limit or len(r["cand"]) == 0:
+        r["near_n"] = -1
+        return r["cand"]
+    r["near_n"] = near_pairs(r["tables"], r["cand"], r["near_margin"], r["near"])
+    r["drift"] = 0.0
+    return r["near"][:r["near_n"]]
+
+
 def _post_force(lmp, r):
     t = r["tables"]
     if "pending" in r and r["rank"] == 0:
@@ -750,9 +782,10 @@ def _post_force(lmp, r):
         _rebuild_candidates(lmp, r)
         r["nbuild"] = nbuild
         r["atoms"] = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
+    pairs = _pairs_to_test(r)
     step = lmp.extract_global("ntimestep")
     if r["cfg"]["check_energy"] or "ws" in r:
-        m = touching(t, r["cand"], r["buf"]) if len(r["cand"]) else 0
+        m = touching(t, pairs, r["buf"]) if len(pairs) else 0
         code, nimp, P = 0, 0, None
         if m and "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
             from .engine.readings import resolve_contacts_readings
@@ -766,16 +799,19 @@ def _post_force(lmp, r):
         if nimp:
             P, ke, mt = kinetic_totals(t)
     else:
-        code, nimp, m, P, ke, mt = contact_step(t, r["cand"], r["buf"], r["params"], r["owner"],
+        code, nimp, m, P, ke, mt = contact_step(t, pairs, r["buf"], r["params"], r["owner"],
                                                 r["broken"], r["log"], 0)
     if code == ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
                           "raise -var max_bonds (polydisperse scenes need more)")
     if nimp:
-        if t.imgdelta.any():
+        # only a merge re-images spheres: look for image changes after adhesions only (the
+        # scan of every sphere's change costs 24 us at 10^4)
+        if t.count[ADHESIONS] != r["adhesions_seen"] and t.imgdelta.any():
             apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"),
                                 lmp.extract_global("nlocal"))
             t.imgdelta[:] = 0
+        r["adhesions_seen"] = t.count[ADHESIONS]
         r["ke"] = ke - 0.5 * np.dot(P, P) / mt
     cfg = r["cfg"]
     if cfg["dump_every"] and step % cfg["dump_every"] == 0:

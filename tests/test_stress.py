@@ -13,7 +13,7 @@ from conftest import run_lmp
 from lammps_agglom.engine import params as kparams
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.checks import members_energy, resolve_checked
-from lammps_agglom.engine.contacts import candidate_pairs, touching
+from lammps_agglom.engine.contacts import candidate_pairs, minimum_image, near_pairs, touching
 from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.lammps_glue import configure, material_of
@@ -149,3 +149,40 @@ def test_members_energy_is_the_kinetic_energy():
     members = np.arange(n, dtype=np.int64)
     ke = members_energy(t, members, n, np.zeros(n, dtype=np.bool_))
     assert math.isclose(ke, totals(t)[2], rel_tol=1e-13)
+
+
+def test_near_pairs_see_every_contact_while_the_bound_holds():
+    """The glue's near-pair list (lammps_glue._pairs_to_test): advance's bound on the distance
+    a sphere moved is never below the true largest move, and while the summed bound stays
+    under 0.45 of the margin, touching on the near pairs finds exactly the pairs, in the same
+    order, that touching on all candidates finds; through impacts, merges and splits."""
+    t, p, cand, dt = _busy_tables()
+    n = len(t.rad)
+    margin = 0.2 * t.rad.max()
+    near = np.zeros_like(cand)
+    buf = np.zeros_like(cand)
+    ref = np.zeros_like(cand)
+    k_near, drift, builds, reused, d, sh = -1, 0.0, 0, 0, np.empty(3), np.empty(3, dtype=np.int64)
+    for step in range(300):
+        before = t.pos.copy()
+        moved = advance(t, dt)
+        true_move = 0.0
+        for s in range(n):
+            d[:] = t.pos[s] - before[s]
+            minimum_image(d, t.box, sh)
+            true_move = max(true_move, float(np.linalg.norm(d)))
+        assert moved >= true_move * (1 - 1e-12)
+        drift += moved
+        if k_near < 0 or drift >= 0.45 * margin:
+            k_near, drift, builds = near_pairs(t, cand, margin, near), 0.0, builds + 1
+        else:
+            reused += 1
+        m = touching(t, near[:k_near], buf)
+        m_ref = touching(t, cand, ref)
+        assert m == m_ref and np.array_equal(buf[:m], ref[:m]), step
+        if m:
+            code, _, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.int64),
+                                          np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
+            assert code == 0
+    assert t.count[kstate.ADHESIONS] > 0 and t.count[kstate.BONDS_BROKEN] > 0
+    assert reused > builds > 1 and k_near < len(cand) // 4  # the list was used, and small

@@ -96,3 +96,27 @@ def touching(t, cand, out):
             out[m, 1] = j
             m += 1
     return m
+
+
+@njit(cache=True)
+def near_pairs(t, cand, margin, out):
+    """Rows of cand (in order) whose spheres' gap |d| - (a_i + a_j) is below margin (m),
+    written to out; returns their number. Until the spheres have moved less than margin / 2
+    each since (flight.advance's bound), every touching pair of cand is among them, in the
+    same order, so touching on them gives the same pairs. Pairs within one aggregate are
+    kept: a split can separate them."""
+    d = np.empty(3)
+    sh = np.empty(3, dtype=np.int64)
+    m = 0
+    for q in range(cand.shape[0]):
+        i = cand[q, 0]
+        j = cand[q, 1]
+        for r in range(3):
+            d[r] = t.pos[j, r] - t.pos[i, r]
+        minimum_image(d, t.box, sh)
+        reach = t.rad[i] + t.rad[j] + margin
+        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < reach * reach:
+            out[m, 0] = i
+            out[m, 1] = j
+            m += 1
+    return m

@@ -27,9 +27,11 @@ def encode_image(ix, iy, iz):
 
 @njit(cache=True)
 def fly(t, dt, x, tag, image, nlocal):
-    """Free flight over dt (s) and the local atoms' x written, in one compiled call."""
-    advance(t, dt)
+    """Free flight over dt (s) and the local atoms' x written, in one compiled call. Returns
+    advance's bound on the distance any sphere moved (m)."""
+    moved = advance(t, dt)
     write_positions(t, x, tag, image, nlocal)
+    return moved
 
 
 @njit(cache=True)

@@ -58,24 +58,35 @@ def advance(t, dt):
     """X += V dt for every aggregate; rigid bodies also rotate (torque-free, L fixed in the lab)
     by the symmetric splitting 1(dt/2) 2(dt/2) 3(dt) 2(dt/2) 1(dt/2) about the principal axes,
     each sub-rotation exact, so |L| and L are exact and the energy error stays bounded.
-    Free spheres need no orientation: their position is their centre of mass."""
+    Free spheres need no orientation: their position is their centre of mass.
+    Returns a bound on the distance any sphere moved (m): the largest |V| dt, or the largest
+    move of a body's member, measured (contacts.near_pairs relies on it)."""
     # two passes: the translation loop stays tight (5x faster, measured) when the rotation
     # code is not in its body
+    v2max = 0.0
     for a in range(t.size.shape[0]):
         n = t.size[a]
         if n == 0:
             continue
-        for r in range(3):
-            t.X[a, r] += t.V[a, r] * dt
+        V0, V1, V2 = t.V[a, 0], t.V[a, 1], t.V[a, 2]
+        t.X[a, 0] += V0 * dt
+        t.X[a, 1] += V1 * dt
+        t.X[a, 2] += V2 * dt
+        v2 = V0 * V0 + V1 * V1 + V2 * V2
+        if v2 > v2max:
+            v2max = v2
         if n == 1:
             for r in range(3):
                 t.pos[a, r] = t.X[a, r]
-    _rotate_bodies(t, dt)
+    return max(np.sqrt(v2max) * dt, _rotate_bodies(t, dt))
 
 
 @njit(cache=True)
 def _rotate_bodies(t, dt):
+    """The rotation half of advance, with the members placed as place_members does; returns
+    the largest distance a member moved in this placement (m), measured, not bounded."""
     Lb = np.empty(3)
+    worst = 0.0
     for a in range(t.size.shape[0]):
         if t.size[a] < 2:
             continue
@@ -88,7 +99,18 @@ def _rotate_bodies(t, dt):
             _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
             _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
-        place_members(t, a)
+        s = t.head[a]
+        while s >= 0:
+            moved = 0.0
+            for r in range(3):
+                c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
+                                 + t.Q[a, r, 2] * t.off[s, 2])  # = place_members, bit for bit
+                moved += (c - t.pos[s, r]) ** 2
+                t.pos[s, r] = c
+            if moved > worst:
+                worst = moved
+            s = t.nxt[s]
+    return np.sqrt(worst)
 
 
 @njit(cache=True)
