@@ -117,6 +117,20 @@ def _rotate_bodies(t, dt):
 def totals(t):
     """(momentum (3,), angular momentum about the origin (3,), kinetic energy, total mass,
     momentum scale sum M|V|) over all aggregates, SI units."""
+    return _sums(t, True)
+
+
+@njit(cache=True)
+def kinetic_totals(t):
+    """(momentum (3,), kinetic energy, total mass) as totals gives them, bit for bit, without
+    the angular momentum and the momentum scale: what the per-step energy test needs (half the
+    cost)."""
+    P, Lt, ke, mt, pscale = _sums(t, False)
+    return P, ke, mt
+
+
+@njit(cache=True, inline="always")
+def _sums(t, angular):
     P = np.zeros(3)
     Lt = np.zeros(3)
     ke = 0.0
@@ -126,43 +140,18 @@ def totals(t):
         if t.size[a] == 0:
             continue
         M = t.M[a]
-        X0, X1, X2 = t.X[a, 0], t.X[a, 1], t.X[a, 2]
         V0, V1, V2 = t.V[a, 0], t.V[a, 1], t.V[a, 2]
         mt += M
         P[0] += M * V0
         P[1] += M * V1
         P[2] += M * V2
         v2 = V0 * V0 + V1 * V1 + V2 * V2
-        pscale += M * np.sqrt(v2)
-        Lt[0] += M * (X1 * V2 - X2 * V1) + t.L[a, 0]
-        Lt[1] += M * (X2 * V0 - X0 * V2) + t.L[a, 1]
-        Lt[2] += M * (X0 * V1 - X1 * V0) + t.L[a, 2]
+        if angular:
+            X0, X1, X2 = t.X[a, 0], t.X[a, 1], t.X[a, 2]
+            pscale += M * np.sqrt(v2)
+            Lt[0] += M * (X1 * V2 - X2 * V1) + t.L[a, 0]
+            Lt[1] += M * (X2 * V0 - X0 * V2) + t.L[a, 1]
+            Lt[2] += M * (X0 * V1 - X1 * V0) + t.L[a, 2]
         ke += 0.5 * M * v2 + 0.5 * (t.L[a, 0] * t.W[a, 0] + t.L[a, 1] * t.W[a, 1]
                                     + t.L[a, 2] * t.W[a, 2])
     return P, Lt, ke, mt, pscale
-
-
-@njit(cache=True)
-def kinetic_totals(t):
-    """(momentum (3,), kinetic energy, total mass) as totals gives them, bit for bit (the same
-    sums in the same order), without the angular momentum: what the per-step energy test
-    needs."""
-    P0 = 0.0
-    P1 = 0.0
-    P2 = 0.0
-    ke = 0.0
-    mt = 0.0
-    for a in range(t.size.shape[0]):
-        if t.size[a] == 0:
-            continue
-        M = t.M[a]
-        V0, V1, V2 = t.V[a, 0], t.V[a, 1], t.V[a, 2]
-        mt += M
-        P0 += M * V0
-        P1 += M * V1
-        P2 += M * V2
-        ke += 0.5 * M * (V0 * V0 + V1 * V1 + V2 * V2) + 0.5 * (
-            t.L[a, 0] * t.W[a, 0] + t.L[a, 1] * t.W[a, 1] + t.L[a, 2] * t.W[a, 2])
-    P = np.empty(3)
-    P[0], P[1], P[2] = P0, P1, P2
-    return P, ke, mt
