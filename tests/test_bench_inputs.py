@@ -1,0 +1,38 @@
+"""The benchmarks' own LAMMPS inputs still run (their figures live in docs/, never here):
+bench/baseline.in, and bench/late.in with its three runs (the engine to step S, the engine's
+late window, plain LAMMPS from the state the engine left). No time is measured."""
+import json
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+           OMP_NUM_THREADS="1")
+
+
+def run_bench_input(tmp_path, name, **variables):
+    cmd = ["lmp", "-in", str(ROOT / "bench" / name), "-log", "log.lammps",
+           "-var", "agglom_root", str(ROOT)]
+    for k, v in variables.items():
+        cmd += ["-var", k, str(v)]
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300, env=ENV)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-1000:]
+    return re.findall(r"Loop time of [0-9.eE+-]+ on \d+ procs for (\d+) steps", proc.stdout)
+
+
+@pytest.mark.lammps
+def test_baseline_input_runs_the_same_atoms_without_the_engine(tmp_path):
+    assert run_bench_input(tmp_path, "baseline.in", Ns=200, steps=20) == ["20"]
+    assert not (tmp_path / "summary.json").exists()  # no engine, no summary
+
+
+@pytest.mark.lammps
+def test_late_input_runs_engine_then_plain_lammps_from_its_state(tmp_path):
+    loops = run_bench_input(tmp_path, "late.in", Ns=200, steps=30, window=10, Tmax=1e9)
+    assert loops == ["30", "10", "10"]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["steps"] == 40 and s["impacts"] > 0  # the engine ran both of its runs
