@@ -22,7 +22,7 @@ import numpy as np
 
 from .engine import params as kparams
 from .engine import state as kstate
-from .engine.contacts import candidate_pairs, near_pairs, touching
+from .engine.contacts import NearPairs, candidate_pairs, near_pairs, touching
 from .engine.exchange import apply_image_changes, fly, write_atoms
 from .engine.flight import kinetic_totals, totals
 from .engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
@@ -595,9 +595,7 @@ class AgglomFix:
             _fault_point("move", r, self.lmp)
             if r["atoms"] is None:
                 r["atoms"] = _atom_views(self.lmp)
-            moved = fly(r["tables"], r["dt"], *r["atoms"])
-            r["drift"] += moved
-            r["step_drift"] = moved
+            r["near"].moved(fly(r["tables"], r["dt"], *r["atoms"]))
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -647,9 +645,7 @@ def _init_run(lmp):
         from .engine.readings import Workspace
         r.setdefault("ws", Workspace(n))
     r["cand"] = None
-    r["near_n"] = -1  # no near-pair list (contacts.near_pairs) yet
-    r["drift"], r["step_drift"] = 0.0, np.inf
-    r["near_margin"] = NEAR_MARGIN * cfg["rmax"]
+    r["near"] = NearPairs(NEAR_MARGIN * cfg["rmax"])
     r["atoms"] = None  # set up may have moved the atoms in LAMMPS's arrays
     r["adhesions_seen"] = t.count[ADHESIONS]
     if "P0" not in r:
@@ -665,7 +661,6 @@ def _init_run(lmp):
                 fh.write(",".join(HISTORY_COLUMNS) + "\n")
         _history_row(lmp, r["step0"])
     r["buf"] = np.zeros((0, 2), dtype=np.int64)
-    r["near"] = np.zeros((0, 2), dtype=np.int64)
     _load_kernels(lmp, r)
 
 
@@ -702,8 +697,7 @@ def _rebuild_candidates(lmp, r):
     r["cand"] = cand
     if r["buf"].shape[0] < len(cand):
         r["buf"] = np.zeros((len(cand), 2), dtype=np.int64)
-        r["near"] = np.zeros((len(cand), 2), dtype=np.int64)
-    r["near_n"] = -1
+    r["near"].new_candidates(len(cand))
     r["rebuilds"] = r.get("rebuilds", 0) + 1
 
 
@@ -749,26 +743,7 @@ def post_force(ptr, vflag=0):
         r["failed"] = err
 
 
-NEAR_MARGIN = 0.2  # near-pair margin, largest radii (docs/engine.md: the late window's gain)
-NEAR_MIN_LIFE = 3  # steps a near-pair list must be expected to last to be worth making
-
-
-def _pairs_to_test(r):
-    """The candidate pairs this step's contacts are looked for in: a near-pair list
-    (contacts.near_pairs, gaps below NEAR_MARGIN) while no sphere can have moved 0.45 of the
-    margin since it was made (flight.advance's bound, summed), else all the candidates. The
-    touching pairs found, and their order, are the same either way. When spheres are fast
-    (early on) a list would last a step or two and cost more than it saves: then none is
-    made, judged from the last step's bound, the same on every rank."""
-    limit = 0.45 * r["near_margin"]
-    if r["near_n"] >= 0 and r["drift"] < limit:
-        return r["near"][:r["near_n"]]
-    if r["step_drift"] * NEAR_MIN_LIFE > limit or len(r["cand"]) == 0:
-        r["near_n"] = -1
-        return r["cand"]
-    r["near_n"] = near_pairs(r["tables"], r["cand"], r["near_margin"], r["near"])
-    r["drift"] = 0.0
-    return r["near"][:r["near_n"]]
+NEAR_MARGIN = 0.2  # near-pair margin, largest radii (contacts.NearPairs; docs/engine.md)
 
 
 def _post_force(lmp, r):
@@ -782,7 +757,7 @@ def _post_force(lmp, r):
         _rebuild_candidates(lmp, r)
         r["nbuild"] = nbuild
         r["atoms"] = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
-    pairs = _pairs_to_test(r)
+    pairs = r["near"].pairs(t, r["cand"])
     step = lmp.extract_global("ntimestep")
     if r["cfg"]["check_energy"] or "ws" in r:
         m = touching(t, pairs, r["buf"]) if len(pairs) else 0

@@ -13,7 +13,7 @@ from conftest import run_lmp
 from lammps_agglom.engine import params as kparams
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.checks import members_energy, resolve_checked
-from lammps_agglom.engine.contacts import candidate_pairs, minimum_image, near_pairs, touching
+from lammps_agglom.engine.contacts import NearPairs, candidate_pairs, minimum_image, touching
 from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.lammps_glue import configure, material_of
@@ -152,17 +152,17 @@ def test_members_energy_is_the_kinetic_energy():
 
 
 def test_near_pairs_see_every_contact_while_the_bound_holds():
-    """The glue's near-pair list (lammps_glue._pairs_to_test): advance's bound on the distance
-    a sphere moved is never below the true largest move, and while the summed bound stays
-    under 0.45 of the margin, touching on the near pairs finds exactly the pairs, in the same
-    order, that touching on all candidates finds; through impacts, merges and splits."""
+    """contacts.NearPairs as the glue drives it: advance's bound on the distance a sphere
+    moved is never below the true largest move, and touching on the pairs NearPairs gives
+    finds exactly the pairs, in the same order, that touching on all candidates finds; through
+    impacts, merges and splits, with the list made again whenever the summed bound demands."""
     t, p, cand, dt = _busy_tables()
     n = len(t.rad)
-    margin = 0.2 * t.rad.max()
-    near = np.zeros_like(cand)
+    near = NearPairs(0.2 * t.rad.max())
+    near.new_candidates(len(cand))
     buf = np.zeros_like(cand)
     ref = np.zeros_like(cand)
-    k_near, drift, builds, reused, d, sh = -1, 0.0, 0, 0, np.empty(3), np.empty(3, dtype=np.int64)
+    builds, reused, sizes, d, sh = 0, 0, [], np.empty(3), np.empty(3, dtype=np.int64)
     for step in range(300):
         before = t.pos.copy()
         moved = advance(t, dt)
@@ -172,12 +172,14 @@ def test_near_pairs_see_every_contact_while_the_bound_holds():
             minimum_image(d, t.box, sh)
             true_move = max(true_move, float(np.linalg.norm(d)))
         assert moved >= true_move * (1 - 1e-12)
-        drift += moved
-        if k_near < 0 or drift >= 0.45 * margin:
-            k_near, drift, builds = near_pairs(t, cand, margin, near), 0.0, builds + 1
-        else:
-            reused += 1
-        m = touching(t, near[:k_near], buf)
+        near.moved(moved)
+        had = near.n
+        pairs = near.pairs(t, cand)
+        if near.n >= 0:
+            builds += near.drift == 0.0
+            reused += near.drift > 0.0 and had >= 0
+            sizes.append(near.n)
+        m = touching(t, pairs, buf)
         m_ref = touching(t, cand, ref)
         assert m == m_ref and np.array_equal(buf[:m], ref[:m]), step
         if m:
@@ -185,4 +187,5 @@ def test_near_pairs_see_every_contact_while_the_bound_holds():
                                           np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
             assert code == 0
     assert t.count[kstate.ADHESIONS] > 0 and t.count[kstate.BONDS_BROKEN] > 0
-    assert reused > builds > 1 and k_near < len(cand) // 4  # the list was used, and small
+    # the list was made many times, used in between, and much smaller than the candidates
+    assert reused > builds > 1 and max(sizes) < len(cand) // 4

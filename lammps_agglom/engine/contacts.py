@@ -120,3 +120,43 @@ def near_pairs(t, cand, margin, out):
             out[m, 1] = j
             m += 1
     return m
+
+
+class NearPairs:
+    """The near-pair list of a run: the candidates whose gaps are below margin (m), tested
+    instead of all candidates while no sphere can have moved 0.45 margin since the list was
+    made (the sum of flight.advance's per-step bounds), so that the touching pairs found and
+    their order are the same as from all candidates. When spheres are fast (early on) a list
+    would last a step or two and cost more than it saves: then none is made and all
+    candidates are tested, judged from the last step's bound, the same on every rank."""
+
+    def __init__(self, margin, min_life=3):
+        self.margin = margin
+        self.limit = 0.45 * margin  # under margin / 2: room for round-off
+        self.min_life = min_life    # steps a list must be expected to last to be worth making
+        self.drift = 0.0            # summed bound since the list was made, m
+        self.last = np.inf          # the last step's bound, m
+        self.n = -1                 # pairs in the list, -1: no list
+        self.rows = np.zeros((0, 2), dtype=np.int64)
+
+    def new_candidates(self, ncand):
+        """The candidates changed: the list is void."""
+        self.n = -1
+        if self.rows.shape[0] < ncand:
+            self.rows = np.zeros((ncand, 2), dtype=np.int64)
+
+    def moved(self, bound):
+        """A step's free flight moved no sphere more than bound (m)."""
+        self.drift += bound
+        self.last = bound
+
+    def pairs(self, t, cand):
+        """The pairs of cand to look for this step's contacts in."""
+        if self.n >= 0 and self.drift < self.limit:
+            return self.rows[:self.n]
+        if self.last * self.min_life > self.limit or len(cand) == 0:
+            self.n = -1
+            return cand
+        self.n = near_pairs(t, cand, self.margin, self.rows)
+        self.drift = 0.0
+        return self.rows[:self.n]
