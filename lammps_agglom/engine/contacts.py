@@ -75,6 +75,17 @@ def minimum_image(d, box, shift):
             d[r] -= s * box[r]
 
 
+@njit(cache=True, inline="always")
+def _closer_than(t, i, j, margin, d, sh):
+    """Is the gap |d| - (a_i + a_j) between spheres i and j (minimum image) below margin (m)?
+    d (3,) and sh (3,) int are scratch."""
+    for r in range(3):
+        d[r] = t.pos[j, r] - t.pos[i, r]
+    minimum_image(d, t.box, sh)
+    reach = t.rad[i] + t.rad[j] + margin
+    return d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < reach * reach
+
+
 @njit(cache=True)
 def touching(t, cand, out):
     """Rows of cand (sorted) whose spheres overlap and belong to different aggregates;
@@ -85,13 +96,7 @@ def touching(t, cand, out):
     for q in range(cand.shape[0]):
         i = cand[q, 0]
         j = cand[q, 1]
-        if t.agg[i] == t.agg[j]:
-            continue
-        for r in range(3):
-            d[r] = t.pos[j, r] - t.pos[i, r]
-        minimum_image(d, t.box, sh)
-        rs = t.rad[i] + t.rad[j]
-        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < rs * rs:
+        if t.agg[i] != t.agg[j] and _closer_than(t, i, j, 0.0, d, sh):
             out[m, 0] = i
             out[m, 1] = j
             m += 1
@@ -111,11 +116,7 @@ def near_pairs(t, cand, margin, out):
     for q in range(cand.shape[0]):
         i = cand[q, 0]
         j = cand[q, 1]
-        for r in range(3):
-            d[r] = t.pos[j, r] - t.pos[i, r]
-        minimum_image(d, t.box, sh)
-        reach = t.rad[i] + t.rad[j] + margin
-        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < reach * reach:
+        if _closer_than(t, i, j, margin, d, sh):
             out[m, 0] = i
             out[m, 1] = j
             m += 1

@@ -5,13 +5,21 @@ from numba import njit
 
 @njit(cache=True, inline="always")
 def place_members(t, a):
-    """Sphere centres of aggregate slot a from its rigid state: c = X + Q off."""
+    """Sphere centres of aggregate slot a from its rigid state: c = X + Q off. Returns the
+    largest squared distance a centre moved in this placement, m^2."""
+    worst = 0.0
     s = t.head[a]
     while s >= 0:
+        moved = 0.0
         for r in range(3):
-            t.pos[s, r] = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
-                                       + t.Q[a, r, 2] * t.off[s, 2])
+            c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
+                             + t.Q[a, r, 2] * t.off[s, 2])
+            moved += (c - t.pos[s, r]) ** 2
+            t.pos[s, r] = c
+        if moved > worst:
+            worst = moved
         s = t.nxt[s]
+    return worst
 
 
 @njit(cache=True)
@@ -83,8 +91,8 @@ def advance(t, dt):
 
 @njit(cache=True)
 def _rotate_bodies(t, dt):
-    """The rotation half of advance, with the members placed as place_members does; returns
-    the largest distance a member moved in this placement (m), measured, not bounded."""
+    """The rotation half of advance, members placed; returns the largest distance a member
+    moved in this placement (m), measured, not bounded."""
     Lb = np.empty(3)
     worst = 0.0
     for a in range(t.size.shape[0]):
@@ -99,17 +107,7 @@ def _rotate_bodies(t, dt):
             _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
             _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
-        s = t.head[a]
-        while s >= 0:
-            moved = 0.0
-            for r in range(3):
-                c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
-                                 + t.Q[a, r, 2] * t.off[s, 2])  # = place_members, bit for bit
-                moved += (c - t.pos[s, r]) ** 2
-                t.pos[s, r] = c
-            if moved > worst:
-                worst = moved
-            s = t.nxt[s]
+        worst = max(worst, place_members(t, a))
     return np.sqrt(worst)
 
 
