@@ -1,4 +1,4 @@
-"""Resumable sweeps of the paper's Figures 3 and 4 (MODEL.md section 8), and their plots.
+"""Resumable sweeps of the paper's Figures 3 and 4 (docs/model.md section 8), and their plots.
 
     python analysis/sweep.py run   --figure 3 4 --seeds 3 [--reading literal] [--np 1] [--jobs 2]
     python analysis/sweep.py plot  --figure 3 4 [--reading literal] [--png-dir docs/img]
@@ -14,7 +14,7 @@ its vars.json holds the same -vars (another --Tmax or --var reruns it).
 At most --jobs runs (default 2; the machine has 2 shared cores) go at once; --np runs each
 under mpirun (results do not depend on the rank count).
 
-A reading (MODEL.md section 9) is a named set of -var values (READINGS below) or an ad-hoc
+A reading (docs/model.md section 9) is a named set of -var values (READINGS below) or an ad-hoc
 one, --reading "name:var=value,var=value". Extra -vars for every run: --var NAME VALUE.
 """
 from __future__ import annotations
@@ -39,9 +39,9 @@ FIGURES = {
     "qh": [dict(Qo=4, Qh=q) for q in (1, 1.25, 1.5, 2, 3, 4, 5, 6, 8, 16)],
 }
 
-# MODEL.md section 9's ambiguous choices, one -var set each (inputs/README.md explains them).
+# docs/model.md section 9's ambiguous choices, one -var set each (inputs/README.md explains them).
 READINGS = {
-    "literal": {},                                       # MODEL.md section 5 exactly
+    "literal": {},                                       # docs/model.md section 5 exactly
     "bonds-all": {"bonds_tested": "all"},
     "restructure-step": {"restructure": "step"},
     "stress-dt-step": {"stress_dt": "step"},

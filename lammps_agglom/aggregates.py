@@ -1,7 +1,7 @@
 """Aggregates of bonded spheres: merging (eq. 9), restructuring (paper section 5) and splitting.
 
 This is the reference ("oracle") pipeline for one contact, ``collide``, that the compiled
-LAMMPS engine is tested against. It follows /work/shared/MODEL.md sections 1, 4 and 5 exactly;
+LAMMPS engine is tested against. It follows docs/model.md sections 1, 4 and 5 exactly;
 the section 9 ambiguities are options whose defaults are the literal rules. SI units.
 Pure numpy + scipy.sparse.csgraph: no LAMMPS here.
 """
@@ -66,7 +66,7 @@ def body_from_spheres(centres, radii, rho: float, velocity=0.0, omega=0.0) -> Ri
 
 
 class Aggregate:
-    """One connected component of the bond graph moving as a rigid body (MODEL.md section 1).
+    """One connected component of the bond graph moving as a rigid body (docs/model.md section 1).
 
     ids      global sphere ids (int), kept sorted so that an aggregate has one canonical form
     centres  N x 3 sphere centres [m], unwrapped into one periodic image
@@ -222,7 +222,7 @@ def split(agg: Aggregate, broken: Iterable = ()) -> List[Aggregate]:
 
 
 # --------------------------------------------------------------------------------------------
-# Restructuring (paper section 5, MODEL.md section 5)
+# Restructuring (paper section 5, docs/model.md section 5)
 # --------------------------------------------------------------------------------------------
 
 @dataclass
@@ -239,7 +239,7 @@ class Restructuring:
 def restructure(before: Sequence[Aggregate], after: Sequence[Aggregate], duration: float,
                 material: Material, stress_factor: float = 2.0,
                 bonds_tested: str = "pre-existing") -> Restructuring:
-    """Debond after one impact of duration delta t [s] (MODEL.md section 5), then split.
+    """Debond after one impact of duration delta t [s] (docs/model.md section 5), then split.
 
     before: the aggregates involved, pre-impact; after: the same spheres post-impact (two
     rebounded aggregates or one merged one). For each sphere s with tested bonds B_s:
@@ -323,7 +323,7 @@ def collide(agg1: Aggregate, agg2: Aggregate, sphere_id1, sphere_id2, material: 
 
     Centres must already be in one periodic image. A contact of an aggregate with itself (same
     sphere ids, e.g. its own periodic image) is ignored, as contacts inside a rigid body are
-    (MODEL.md section 3): the aggregate is returned unchanged.
+    (docs/model.md section 3): the aggregate is returned unchanged.
     """
     i = agg1.index_of(sphere_id1)
     j = agg2.index_of(sphere_id2)

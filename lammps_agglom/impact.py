@@ -1,9 +1,9 @@
 """One impact between two rigid aggregates: Temizer & Zohdi eqs. 1-9, solved exactly.
 
-Everything here follows /work/shared/MODEL.md section 4 (conventions, friction cap) and
+Everything here follows docs/model.md section 4 (conventions, friction cap) and
 section 7 (closed-form thresholds). SI units throughout: m, s, kg, Pa.
 
-Conventions (MODEL.md section 4)
+Conventions (docs/model.md section 4)
     n  = (c2 - c1)/|c2 - c1|                 unit normal from sphere 1 to sphere 2
     C  = c1 + a1/(a1 + a2) (c2 - c1)        contact point (symmetric in the two spheres)
     R_k = C - X_k                           lever arm of body k
@@ -25,7 +25,7 @@ import numpy as np
 
 RESTITUTION_METHODS = ("exact", "fixed-point")
 
-# Slip below this fraction of |u| has no defined direction: no friction (MODEL.md section 4).
+# Slip below this fraction of |u| has no defined direction: no friction (docs/model.md section 4).
 SLIP_EPS = 1e-12
 # |n.K t| below this fraction of sqrt(n.K n  t.K t) counts as "no n-t coupling" (two free
 # spheres, or a sphere on a wall): e is then independent of mu and the cap is closed-form.
@@ -52,7 +52,7 @@ class Material:
     rho     sphere density [kg/m^3]
     tol_e   tolerance of the paper's fixed-point iteration for e [-]
     restitution  'exact' (closed form, default) or 'fixed-point' (the paper's iteration)
-    friction_cap cap mu so that friction never reverses the slip (MODEL.md section 4)
+    friction_cap cap mu so that friction never reverses the slip (docs/model.md section 4)
     fixed_point_relaxation  omega of e <- e + omega (g(e) - e); 1 is the paper's (undamped)
     fixed_point_max_iter    cap on the number of g evaluations
     """
@@ -148,7 +148,7 @@ def _vec3(x, name):
 
 @dataclass
 class RigidBody:
-    """State of one aggregate (MODEL.md section 1).
+    """State of one aggregate (docs/model.md section 1).
 
     mass [kg]; inertia [kg m^2] 3x3 lab-frame tensor about com; com [m]; velocity [m/s] of
     the com; omega [rad/s] angular velocity.
@@ -249,7 +249,7 @@ def merge_bodies(body1: RigidBody, body2: RigidBody) -> RigidBody:
 # --------------------------------------------------------------------------------------------
 
 def restitution(k: float, material: Material) -> float:
-    """Coefficient of restitution e(k) in closed form (eqs. 6-8, MODEL.md section 4).
+    """Coefficient of restitution e(k) in closed form (eqs. 6-8, docs/model.md section 4).
 
     k = u_n^2 m_eff / (2 H phi zeta a_min) [-]. e = 0 exactly for k >= A_f; otherwise the unique
     root in (0, 1] of (k - A_f + A_o) e^2 + (2 A_f - A_o + 2 k) e + (k - A_f) = 0.
@@ -300,7 +300,7 @@ def _fixed_point(k, material, tol, relax, max_iter):
 
 def restitution_fixed_point(k: float, material: Material, relax: Optional[float] = None,
                             max_iter: Optional[int] = None, tol: Optional[float] = None):
-    """The paper's fixed-point solution of e(k), relaxed and capped (MODEL.md section 4).
+    """The paper's fixed-point solution of e(k), relaxed and capped (docs/model.md section 4).
 
     relax (omega), max_iter and tol default to material.fixed_point_relaxation,
     material.fixed_point_max_iter and material.tol_e. relax = 1 is the paper's undamped
@@ -362,7 +362,7 @@ def resolve_impact(body1: RigidBody, body2: RigidBody, c1, a1: float, c2, a2: fl
                    material: Material) -> Optional[Impact]:
     """Resolve the impact of sphere 1 (centre c1, radius a1, part of body1) on sphere 2 (of body2).
 
-    Eqs. 1-8 with the friction cap of MODEL.md section 4; eq. 9 on adhesion (e == 0).
+    Eqs. 1-8 with the friction cap of docs/model.md section 4; eq. 9 on adhesion (e == 0).
     Returns None when the spheres do not approach (u_n <= 0).
     """
     c1 = np.asarray(c1, dtype=float)
@@ -475,7 +475,7 @@ def resolve_impact(body1: RigidBody, body2: RigidBody, c1, a1: float, c2, a2: fl
 
 
 # --------------------------------------------------------------------------------------------
-# Closed-form thresholds (MODEL.md section 7): equal spheres of density rho, head-on.
+# Closed-form thresholds (docs/model.md section 7): equal spheres of density rho, head-on.
 # --------------------------------------------------------------------------------------------
 
 def v_min(material: Material) -> float:
@@ -496,7 +496,7 @@ def v_stick(N: int, material: Material) -> float:
 
 def v_break(N: int, material: Material) -> float:
     """The model's debonding speed of the chain's end sphere after the sphere stuck:
-    V_break = sqrt((N+1) Q_h / 4) V_min, Q_h = sigma_u/H [m/s] (MODEL.md section 7).
+    V_break = sqrt((N+1) Q_h / 4) V_min, Q_h = sigma_u/H [m/s] (docs/model.md section 7).
     Valid where V_break >= V_stick (N >= 2/Q_h); below that the break happens in rebound."""
     return math.sqrt((N + 1) * material.Q_h / 4.0) * v_min(material)
 

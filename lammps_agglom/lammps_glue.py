@@ -92,7 +92,7 @@ _VARS = {  # -var name -> (Scene field or config key, type)
     "b": ("b", float),
     "H": ("H", float), "zeta": ("zeta", float), "Ao": ("A_o", float), "Af": ("A_f", float),
     "rho": ("rho", float), "check_energy": ("check_energy", float), "restart_every": ("restart_every", float), "resume": ("resume", str),
-    # MODEL.md section 9 readings (engine/readings.py) and the fixed-point tolerance
+    # docs/model.md section 9 readings (engine/readings.py) and the fixed-point tolerance
     "restructure": ("restructure", str), "stress_dt": ("stress_dt", str),
     "stress_area": ("stress_area", str), "contacts": ("contacts", str),
     "tol_e": ("tol_e", float),
@@ -185,7 +185,7 @@ def configure(values):
     for name, choices in kparams.READING_CHOICES.items():
         if cfg["readings"][name] not in choices:
             raise SceneError(f"-var {name} {cfg['readings'][name]!r} is invalid: it must be "
-                             f"{' or '.join(choices)} (MODEL.md section 9; inputs/README.md)")
+                             f"{' or '.join(choices)} (docs/model.md section 9; inputs/README.md)")
     if cfg["check_energy"] and not all(cfg["readings"][n] == c[0]
                                        for n, c in kparams.READING_CHOICES.items()):
         raise SceneError("-var check_energy 1 checks the literal (default) readings only: "
@@ -201,7 +201,7 @@ CHAIN_RADIUS = 7.255663357195624e-05  # m, the paper scene's radius
 
 
 def chain_values(values):
-    """MODEL.md section 7's experiment as scene values: a striker (tags 1..M; M = 1, the
+    """docs/model.md section 7's experiment as scene values: a striker (tags 1..M; M = 1, the
     section's sphere, by default) meets a straight chain of N touching, bonded spheres (tags
     M+1..M+N) along its axis, both at V; the striker's axis is offset sideways by b radii
     (b = 0: head-on). M > 1 or b > 0 make it an aggregate-aggregate impact with rotation."""
@@ -762,7 +762,7 @@ def _post_force(lmp, r):
     if r["cfg"]["check_energy"] or "ws" in r:
         m = touching(t, pairs, r["buf"]) if len(pairs) else 0
         code, nimp, P = 0, 0, None
-        if m and "ws" in r:  # a MODEL.md section 9 reading (engine/readings.py)
+        if m and "ws" in r:  # a docs/model.md section 9 reading (engine/readings.py)
             from .engine.readings import resolve_contacts_readings
             ws = r["ws"]
             code, nimp, nfall = resolve_contacts_readings(

@@ -1,4 +1,4 @@
-"""The paper's representative volume (section 6, MODEL.md section 8): pure numpy/numba.
+"""The paper's representative volume (section 6, docs/model.md section 8): pure numpy/numba.
 
 Builds the scene from the user's parameters (validated), packs the spheres randomly without
 overlap, and gives every sphere a speed of exactly V_o with zero total momentum.

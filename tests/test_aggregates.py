@@ -1,4 +1,4 @@
-"""Tests of lammps_agglom.aggregates: bodies of spheres, merge/split, restructuring (MODEL.md
+"""Tests of lammps_agglom.aggregates: bodies of spheres, merge/split, restructuring (docs/model.md
 section 5) and the reference pipeline ``collide`` (pure numpy + scipy, no LAMMPS)."""
 import math
 

@@ -1,4 +1,4 @@
-"""Tests of lammps_agglom.impact against MODEL.md sections 4 and 7 (pure numpy, no LAMMPS)."""
+"""Tests of lammps_agglom.impact against docs/model.md sections 4 and 7 (pure numpy, no LAMMPS)."""
 import math
 
 import numpy as np
@@ -126,7 +126,7 @@ def test_restitution_rejects_negative_k():
 
 
 # --------------------------------------------------------------------------------------------
-# Closed-form thresholds (MODEL.md section 7) by bisection through resolve_impact
+# Closed-form thresholds (docs/model.md section 7) by bisection through resolve_impact
 # --------------------------------------------------------------------------------------------
 
 MATERIALS = [Material(), Material(H=1.1e9, A_o=0.05, A_f=0.45, zeta=1e-3, rho=2500.0, mu=0.0)]
@@ -263,7 +263,7 @@ def test_chain_on_wall_cap_and_painleve(vy):
     """A straight 8-chain hits a wall end-on at 30 degrees, mu = 2. vy = -1: n.K(n + mu t) < 0
     (the rigid-body Painleve case: no impulse of that direction can stop the approach); the
     uncapped option then falls back to the cap. vy = +1: the uncapped impulse gains kinetic
-    energy (MODEL.md: 'without the cap ... can gain energy'); the cap prevents it."""
+    energy (docs/model.md: 'without the cap ... can gain energy'); the cap prevents it."""
     N, th = 8, math.radians(150)
     axis = np.array([math.cos(th), math.sin(th), 0.0])
     huge = 1e30
@@ -321,7 +321,7 @@ def test_undamped_fixed_point_diverges_where_model_says():
         return k * (2 * (1 + e) * D + (1 + e) ** 2 * (m.A_f - m.A_o)) / D ** 2
 
     k1 = bisect_threshold(lambda k: gprime_at_root(k) > 1.0, 1e-4, 0.5)
-    assert 0.029 < k1 < 0.031 and 0.67 < restitution(k1, m) < 0.69  # MODEL.md: k > ~0.03, e < ~0.68
+    assert 0.029 < k1 < 0.031 and 0.67 < restitution(k1, m) < 0.69  # docs/model.md: k > ~0.03, e < ~0.68
     for k in (0.05, 0.1, 0.3, 0.5):
         e, it, err = restitution_fixed_point(k, m, relax=1.0, max_iter=500, tol=1e-4)
         assert it == 500 and err > 1e-2  # never settles
@@ -417,7 +417,7 @@ def test_random_impacts_conserve_and_dissipate():
                 assert np.linalg.norm(bb.angular_momentum(imp.contact) - Lc) <= 1e-12 * L_scale
             if imp.mu_eff > 0 and (mat.friction_cap or imp.mu_eff < mat.mu):
                 # capped friction never reverses the slip (at mu_eff = 0 the normal impulse
-                # alone may, through K's n-t coupling: MODEL.md section 4)
+                # alone may, through K's n-t coupling: docs/model.md section 4)
                 assert u_post @ imp.slip_dir >= -1e-12 * u_scale
         if mat.mu > 0 and imp.slip_dir is not None:
             counts["uncapped" if imp.mu_eff == mat.mu else "capped" if imp.mu_eff > 0 else "zero"] += 1

@@ -32,7 +32,7 @@ def chain(lmp_run, N, V, Qh=0.5, **extra):
 
 @pytest.mark.parametrize("N,Qh", [(2, 2.0), (4, 1.0), (8, 0.5), (16, 0.5)])
 def test_chain_reproduces_v_stick_and_v_break_within_1_percent(lmp_run, N, Qh):
-    """MODEL.md section 7 through the whole engine (V_break > V_stick needs Qh > 2/N)."""
+    """docs/model.md section 7 through the whole engine (V_break > V_stick needs Qh > 2/N)."""
     mat = Material(sigma_u=Qh * MAT.H)
     vs, vb = impact.v_stick(N, mat), impact.v_break(N, mat)
     assert vb > 1.02 * vs

@@ -1,4 +1,4 @@
-"""MODEL.md section 9's reading options (lammps_agglom.engine.readings, -var restructure,
+"""docs/model.md section 9's reading options (lammps_agglom.engine.readings, -var restructure,
 stress_dt, stress_area, contacts, tol_e): each does what inputs/README.md says, conserves
 momentum and angular momentum, never raises the kinetic energy, and with every option at
 its literal value reproduces the default path (step.resolve_contacts) bit for bit."""
@@ -68,7 +68,7 @@ def chain_tables(N, V_sphere, V_chain, second=None):
 
 def end_stress(N, V, duration_or_dt):
     """Stress on the chain's end sphere (one pre-existing bond) after sphere-chain adhesion
-    head-on, both at V: |dv| = 2V/(N+1) (MODEL.md section 7), F = 2 m |dv| / dt."""
+    head-on, both at V: |dv| = 2V/(N+1) (docs/model.md section 7), F = 2 m |dv| / dt."""
     m = 4 / 3 * math.pi * R ** 3 * RHO
     return 2 * m * (2 * V / (N + 1)) / duration_or_dt / (0.6 * math.pi * R * R)
 

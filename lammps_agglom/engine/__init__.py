@@ -2,7 +2,7 @@
 
 Data flow of a step (one module each):
     state.py     flat replicated tables (spheres by tag, aggregates by id) <-> per-atom arrays
-    flight.py    free flight of every aggregate (MODEL.md section 2), sphere positions
+    flight.py    free flight of every aggregate (docs/model.md section 2), sphere positions
     contacts.py  candidate pairs from LAMMPS -> touching pairs of different aggregates
     impacts.py   one impact, paper eqs. 1-8 solved exactly (the hot path of resolve_impact)
     topology.py  merge (eq. 9), restructuring (section 5) and split

@@ -2,7 +2,7 @@
 
 The candidates are LAMMPS's own neighbor list (pair cutoff 2 a_max plus the neighbor skin,
 read with compute property/local natom1 natom2), gathered from all ranks, made unique and
-sorted by (min tag, max tag): the fixed, rank-independent order of MODEL.md section 6. They
+sorted by (min tag, max tag): the fixed, rank-independent order of docs/model.md section 6. They
 are read again after every rebuild of that list (thermo keyword nbuild); LAMMPS rebuilds it
 before any sphere has moved half the skin, so every pair within 2 a_max is in it. Distances
 are recomputed here from the replicated tables, so every rank takes the same decisions bit

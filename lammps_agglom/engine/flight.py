@@ -1,4 +1,4 @@
-"""Free flight of every aggregate over one time step (MODEL.md section 2)."""
+"""Free flight of every aggregate over one time step (docs/model.md section 2)."""
 import numpy as np
 from numba import njit
 

@@ -1,6 +1,6 @@
 """One impact between two rigid bodies, compiled: the engine's hot path.
 
-The same law as lammps_agglom.impact.resolve_impact (MODEL.md section 4, paper eqs. 1-8),
+The same law as lammps_agglom.impact.resolve_impact (docs/model.md section 4, paper eqs. 1-8),
 written over plain arrays so that a step's contacts can be resolved in one compiled loop.
 tests/test_engine_kernels.py checks that the two agree to round-off.
 """
@@ -22,7 +22,7 @@ def _cross(a, b, out):
 
 @njit(cache=True)
 def restitution_exact(k, A_o, A_f):
-    """e for the impact number k: the root in (0, 1) of the quadratic of MODEL.md section 4,
+    """e for the impact number k: the root in (0, 1) of the quadratic of docs/model.md section 4,
     or 0 when k >= A_f. Written as 2(A_f - k)/(b + sqrt(D)), which never cancels."""
     if k >= A_f:
         return 0.0
@@ -126,7 +126,7 @@ def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
 @njit(cache=True)
 def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free_pair, p,
                  P_out, wk):
-    """Impulse of one impact (MODEL.md section 4).
+    """Impulse of one impact (docs/model.md section 4).
 
     Units SI. X are the centres of mass (in the image of the contact point C), V, W the
     velocities and angular velocities, Iinv the lab-frame inverse inertia tensors, n the unit

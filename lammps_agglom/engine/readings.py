@@ -1,6 +1,6 @@
-"""MODEL.md section 9's alternative readings of the rules, compiled; off the default path.
+"""docs/model.md section 9's alternative readings of the rules, compiled; off the default path.
 
-The default (MODEL.md sections 5-6 as written) is step.resolve_contacts, which the glue
+The default (docs/model.md sections 5-6 as written) is step.resolve_contacts, which the glue
 calls unless a -var below asks for another reading. resolve_contacts_readings reproduces it
 exactly when every option has its literal value (tests/test_readings.py checks that, bit
 for bit), and otherwise changes only what its option says:
@@ -106,7 +106,7 @@ def _bond_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
 @njit(cache=True)
 def restructure_impact(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken):
     """topology.restructure with the STRESS_DT and STRESS_AREA options (identical to it for
-    their literal values): MODEL.md section 5 after one impact."""
+    their literal values): docs/model.md section 5 after one impact."""
     sigma_u = p[P_.SIGMA_U]
     factor = p[P_.STRESS_FACTOR]
     A_f = p[P_.A_F]
@@ -232,7 +232,7 @@ def _apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2):
 @njit(cache=True)
 def _sequential(t, contacts, qlist, nq, p, ws_owner, ws_broken, per_step, v0, dur, touched,
                 tlist, nt, newb, nnew):
-    """The sequential loop (MODEL.md section 6) over contacts[qlist[:nq]]. With per_step the
+    """The sequential loop (docs/model.md section 6) over contacts[qlist[:nq]]. With per_step the
     per-impact restructuring is replaced by recording for restructure_step. Returns
     (error code, impacts, nt, nnew)."""
     Iinv1 = np.empty((3, 3))

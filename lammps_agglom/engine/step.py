@@ -1,4 +1,4 @@
-"""Sequential resolution of one step's contacts (MODEL.md section 6), compiled."""
+"""Sequential resolution of one step's contacts (docs/model.md section 6), compiled."""
 import numpy as np
 from numba import njit
 

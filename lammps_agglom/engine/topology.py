@@ -1,4 +1,4 @@
-"""Merges (paper eq. 9), restructuring (section 5, MODEL.md section 5) and splits, compiled.
+"""Merges (paper eq. 9), restructuring (section 5, docs/model.md section 5) and splits, compiled.
 
 Reference: lammps_agglom.aggregates (numpy + scipy.sparse.csgraph). The split here walks the
 bond graph of the one aggregate an impact touched, which is what makes it cheap enough to run
@@ -304,7 +304,7 @@ def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken
 
 @njit(cache=True)
 def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken, wk):
-    """MODEL.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
+    """docs/model.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
     the spheres involved; owner[s] in {0, 1} tells which pre-impact body (Vb, Wb, Xb rows)
     sphere s belonged to; (new_i, new_j) is the bond this impact made (-1 if none), not tested
     unless p[BONDS_ALL]. broken: scratch bool (N,); wk: WORK_TOPOLOGY doubles. Returns the number of bonds broken; the
