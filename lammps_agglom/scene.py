@@ -62,6 +62,14 @@ class Scene:
             if not (isinstance(value, (int, float, np.integer, np.floating)) and ok) or (
                     isinstance(value, float) and math.isnan(value)):
                 raise SceneError(f"-var {name} {value!r} is invalid: it {why}")
+        if self.radius_ratio != 1 and self.radius_ratio ** 3 > self.N_s - 1:
+            # masses a^3 span at most radius_ratio^3: with N_s - 1 >= that no sphere outweighs
+            # all the others together, so speeds V_o with zero momentum exist (generate)
+            raise SceneError(
+                f"-var radius_ratio {self.radius_ratio!r} is invalid with -var Ns {self.N_s!r}: "
+                f"it must satisfy radius_ratio^3 <= Ns - 1 = {int(self.N_s) - 1}, or the "
+                "heaviest sphere may outweigh all the others and equal speeds V_o cannot sum "
+                "to zero momentum; raise Ns or lower radius_ratio")
         self.N_s = int(self.N_s)
         self.seed = int(self.seed)
         return self
@@ -261,16 +269,79 @@ def velocities(n, V_o, rng):
     return v
 
 
+def _close_polygon(m, rng):
+    """Unit vectors u (k, 3), random in direction, with sum m_i u_i = 0 to round-off: the sides
+    m_i u_i of a closed polygon. Needs k >= 3 and max(m) <= sum of the others.
+
+    The sides are laid one after the other from the origin. Side j turns by an angle whose
+    cosine is drawn uniformly from the range that keeps the remaining sides able to close the
+    polygon (gap g to the origin in [max(0, 2 max(rest) - sum(rest)), sum(rest)], law of
+    cosines), about an axis drawn uniformly; the last side runs back to the origin."""
+    k = len(m)
+    u = np.empty((k, 3))
+    P = np.zeros(3)
+    for j in range(k - 1):
+        rest = m[j + 1:]
+        lo, hi = max(0.0, 2.0 * rest.max() - rest.sum()), rest.sum()
+        p = float(np.linalg.norm(P))
+        d = rng.normal(size=3)
+        if j == 0:
+            w = d / np.linalg.norm(d)
+        else:
+            e = P / p
+            g_lo, g_hi = max(lo, abs(p - m[j])), min(hi, p + m[j])
+            # |P + m_j w|^2 = p^2 + m_j^2 + 2 p m_j c for c = cos(angle between w and P)
+            c_lo, c_hi = ((g * g - p * p - m[j] * m[j]) / (2.0 * p * m[j]) for g in (g_lo, g_hi))
+            c = min(1.0, max(-1.0, c_lo + (c_hi - c_lo) * rng.random()))
+            f = d - e * np.dot(d, e)
+            f /= np.linalg.norm(f)
+            w = c * e + math.sqrt(max(0.0, 1.0 - c * c)) * f
+            w /= np.linalg.norm(w)
+        u[j] = w
+        P = P + m[j] * w
+    u[k - 1] = -P / np.linalg.norm(P)
+    return u
+
+
+def polydisperse_velocities(m, V_o, rng):
+    """Velocities (m/s) of speed exactly V_o (to round-off) with sum m_i v_i = 0 for unequal
+    masses m (pairs of opposite velocities need equal masses): the spheres, heaviest first,
+    are cut into groups of at least three in which no mass exceeds the sum of the others
+    (a group that cannot close takes the next lighter spheres; the lightest left over join the
+    last group), and each group's velocities are V_o times the sides of a random closed
+    polygon (_close_polygon). Reproducible by rng. Raises SceneError if the heaviest sphere
+    outweighs all the others together (then no such velocities exist)."""
+    order = np.argsort(-m, kind="stable")
+    groups, cur = [], []
+    for i in order:
+        cur.append(i)
+        mc = m[cur]
+        if len(cur) >= 3 and mc.max() <= mc.sum() - mc.max():
+            groups.append(cur)
+            cur = []
+    if cur:
+        if not groups:
+            raise SceneError("the heaviest sphere outweighs all the others together: spheres "
+                             "of one speed V_o cannot have zero total momentum; raise Ns or "
+                             "lower radius_ratio")
+        groups[-1] += cur  # lighter than that group's heaviest: it still closes
+    v = np.empty((len(m), 3))
+    for g in groups:
+        v[g] = V_o * _close_polygon(m[g], rng)
+    return v
+
+
 def generate(scene: Scene):
-    """(positions, radii, velocities) of the scene, reproducible by scene.seed."""
+    """(positions, radii, velocities) of the scene, reproducible by scene.seed. Every speed
+    is V_o and the total momentum is zero (to round-off): equal masses by opposite pairs
+    (velocities), unequal ones by closed polygons (polydisperse_velocities)."""
     if not scene.derived:
         scene.derive()
     rng = np.random.default_rng(scene.seed)
     rad = radii(scene, rng)
     pos = pack(scene, rad, rng)
-    vel = velocities(scene.N_s, scene.derived["V_o"], rng)
-    if scene.radius_ratio != 1.0:
-        # unequal masses: remove the small net momentum, then rescale speeds back to V_o
-        m = rad ** 3
-        vel -= (m[:, None] * vel).sum(0) / m.sum()
+    if scene.radius_ratio == 1.0:
+        vel = velocities(scene.N_s, scene.derived["V_o"], rng)
+    else:
+        vel = polydisperse_velocities(rad ** 3, scene.derived["V_o"], rng)
     return pos, rad, vel
