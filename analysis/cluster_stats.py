@@ -7,8 +7,12 @@ Per frame: T, Q_a, Q_b, aggregate count, size distribution, radii of gyration (u
 fractal dimensions and a contact-cluster cross-check; CSV rows are written as frames are read.
 --plot OUT.png writes OUT.png (Q_a, Q_b against T, runs overlaid, as the paper's Figs. 3-4),
 OUT_sizes.png (final size distributions) and OUT_largest.png (largest aggregate in 3-D).
-Exit status: 0 on success, 1 if any dump could not be analysed to its end (one ERROR line
-each; results before the bad frame are kept), 2 on bad usage. See docs/analysis.md.
+Every output is written to a temporary file beside it and moved into place (os.replace) at
+the end, only when every dump gave at least one frame: a failed run leaves earlier outputs
+untouched. Exit status: 0 on success, 1 if any dump could not be analysed to its end (one
+ERROR line each; results before the bad frame are kept), 2 on bad usage (one ERROR line: an
+option out of range, --time-per-step against a dump's .json, a --history of another run).
+See docs/analysis.md.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ import argparse
 import csv
 import math
 import os
+import re
 import sys
 import warnings
 
@@ -27,7 +32,9 @@ import numpy as np  # noqa: E402
 
 from lammps_agglom.analysis import (  # noqa: E402
     AGGREGATE_COLUMNS, DEFAULT_CONTACT_TOL, DEFAULT_FRACTAL_MIN_SIZE, FRAME_COLUMNS,
-    AggregateAnalysis, DumpError, read_meta,
+    HISTORY_REQUIRED, PARAMETER_RANGES, AggregateAnalysis, DumpError, history_scene,
+    history_time_per_step, parameter_problem, read_meta, results_difference, scene_difference,
+    time_per_step_conflict,
 )
 
 #: Scene parameters that may label a run, in order of preference.
@@ -83,12 +90,55 @@ def _fmt(v):
     return v
 
 
-class CsvStreams:
-    """Frame and aggregate CSVs, one row written (and flushed) per frame."""
+class Outputs:
+    """The run's output files, each written to a temporary file in its own folder and moved
+    over the final name (os.replace, atomic on one file system) by :meth:`commit`, or removed
+    by :meth:`discard`: a run that fails leaves the files of an earlier run as they were."""
 
-    def __init__(self, frame_path, agg_path):
-        self.frame_fh = open(frame_path, "w", newline="") if frame_path else None
-        self.agg_fh = open(agg_path, "w", newline="") if agg_path else None
+    def __init__(self):
+        self.pending = []  # (temporary path, final path, open file)
+
+    def open(self, path, mode="w"):
+        """A new file that becomes ``path`` on commit. Raises OSError naming ``path``."""
+        folder, name = os.path.split(os.path.abspath(path))
+        tmp = os.path.join(folder, f".{name}.{os.getpid()}.tmp")
+        try:
+            fh = open(tmp, mode, newline="") if "b" not in mode else open(tmp, mode)
+        except OSError as exc:
+            raise OSError(exc.errno, exc.strerror, path) from None
+        self.pending.append((tmp, path, fh))
+        return fh
+
+    def reserve(self, path):
+        """The temporary path (already created, so writable) that becomes ``path`` on commit,
+        for writers that take a name (matplotlib)."""
+        self.open(path, "wb").close()
+        return self.pending[-1][0]
+
+    def commit(self):
+        for _, _, fh in self.pending:
+            fh.close()
+        for tmp, path, _ in self.pending:
+            os.replace(tmp, path)
+        self.pending = []
+
+    def discard(self):
+        for tmp, _, fh in self.pending:
+            fh.close()
+            try:
+                os.remove(tmp)
+            except OSError:
+                pass
+        self.pending = []
+
+
+class CsvStreams:
+    """Frame and aggregate CSVs, one row written (and flushed) per frame, into files of
+    ``outputs`` (committed or discarded with them)."""
+
+    def __init__(self, outputs, frame_path, agg_path):
+        self.frame_fh = outputs.open(frame_path) if frame_path else None
+        self.agg_fh = outputs.open(agg_path) if agg_path else None
         self.frame_w = self.agg_w = None
         if self.frame_fh:
             self.frame_w = csv.writer(self.frame_fh)
@@ -117,15 +167,19 @@ class CsvStreams:
                 self.agg_fh.flush()
         return on_frame
 
-    def close(self):
-        for fh in (self.frame_fh, self.agg_fh):
-            if fh:
-                fh.close()
-
 
 # ------------------------------------------------------------------------------------------
 # Plots
 # ------------------------------------------------------------------------------------------
+
+def _save(fig, path, fmt):
+    """Save to ``path`` (a temporary file of Outputs) in format ``fmt`` (the final name's
+    suffix: the temporary name's is not)."""
+    import matplotlib.pyplot as plt
+
+    fig.savefig(path, dpi=120, format=fmt)
+    plt.close(fig)
+
 
 def _plot_paths(out_png):
     root, ext = os.path.splitext(out_png)
@@ -133,7 +187,7 @@ def _plot_paths(out_png):
     return root + ext, root + "_sizes" + ext, root + "_largest" + ext
 
 
-def plot_histories(runs, histories, title, path):
+def plot_histories(runs, histories, title, path, fmt=None):
     """Q_a (top) and Q_b (bottom) against T, one line per run (paper Figs. 3 and 4)."""
     import matplotlib.pyplot as plt
 
@@ -167,11 +221,10 @@ def plot_histories(runs, histories, title, path):
     if title:
         ax_a.set_title(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, fmt)
 
 
-def plot_sizes(runs, path):
+def plot_sizes(runs, path, fmt=None):
     """Final-frame size distribution: number of aggregates of each size, and the fraction of
     spheres they hold."""
     import matplotlib.pyplot as plt
@@ -196,11 +249,10 @@ def plot_sizes(runs, path):
     ax_n.legend(fontsize=8)
     fig.suptitle("size distribution, final frame")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, fmt)
 
 
-def plot_largest(runs, path):
+def plot_largest(runs, path, fmt=None):
     """3-D scatter of each run's largest final aggregate, spheres drawn (approximately) to
     scale, in micrometres about the centre of mass (paper Fig. 1)."""
     import matplotlib.pyplot as plt
@@ -235,14 +287,46 @@ def plot_largest(runs, path):
     if not runs:
         fig.text(0.5, 0.5, "no frame analysed", ha="center")
     fig.subplots_adjust(left=0.02, right=0.95, bottom=0.04, top=0.9, wspace=0.15, hspace=0.2)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    _save(fig, path, fmt)
 
 
 # ------------------------------------------------------------------------------------------
 
+class Parser(argparse.ArgumentParser):
+    """argparse with bad usage as one line, like the engine's bad -var lines: ``ERROR: --stride
+    -1 is invalid: it must be an integer >= 1 (...)``, exit status 2."""
+
+    def error(self, message):
+        m = re.match(r"argument (\S+): (.*)", message, re.S)
+        if m and m.group(2).startswith(m.group(1).split("/")[0] + " "):
+            self.exit(2, f"ERROR: {m.group(2)}\n")  # a validator's line: it names the option
+        self.exit(2, f"ERROR: {message}; see {self.prog} --help\n")
+
+
+def _option_value(name):
+    """argparse type= for the option --NAME (name as in PARAMETER_RANGES): a number in its
+    valid range, else ArgumentTypeError naming the option, the value and the range."""
+    option = "--" + name.replace("_", "-")
+    kind, example = PARAMETER_RANGES[name][0], PARAMETER_RANGES[name][-1]
+
+    def convert(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{option} {text!r} is not {'an integer' if kind is int else 'a number'}; "
+                f"give e.g. {option} {example}") from None
+        why = parameter_problem(name, value)
+        if why is not None:
+            raise argparse.ArgumentTypeError(
+                f"{option} {text} is invalid: it {why}; give e.g. {option} {example}")
+        return value
+    convert.__name__ = name
+    return convert
+
+
 def build_parser():
-    p = argparse.ArgumentParser(
+    p = Parser(
         prog="cluster_stats.py",
         description="Aggregate statistics (Q_a, Q_b, sizes, radii of gyration, fractal "
                     "dimension, contact cross-check) from lammps-agglom dump files.")
@@ -253,30 +337,79 @@ def build_parser():
     p.add_argument("--agg-csv", metavar="PATH",
                    help="per-aggregate CSV (default: OUT_aggregates.csv beside --csv)")
     p.add_argument("--no-agg-csv", action="store_true", help="do not write the per-aggregate CSV")
-    p.add_argument("--agg-min-size", type=int, default=2, metavar="N",
+    p.add_argument("--agg-min-size", type=_option_value("agg_min_size"), default=2, metavar="N",
                    help="per-aggregate CSV rows for aggregates of at least N spheres (default 2)")
     p.add_argument("--plot", metavar="OUT.png",
                    help="write OUT.png (Q_a, Q_b vs T), OUT_sizes.png, OUT_largest.png")
     p.add_argument("--history", nargs="+", default=[], metavar="HIST.csv",
                    help="engine history CSVs to overlay (dashed); paired with the dumps in "
-                        "order when as many are given")
-    p.add_argument("--time-per-step", type=float, metavar="X",
-                   help="T per timestep when FILE.json is absent (else the step is reported)")
-    p.add_argument("--radius", type=float, metavar="A",
+                        "order when as many are given; each must be of a dump's run")
+    p.add_argument("--time-per-step", type=_option_value("time_per_step"), metavar="X",
+                   help="T per timestep for dumps without FILE.json (else the step is "
+                        "reported); an error where it disagrees with a FILE.json")
+    p.add_argument("--radius", type=_option_value("radius"), metavar="A",
                    help="sphere radius (m) if the dump has no radius column and no FILE.json")
-    p.add_argument("--contact-tol", type=float, default=DEFAULT_CONTACT_TOL, metavar="TOL",
-                   help="touching if distance < (a_i+a_j)(1+TOL) (default %(default)g)")
+    p.add_argument("--contact-tol", type=_option_value("contact_tol"),
+                   default=DEFAULT_CONTACT_TOL, metavar="TOL",
+                   help="touching if distance < (a_i+a_j)(1+TOL), TOL in [0, 1) "
+                        "(default %(default)g)")
     p.add_argument("--no-contacts", action="store_true",
                    help="skip the contact-cluster cross-check (faster)")
     p.add_argument("--unwrap", choices=("images", "contacts"),
                    help="unwrap aggregates by image flags (default when ix iy iz are dumped) "
                         "or by a BFS over touching spheres with minimum image")
-    p.add_argument("--fractal-min-size", type=int, default=DEFAULT_FRACTAL_MIN_SIZE, metavar="N",
-                   help="aggregates of at least N spheres enter the fractal fits (default %(default)d)")
-    p.add_argument("--stride", type=int, default=1, metavar="K", help="analyse every K-th frame")
+    p.add_argument("--fractal-min-size", type=_option_value("fractal_min_size"),
+                   default=DEFAULT_FRACTAL_MIN_SIZE, metavar="N",
+                   help="aggregates of at least N >= 2 spheres enter the fractal fits "
+                        "(default %(default)d)")
+    p.add_argument("--stride", type=_option_value("stride"), default=1, metavar="K",
+                   help="analyse every K-th frame (K >= 1)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="progress bar on stderr (default: when stderr is a terminal)")
     return p
+
+
+class UsageError(Exception):
+    """Inputs that do not go together (exit status 2, one ERROR line, nothing written)."""
+
+
+def load_histories(paths, dumps, metas):
+    """[(path, rows, pair)] of the --history files, each checked to be of a dump's run: a
+    history paired with a dump (as many histories as dumps) must match that dump's scene, an
+    unpaired one the scene of some dump (scene_difference). Raises UsageError. Returns also
+    the warnings for histories whose scene cannot be compared with anything."""
+    out, notes = [], []
+    paired = len(paths) == len(dumps)
+    for j, path in enumerate(paths):
+        try:
+            rows = read_history(path)
+        except (OSError, UnicodeDecodeError, csv.Error) as exc:
+            raise UsageError(f"--history {path} cannot be read: "
+                             f"{getattr(exc, 'strerror', None) or exc}; give the run's "
+                             "history.csv") from None
+        missing = [c for c in HISTORY_REQUIRED if c not in rows]
+        if not rows or missing:
+            raise UsageError(f"--history {path} is not an engine history: it has no rows "
+                             f"with the numeric columns {', '.join(missing or HISTORY_REQUIRED)}"
+                             "; give the history.csv of a run (-var history)")
+        scene, src = history_scene(path, rows)
+        candidates = [j] if paired else range(len(dumps))
+        diffs = [scene_difference(path, rows, scene, src, dumps[k], metas[k])
+                 for k in candidates]
+        # comparable: a dump's .json, and the history's scene or its T per step
+        comparable = any(metas[k] for k in candidates) and (
+            scene is not None or history_time_per_step(rows) is not None)
+        if comparable and all(d is not None for d, k in zip(diffs, candidates) if metas[k]):
+            first = next(d for d in diffs if d is not None)
+            whose = f"the run of {dumps[j]}" if paired else "the run of any DUMP given"
+            raise UsageError(f"--history {path} is not {whose}: {first}; give the history "
+                             "written by the same run as the dump (or drop --history)")
+        if not comparable:
+            notes.append(f"warning: --history {path} is not checked to be of the dumps' run: "
+                         "there is no DUMP.json, or neither its run's summary.json beside it "
+                         "nor a row past step 0 to compare")
+        out.append((path, rows, j if paired else None))
+    return out, notes
 
 
 def main(argv=None) -> int:
@@ -292,18 +425,46 @@ def main(argv=None) -> int:
         agg_path = args.agg_csv
     progress = sys.stderr.isatty() if args.progress is None else args.progress
 
-    metas = [read_meta(d) for d in args.dumps]
-    labels, title = run_labels(args.dumps, metas)
+    n_failed = 0
+    metas, bad_meta = [], set()
+    for d in args.dumps:
+        try:
+            metas.append(read_meta(d))
+        except DumpError as exc:
+            print(f"ERROR: {exc.one_line()}", file=sys.stderr)
+            metas.append(None)
+            bad_meta.add(d)
+            n_failed += 1
     try:
-        streams = CsvStreams(args.csv, agg_path)
+        for d, m in zip(args.dumps, metas):
+            conflict = time_per_step_conflict(d, m, args.time_per_step, "--time-per-step")
+            if conflict:
+                raise UsageError(conflict)
+        histories, notes = load_histories(args.history, args.dumps, metas)
+    except UsageError as exc:
+        print(f"ERROR: {exc}", file=sys.stderr)
+        return 2
+    for note in notes:
+        print(note, file=sys.stderr)
+    labels, title = run_labels(args.dumps, metas)
+
+    outputs = Outputs()
+    try:
+        streams = CsvStreams(outputs, args.csv, agg_path)
+        plot_tmp = ([(outputs.reserve(p), os.path.splitext(p)[1][1:] or "png")
+                     for p in _plot_paths(args.plot)] if args.plot else None)
     except OSError as exc:
+        outputs.discard()
         print(f"ERROR: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 1
-    runs, n_failed = [], 0
     try:
+        runs = []
         for dump, label in zip(args.dumps, labels):
             run = {"label": label, "dump": dump, "T": np.zeros(0), "step": np.zeros(0),
                    "Q_a": np.zeros(0), "Q_b": np.zeros(0), "final": None}
+            runs.append(run)
+            if dump in bad_meta:
+                continue
             try:
                 ana = AggregateAnalysis.from_dump(
                     dump, time_per_step=args.time_per_step, radius=args.radius,
@@ -329,28 +490,37 @@ def main(argv=None) -> int:
             except OSError as exc:
                 n_failed += 1
                 print(f"ERROR: {dump}: {exc.strerror or exc}", file=sys.stderr)
-            runs.append(run)
-    finally:
-        streams.close()
+        for path, rows, pair in histories:
+            if pair is not None and len(runs[pair]["step"]):
+                r = runs[pair]
+                diff = results_difference(rows, r["step"], r["Q_a"], r["Q_b"])
+                if diff:
+                    raise UsageError(f"--history {path} is not the run of {r['dump']}: {diff}; "
+                                     "give the history written by the same run as the dump "
+                                     "(or drop --history)")
+        empty = [r["dump"] for r in runs if r["final"] is None]
+        if empty:
+            outputs.discard()
+            if args.csv or agg_path or args.plot:
+                print(f"note: nothing written: no frame analysed in {', '.join(empty)}; "
+                      "earlier output files are unchanged", file=sys.stderr)
+            return 1
+        if plot_tmp:
+            import matplotlib
 
-    if args.plot:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        histories = []
-        for j, h in enumerate(args.history):
-            try:
-                hist = read_history(h)
-            except OSError as exc:
-                print(f"ERROR: history {h}: {exc.strerror}", file=sys.stderr)
-                n_failed += 1
-                continue
-            pair = j if len(args.history) == len(args.dumps) else None
-            histories.append((h, hist, pair))
-        p_hist, p_sizes, p_big = _plot_paths(args.plot)
-        plot_histories(runs, histories, title, p_hist)
-        plot_sizes(runs, p_sizes)
-        plot_largest(runs, p_big)
+            matplotlib.use("Agg")
+            (p_hist, f_hist), (p_sizes, f_sizes), (p_big, f_big) = plot_tmp
+            plot_histories(runs, histories, title, p_hist, f_hist)
+            plot_sizes(runs, p_sizes, f_sizes)
+            plot_largest(runs, p_big, f_big)
+        outputs.commit()
+    except UsageError as exc:
+        outputs.discard()
+        print(f"ERROR: {exc}", file=sys.stderr)
+        return 2
+    except BaseException:
+        outputs.discard()  # an interrupted or crashed run leaves no partial outputs either
+        raise
     return 1 if n_failed else 0
 
 

@@ -41,6 +41,46 @@ DEFAULT_CONTACT_TOL = 1e-3
 #: Aggregates with at least this many spheres enter the fractal-dimension estimates.
 DEFAULT_FRACTAL_MIN_SIZE = 10
 
+#: Valid values of the analysis parameters, the one place both the library
+#: (:class:`AggregateAnalysis`) and the command line (analysis/cluster_stats.py) check them:
+#: name -> (int or float, lower bound, lower bound included, upper bound (excluded) or None,
+#: meaning, a valid example for messages).
+PARAMETER_RANGES = {
+    "stride": (int, 1, True, None, "analyse every K-th frame", "1"),
+    "agg_min_size": (int, 1, True, None, "spheres of the smallest aggregate in the "
+                                         "per-aggregate CSV", "2"),
+    "fractal_min_size": (int, 2, True, None, "spheres of the smallest aggregate in the fractal "
+                                             "fits; a free sphere has no dimension", "10"),
+    "contact_tol": (float, 0.0, True, 1.0, "relative contact tolerance for the dump's rounding",
+                    "1e-3"),
+    "time_per_step": (float, 0.0, False, None, "T per timestep, dt V_o / d_o", "0.0106"),
+    "radius": (float, 0.0, False, None, "sphere radius, m", "7.26e-5"),
+}
+
+
+def parameter_problem(name, value) -> Optional[str]:
+    """Why ``value`` is not a valid analysis parameter ``name`` ("must be ...", naming the
+    range, see :data:`PARAMETER_RANGES`), or None when it is valid."""
+    kind, lo, lo_in, hi, meaning, _ = PARAMETER_RANGES[name]
+    if kind is int:
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= lo
+        return None if ok else f"must be an integer >= {lo} ({meaning})"
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and math.isfinite(value) and (
+        value >= lo if lo_in else value > lo) and (hi is None or value < hi)
+    if ok:
+        return None
+    low = f">= {lo:g}" if lo_in else f"> {lo:g}"
+    rng = f"finite and {low}" if hi is None else f"in {'[' if lo_in else '('}{lo:g}, {hi:g})"
+    return f"must be {rng} ({meaning})"
+
+
+def check_parameter(name, value):
+    """Raise ValueError naming ``name``, ``value`` and the valid range if ``value`` is invalid."""
+    why = parameter_problem(name, value)
+    if why is not None:
+        raise ValueError(f"{name}={value!r} is invalid: it {why}")
+    return value
+
 # Columns read into ts.data. x y z are read here too (not only as ts.positions) because
 # MDAnalysis stores positions as float32; ts.data holds float64.
 _WANTED_COLUMNS = ("id", "i_agg", "radius", "x", "y", "z", "xu", "yu", "zu", "ix", "iy", "iz")
@@ -90,14 +130,31 @@ class NotRunError(RuntimeError):
 # Metadata and time
 # --------------------------------------------------------------------------------------------
 
-def read_meta(dump_path) -> Optional[dict]:
-    """The scene metadata FILE.json beside dump FILE, or None if absent."""
+def meta_path(dump_path) -> Optional[str]:
+    """The path of the scene metadata FILE.json beside dump FILE, or None if absent."""
     for cand in (str(dump_path) + ".json",
                  str(dump_path)[:-3] + ".json" if str(dump_path).endswith(".gz") else None):
         if cand and os.path.isfile(cand):
-            with open(cand) as fh:
-                return json.load(fh)
+            return cand
     return None
+
+
+def read_meta(dump_path) -> Optional[dict]:
+    """The scene metadata FILE.json beside dump FILE, or None if absent. Raises DumpError if
+    it is not a JSON object."""
+    path = meta_path(dump_path)
+    if path is None:
+        return None
+    try:
+        with open(path) as fh:
+            meta = json.load(fh)
+    except (OSError, ValueError) as exc:
+        raise DumpError(dump_path, f"{path} cannot be read as JSON ({exc}); delete it (T is "
+                        "then NaN unless --time-per-step is given) or restore the run's own")
+    if not isinstance(meta, dict):
+        raise DumpError(dump_path, f"{path} is not a JSON object of scene parameters; delete "
+                        "it or restore the run's own")
+    return meta
 
 
 def time_per_step_from_meta(meta: Optional[dict]) -> Optional[float]:
@@ -111,6 +168,97 @@ def time_per_step_from_meta(meta: Optional[dict]) -> Optional[float]:
         return float(meta["dt"]) * float(meta["V_o"]) / float(d_o)
     except (KeyError, TypeError, ZeroDivisionError):
         return None
+
+
+def time_per_step_conflict(dump_path, meta, given, name="time_per_step") -> Optional[str]:
+    """T per timestep comes from FILE.json when it has dt, V_o, d_o (or L, N_s, Q_v); a given
+    value is used only without them. A given value that disagrees with FILE.json (beyond
+    1e-9 relative) is a conflict: returns the one-line reason naming both, else None."""
+    from_meta = time_per_step_from_meta(meta)
+    if given is None or from_meta is None or math.isclose(given, from_meta, rel_tol=1e-9):
+        return None
+    return (f"{name} {given!r} disagrees with {meta_path(dump_path)}, which gives T per step "
+            f"dt V_o / d_o = {from_meta!r}: T comes from that file when it exists; drop {name} "
+            "(it is for dumps without their .json)")
+
+
+# --------------------------------------------------------------------------------------------
+# Engine histories (history.csv) and the scene they belong to
+# --------------------------------------------------------------------------------------------
+
+#: A history's columns that the analysis needs.
+HISTORY_REQUIRED = ("step", "T", "Q_a", "Q_b")
+
+
+def history_scene(history_path, rows: dict) -> tuple:
+    """(scene, source): the scene block of the summary.json beside a history whose last row
+    it matches (same T, Q_a, Q_b, impacts: the summary of the run that wrote the history),
+    and that summary's path; (None, None) if there is none."""
+    path = os.path.join(os.path.dirname(str(history_path)), "summary.json")
+    try:
+        with open(path) as fh:
+            summary = json.load(fh)
+    except (OSError, ValueError):
+        return None, None
+    if not isinstance(summary, dict) or not isinstance(summary.get("scene"), dict):
+        return None, None
+    for key in ("T", "Q_a", "Q_b", "impacts"):
+        if key not in rows or not len(rows[key]):
+            continue
+        v = summary.get(key)
+        if not isinstance(v, (int, float)) or not math.isclose(float(rows[key][-1]), v,
+                                                                rel_tol=1e-12, abs_tol=1e-15):
+            return None, None  # another run's summary (or the history is not its run's)
+    return summary["scene"], path
+
+
+def history_time_per_step(rows: dict) -> Optional[float]:
+    """T / step of a history's rows with step > 0 (dt V_o / d_o), or None without such rows."""
+    step, T = rows.get("step"), rows.get("T")
+    if step is None or T is None:
+        return None
+    k = np.flatnonzero(step > 0)
+    return float(T[k[-1]] / step[k[-1]]) if len(k) else None
+
+
+def scene_difference(history_path, rows, scene, scene_src, dump_path, meta) -> Optional[str]:
+    """How a history differs from the scene of a dump (its FILE.json ``meta``), as "X is a
+    there and b in FILE.json", or None when nothing that both record differs. Compared: every
+    key the history's summary scene (``scene``, from ``scene_src``) and FILE.json both hold,
+    then T per step (T / step of the history against dt V_o / d_o)."""
+    if not meta:
+        return None
+    src = meta_path(dump_path)
+    for key, there in (scene or {}).items():
+        here = meta.get(key)
+        if key == "dump_every" or here is None:
+            continue
+        if isinstance(there, (int, float)) and isinstance(here, (int, float)):
+            same = math.isclose(there, here, rel_tol=1e-12) or (there == here)
+        else:
+            same = there == here
+        if not same:
+            return f"{key} is {there!r} in {scene_src} and {here!r} in {src}"
+    h_tps, d_tps = history_time_per_step(rows), time_per_step_from_meta(meta)
+    if h_tps is not None and d_tps is not None and not math.isclose(h_tps, d_tps, rel_tol=1e-9):
+        return (f"T per step (T / step) is {h_tps:.10g} in {history_path} and {d_tps:.10g} "
+                f"(dt V_o / d_o) in {src}")
+    return None
+
+
+def results_difference(rows, steps, Q_a, Q_b) -> Optional[str]:
+    """The first step at which a history's Q_a or Q_b differs (beyond 1e-12) from a dump's
+    analysis (steps, Q_a, Q_b arrays), as "at step s Q_a is a in the history and b in the
+    dump", or None. Both are aggregate_stats of the same i_agg, so one run's agree exactly."""
+    index = {int(s): k for k, s in enumerate(rows["step"])}
+    for s, qa, qb in zip(steps, Q_a, Q_b):
+        k = index.get(int(s))
+        if k is None:
+            continue
+        for name, h, d in (("Q_a", rows["Q_a"][k], qa), ("Q_b", rows["Q_b"][k], qb)):
+            if abs(h - d) > 1e-12:
+                return f"at step {int(s)} {name} is {h:.6g} in the history and {d:.6g} in the dump"
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -560,7 +708,9 @@ class AggregateAnalysis(_AnalysisBase):
     Parameters (lengths in m)
     ----------
     radius : sphere radius when the dump has no ``radius`` column.
-    time_per_step : T per timestep; default from FILE.json (dt V_o / d_o); else T is NaN.
+    time_per_step : T per timestep for a dump without FILE.json (from_dump takes it from
+        FILE.json, dt V_o / d_o, when that exists); without either T is NaN.
+    Each numeric parameter is checked against :data:`PARAMETER_RANGES` (ValueError).
     contact_tol : relative contact tolerance, see :data:`DEFAULT_CONTACT_TOL`.
     contacts : compute the contact cross-check (needed for the fallback unwrapping).
     unwrap : "images" (image flags; default when present) or "contacts" (BFS over touching
@@ -574,6 +724,11 @@ class AggregateAnalysis(_AnalysisBase):
                  fractal_min_size=DEFAULT_FRACTAL_MIN_SIZE, agg_min_size=2,
                  on_frame: Optional[Callable] = None, run_label="", dump_path=None,
                  scan: Optional[DumpScan] = None, meta=None, verbose=False):
+        for name, value in (("radius", radius), ("time_per_step", time_per_step),
+                            ("contact_tol", contact_tol), ("fractal_min_size", fractal_min_size),
+                            ("agg_min_size", agg_min_size)):
+            if value is not None:
+                check_parameter(name, value)
         super().__init__(universe.trajectory, verbose=verbose)
         self.universe = universe
         self.dump_path = str(dump_path or universe.trajectory.filename)
@@ -596,7 +751,9 @@ class AggregateAnalysis(_AnalysisBase):
     def from_dump(cls, path, *, time_per_step=None, radius=None, **kwargs):
         """Pre-scan ``path``, check its columns, read FILE.json, open it with MDAnalysis.
 
-        Raises DumpError if no frame can be analysed (missing column, corrupt first frame).
+        Raises DumpError if no frame can be analysed (missing column, corrupt first frame, a
+        FILE.json of another run), ValueError if ``time_per_step`` disagrees with FILE.json
+        (:func:`time_per_step_conflict`) or a parameter is out of range.
         A corrupt later frame is reported by :meth:`run` after the frames before it.
         """
         scan = scan_dump(path)
@@ -609,11 +766,19 @@ class AggregateAnalysis(_AnalysisBase):
         if not ({"x", "y", "z"} <= set(cols) or {"xu", "yu", "zu"} <= set(cols)):
             raise DumpError(path, missing_column_message(path, cols, "x"))
         meta = read_meta(path)
+        n_meta = (meta or {}).get("N_s")
+        if isinstance(n_meta, (int, float)) and n_meta != scan.n_atoms:
+            raise DumpError(path, f"{meta_path(path)} is from another run: N_s is {n_meta!r} "
+                            f"there and the dump has {scan.n_atoms} atoms; delete it or "
+                            "restore the dump's own")
+        conflict = time_per_step_conflict(path, meta, time_per_step)
+        if conflict:
+            raise ValueError(conflict)
         if "radius" not in cols and radius is None:
             radius = (meta or {}).get("r")
             if radius is None:
                 raise DumpError(path, missing_column_message(path, cols, "radius"))
-        if time_per_step is None:
+        if time_per_step_from_meta(meta) is not None:  # FILE.json holds T per step
             time_per_step = time_per_step_from_meta(meta)
         try:
             u = open_dump(path, scan)
@@ -630,6 +795,8 @@ class AggregateAnalysis(_AnalysisBase):
             progressbar_kwargs=None, **kwargs):
         """Analyse the frames; stops before a corrupt frame and then raises DumpError, with the
         results of the frames before it concluded and available."""
+        if step is not None:
+            check_parameter("stride", step)
         self._has_run = False
         n_ok = self.scan.n_frames if self.scan is not None else None
         reaches_bad = False

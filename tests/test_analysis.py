@@ -129,6 +129,10 @@ META = {"dt": 1e-6, "V_o": 20.0, "d_o": 4e-4, "r": A, "L": L, "N_s": 18, "Q_o": 
         "Q_h": 0.5, "Q_v": 0.2, "mu": 0.3, "seed": 1, "dump_every": 10}
 
 
+HISTORY_HEADER = ("step,T,Q_a,Q_b,ke_ratio,aggregates,impacts,adhesions,rebounds,"
+                  "bonds_broken\n")
+
+
 def rg_exact(xu, radius=A):
     """Radius-aware mass-weighted Rg of equal spheres (m)."""
     xu = np.asarray(xu)
@@ -471,8 +475,9 @@ def test_cli_csv_and_plots(tmp_path, capsys):
         frames = [s.text(step) for step in (0, 10, 20)]
         dumps.append(write(tmp_path / f"run_q{q_o:g}.dump", *frames, meta={**META, "Q_o": q_o}))
         h = tmp_path / f"hist_q{q_o:g}.csv"
-        h.write_text("step,T,Q_a,Q_b,ke_ratio,aggregates,impacts,adhesions,rebounds,"
-                     "bonds_broken\n0,0,0.8,0.4,1,6,0,0,0,0\n20,1,0.83,0.44,0.9,6,3,1,2,0\n")
+        # the dump's own run: Q_a = 15/18, Q_b = 8/18 as in its frames, T / step = 0.05
+        h.write_text(HISTORY_HEADER + f"0,0.0,{15 / 18!r},{8 / 18!r},1.0,6,0,0,0,0\n"
+                     f"20,1.0,{15 / 18!r},{8 / 18!r},0.9,6,3,1,2,0\n")
         hists.append(str(h))
     out = tmp_path / "res.csv"
     png = tmp_path / "res.png"
