@@ -177,8 +177,8 @@ def time_per_step_conflict(dump_path, meta, given, name="time_per_step") -> Opti
     from_meta = time_per_step_from_meta(meta)
     if given is None or from_meta is None or math.isclose(given, from_meta, rel_tol=1e-9):
         return None
-    return (f"{name} {given!r} disagrees with {meta_path(dump_path)}, which gives T per step "
-            f"dt V_o / d_o = {from_meta!r}: T comes from that file when it exists; drop {name} "
+    return (f"{name} {given:.10g} disagrees with {meta_path(dump_path)}, which gives T per "
+            f"step dt V_o / d_o = {from_meta:.10g}: T comes from that file when it exists; drop {name} "
             "(it is for dumps without their .json)")
 
 
