@@ -1,4 +1,9 @@
-"""lammps-agglom: agglomeration and refragmentation in microscale granular flows."""
+"""lammps-agglom: agglomeration and refragmentation in microscale granular flows.
+
+Public API (docs/api.md): `Simulation` runs inputs/agglom.in in this process and returns its
+summary; `RunOptions` holds and checks every option (-var); `OptionError` and
+`SimulationError` are what they raise.
+"""
 import hashlib as _hashlib
 import os as _os
 from pathlib import Path as _Path
@@ -18,3 +23,8 @@ def _cache_dir():
 
 if "NUMBA_CACHE_DIR" not in _os.environ:
     _os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
+
+from .api import Simulation, SimulationError  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+from .options import OptionError, RunOptions  # noqa: E402
+
+__all__ = ["Simulation", "SimulationError", "RunOptions", "OptionError"]

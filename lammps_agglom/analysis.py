@@ -29,10 +29,11 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import breadth_first_order, connected_components
 
+from .formats import dump_columns_text
 from .stats import aggregate_stats
 
-#: The engine's dump command (the columns this module is built for).
-ENGINE_DUMP_COLUMNS = "id i_agg x y z vx vy vz radius ix iy iz"
+#: The engine's dump command (the columns this module is built for): lammps_agglom.formats.
+ENGINE_DUMP_COLUMNS = dump_columns_text()
 #: Two spheres touch when their distance is below (a_i + a_j) * (1 + tol). Bonded spheres
 #: overlap exactly (they bonded while overlapping and the aggregate is rigid); the tolerance
 #: only absorbs the dump's rounding: LAMMPS writes floats with %g (6 digits), i.e. up to

@@ -23,6 +23,8 @@ from typing import Optional
 
 import numpy as np
 
+from .options import default as _default
+
 RESTITUTION_METHODS = ("exact", "fixed-point")
 
 # Slip below this fraction of |u| has no defined direction: no friction (docs/model.md section 4).
@@ -57,16 +59,17 @@ class Material:
     fixed_point_max_iter    cap on the number of g evaluations
     """
 
-    H: float = 400e6
-    A_o: float = 0.1
-    A_f: float = 0.6
-    zeta: float = 4e-4
-    mu: float = 0.3
+    # the defaults are the -var defaults (lammps_agglom.options, the one table)
+    H: float = _default("H")
+    A_o: float = _default("Ao")
+    A_f: float = _default("Af")
+    zeta: float = _default("zeta")
+    mu: float = _default("mu")
     sigma_u: Optional[float] = None
-    rho: float = 6000.0
-    tol_e: float = 0.1
-    restitution: str = "exact"
-    friction_cap: bool = True
+    rho: float = _default("rho")
+    tol_e: float = _default("tol_e")
+    restitution: str = _default("restitution")
+    friction_cap: bool = bool(_default("friction_cap"))
     # 0.25 < 2/(1 + max g') ~ 0.29 makes the relaxed map a contraction (factor <= 0.75) on
     # all of [0, 1] for every k with the default A_o, A_f; see docs/physics-core.md.
     fixed_point_relaxation: float = 0.25

@@ -11,57 +11,43 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-# Random sequential addition jams near 0.38; beyond about 0.35 it becomes impractically slow.
-QV_MAX = 0.35
+from .options import QV_MAX, OptionError
+from .options import default as _default
+from .options import specs as _specs
 
-
-class SceneError(ValueError):
-    """An invalid scene parameter; the message names it and the fix."""
+# An invalid scene parameter; the message names it and the fix (one class for every option).
+SceneError = OptionError
 
 
 @dataclass
 class Scene:
-    """Scene parameters in SI units; Q_o, Q_h, Q_v, Q_k dimensionless (paper section 6)."""
-    Q_o: float = 4.0
-    Q_h: float = 0.5
-    N_s: int = 1000
-    Q_v: float = 0.2
-    L: float = 2e-3
-    mu: float = 0.3
-    seed: int = 12345
-    Q_k: float = 1e-4
-    dt_factor: float = 1.0 / 20.0
-    H: float = 400e6
-    A_o: float = 0.1
-    A_f: float = 0.6
-    zeta: float = 4e-4
-    rho: float = 6000.0
-    radius_ratio: float = 1.0   # largest / smallest radius; 1 = monodisperse (the paper)
+    """Scene parameters in SI units; Q_o, Q_h, Q_v, Q_k dimensionless (paper section 6).
+    Defaults and valid ranges are lammps_agglom.options.RunOptions' (field -> -var name)."""
+    Q_o: float = _default("Qo")
+    Q_h: float = _default("Qh")
+    N_s: int = _default("Ns")
+    Q_v: float = _default("Qv")
+    L: float = _default("L")
+    mu: float = _default("mu")
+    seed: int = _default("seed")
+    Q_k: float = _default("Qk")
+    dt_factor: float = _default("dt_factor")
+    H: float = _default("H")
+    A_o: float = _default("Ao")
+    A_f: float = _default("Af")
+    zeta: float = _default("zeta")
+    rho: float = _default("rho")
+    radius_ratio: float = _default("radius_ratio")  # largest / smallest radius; 1 = the paper
     derived: dict = field(default_factory=dict)
 
     def validate(self):
-        checks = [
-            ("Qo", self.Q_o, self.Q_o > 0, "must be > 0 (V_o = Qo * V'_min)"),
-            ("Qh", self.Q_h, self.Q_h >= 0, "must be >= 0 (sigma_u = Qh * H; inf for unbreakable)"),
-            ("Ns", self.N_s, self.N_s >= 2 and self.N_s == int(self.N_s), "must be an integer >= 2"),
-            ("Qv", self.Q_v, 0 < self.Q_v <= QV_MAX,
-             f"must be in (0, {QV_MAX}]: random packing cannot place spheres denser than that"),
-            ("L", self.L, self.L > 0, "must be > 0 (m)"),
-            ("mu", self.mu, self.mu >= 0, "must be >= 0"),
-            ("Qk", self.Q_k, 0 < self.Q_k < 1, "must be in (0, 1)"),
-            ("dt_factor", self.dt_factor, 0 < self.dt_factor <= 0.5, "must be in (0, 0.5] (dt = dt_factor r / V_o)"),
-            ("H", self.H, self.H > 0, "must be > 0 (Pa)"),
-            ("Af", self.A_f, 0 < self.A_f <= 1, "must be in (0, 1] (fully plastic contact-area fraction)"),
-            ("Ao", self.A_o, 0 <= self.A_o < self.A_f, f"must satisfy 0 <= Ao < Af = {self.A_f!r}"),
-            ("zeta", self.zeta, self.zeta > 0, "must be > 0 (yield strain)"),
-            ("rho", self.rho, self.rho > 0, "must be > 0 (kg/m^3)"),
-            ("radius_ratio", self.radius_ratio, self.radius_ratio >= 1, "must be >= 1"),
-            ("seed", self.seed, self.seed >= 0 and self.seed == int(self.seed), "must be an integer >= 0"),
-        ]
-        for name, value, ok, why in checks:
-            if not (isinstance(value, (int, float, np.integer, np.floating)) and ok) or (
-                    isinstance(value, float) and math.isnan(value)):
-                raise SceneError(f"-var {name} {value!r} is invalid: it {why}")
+        for spec in _specs().values():
+            if spec.scene_field:
+                value = getattr(self, spec.scene_field)
+                spec.check(float(value) if isinstance(value, (int, np.integer)) else value)
+        if not self.A_o < self.A_f:
+            raise SceneError(f"-var Ao {self.A_o!r} is invalid: it must satisfy "
+                             f"0 <= Ao < Af = {self.A_f!r}")
         self.N_s = int(self.N_s)
         self.seed = int(self.seed)
         return self

@@ -88,7 +88,7 @@ def test_two_aggregate_impact_in_lammps_equals_pure_core(lmp_run, V):
     aggregate-aggregate impact with rotation): the dump frame of the impact step against
     aggregates.collide on the same pre-impact state (rebound at V = 1 m/s, adhesion at 6)."""
     from lammps_agglom.aggregates import Aggregate, collide
-    from lammps_agglom.lammps_glue import CHAIN_RADIUS
+    from lammps_agglom.chain import CHAIN_RADIUS
     M, N, b, Qh = 3, 4, 0.5, 0.5
     r = CHAIN_RADIUS
     dt = 0.05 * r / V

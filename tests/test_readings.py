@@ -13,7 +13,7 @@ from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.readings import Workspace, resolve_contacts_readings
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.impact import Material
-from lammps_agglom.lammps_glue import configure, material_of
+from lammps_agglom.options import OptionError, RunOptions
 from lammps_agglom.scene import Scene, generate
 
 R = 7.255663357195624e-05  # m, the paper scene's radius
@@ -265,26 +265,25 @@ def test_each_reading_conserves_and_never_gains_energy(readings):
 
 # ----------------------------------------------------------------- -var plumbing
 def test_vars_reach_the_parameter_vector():
-    scene, cfg = configure(dict(restructure="step", stress_dt="step", stress_area="one",
-                                contacts="prestep", tol_e=1e-4, restitution="fixed-point"))
-    p = params.pack_params(material_of(scene, cfg), cfg["stress_factor"], cfg["bonds_tested"],
-                           cfg["readings"], 2e-7)
+    o = RunOptions(restructure="step", stress_dt="step", stress_area="one",
+                   contacts="prestep", tol_e=1e-4, restitution="fixed-point")
+    p = params.pack_params(o.material(o.make_scene()), o.stress_factor, o.bonds_tested,
+                           o.readings, 2e-7)
     assert [p[params.RESTRUCTURE_WHEN], p[params.STRESS_DT], p[params.STRESS_AREA],
             p[params.CONTACTS]] == [1.0, 1.0, 1.0, 1.0]
     assert p[params.TOL_E] == 1e-4 and p[params.SIM_DT] == 2e-7 and p[params.MODE] == 1.0
     assert not params.literal_reading(p)
-    scene, cfg = configure({})
-    p = params.pack_params(material_of(scene, cfg), cfg["stress_factor"], cfg["bonds_tested"],
-                           cfg["readings"], 2e-7)
+    o = RunOptions()
+    p = params.pack_params(o.material(o.make_scene()), o.stress_factor, o.bonds_tested,
+                           o.readings, 2e-7)
     assert params.literal_reading(p) and p[params.TOL_E] == 0.1
 
 
 @pytest.mark.parametrize("name,value", [("restructure", "later"), ("contacts", "all"),
                                         ("tol_e", 0.0), ("stress_area", "none")])
 def test_bad_reading_value_names_the_variable(name, value):
-    from lammps_agglom.scene import SceneError
-    with pytest.raises(SceneError, match=f"-var {name} .* is invalid"):
-        configure({name: value})
+    with pytest.raises(OptionError, match=f"-var {name} .* is invalid"):
+        RunOptions(**{name: value})
 
 
 @pytest.mark.lammps

@@ -16,7 +16,7 @@ from lammps_agglom.engine.checks import members_energy, resolve_checked
 from lammps_agglom.engine.contacts import NearPairs, candidate_pairs, minimum_image, touching
 from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.step import resolve_contacts
-from lammps_agglom.lammps_glue import configure, material_of
+from lammps_agglom.options import RunOptions
 from lammps_agglom.scene import generate
 
 DRIFT = 1e-10        # momentum and angular momentum, relative (the issue's bar)
@@ -107,10 +107,11 @@ def test_stress_run(name, variables, tmp_path):
 # ---------------------------------------------------------------- the checker itself
 def _busy_tables():
     """A dense, sticky, breakable scene advanced until many pairs touch."""
-    scene, cfg = configure(dict(N_s=300, Q_v=0.3, Q_o=10.0, Q_h=2.0))
+    opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=2.0)
+    scene = opts.make_scene()
     pos, rad, vel = generate(scene)
     t = kstate.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3, 12)
-    p = kparams.pack_params(material_of(scene, cfg))
+    p = kparams.pack_params(opts.material(scene))
     n = len(rad)
     allpairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     return t, p, candidate_pairs(allpairs + 1, n), scene.derived["dt"]

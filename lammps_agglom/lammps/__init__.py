@@ -1,0 +1,20 @@
+"""The LAMMPS layer: moves arrays between LAMMPS and the engine and decides nothing.
+
+Used from inputs/agglom.in (see inputs/README.md):
+    python agglom_setup ...      commands.setup: read and validate -var values (RunOptions),
+                                 begin the run, define agglom_* variables
+    python agglom_scene ...      commands.create_scene: the atoms of the scene (or a restart's)
+    fix ... python/move lammps_agglom.lammps.AgglomFix      fix.py: free flight, x written back
+    fix ... python/invoke 1 post_force agglom_post_force    fix.py: contacts, impacts, outputs
+    variable ... python agglom_*                            fix.py: thermo columns, stop test
+    python agglom_finish ...     commands.finish: per-atom state back, summary JSON
+Modules: run.py (the Run and its handle), lib.py (LAMMPS access, the failure path), atoms.py
+(per-atom arrays, candidates), resolve.py (the one engine dispatch), restart.py, output.py,
+backend.py (which callback mechanism). Physics lives in lammps_agglom.engine.
+"""
+from .commands import create_scene, finish, setup
+from .fix import (AgglomFix, post_force, v_aggregates, v_done, v_impacts, v_ke_ratio, v_Qa,
+                  v_Qb, v_T)
+
+__all__ = ["setup", "create_scene", "finish", "AgglomFix", "post_force", "v_T", "v_Qa", "v_Qb",
+           "v_aggregates", "v_ke_ratio", "v_impacts", "v_done"]

@@ -1,0 +1,130 @@
+"""Per-atom arrays in and out of LAMMPS, and the candidate pairs from its neighbor list."""
+from __future__ import annotations
+
+import numpy as np
+
+from ..engine import state as kstate
+from ..engine.contacts import candidate_pairs
+from ..engine.exchange import write_atoms
+from .lib import AgglomError, comm_of
+
+FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
+PAIRS_COMPUTE = "agglom_pairs"   # compute property/local natom1 natom2 (the neighbor list)
+
+
+def atom_views(lmp):
+    """(x, tag, image, nlocal) of the local atoms as numpy views of LAMMPS's arrays. Atoms
+    migrate, are sorted and are reallocated only when LAMMPS rebuilds its neighbor lists, so
+    the views are kept until then (post_force drops them): fetching image alone costs 30 us."""
+    npy = lmp.numpy
+    return (npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"),
+            lmp.extract_global("nlocal"))
+
+
+def atom_arrays(lmp, nlocal, max_bonds):
+    from lammps import LAMMPS_DOUBLE_2D, LAMMPS_INT_2D
+    npy = lmp.numpy
+    arr = dict(tag=npy.extract_atom("id"), x=npy.extract_atom("x"), v=npy.extract_atom("v"),
+               omega=npy.extract_atom("omega"), radius=npy.extract_atom("radius"),
+               rmass=npy.extract_atom("rmass"), image=npy.extract_atom("image"))
+    for name in ("radius", "rmass", "omega"):
+        if arr[name] is None:
+            raise AgglomError(f"atom_style has no '{name}': use atom_style sphere")
+    arr["agg"] = npy.extract_atom("i_agg")
+    arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
+    arr["bonds"] = npy.extract_atom("i2_bond", LAMMPS_INT_2D, nlocal, max_bonds)
+    # the rigid state (kstate.BODY_FIELDS = 24) in two 12-column halves: X V W L and Q Ib, so
+    # that write_data lines stay under the 256 characters read_data of LAMMPS 2021 accepts
+    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, 12)
+    arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, 12)
+    arr["nxt"] = npy.extract_atom("i_nxt")
+    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "nxt")):
+        raise AgglomError(f"fix property/atom is missing or incomplete: {fix_hint(max_bonds)}")
+    return arr
+
+
+def fix_hint(max_bonds):
+    return (f"define 'fix agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt', "
+            "'fix agglom_body all property/atom d2_body 12' and 'fix agglom_axes all "
+            "property/atom d2_axes 12' before agglom_scene, as inputs/agglom.in does")
+
+
+def check_input(lmp, max_bonds):
+    """The parts of a user's own input the layer relies on: atom style and durable storage."""
+    for flag in ("radius_flag", "rmass_flag", "omega_flag"):
+        if not lmp.extract_setting(flag):
+            raise AgglomError("the atom style has no per-atom radius, mass and spin: use "
+                              "'atom_style sphere' (inputs/agglom.in)")
+    if not lmp.has_id("fix", FIX_PROPERTY):
+        raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: {fix_hint(max_bonds)}")
+
+
+def write_back(t, arr, nlocal):
+    """The tables' per-atom state into LAMMPS's arrays (dump, restart, end of run)."""
+    tag = arr["tag"][:nlocal]
+    body = np.empty((nlocal, kstate.BODY_FIELDS))
+    write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
+                arr["off"], arr["bonds"], body)
+    arr["body"][:nlocal] = body[:, :12]
+    arr["axes"][:nlocal] = body[:, 12:]
+    arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
+
+
+def sync_atoms(lmp, run):
+    """Write the durable per-atom state of the local atoms (dump, restart, end of run)."""
+    nlocal = lmp.extract_global("nlocal")
+    write_back(run.tables, atom_arrays(lmp, nlocal, run.opts.max_bonds), nlocal)
+    run.tables.dirty[:] = False
+
+
+def new_atoms(lmp, t, max_bonds):
+    """Radius, mass and durable state of freshly created atoms, from the tables."""
+    nlocal = lmp.extract_global("nlocal")
+    arr = atom_arrays(lmp, nlocal, max_bonds)
+    tag = arr["tag"][:nlocal]
+    arr["radius"][:nlocal] = t.rad[tag - 1]
+    arr["rmass"][:nlocal] = t.mass[tag - 1]
+    write_back(t, arr, nlocal)
+
+
+def tables_from_lammps(lmp, max_bonds, box, data_file=False):
+    """Per-atom durable state of all ranks -> rebuilt replicated tables (tables_from_atoms).
+    A restart (-var resume) continues bit for bit from d2_body. After read_data
+    (data_file=True) the bodies are rebuilt from x, image, v and omega, to round-off, since
+    write_data keeps the custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
+    from ..engine.exchange import decode_image
+    nlocal = lmp.extract_global("nlocal")
+    arr = atom_arrays(lmp, nlocal, max_bonds)
+    img = np.array([decode_image(i) for i in arr["image"][:nlocal]]).reshape(-1, 3)
+    arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
+    arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal]], axis=1)
+    keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
+            "v", "omega")
+    local = [np.array(arr[k][:nlocal]) for k in keys]
+    if lmp.extract_setting("world_size") > 1:
+        parts = comm_of(lmp).allgather(local)
+        local = [np.concatenate([p[k] for p in parts]) for k in range(len(local))]
+    tag, rad, mass, agg, off, bonds, body, nxt, pos, vel, omega = local
+    if data_file:
+        return kstate.tables_from_atoms(tag, pos, rad, mass, agg, off, bonds, None, box,
+                                        max_bonds, nxt=nxt, vel=vel, omega=omega)
+    return kstate.tables_from_atoms(tag, None, rad, mass, agg, off, bonds, body, box,
+                                    max_bonds, nxt=nxt)
+
+
+def rebuild_candidates(lmp, run):
+    """Candidate pairs from LAMMPS's neighbor list (all ranks), after each of its rebuilds."""
+    from lammps import LMP_SIZE_ROWS, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY
+    nrows = lmp.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_SIZE_ROWS)
+    if nrows:
+        local = np.array(lmp.numpy.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY))
+    else:
+        local = np.zeros((0, 2))
+    if run.nranks > 1:
+        local = np.concatenate(run.comm.allgather(local))
+    cand = candidate_pairs(local, len(run.tables.rad))
+    run.cand = cand
+    if run.buf.shape[0] < len(cand):
+        run.buf = np.zeros((len(cand), 2), dtype=np.int64)
+    run.near.new_candidates(len(cand))
+    run.rebuilds += 1

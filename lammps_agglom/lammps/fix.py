@@ -1,0 +1,226 @@
+"""The callbacks LAMMPS makes during a run: the fix (free flight), post_force (contacts,
+impacts, merges, splits, outputs of the step) and the thermo/stop variables.
+
+inputs/agglom.in wires them (fix python/move, fix python/invoke, python-style variables);
+lammps/backend.py names that mechanism. The fix owns the live Run (lammps/run.py).
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+from ..engine import params as kparams
+from ..engine.contacts import NearPairs
+from ..engine.exchange import apply_image_changes, fly
+from ..engine.flight import totals
+from ..engine.state import ADHESIONS
+from . import output, restart
+from . import run as runs
+from .atoms import atom_views, rebuild_candidates, sync_atoms
+from .lib import AgglomError, comm_of, lmp_of, rank
+from .resolve import Resolver
+
+NEAR_MARGIN = 0.2  # near-pair margin, largest radii (contacts.NearPairs; docs/engine.md)
+
+
+class AgglomFix:
+    """fix python/move: free flight of the aggregates and x written back (initial_integrate).
+    It takes the live run over at construction (agglom_setup has begun it)."""
+
+    def __init__(self, ptr):
+        self.lmp = lmp_of(ptr)
+        self.run = runs.current()
+        if self.run is not None:
+            self.run.fix = self
+
+    def init(self):
+        try:
+            init_run(self.lmp, self.run)
+        except AgglomError as exc:
+            if rank(self.lmp) == 0:
+                print(f"ERROR: {exc}", flush=True)
+            raise
+
+    def initial_integrate(self, vflag):
+        r = self.run
+        if r.failed:
+            return
+        try:
+            fault_point("move", r, self.lmp)
+            if r.atoms is None:
+                r.atoms = atom_views(self.lmp)
+            r.near.moved(fly(r.tables, r.dt, *r.atoms))
+        except Exception as exc:
+            # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
+            # waits for the others, which wait in post_force's gather): hand it to post_force
+            r.pending_error = error_text(exc)
+
+    def final_integrate(self):
+        pass
+
+
+def init_run(lmp, r):
+    """Before each `run` command: the kernels' parameters, communicator, work arrays; at
+    the first, the reference totals and history.csv."""
+    if r is None:
+        raise AgglomError("agglom_setup was not run: use inputs/agglom.in as the template")
+    if r.tables is None:
+        raise AgglomError("no scene: run agglom_scene before the first run")
+    t = r.tables
+    opts = r.opts
+    r.dt = lmp.extract_global("dt")
+    r.params = kparams.pack_params(opts.material(r.scene), opts.stress_factor,
+                                   opts.bonds_tested, opts.readings, r.dt)
+    r.comm = comm_of(lmp)
+    r.rank = lmp.extract_setting("world_rank")
+    r.nranks = lmp.extract_setting("world_size")
+    n = len(t.rad)
+    if r.owner is None:
+        r.owner = np.zeros(n, dtype=np.int64)
+        r.broken = np.zeros(n, dtype=np.bool_)
+        r.log = np.zeros((1, 6))
+    if r.energy is None:
+        r.energy = np.array([0.0, 0.0, -np.inf])
+    if r.resolver is None:
+        r.resolver = Resolver(r)
+    r.cand = None
+    r.near = NearPairs(NEAR_MARGIN * r.rmax)
+    r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
+    r.adhesions_seen = t.count[ADHESIONS]
+    if r.P0 is None:
+        P0, L0, ke0, mt, pscale = totals(t)
+        c = 0.5 * t.box
+        lscale = float(np.sum(t.M * np.linalg.norm(t.X - c, axis=1) * np.linalg.norm(t.V, axis=1)))
+        r.P0, r.L0, r.ke0, r.mtot, r.pscale = P0, L0, ke0 - 0.5 * np.dot(P0, P0) / mt, mt, pscale
+        r.lscale, r.ke, r.wall0 = lscale, ke0 - 0.5 * np.dot(P0, P0) / mt, time.time()
+        r.step0 = lmp.extract_global("ntimestep")
+        r.hist_every = max(1, r.nsteps // 100)  # at least every 1 % of the run
+        output.start_history(r)
+        output.history_row(r, r.step0)
+    r.buf = np.zeros((0, 2), dtype=np.int64)
+    npy = lmp.numpy
+    r.resolver.warm_up(npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"))
+
+
+def error_text(exc):
+    if isinstance(exc, AgglomError):
+        return str(exc)
+    return f"internal error {type(exc).__name__}: {exc}"  # a bug: still one line, every rank
+
+
+def fault_point(where, r, lmp):
+    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> raises on that rank at that step, so that
+    tests can check that a Python exception on one rank ends every rank cleanly."""
+    spec = os.environ.get("AGGLOM_FAULT")
+    if spec:
+        w, rk, step = spec.split(":")
+        if w == where and int(rk) == r.rank and int(step) == lmp.extract_global("ntimestep"):
+            raise RuntimeError(f"fault injected by AGGLOM_FAULT={spec}")
+
+
+def post_force(ptr, vflag=0):
+    """fix python/invoke post_force: this step's contacts, resolved in global tag order.
+
+    An error on any rank is gathered here, so that all ranks agree on it; rank 0 prints it
+    as the one ERROR line, v_done then halts the run (fix halt) and agglom_finish ends the
+    input. LAMMPS's own error path is the fallback for inputs without fix halt."""
+    r = runs.current()
+    lmp = r.fix.lmp
+    if r.failed:
+        if r.failed_seen:  # the input has no fix halt on v_done: stop the hard way
+            raise AgglomError(r.failed)
+        r.failed_seen = True
+        return
+    err, r.pending_error = r.pending_error, None
+    if err is None:
+        try:
+            fault_point("post_force", r, lmp)
+            _post_force(lmp, r)
+        except Exception as exc:
+            err = error_text(exc)
+    if r.nranks > 1:
+        errs = r.comm.allgather(err)
+        err = next((e for e in errs if e), None)
+    if err:
+        if r.rank == 0:
+            print(f"ERROR: {err}", flush=True)
+        r.failed = err
+        r.failed_seen = True
+
+
+def _post_force(lmp, r):
+    t = r.tables
+    opts = r.opts
+    if r.pending is not None and r.rank == 0:
+        restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
+    # LAMMPS's neighbor list holds every pair within 2 a_max + skin as of its last build and
+    # is rebuilt before any sphere has moved skin/2: read it again after each build
+    nbuild = lmp.get_thermo("nbuild")
+    if r.cand is None or nbuild != r.nbuild:
+        rebuild_candidates(lmp, r)
+        r.nbuild = nbuild
+        r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
+    pairs = r.near.pairs(t, r.cand)
+    step = lmp.extract_global("ntimestep")
+    nimp, P, ke, mt = r.resolver.step(pairs)
+    if nimp:
+        # only a merge re-images spheres: look for image changes after adhesions only (the
+        # scan of every sphere's change costs 24 us at 10^4)
+        if t.count[ADHESIONS] != r.adhesions_seen and t.imgdelta.any():
+            apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"),
+                                lmp.extract_global("nlocal"))
+            t.imgdelta[:] = 0
+        r.adhesions_seen = t.count[ADHESIONS]
+        r.ke = ke - 0.5 * np.dot(P, P) / mt
+    dumped = opts.dump_every and step % opts.dump_every == 0
+    if dumped:
+        sync_atoms(lmp, r)
+    if (step - r.step0) % r.hist_every == 0:
+        output.history_row(r, step)
+    every = opts.restart_every
+    if every and step % every == 0:
+        # LAMMPS writes restart.agglom.<step> at the end of this step: per-atom state first
+        if not dumped:
+            sync_atoms(lmp, r)
+        if r.rank == 0:
+            r.pending = restart.snapshot(r, step)
+
+
+# thermo columns (python-style variables) and the stop test (fix halt)
+def _obs():
+    r = runs.current()
+    step = r.fix.lmp.extract_global("ntimestep") if r.fix else 0
+    return output.observables(r, step)
+
+
+def v_T():
+    return float(_obs()["T"])
+
+
+def v_Qa():
+    return float(_obs()["Q_a"])
+
+
+def v_Qb():
+    return float(_obs()["Q_b"])
+
+
+def v_aggregates():
+    return float(_obs()["aggregates"])
+
+
+def v_ke_ratio():
+    return float(_obs()["ke_ratio"])
+
+
+def v_impacts():
+    return float(_obs()["impacts"])
+
+
+def v_done():
+    r = runs.current()
+    if r.failed:
+        return 1.0
+    return 1.0 if r.ke0 and r.ke <= r.scene.Q_k * r.ke0 else 0.0

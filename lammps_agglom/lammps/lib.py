@@ -1,0 +1,68 @@
+"""LAMMPS access shared by the layer: the handle of a pointer, the communicator, -var text,
+and the one way a failure outside the time loop ends the input."""
+from __future__ import annotations
+
+import ctypes
+
+
+class AgglomError(RuntimeError):
+    """A user-facing error: printed as one ERROR line, then LAMMPS stops every rank."""
+
+
+def lmp_of(ptr):
+    from lammps import lammps
+    return lammps(ptr=ptr)
+
+
+def comm_of(lmp):
+    try:
+        from mpi4py import MPI
+        comm = lmp.get_mpi_comm()
+        return comm if comm is not None else MPI.COMM_WORLD
+    except Exception:  # mpi4py missing: serial only
+        return None
+
+
+def rank(lmp):
+    return lmp.extract_setting("world_rank")
+
+
+def string_variable(lmp, name):
+    """Text of an index/string-style variable, or None. The 2021 Python wrapper only reads
+    equal- and atom-style variables, while its C call returns the text for other styles."""
+    from lammps import constants
+    if hasattr(constants, "LMP_VAR_STRING"):  # newer LAMMPS
+        val = lmp.extract_variable(name, None, constants.LMP_VAR_STRING)
+        return None if val is None else str(val)
+    f = lmp.lib.lammps_extract_variable
+    f.restype = ctypes.c_void_p
+    f.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_char_p]
+    ptr = f(lmp.lmp, name.encode(), None)
+    return None if not ptr else ctypes.string_at(ptr).decode()
+
+
+def read_vars(lmp, names):
+    """{name: text} of the given variables that the input defines."""
+    out = {}
+    for name in names:
+        raw = string_variable(lmp, name)
+        if raw is not None:
+            out[name] = raw
+    return out
+
+
+END_LABEL = "agglom_end"  # the label that ends inputs/agglom.in and chain_impact.in
+
+
+def fail_setup(lmp, message, run=None):
+    """Outside the time loop: one ERROR line on screen and in the log, then the input ends
+    on every rank. `lmp -in`: quit 1. In-process (Simulation): the rest of the input is
+    skipped (jump to its end label) and Simulation.run() raises, since quit would end the
+    caller's process."""
+    text = message.replace('"', "'")
+    lmp.command(f'print "ERROR: {text}"')
+    if run is not None and run.api:
+        run.failed = message
+        lmp.command(f"jump SELF {END_LABEL}")
+        return
+    lmp.command("quit 1")

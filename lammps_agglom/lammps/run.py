@@ -1,0 +1,95 @@
+"""The state of one LAMMPS run of the engine, and the one handle LAMMPS's callbacks use.
+
+LAMMPS calls plain functions (`python ... invoke`, python-style variables) and constructs
+the fix itself, so they find the run through `current()`: the only module-global state of
+lammps_agglom. `setup()` (lammps/commands.py) or `Simulation.run()` begins a run, the fix
+owns it from its construction on, and `finish()` ends it; a second run in the same process
+begins a new one.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+_current = None  # the live Run of this process, or None
+
+
+class Run:
+    """One run: its options and scene, the replicated tables, the counters and the outputs'
+    bookkeeping. Attributes hold what `_RUN`'s keys held; None = not yet known."""
+
+    def __init__(self, opts, scene, api=False):
+        d = scene.derived
+        self.opts, self.scene, self.api = opts, scene, api
+        self.resume = None           # the restart sidecar dict of -var resume, or None
+        self.nsteps = int(min(opts.steps, math.ceil(opts.Tmax / d["T_per_step"])))
+        # contacts only: d < a_i + a_j <= 2 a_max (the polydisperse scene's largest radius)
+        self.rmax = d["r"] * (scene.radius_ratio ** (2 / 3) if scene.radius_ratio != 1 else 1.0)
+        self.cut = 2 * self.rmax
+        self.tables = None           # engine/state.py Tables (set by create_scene or resume)
+        self.fix = None              # the AgglomFix that owns this run
+        self.failed = None           # the ERROR text once any rank failed
+        self.failed_seen = False     # post_force has seen the failure (fix halt comes next)
+        self.pending_error = None    # an error of initial_integrate, gathered in post_force
+        self.pending = None          # a restart sidecar waiting for LAMMPS to close its file
+        self.committed = []          # restart files this run wrote and keeps
+        self.dt = d["dt"]
+        self.params = self.comm = self.resolver = None
+        self.rank, self.nranks = 0, 1
+        self.owner = self.broken = self.log = None
+        self.energy = None           # check_energy: impacts checked, rises, largest change
+        self.wall_prev = 0.0         # wall seconds of the runs this one resumes
+        self.wall0 = None
+        self.cand = self.near = self.atoms = self.buf = None
+        self.nbuild = None
+        self.adhesions_seen = 0
+        self.P0 = self.L0 = None     # totals at the start: momentum, angular momentum
+        self.ke0 = self.ke = self.mtot = self.pscale = self.lscale = None
+        self.step0 = 0
+        self.hist_every = 1
+        self.last_hist = None
+        self.rebuilds = 0
+        self.fallbacks = 0
+        self.obs = None              # observables cache (output.observables)
+        self.summary = None          # the summary dict, once agglom_finish wrote it (rank 0)
+        self._prev_hook = None
+
+    # The excepthook is replaced only while a run is live: LAMMPS prints a Python error of a
+    # callback through sys.excepthook, and an AgglomError is already one ERROR line.
+    def install_hook(self):
+        if self._prev_hook is None:
+            self._prev_hook = sys.excepthook
+            sys.excepthook = _quiet_hook
+
+    def restore_hook(self):
+        if self._prev_hook is not None:
+            sys.excepthook = self._prev_hook
+            self._prev_hook = None
+
+
+def _quiet_hook(exc_type, exc, tb):
+    from .lib import AgglomError
+    if isinstance(exc, AgglomError):
+        return
+    sys.__excepthook__(exc_type, exc, tb)
+
+
+def begin(run):
+    """Make `run` the live run (the previous one, if any, is over)."""
+    global _current
+    if _current is not None and _current is not run:
+        _current.restore_hook()
+    _current = run
+    return run
+
+
+def current():
+    return _current
+
+
+def end(run):
+    """The run is over: hook restored, handle cleared (if it is still the live one)."""
+    global _current
+    run.restore_hook()
+    if _current is run:
+        _current = None
