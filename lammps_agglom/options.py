@@ -26,6 +26,7 @@ from dataclasses import dataclass, field, fields
 from typing import Callable, Optional, Tuple
 
 from .engine.params import READING_CHOICES
+from .formats import DUMP_COLUMNS, HISTORY_COLUMNS
 
 INT, FLOAT, CHOICE, TEXT = "int", "float", "choice", "text"
 QV_MAX = 0.35  # random sequential addition jams near 0.38; beyond 0.35 it is impractically slow
@@ -119,12 +120,19 @@ def _opt(default, kind, doc, **kw):
 
 
 _READINGS_DOC = {
-    "restructure": "§9 reading: when the bonds are tested (`impact` = after every impact, "
-                   "docs/model.md §5; `step` = once per step)",
-    "stress_dt": "§9 reading: δt of F_s = 2m|Δv|/δt (`impact` = eq. 8's duration, `step` = Δt)",
-    "stress_area": "§9 reading: A_s summed over the tested bonds (`bonds`) or one bond's area (`one`)",
-    "contacts": "§9 reading: `sequential` (docs/model.md §6) or `prestep` (every impulse from "
-                "the pre-step states; summary `prestep_fallbacks`)",
+    "restructure": "§9 reading: `impact` = bonds tested after every impact (docs/model.md §5); "
+                   "`step` = once per step, each sphere's velocity change over all of the step's "
+                   "contacts, δt the shortest impact its aggregate had in the step, bonds made in "
+                   "the step not tested (unless `bonds_tested all`)",
+    "stress_dt": "§9 reading: δt of F_s = 2m|Δv|/δt; `impact` = eq. 8's impact duration, "
+                 "`step` = the time step Δt",
+    "stress_area": "§9 reading: `bonds` = A_s summed over the tested bonds (docs/model.md §5); "
+                   "`one` = one bond's area A_f π a², whatever the number of bonds",
+    "contacts": "§9 reading: `sequential` (docs/model.md §6); `prestep` = every impulse from the "
+                "pre-step states, applied together, adhesions merged afterwards in contact order, "
+                "restructuring once per step as `restructure step`; a cluster of bodies whose "
+                "summed impulses would gain energy is resolved sequentially instead (count: "
+                "summary `prestep_fallbacks`)",
 }
 
 
@@ -158,13 +166,16 @@ class RunOptions:
     Qk: float = _opt(1e-4, FLOAT, "stop when the centre-of-mass-frame KE ≤ Qk · KE₀ (`fix halt`)",
                      lo=0, hi=1, lo_open=True, hi_open=True, scene_field="Q_k", group="scene")
     summary: str = _opt("summary.json", TEXT, "JSON run summary written at the end", group="output")
-    history: str = _opt("history.csv", TEXT, "history, one row every 1 % of the run", group="output")
-    dump_every: int = _opt(0, INT, "dump period in steps, 0 = no dump; plus `DUMP.json` with the scene",
+    history: str = _opt("history.csv", TEXT, f"columns `{','.join(HISTORY_COLUMNS)}`, one row every 1 % of the run", group="output")
+    dump_every: int = _opt(0, INT, f"dump period in steps, 0 = no dump; columns `{' '.join(DUMP_COLUMNS)}`, plus `DUMP.json` with the scene",
                            lo=0, note="(0 = no dump)", group="output")
     dump_file: str = _opt("dump.agglom", TEXT, "dump file name", group="output")
-    thermo_every: int = _opt(100, INT, "thermo period in steps", lo=1, group="output")
-    contact_skin: float = _opt(0.6, FLOAT, "LAMMPS's neighbor skin (the candidate-pair margin); a "
-                               "speed knob, results do not depend on it", unit="largest radii", lo=0,
+    thermo_every: int = _opt(100, INT, "thermo period in steps; columns step, T, Q_a, Q_b, aggregates, KE/KE₀, impacts", lo=1, group="output")
+    contact_skin: float = _opt(0.6, FLOAT, "LAMMPS's neighbor skin: the candidate pairs are LAMMPS's "
+                               "neighbor list, pair cutoff 2 a_max plus this skin (speed knob; results do "
+                               "not depend on it). Keep the input's `neigh_modify every 1 delay 0 check "
+                               "yes`: the engine relies on LAMMPS rebuilding the list before any sphere "
+                               "has moved half the skin", unit="largest radii", lo=0,
                                hi=4, lo_open=True, note="(in largest radii)")
     max_bonds: int = _opt(12, INT, "bond slots per sphere (an ERROR says when to raise it)", lo=1,
                           hi=64, defines_scene=True)
@@ -380,19 +391,33 @@ CHAIN_DEFAULTS = dict(seed=1, steps=60, Qk=1e-12, thermo_every=20, dump_file="du
                       Tmax=1e9)
 
 
-def readme_table():
-    """inputs/README.md's table of agglom.in's variables (tests/test_options.py checks it)."""
-    rows = ["| variable | default | type, range | meaning |", "|---|---|---|---|"]
+def readme_table(group="volume"):
+    """inputs/README.md's table of the variables of agglom.in (group "volume") or of the
+    chain scene's own ones (group "chain"); tests/test_options.py checks the README holds it
+    (its failure message prints the table to paste)."""
+    rows = ["| variable | default | type | valid | unit | meaning |", "|---|---|---|---|---|---|"]
     for s in specs().values():
-        if s.group == "chain":
+        if (s.group == "chain") != (group == "chain"):
             continue
-        rule = s.must()[len("must be "):] if s.kind != TEXT else "file name"
-        if s.name == "Ao":
+        if s.kind == TEXT:
+            rule = "file name" if s.name != "resume" else "none or a restart file"
+        elif s.name == "Ao":
             rule = "≥ 0 and < Af"
-        unit = f" [{s.unit}]" if s.unit else ""
-        rows.append(f"| `{s.name}` | {_fmt(s.default)} | {s.kind}, {_md(rule)} | {_md(s.doc)}{unit} |")
+        else:
+            rule = s.range_text().replace(">=", "≥").replace("<=", "≤")
+            rule = rule.replace("an integer ", "").replace("in ", "")
+        rows.append(f"| `{s.name}` | {_fmt_default(s.default)} | {s.kind} | {_md(rule)} | "
+                    f"{s.unit} | {_md(s.doc)} |")
     return "\n".join(rows)
+
+
+def _fmt_default(v):
+    if isinstance(v, str):
+        return v
+    text = f"{v:g}"
+    return text.replace("e+0", "e").replace("e-0", "e-").replace("e+", "e")
 
 
 def _md(text):
     return text.replace("|", "\\|")
+

@@ -1,0 +1,101 @@
+"""The Python API: Simulation runs inputs/agglom.in in this process and gives what
+`lmp -in inputs/agglom.in` gives with the same -vars: the same summary (every key but
+wall_seconds) and the same history, bytes for bytes; serially and under mpirun -np 2, several
+runs one after another in one process, errors as exceptions that end cleanly."""
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import HAVE_LMP, HAVE_MPI, run_lmp
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "data" / "golden"
+API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
+NOT_RESULTS = {"wall_seconds", "ranks"}
+ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+           OMP_NUM_THREADS="1")
+
+# Runs in a fresh interpreter (LAMMPS's PYTHON package executes the input's Python in
+# __main__): the API scene, a run that fails (resume of a missing file), then a small run.
+SCRIPT = r"""
+import json, sys
+from lammps_agglom import Simulation, SimulationError
+out = dict(hook_before=sys.excepthook is sys.__excepthook__)
+s = Simulation(workdir="api", **json.loads(sys.argv[1])).run()
+try:
+    Simulation(workdir="bad", Ns=200, Tmax=0.5, resume="restart.agglom.999").run()
+except SimulationError as exc:
+    out["error"] = str(exc)
+s2 = Simulation(workdir="small", Ns=200, Tmax=0.5).run()
+out.update(summary=s, small=s2, hook_after=sys.excepthook is sys.__excepthook__)
+from mpi4py import MPI
+if MPI.COMM_WORLD.rank == 0:
+    json.dump(out, open("out.json", "w"))
+"""
+
+pytestmark = pytest.mark.lammps
+
+
+def _python_api(tmp_path, np=1):
+    cmd = [sys.executable, "-c", SCRIPT, json.dumps(API)]
+    if np > 1:
+        cmd = ["mpirun", "-np", str(np), "--oversubscribe"] + cmd
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=ENV)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "Traceback" not in proc.stdout + proc.stderr
+    return json.loads((tmp_path / "out.json").read_text()), proc.stdout
+
+
+def _same_results(a, b):
+    for key in set(a) | set(b):
+        if key not in NOT_RESULTS:
+            assert a[key] == b[key], (key, a.get(key), b.get(key))
+
+
+@pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_simulation_gives_what_lmp_gives(tmp_path, np_):
+    out, stdout = _python_api(tmp_path, np_)
+    (tmp_path / "lmp").mkdir()
+    _, by_lmp = run_lmp(tmp_path / "lmp", "agglom.in", API, np=np_)
+    _same_results(out["summary"], by_lmp)
+    assert out["summary"]["ranks"] == np_
+    recorded = json.loads((GOLDEN / "api.summary.json").read_text())
+    _same_results({k: out["summary"][k] for k in recorded}, recorded)
+    history = (tmp_path / "api" / "history.csv").read_bytes()
+    assert history == (tmp_path / "lmp" / "history.csv").read_bytes()
+    assert history == (GOLDEN / "api.history.csv").read_bytes()
+    assert json.loads((tmp_path / "api" / "summary.json").read_text()) == out["summary"]
+    assert (tmp_path / "api" / "log.lammps").exists()
+    # a failed run raises with the ERROR line's text, on every rank, and the next run runs
+    assert out["error"].startswith("-var resume restart.agglom.999: no such file")
+    assert stdout.count("ERROR: -var resume restart.agglom.999") == 1
+    assert out["small"]["steps"] == 48 and out["small"]["impacts"] > 0
+    # the excepthook is LAMMPS-run state: untouched before and after
+    assert out["hook_before"] and out["hook_after"]
+
+
+def test_options_are_checked_before_lammps_starts():
+    from lammps_agglom import OptionError, Simulation
+    with pytest.raises(OptionError, match=r"^-var Qoo is unknown.*did you mean -var Qo\?"):
+        Simulation(Qoo=9)
+    with pytest.raises(OptionError, match=r"^-var Ns 1.0 is invalid: it must be an integer >= 2"):
+        Simulation(Ns=1)
+    assert Simulation(Qo=5, Ns=400).cmdargs()[-2:] == ["b", "0.0"]
+
+
+def test_importing_the_package_leaves_the_excepthook_alone():
+    proc = subprocess.run([sys.executable, "-c", "import sys, lammps_agglom, lammps_agglom.lammps;"
+                           " print(sys.excepthook is sys.__excepthook__)"],
+                          capture_output=True, text=True, env=ENV, timeout=120)
+    assert proc.stdout.strip() == "True", proc.stderr
+
+
+def test_public_api_is_named():
+    import lammps_agglom
+    assert set(lammps_agglom.__all__) == {"Simulation", "SimulationError", "RunOptions",
+                                          "OptionError"}
