@@ -20,9 +20,11 @@ ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIR
            OMP_NUM_THREADS="1")
 
 # Runs in a fresh interpreter (LAMMPS's PYTHON package executes the input's Python in
-# __main__): the API scene, a run that fails (resume of a missing file), then a small run.
+# __main__): the API scene, a run that fails in set-up (resume of a missing file), one that
+# fails in the time loop (an exception on the last rank at step 5), then a small run.
 SCRIPT = r"""
-import json, sys
+import json, os, sys
+from mpi4py import MPI
 from lammps_agglom import Simulation, SimulationError
 out = dict(hook_before=sys.excepthook is sys.__excepthook__)
 s = Simulation(workdir="api", **json.loads(sys.argv[1])).run()
@@ -30,9 +32,14 @@ try:
     Simulation(workdir="bad", Ns=200, Tmax=0.5, resume="restart.agglom.999").run()
 except SimulationError as exc:
     out["error"] = str(exc)
+os.environ["AGGLOM_FAULT"] = f"post_force:{MPI.COMM_WORLD.size - 1}:5"
+try:
+    Simulation(workdir="fault", Ns=200, Tmax=0.5).run()
+except SimulationError as exc:
+    out["fault"] = str(exc)
+del os.environ["AGGLOM_FAULT"]
 s2 = Simulation(workdir="small", Ns=200, Tmax=0.5).run()
 out.update(summary=s, small=s2, hook_after=sys.excepthook is sys.__excepthook__)
-from mpi4py import MPI
 if MPI.COMM_WORLD.rank == 0:
     json.dump(out, open("out.json", "w"))
 """
@@ -74,6 +81,9 @@ def test_simulation_gives_what_lmp_gives(tmp_path, np_):
     # a failed run raises with the ERROR line's text, on every rank, and the next run runs
     assert out["error"].startswith("-var resume restart.agglom.999: no such file")
     assert stdout.count("ERROR: -var resume restart.agglom.999") == 1
+    assert out["fault"] == "internal error RuntimeError: fault injected by AGGLOM_FAULT=" \
+        f"post_force:{np_ - 1}:5"
+    assert stdout.count("ERROR: internal error") == 1
     assert out["small"]["steps"] == 48 and out["small"]["impacts"] > 0
     # the excepthook is LAMMPS-run state: untouched before and after
     assert out["hook_before"] and out["hook_after"]

@@ -16,7 +16,7 @@ _current = None  # the live Run of this process, or None
 
 class Run:
     """One run: its options and scene, the replicated tables, the counters and the outputs'
-    bookkeeping. Attributes hold what `_RUN`'s keys held; None = not yet known."""
+    bookkeeping. None = not yet known."""
 
     def __init__(self, opts, scene, api=False):
         d = scene.derived
