@@ -141,18 +141,20 @@ class RunOptions:
     """The options of one run, by -var name; defaults are inputs/agglom.in's (the paper's
     section 6 scene). Numbers are stored as the type of their Spec (int or float)."""
     # --- the scene (docs/model.md section 8)
-    Qo: float = _opt(4.0, FLOAT, "V_o / V'_min, V'_min = √(3ζHA_f/(2ρ)) = 4.90 m/s", lo=0, lo_open=True,
-                     note="(V_o = Qo * V'_min)", scene_field="Q_o", defines_scene=True, group="scene")
+    Qo: float = _opt(4.0, FLOAT, "V_o / V'_min, V'_min = √(3ζHA_f/(2ρ)) = 4.90 m/s", lo=0,
+                     lo_open=True, note="(V_o = Qo * V'_min)", scene_field="Q_o",
+                     defines_scene=True, group="scene")
     Qh: float = _opt(0.5, FLOAT, "σ_u / H (inf: bonds never break)", lo=0, inf_ok=True,
                      note="(sigma_u = Qh * H; inf for unbreakable)", scene_field="Q_h",
                      defines_scene=True, group="scene")
     Ns: int = _opt(1000, INT, "number of spheres", lo=2, scene_field="N_s", defines_scene=True,
                    group="scene")
-    Qv: float = _opt(0.2, FLOAT, "volume fraction (random packing)", lo=0, hi=QV_MAX, lo_open=True,
-                     note=": random packing cannot place spheres denser than that",
+    Qv: float = _opt(0.2, FLOAT, "volume fraction (random packing)", lo=0, hi=QV_MAX,
+                     lo_open=True, note=": random packing cannot place spheres denser than that",
                      scene_field="Q_v", defines_scene=True, group="scene")
-    L: float = _opt(2e-3, FLOAT, "box side; the radius follows from Qv = 4/3 π r³ Ns / L³", unit="m",
-                    lo=0, lo_open=True, note="(m)", scene_field="L", defines_scene=True, group="scene")
+    L: float = _opt(2e-3, FLOAT, "box side; the radius follows from Qv = 4/3 π r³ Ns / L³",
+                    unit="m", lo=0, lo_open=True, note="(m)", scene_field="L", defines_scene=True,
+                    group="scene")
     mu: float = _opt(0.3, FLOAT, "friction coefficient (0 skips all friction work)", lo=0,
                      scene_field="mu", defines_scene=True, group="scene")
     seed: int = _opt(12345, INT, "packing and velocity seed (the scene is reproducible by seed)",
@@ -160,29 +162,34 @@ class RunOptions:
     Tmax: float = _opt(50.0, FLOAT, "limit of T = t V_o / d_o, d_o = L/(Ns Qv)^(1/3)", lo=0,
                        lo_open=True, note="(T = t V_o / d_o)")
     steps: int = _opt(100000000, INT, "step limit", lo=1)
-    dt_factor: float = _opt(0.05, FLOAT, "Δt = dt_factor · r / V_o (the paper's 1/20)", lo=0, hi=0.5,
-                            lo_open=True, note="(dt = dt_factor r / V_o)", scene_field="dt_factor",
+    dt_factor: float = _opt(0.05, FLOAT, "Δt = dt_factor · r / V_o (the paper's 1/20)", lo=0,
+                            hi=0.5, lo_open=True, note="(dt = dt_factor r / V_o)", scene_field="dt_factor",
                             defines_scene=True, group="scene")
     Qk: float = _opt(1e-4, FLOAT, "stop when the centre-of-mass-frame KE ≤ Qk · KE₀ (`fix halt`)",
                      lo=0, hi=1, lo_open=True, hi_open=True, scene_field="Q_k", group="scene")
-    summary: str = _opt("summary.json", TEXT, "JSON run summary written at the end", group="output")
-    history: str = _opt("history.csv", TEXT, f"columns `{','.join(HISTORY_COLUMNS)}`, one row every 1 % of the run", group="output")
-    dump_every: int = _opt(0, INT, f"dump period in steps, 0 = no dump; columns `{' '.join(DUMP_COLUMNS)}`, plus `DUMP.json` with the scene",
+    summary: str = _opt("summary.json", TEXT, "JSON run summary written at the end",
+                        group="output")
+    history: str = _opt("history.csv", TEXT, f"columns `{','.join(HISTORY_COLUMNS)}`, one row "
+                        "every 1 % of the run", group="output")
+    dump_every: int = _opt(0, INT, "dump period in steps, 0 = no dump; columns "
+                           f"`{' '.join(DUMP_COLUMNS)}`, plus `DUMP.json` with the scene",
                            lo=0, note="(0 = no dump)", group="output")
     dump_file: str = _opt("dump.agglom", TEXT, "dump file name", group="output")
-    thermo_every: int = _opt(100, INT, "thermo period in steps; columns step, T, Q_a, Q_b, aggregates, KE/KE₀, impacts", lo=1, group="output")
-    contact_skin: float = _opt(0.6, FLOAT, "LAMMPS's neighbor skin: the candidate pairs are LAMMPS's "
-                               "neighbor list, pair cutoff 2 a_max plus this skin (speed knob; results do "
-                               "not depend on it). Keep the input's `neigh_modify every 1 delay 0 check "
-                               "yes`: the engine relies on LAMMPS rebuilding the list before any sphere "
-                               "has moved half the skin", unit="largest radii", lo=0,
-                               hi=4, lo_open=True, note="(in largest radii)")
+    thermo_every: int = _opt(100, INT, "thermo period in steps; columns step, T, Q_a, Q_b, "
+                             "aggregates, KE/KE₀, impacts", lo=1, group="output")
+    contact_skin: float = _opt(0.6, FLOAT, "LAMMPS's neighbor skin: the candidate pairs are "
+                               "LAMMPS's neighbor list, pair cutoff 2 a_max plus this skin (speed "
+                               "knob; results do not depend on it). Keep the input's `neigh_modify "
+                               "every 1 delay 0 check yes`: the engine relies on LAMMPS rebuilding "
+                               "the list before any sphere has moved half the skin",
+                               unit="largest radii", lo=0, hi=4, lo_open=True,
+                               note="(in largest radii)")
     max_bonds: int = _opt(12, INT, "bond slots per sphere (an ERROR says when to raise it)", lo=1,
                           hi=64, defines_scene=True)
     radius_ratio: float = _opt(1.0, FLOAT, "largest/smallest radius, log-uniform (1 = the paper)",
                                lo=1, scene_field="radius_ratio", defines_scene=True, group="scene")
-    stress_factor: float = _opt(2.0, FLOAT, "the 2 of F_s = 2 m|Δv|/δt (docs/model.md §5, §9 option)",
-                                lo=0, lo_open=True, defines_scene=True, group="model")
+    stress_factor: float = _opt(2.0, FLOAT, "the 2 of F_s = 2 m|Δv|/δt (docs/model.md §5, §9 "
+                                "option)", lo=0, lo_open=True, defines_scene=True, group="model")
     bonds_tested: str = _opt("pre-existing", CHOICE, "bonds tested after an impact: `pre-existing` "
                              "(docs/model.md §5) or `all` (§9 option)",
                              choices=("pre-existing", "all"), defines_scene=True, group="model")
@@ -196,21 +203,21 @@ class RunOptions:
                     scene_field="H", defines_scene=True, group="material")
     zeta: float = _opt(4e-4, FLOAT, "yield strain ζ", lo=0, lo_open=True, note="(yield strain)",
                        scene_field="zeta", defines_scene=True, group="material")
-    Ao: float = _opt(0.1, FLOAT, "contact-area fraction A_o where plasticity starts, Ao < Af", lo=0,
-                     scene_field="A_o", defines_scene=True, group="material")
-    Af: float = _opt(0.6, FLOAT, "fully plastic contact-area fraction A_f", lo=0, hi=1, lo_open=True,
-                     note="(fully plastic contact-area fraction)", scene_field="A_f",
+    Ao: float = _opt(0.1, FLOAT, "contact-area fraction A_o where plasticity starts, Ao < Af",
+                     lo=0, scene_field="A_o", defines_scene=True, group="material")
+    Af: float = _opt(0.6, FLOAT, "fully plastic contact-area fraction A_f", lo=0, hi=1,
+                     lo_open=True, note="(fully plastic contact-area fraction)", scene_field="A_f",
                      defines_scene=True, group="material")
-    rho: float = _opt(6000.0, FLOAT, "density", unit="kg/m³", lo=0, lo_open=True, note="(kg/m^3)",
-                      scene_field="rho", defines_scene=True, group="material")
+    rho: float = _opt(6000.0, FLOAT, "density", unit="kg/m³", lo=0, lo_open=True,
+                      note="(kg/m^3)", scene_field="rho", defines_scene=True, group="material")
     # --- long jobs and checks
-    restart_every: int = _opt(0, INT, "write `restart.agglom.<step>` and its sidecar `.json` every K "
-                              "steps (0 = none); a run keeps its last two", lo=0,
+    restart_every: int = _opt(0, INT, "write `restart.agglom.<step>` and its sidecar `.json` "
+                              "every K steps (0 = none); a run keeps its last two", lo=0,
                               note="(0 = no restart files)", group="output")
     resume: str = _opt("none", TEXT, "continue from this restart file; give the same scene -vars "
                        "(docs/reliability.md)", group="output")
-    check_energy: int = _opt(0, INT, "1 = check every impact's energy balance (stress runs; summary "
-                             "keys `energy_*`)", choices=(0, 1))
+    check_energy: int = _opt(0, INT, "1 = check every impact's energy balance (stress runs; "
+                             "summary keys `energy_*`)", choices=(0, 1))
     tol_e: float = _opt(0.1, FLOAT, "TOL_e of the fixed point (the paper's 0.1; no effect with "
                         "`exact`)", lo=0, hi=1, lo_open=True, hi_open=True,
                         note="(used by -var restitution fixed-point)", group="model")
