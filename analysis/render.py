@@ -1,0 +1,327 @@
+#!/usr/bin/env python3
+"""Pictures of the aggregates in an engine dump, rendered by OVITO's offscreen Tachyon renderer.
+
+    python analysis/render.py DUMP [--frame K | --all] -o OUT.png | OUT.gif [--top N]
+
+Spheres are drawn at their radii (the dump's ``radius`` column, else ``r`` of FILE.json). The N
+largest aggregates (default 10) each get their own colour; other aggregates are a darker grey,
+free spheres (aggregates of one) light grey and partly transparent, so that the aggregates
+inside the box show. The periodic box is drawn; aggregates are drawn wrapped into it unless
+``--unwrap`` moves each sphere by its image flags (ix iy iz), which keeps every aggregate
+whole. ``--all`` (or an ``.gif`` output) renders every frame into an animated GIF; colours
+follow an aggregate from frame to frame while it stays among the N largest.
+
+Needs the ``ovito`` module (PyPI, 3.17) and a Vulkan loader and driver (Debian's ``libvulkan1``
+and ``mesa-vulkan-drivers``, software rendering, no GPU needed); scripts/setup.sh installs
+both. Where either is missing the script says so in one line, with the fix, and exits 2.
+Exit status: 0 on success, 1 if the dump cannot be read, 2 on bad usage or missing renderer.
+See docs/analysis.md ("Pictures").
+"""
+from __future__ import annotations
+
+import argparse
+import colorsys
+import ctypes.util
+import os
+import sys
+import tempfile
+
+_REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if _REPO not in sys.path:  # run from a checkout without installing the package
+    sys.path.insert(0, _REPO)
+
+import numpy as np  # noqa: E402
+
+from lammps_agglom.analysis import read_meta, scan_dump, time_per_step_from_meta  # noqa: E402
+from lammps_agglom.stats import aggregate_stats  # noqa: E402
+
+#: The pinned OVITO release (scripts/setup.sh, pyproject extra ``render``).
+OVITO_VERSION = "3.17.2"
+VULKAN_DEBS = "libvulkan1 mesa-vulkan-drivers"
+FIX_OVITO = (f"pip install --no-deps ovito=={OVITO_VERSION} 'PySide6-Essentials==6.12.1' "
+             "'shiboken6==6.12.1' 'traits>=6.3' in this venv, or run scripts/setup.sh")
+FIX_VULKAN = f"apt-get install {VULKAN_DEBS} (as root), or run scripts/setup.sh"
+
+#: Free spheres (aggregates of one): light grey, and this transparency by default.
+FREE_RGB = (0.85, 0.85, 0.85)
+#: Aggregates of >= 2 spheres that are not among the --top N largest.
+OTHER_RGB = (0.60, 0.60, 0.64)
+#: Distinct colours for the largest aggregates: matplotlib's tab10 without its grey (grey means
+#: "free" here); beyond these, saturated hues spaced by the golden ratio (tab20's pale
+#: companions would read as grey once shaded).
+_PALETTE_HEX = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
+                "#bcbd22", "#17becf")
+BACKGROUND_RGB = (1.0, 1.0, 1.0)
+
+
+def palette(n: int) -> np.ndarray:
+    """``n`` distinct RGB colours (rows, 0..1), none of them grey."""
+    cols = [tuple(int(h[i:i + 2], 16) / 255.0 for i in (1, 3, 5)) for h in _PALETTE_HEX]
+    k = 0
+    while len(cols) < n:
+        cols.append(colorsys.hsv_to_rgb((0.13 + 0.618034 * k) % 1.0, 0.75, 0.85))
+        k += 1
+    return np.array(cols[:n], dtype=float).reshape(n, 3)
+
+
+def assign_slots(agg_ids, top: int, previous: dict | None = None):
+    """The palette slot of each of the ``top`` largest aggregates of >= 2 spheres.
+
+    ``agg_ids``: one aggregate id per sphere. Aggregates are ranked by size, ties by the
+    smaller id. Without ``previous`` the slot is the rank (0 = largest). With ``previous``
+    (the mapping returned for the frame before), an aggregate that keeps its id keeps its
+    slot, so that colours follow it through an animation; new ones take the free slots.
+    Returns ``(slots, ranked)``: ``slots`` maps aggregate id to slot; ``ranked`` lists
+    ``(agg_id, size)`` of those aggregates, largest first.
+    """
+    ids, counts = np.unique(np.asarray(agg_ids, dtype=np.int64), return_counts=True)
+    order = np.lexsort((ids, -counts))
+    ranked = [(int(ids[i]), int(counts[i])) for i in order if counts[i] >= 2][:max(top, 0)]
+    slots, used = {}, set()
+    for agg, _ in ranked:
+        s = (previous or {}).get(agg)
+        if s is not None and s < top and s not in used:
+            slots[agg] = s
+            used.add(s)
+    free = (s for s in range(top) if s not in used)
+    for agg, _ in ranked:
+        if agg not in slots:
+            slots[agg] = next(free)
+    return slots, ranked
+
+
+def sphere_colours(agg_ids, slots: dict, top: int):
+    """Per-sphere RGB (N x 3) and a boolean mask of free spheres, for :func:`assign_slots`'s
+    ``slots``."""
+    ids = np.asarray(agg_ids, dtype=np.int64)
+    uniq, inverse, counts = np.unique(ids, return_inverse=True, return_counts=True)
+    size = counts[inverse]
+    rgb = np.empty((ids.size, 3))
+    rgb[:] = OTHER_RGB
+    free = size == 1
+    rgb[free] = FREE_RGB
+    pal = palette(max(top, 1))
+    slot_of = np.array([slots.get(int(a), -1) for a in uniq])[inverse]
+    hit = slot_of >= 0
+    rgb[hit] = pal[slot_of[hit]]
+    return rgb, free
+
+
+class Usage(Exception):
+    """Bad usage: one ERROR line, exit 2."""
+
+
+def _fail(msg: str, code: int) -> int:
+    print(f"ERROR: {msg}", file=sys.stderr)
+    return code
+
+
+def load_ovito():
+    """The ovito modules, or a Usage error naming what is missing and the fix."""
+    try:
+        import ovito  # noqa: F401
+        from ovito.io import import_file
+        from ovito.vis import TachyonRenderer, TextLabelOverlay, Viewport
+    except ImportError as exc:
+        raise Usage(f"render.py needs OVITO's Python module ({exc}); fix: {FIX_OVITO}") from None
+    if ctypes.util.find_library("vulkan") is None:
+        raise Usage(f"render.py: no Vulkan loader (libvulkan.so.1), which OVITO's renderer "
+                    f"needs even offscreen; fix: {FIX_VULKAN}")
+    return import_file, TachyonRenderer, TextLabelOverlay, Viewport
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="render.py",
+        description="Render the spheres of a lammps-agglom dump, coloured by aggregate "
+                    "(OVITO, Tachyon renderer), as a PNG (one frame) or an animated GIF.")
+    p.add_argument("dump", metavar="DUMP", help="dump file with id i_agg x y z radius ix iy iz")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument("--frame", type=int, metavar="K",
+                       help="frame to draw, 0-based; negative counts from the end "
+                            "(default: the last)")
+    which.add_argument("--all", action="store_true",
+                       help="every frame, as an animated GIF (the default for -o NAME.gif)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.png|OUT.gif")
+    p.add_argument("--top", type=int, default=10, metavar="N",
+                   help="the N largest aggregates get their own colours (default %(default)d)")
+    p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
+                   help="image size in pixels (default 800 800 for PNG, 480 480 for GIF)")
+    p.add_argument("--unwrap", action="store_true",
+                   help="move spheres by their image flags so that aggregates are whole "
+                        "(default: wrapped into the box)")
+    p.add_argument("--free-transparency", type=float, default=0.6, metavar="X",
+                   help="transparency of free spheres, 0 (opaque) to 1 (invisible); "
+                        "default %(default)g")
+    p.add_argument("--fps", type=float, default=4.0, help="GIF frames per second (default 4)")
+    p.add_argument("--every", type=int, default=1, metavar="K",
+                   help="GIF: every K-th frame (default 1)")
+    p.add_argument("--no-label", action="store_true", help="no text line (step, T, Q_a, Q_b)")
+    return p
+
+
+def _check_args(args):
+    ext = os.path.splitext(args.output)[1].lower()
+    if ext not in (".png", ".gif"):
+        raise Usage(f"-o {args.output}: the output must end in .png (one frame) or .gif "
+                    "(animation)")
+    anim = args.all or (ext == ".gif" and args.frame is None)
+    if anim and ext != ".gif":
+        raise Usage(f"--all makes an animation: use -o NAME.gif, not {args.output}")
+    if not anim and ext == ".gif":
+        raise Usage(f"--frame {args.frame} makes one picture: use -o NAME.png, or --all")
+    if args.top < 0:
+        raise Usage(f"--top {args.top}: must be >= 0 (number of aggregates to colour)")
+    if not 0.0 <= args.free_transparency <= 1.0:
+        raise Usage(f"--free-transparency {args.free_transparency}: must be in [0, 1]")
+    if args.size and min(args.size) < 16:
+        raise Usage(f"--size {args.size[0]} {args.size[1]}: at least 16 pixels each way")
+    if args.fps <= 0 or args.every < 1:
+        raise Usage(f"--fps {args.fps} --every {args.every}: fps > 0 and every >= 1")
+    return anim
+
+
+def _agg_ids(data):
+    """Aggregate ids of a frame's spheres, as integers (OVITO reads i_agg as floats)."""
+    return np.rint(np.asarray(data.particles["i_agg"])).astype(np.int64)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        anim = _check_args(args)
+        if not os.path.isfile(args.dump):
+            return _fail(f"{args.dump}: no such file", 1)
+        scan = scan_dump(args.dump)
+        if scan.n_frames == 0:
+            return _fail(scan.error.one_line() if scan.error else
+                         f"{args.dump}: no complete frame", 1)
+        if "i_agg" not in scan.columns:
+            return _fail(f"{args.dump}: no 'i_agg' column (columns: {' '.join(scan.columns)});"
+                         " the colours need it: dump ID all custom N FILE id i_agg x y z ... ", 1)
+        meta = read_meta(args.dump)
+        radius = None
+        if "radius" not in scan.columns:
+            radius = (meta or {}).get("r")
+            if radius is None:
+                return _fail(f"{args.dump}: no 'radius' column and no r in {args.dump}.json; "
+                             "add radius to the dump command", 1)
+        if args.unwrap and not {"ix", "iy", "iz"} <= set(scan.columns):
+            raise Usage(f"--unwrap needs the image flags ix iy iz in {args.dump}")
+        n = scan.n_frames
+        if scan.error:  # render what is complete, say what is not
+            print(f"warning: {scan.error.one_line()}; rendering the {n} complete frame(s)",
+                  file=sys.stderr)
+        if not anim:
+            k = args.frame if args.frame is not None else -1
+            if not -n <= k < n:
+                raise Usage(f"--frame {k}: {args.dump} has {n} frame(s), valid 0..{n - 1} "
+                            f"or -{n}..-1")
+            frames = [k % n]
+        else:
+            frames = list(range(0, n, args.every))
+        import_file, TachyonRenderer, TextLabelOverlay, Viewport = load_ovito()
+    except Usage as exc:
+        return _fail(str(exc), 2)
+    size = tuple(args.size) if args.size else ((480, 480) if anim else (800, 800))
+    # OVITO's render thread and Qt write their own lines to file descriptor 2 when Vulkan
+    # fails; they are held back, and shown only if the rendering fails for another reason.
+    with tempfile.TemporaryFile(mode="w+b") as held:
+        sys.stderr.flush()
+        saved = os.dup(2)
+        os.dup2(held.fileno(), 2)
+        try:
+            render(args, frames, anim, size, meta, radius, import_file, TachyonRenderer,
+                   TextLabelOverlay, Viewport)
+            error = None
+        except RuntimeError as exc:
+            error = str(exc)
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+        if error is not None and "Vulkan" in error:
+            return _fail("render.py: OVITO could not start Vulkan (no Vulkan driver found); "
+                         f"fix: {FIX_VULKAN}", 2)
+        held.seek(0)
+        chatter = held.read().decode(errors="replace")
+        if chatter.strip():
+            sys.stderr.write(chatter)
+        if error is not None:
+            return _fail(f"{args.dump}: OVITO: {error.splitlines()[0]}", 1)
+    print(f"render.py: wrote {args.output} ({len(frames)} frame(s), {size[0]}x{size[1]})")
+    return 0
+
+
+def render(args, frames, anim, size, meta, radius, import_file, TachyonRenderer,
+           TextLabelOverlay, Viewport):
+    """Build the OVITO pipeline (colours, optional unwrapping, label) and render."""
+    pipeline = import_file(args.dump)
+    tps = time_per_step_from_meta(meta)
+
+    # Slots first, frame by frame, so that an aggregate keeps its colour through the GIF.
+    slots_of, prev = {}, None
+    for f in frames:
+        slots, ranked = assign_slots(_agg_ids(pipeline.source.compute(f)), args.top, prev)
+        slots_of[f] = (slots, ranked)
+        prev = slots
+    label_slots = slots_of[frames[0]][0]
+
+    def colour(frame, data):
+        agg = _agg_ids(data)
+        slots, ranked = slots_of.get(frame, (label_slots, []))
+        rgb, free = sphere_colours(agg, slots, args.top)
+        data.particles_.create_property("Color", data=rgb)
+        data.particles_.create_property(
+            "Transparency", data=np.where(free, args.free_transparency, 0.0))
+        if radius is not None:
+            data.particles_.create_property("Radius", data=np.full(agg.size, float(radius)))
+        if args.unwrap:
+            img = np.asarray(data.particles["Periodic Image"], dtype=float)
+            data.particles_.positions_[...] += img @ np.asarray(data.cell[:, :3]).T
+        st = aggregate_stats(agg)
+        step = int(data.attributes.get("Timestep", 0))
+        when = f"step {step}" + (f", T = {step * tps:.3g}" if tps else "")
+        big = ", ".join(str(s) for _, s in ranked[:5]) or "none"
+        data.attributes["AgglomWhen"] = when
+        data.attributes["AgglomStats"] = f"Q_a = {st.Q_a:.3f}, Q_b = {st.Q_b:.3f}, largest: {big}"
+
+    pipeline.modifiers.append(colour)
+    first = pipeline.source.compute(frames[0])
+    r_max = float(radius) if radius is not None else float(np.max(first.particles["Radius"]))
+    cell_vis = pipeline.source.data.cell.vis
+    cell_vis.line_width = 0.15 * r_max  # box edges in world units (m): thin beside a sphere
+    cell_vis.rendering_color = (0.1, 0.1, 0.1)
+    pipeline.add_to_scene()
+
+    vp = Viewport(type=Viewport.Type.Perspective, camera_dir=(-1.0, -0.62, -0.48), fov=0.6)
+    if not args.no_label:  # two overlays: a text label draws one line
+        for row, attr in enumerate(("AgglomWhen", "AgglomStats")):
+            vp.overlays.append(TextLabelOverlay(
+                text=f"[{attr}]", pipeline=pipeline, alignment=0x0001 | 0x0020,
+                offset_x=0.01, offset_y=-0.01 - 0.04 * row, font_size=0.03,
+                text_color=(0.1, 0.1, 0.1)))
+    vp.zoom_all(size=size)
+    renderer = TachyonRenderer(ambient_occlusion=True, antialiasing_samples=8)
+    if not anim:
+        vp.render_image(filename=args.output, size=size, frame=frames[0],
+                        background=BACKGROUND_RGB, renderer=renderer)
+    else:
+        # OVITO writes GIFs too, but its encoder repeats frames to reach its own frame rate;
+        # Pillow keeps one GIF frame per dump frame and the requested duration.
+        from PIL import Image
+        with tempfile.TemporaryDirectory() as tmp:
+            images = []
+            for f in frames:
+                png = os.path.join(tmp, f"frame{f:06d}.png")
+                vp.render_image(filename=png, size=size, frame=f, background=BACKGROUND_RGB,
+                                renderer=renderer)
+                with Image.open(png) as im:
+                    images.append(im.convert("RGB").quantize(colors=255, dither=Image.NONE))
+            images[0].save(args.output, save_all=True, append_images=images[1:], loop=0,
+                           duration=int(round(1000.0 / args.fps)), optimize=False)
+    pipeline.remove_from_scene()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
