@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import colorsys
 import ctypes.util
+import math
 import os
 import sys
 import tempfile
@@ -52,6 +53,8 @@ OTHER_RGB = (0.60, 0.60, 0.64)
 _PALETTE_HEX = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2",
                 "#bcbd22", "#17becf")
 BACKGROUND_RGB = (1.0, 1.0, 1.0)
+#: Viewing direction, from above a front corner of the box.
+CAMERA_DIR = (-1.0, -0.62, -0.48)
 
 
 def palette(n: int) -> np.ndarray:
@@ -105,6 +108,59 @@ def sphere_colours(agg_ids, slots: dict, top: int):
     hit = slot_of >= 0
     rgb[hit] = pal[slot_of[hit]]
     return rgb, free
+
+
+def unwrap_aggregates(pos, images, agg_ids, origin, lengths):
+    """Positions (m) with every aggregate whole and its centre in the box.
+
+    Each sphere is unwrapped by its image flags (x + ix Lx, ...), which makes every aggregate
+    contiguous (the engine keeps the flags consistent), then each aggregate is moved back by
+    the whole box vector that brings its mean centre into the box: free spheres end where they
+    were dumped, aggregates stick out of the box where they cross its faces. Orthogonal box.
+    """
+    lengths = np.asarray(lengths, dtype=float)
+    origin = np.asarray(origin, dtype=float)
+    x = np.asarray(pos, dtype=float) + np.asarray(images, dtype=float) * lengths
+    uniq, inverse = np.unique(np.asarray(agg_ids, dtype=np.int64), return_inverse=True)
+    centre = np.zeros((uniq.size, 3))
+    np.add.at(centre, inverse, x)
+    centre /= np.bincount(inverse, minlength=uniq.size)[:, None]
+    shift = np.floor((centre - origin) / lengths) * lengths
+    return x - shift[inverse]
+
+
+def frame_camera(points, reach, direction, fov, size, top=0.0, margin=0.05):
+    """Camera position (m) looking along ``direction`` that fits every point (``points``, m,
+    each grown by ``reach``) into the image ``size`` (w, h), centred, with ``margin`` (a
+    fraction of the half-image) on each side and the top fraction ``top`` left free for the
+    label. ``fov`` (rad) spans the narrower side, as in OVITO's viewport; z is up.
+    """
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    right = np.cross(d, (0.0, 0.0, 1.0))
+    right /= np.linalg.norm(right)
+    up = np.cross(right, d)
+    t = math.tan(0.5 * fov)
+    tan_w, tan_h = (t * size[0] / size[1], t) if size[0] >= size[1] else (t, t * size[1] / size[0])
+    # the usable window in normalised image coordinates (-1..1 each way)
+    x_lim = 1.0 - margin
+    y_lo, y_hi = -1.0 + margin, 1.0 - margin - 2.0 * top
+    pts = np.asarray(points, float)
+    centre = 0.5 * (pts.min(0) + pts.max(0))
+    dist = 2.0 * (float(np.max(np.linalg.norm(pts - centre, axis=1))) + reach) / t
+    for _ in range(6):  # fixed point: re-centre and re-scale on the projected extents
+        q = pts - (centre - d * dist)
+        w = np.maximum(q @ d, 1e-12)
+        x = (q @ right) / (w * tan_w)
+        y = (q @ up) / (w * tan_h)
+        gx, gy = reach / (w * tan_w), reach / (w * tan_h)
+        x0, x1 = (x - gx).min(), (x + gx).max()
+        y0, y1 = (y - gy).min(), (y + gy).max()
+        w_mid = float(np.median(w))
+        centre = centre + right * (0.5 * (x0 + x1)) * w_mid * tan_w \
+            + up * (0.5 * (y0 + y1) - 0.5 * (y_lo + y_hi)) * w_mid * tan_h
+        scale = max((x1 - x0) / (2 * x_lim), (y1 - y0) / (y_hi - y_lo))
+        dist *= scale
+    return tuple(centre - d * dist)
 
 
 class Usage(Exception):
@@ -260,11 +316,27 @@ def render(args, frames, anim, size, meta, radius, import_file, TachyonRenderer,
     tps = time_per_step_from_meta(meta)
 
     # Slots first, frame by frame, so that an aggregate keeps its colour through the GIF.
+    # and the region to frame: every rendered frame's spheres (unwrapped ones reach past the
+    # box) and the box, so that the camera stays put through an animation.
     slots_of, prev = {}, None
+    points, reach = [], 0.0
     for f in frames:
-        slots, ranked = assign_slots(_agg_ids(pipeline.source.compute(f)), args.top, prev)
+        src = pipeline.source.compute(f)
+        agg = _agg_ids(src)
+        slots, ranked = assign_slots(agg, args.top, prev)
         slots_of[f] = (slots, ranked)
         prev = slots
+        cell = np.asarray(src.cell[...])
+        points.append(cell[:, 3] + np.array([[i, j, k] for i in (0, 1) for j in (0, 1)
+                                             for k in (0, 1)]) @ cell[:, :3].T)
+        pos = np.asarray(src.particles["Position"], dtype=float)
+        if args.unwrap:
+            pos = unwrap_aggregates(pos, src.particles["Periodic Image"], agg, cell[:, 3],
+                                    np.diag(cell[:, :3]))
+        points.append(pos)
+        reach = max(reach, float(radius) if radius is not None
+                    else float(np.max(src.particles["Radius"])))
+    points = np.concatenate(points)
     label_slots = slots_of[frames[0]][0]
 
     def colour(frame, data):
@@ -277,8 +349,10 @@ def render(args, frames, anim, size, meta, radius, import_file, TachyonRenderer,
         if radius is not None:
             data.particles_.create_property("Radius", data=np.full(agg.size, float(radius)))
         if args.unwrap:
-            img = np.asarray(data.particles["Periodic Image"], dtype=float)
-            data.particles_.positions_[...] += img @ np.asarray(data.cell[:, :3]).T
+            cell = np.asarray(data.cell[...])
+            data.particles_.positions_[...] = unwrap_aggregates(
+                data.particles["Position"], data.particles["Periodic Image"], agg, cell[:, 3],
+                np.diag(cell[:, :3]))
         st = aggregate_stats(agg)
         step = int(data.attributes.get("Timestep", 0))
         when = f"step {step}" + (f", T = {step * tps:.3g}" if tps else "")
@@ -287,21 +361,22 @@ def render(args, frames, anim, size, meta, radius, import_file, TachyonRenderer,
         data.attributes["AgglomStats"] = f"Q_a = {st.Q_a:.3f}, Q_b = {st.Q_b:.3f}, largest: {big}"
 
     pipeline.modifiers.append(colour)
-    first = pipeline.source.compute(frames[0])
-    r_max = float(radius) if radius is not None else float(np.max(first.particles["Radius"]))
     cell_vis = pipeline.source.data.cell.vis
-    cell_vis.line_width = 0.15 * r_max  # box edges in world units (m): thin beside a sphere
+    cell_vis.line_width = 0.15 * reach  # box edges in world units (m): thin beside a sphere
     cell_vis.rendering_color = (0.1, 0.1, 0.1)
     pipeline.add_to_scene()
 
-    vp = Viewport(type=Viewport.Type.Perspective, camera_dir=(-1.0, -0.62, -0.48), fov=0.6)
+    vp = Viewport(type=Viewport.Type.Perspective, camera_dir=CAMERA_DIR, fov=math.radians(35))
     if not args.no_label:  # two overlays: a text label draws one line
         for row, attr in enumerate(("AgglomWhen", "AgglomStats")):
             vp.overlays.append(TextLabelOverlay(
                 text=f"[{attr}]", pipeline=pipeline, alignment=0x0001 | 0x0020,
                 offset_x=0.01, offset_y=-0.01 - 0.04 * row, font_size=0.03,
                 text_color=(0.1, 0.1, 0.1)))
-    vp.zoom_all(size=size)
+    # Fit what the frames hold into the image, with a margin (and room at the top for the
+    # label); the camera stays put through an animation.
+    vp.camera_pos = frame_camera(points, reach, CAMERA_DIR, vp.fov, size,
+                                 top=0.0 if args.no_label else 0.1)
     renderer = TachyonRenderer(ambient_occlusion=True, antialiasing_samples=8)
     if not anim:
         vp.render_image(filename=args.output, size=size, frame=frames[0],

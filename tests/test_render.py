@@ -58,6 +58,18 @@ def test_slots_rank_by_size_then_id_and_follow_aggregates():
     assert np.allclose(rgb[free], render.FREE_RGB)
 
 
+def test_unwrap_makes_aggregates_whole_with_their_centre_in_the_box():
+    L = np.array([1.0, 2.0, 1.0])
+    # aggregate 1 crosses the x face: one sphere dumped at 0.9 with ix = -1, one at 0.15;
+    # aggregate 4 sits in the next image (both ix = 1); sphere 3 is free with iz = 2
+    pos = np.array([[0.9, 0.5, 0.5], [0.15, 0.5, 0.5], [0.5, 1.0, 0.5], [0.3, 1.0, 0.2],
+                    [0.4, 1.0, 0.2]])
+    img = np.array([[-1, 0, 0], [0, 0, 0], [0, 0, 2], [1, 0, 0], [1, 0, 0]])
+    out = render.unwrap_aggregates(pos, img, [1, 1, 3, 4, 4], (0.0, 0.0, 0.0), L)
+    assert np.allclose(out[0], [-0.1, 0.5, 0.5]) and np.allclose(out[1], pos[1])
+    assert np.allclose(out[2:], pos[2:])
+
+
 def test_top_zero_colours_nothing():
     slots, ranked = render.assign_slots([1, 1, 2], top=0)
     assert slots == {} and ranked == []
@@ -170,7 +182,7 @@ def test_gif_has_one_frame_per_dump_frame(aggregating_dump, tmp_path):
 
     out = tmp_path / "agg.gif"
     proc = _run([aggregating_dump, "--all", "-o", out, "--size", 96, 80, "--top", 3,
-                 "--no-label"])
+                 "--no-label", "--unwrap"])
     assert proc.returncode == 0, proc.stderr
     with Image.open(out) as img:
         assert img.format == "GIF" and img.size == (96, 80)
