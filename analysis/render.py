@@ -6,10 +6,12 @@
 Spheres are drawn at their radii (the dump's ``radius`` column, else ``r`` of FILE.json). The N
 largest aggregates (default 10) each get their own colour; other aggregates are a darker grey,
 free spheres (aggregates of one) light grey and partly transparent, so that the aggregates
-inside the box show. The periodic box is drawn; aggregates are drawn wrapped into it unless
-``--unwrap`` moves each sphere by its image flags (ix iy iz), which keeps every aggregate
-whole. ``--all`` (or an ``.gif`` output) renders every frame into an animated GIF; colours
-follow an aggregate from frame to frame while it stays among the N largest.
+inside the box show. The periodic box is drawn; spheres are drawn wrapped into it unless
+``--unwrap`` unwraps them by their image flags (ix iy iz) and moves each aggregate back by
+whole box vectors until its centre is in the box: every aggregate is then whole, sticking out
+where it crosses a face. ``--all`` (or a ``.gif`` output) renders every frame into an animated
+GIF (one GIF frame per dump frame, assembled by Pillow); colours follow an aggregate from
+frame to frame while it keeps its id and stays among the N largest.
 
 Needs the ``ovito`` module (PyPI, 3.17) and a Vulkan loader and driver (Debian's ``libvulkan1``
 and ``mesa-vulkan-drivers``, software rendering, no GPU needed); scripts/setup.sh installs
@@ -40,7 +42,7 @@ from lammps_agglom.stats import aggregate_stats  # noqa: E402
 OVITO_VERSION = "3.17.2"
 VULKAN_DEBS = "libvulkan1 mesa-vulkan-drivers"
 FIX_OVITO = (f"pip install --no-deps ovito=={OVITO_VERSION} 'PySide6-Essentials==6.12.1' "
-             "'shiboken6==6.12.1' 'traits>=6.3' in this venv, or run scripts/setup.sh")
+             "'shiboken6==6.12.1' 'traits==7.3.0' in this venv, or run scripts/setup.sh")
 FIX_VULKAN = f"apt-get install {VULKAN_DEBS} (as root), or run scripts/setup.sh"
 
 #: Free spheres (aggregates of one): light grey, and this transparency by default.
@@ -204,8 +206,8 @@ def build_parser():
     p.add_argument("--size", type=int, nargs=2, metavar=("W", "H"),
                    help="image size in pixels (default 800 800 for PNG, 480 480 for GIF)")
     p.add_argument("--unwrap", action="store_true",
-                   help="move spheres by their image flags so that aggregates are whole "
-                        "(default: wrapped into the box)")
+                   help="unwrap by the image flags so that every aggregate is whole, its "
+                        "centre in the box (default: spheres wrapped into the box)")
     p.add_argument("--free-transparency", type=float, default=0.6, metavar="X",
                    help="transparency of free spheres, 0 (opaque) to 1 (invisible); "
                         "default %(default)g")
