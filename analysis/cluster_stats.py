@@ -171,30 +171,66 @@ def plot_histories(runs, histories, title, path):
     plt.close(fig)
 
 
-def plot_sizes(runs, path):
-    """Final-frame size distribution: number of aggregates of each size, and the fraction of
-    spheres they hold."""
-    import matplotlib.pyplot as plt
+#: Up to this largest size the histogram has one bar per size; beyond, log-spaced bins.
+MAX_LINEAR_SIZE = 20
 
+
+def size_bins(max_size: int) -> np.ndarray:
+    """Bin edges for aggregate sizes 1..max_size: one bin per size up to MAX_LINEAR_SIZE,
+    else integer edges growing by about sqrt(2) (1, 2, 3, 4, 6, 8, 11, 16, ...), each bin
+    [lo, hi) holding whole sizes."""
+    if max_size <= MAX_LINEAR_SIZE:
+        return np.arange(1, max_size + 2) - 0.5
+    edges = [1]
+    while edges[-1] <= max_size:
+        edges.append(max(edges[-1] + 1, int(round(edges[-1] * math.sqrt(2)))))
+    return np.array(edges, dtype=float) - 0.5
+
+
+def plot_sizes(runs, path):
+    """Final-frame size distribution as histograms: the number of aggregates, and the fraction
+    of spheres they hold, per size bin (one bar per size for small aggregates, log-spaced bins
+    otherwise). Tick labels are whole sizes."""
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, MaxNLocator, NullFormatter
+
+    finals = [r for r in runs if r["final"] is not None]
+    max_size = max((int(r["final"].stats.sizes.max()) for r in finals), default=1)
+    edges = size_bins(max(max_size, 4))  # a bar stays a bar when all are free
+    log_x = max_size > MAX_LINEAR_SIZE
     fig, (ax_n, ax_f) = plt.subplots(1, 2, figsize=(10, 4))
-    for r in runs:
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, r in enumerate(finals):
         fin = r["final"]
-        if fin is None:
-            continue
-        s, c = np.unique(fin.stats.sizes, return_counts=True)
-        n_s = fin.stats.sizes.sum()
+        sizes = fin.stats.sizes
+        n_s = sizes.sum()
         tag = f"{r['label']} (T={fin.T:.3g})" if math.isfinite(fin.T) else \
             f"{r['label']} (step {fin.step})"
-        ax_n.loglog(s, c, "o-", ms=4, label=tag)
-        ax_f.semilogx(s, s * c / n_s, "o-", ms=4, label=tag)
-    ax_n.set_xlabel("aggregate size $N$ (spheres)")
-    ax_n.set_ylabel("number of aggregates")
-    ax_f.set_xlabel("aggregate size $N$ (spheres)")
-    ax_f.set_ylabel("fraction of spheres in aggregates of size $N$")
+        counts, _ = np.histogram(sizes, bins=edges)
+        frac, _ = np.histogram(sizes, bins=edges, weights=sizes / n_s)
+        col = colors[i % len(colors)]
+        fill = len(finals) == 1  # one run: filled bars; several: outlines that overlay
+        for ax, h in ((ax_n, counts), (ax_f, frac)):
+            ax.stairs(h, edges, fill=fill, alpha=0.6 if fill else 1.0, color=col, lw=1.5,
+                      label=tag)
+    ax_n.set_yscale("log")
+    ax_n.set_ylim(bottom=0.7)
     for ax in (ax_n, ax_f):
-        ax.grid(alpha=0.3, which="both")
-    ax_n.legend(fontsize=8)
-    fig.suptitle("size distribution, final frame")
+        if log_x:
+            ax.set_xscale("log")
+            ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+            ax.xaxis.set_minor_formatter(NullFormatter())
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True, nbins=10, min_n_ticks=1))
+        ax.set_xlim(edges[0], edges[-1])
+        ax.set_xlabel("aggregate size $N$ (spheres)")
+        ax.grid(alpha=0.3, which="major")
+    ax_n.set_ylabel("number of aggregates")
+    ax_f.set_ylabel("fraction of spheres in aggregates of size $N$")
+    ax_n.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+    if finals:
+        ax_n.legend(fontsize=8)
+    fig.suptitle("size distribution, final frame" + (" (log-spaced bins)" if log_x else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

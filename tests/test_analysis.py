@@ -492,6 +492,16 @@ def test_cli_csv_and_plots(tmp_path, capsys):
         assert (tmp_path / p).stat().st_size > 10_000
 
 
+def test_size_bins_hold_whole_sizes():
+    # small aggregates: one bin per size; large: log-spaced integer bins covering every size
+    assert cluster_stats.size_bins(4).tolist() == [0.5, 1.5, 2.5, 3.5, 4.5]
+    edges = cluster_stats.size_bins(458)
+    assert edges[0] == 0.5 and edges[-1] > 458 and np.all(np.diff(edges) >= 1)
+    assert np.all(edges % 1 == 0.5) and len(edges) < 25
+    counts, _ = np.histogram(np.arange(1, 459), bins=edges)
+    assert counts.sum() == 458
+
+
 def test_run_labels():
     metas = [{**META, "Q_h": 0.5}, {**META, "Q_h": 0.25}, None]
     labels, title = cluster_stats.run_labels(["a.dump", "b.dump", "c.dump"], metas)
