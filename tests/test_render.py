@@ -31,8 +31,8 @@ needs_ovito = pytest.mark.skipif(not HAVE_OVITO, reason="ovito not installed: ru
 # ---------------------------------------------------------------------------------------------
 
 def test_palette_is_distinct_and_not_grey():
-    pal = palette = render.palette(40)
-    assert palette.shape == (40, 3)
+    pal = render.palette(40)
+    assert pal.shape == (40, 3)
     assert len({tuple(np.round(c, 3)) for c in pal}) == 40
     sat = np.array([colorsys.rgb_to_hsv(*c)[1] for c in pal])
     assert sat.min() > 0.4  # grey is kept for free spheres and the other aggregates
