@@ -9,7 +9,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+
+from .engine.jit import kernel
 
 # Random sequential addition jams near 0.38; beyond about 0.35 it becomes impractically slow.
 QV_MAX = 0.35
@@ -93,7 +94,7 @@ def radii(scene: Scene, rng):
     return a
 
 
-@njit(cache=True)
+@kernel
 def _pack(rad, L, seed_u, max_tries):
     """Random sequential addition in a periodic cube with a cell grid; largest first.
     Returns (positions, number placed)."""
@@ -149,7 +150,7 @@ def _pack(rad, L, seed_u, max_tries):
     return pos, n
 
 
-@njit(cache=True)
+@kernel
 def _relax(pos, rad, L, placed, seed_u, max_sweeps):
     """Finish a packing that random sequential addition could not: put spheres placed..n-1
     at random points, then push every overlapping pair apart along its line of centres
@@ -205,7 +206,7 @@ def _relax(pos, rad, L, placed, seed_u, max_sweeps):
     return False
 
 
-@njit(cache=True)
+@kernel
 def _push(pos, rad, L, i, j, d, disp):
     """Half of the overlap of spheres i and j (plus 1e-6 of their radii) as a move of i."""
     d2 = 0.0

@@ -1,7 +1,13 @@
 """The compiled engine: replicated tables and the numba kernels of one time step.
 
+Shared by all (leaves: they import nothing else from the package):
+    jit.py       the compilation flags: the kernel and inline decorators of every kernel
+    tables.py    the replicated tables' layout (Tables, TablesRef, as_ref, empty_tables), the
+                 event counters' indices and every status and error code
+    params.py    the packed parameter vector: material, options and the section 9 readings
+
 Data flow of a step (one module each):
-    state.py     flat replicated tables (spheres by tag, aggregates by id) <-> per-atom arrays
+    state.py     filled tables: free spheres, chains, reference aggregates, LAMMPS's atoms
     flight.py    free flight of every aggregate (docs/model.md section 2), sphere positions
     contacts.py  candidate pairs from LAMMPS -> touching pairs of different aggregates
     impacts.py   one impact, paper eqs. 1-8 solved exactly (the hot path of resolve_impact)

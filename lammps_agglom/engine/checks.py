@@ -1,11 +1,10 @@
 """Debug checks for stress runs (-var check_energy 1): the kinetic energy of the bodies one
 impact touches, before and after it. Not on the hot path of a normal run."""
-from numba import njit
-
+from .jit import kernel
 from .step import resolve_contacts
 
 
-@njit(cache=True)
+@kernel
 def pair_members(t, A, B, out):
     """Spheres of aggregate slots A and B (A != B) into out; returns their number."""
     n = 0
@@ -18,7 +17,7 @@ def pair_members(t, A, B, out):
     return n
 
 
-@njit(cache=True)
+@kernel
 def members_energy(t, members, n, mark):
     """Kinetic energy (J), 0.5 M V^2 + 0.5 L.W, of the distinct aggregates that hold
     members[:n]; mark is a bool scratch array (N,), False on entry and on exit."""
@@ -35,7 +34,7 @@ def members_energy(t, members, n, mark):
     return ke
 
 
-@njit(cache=True)
+@kernel
 def resolve_checked(t, contacts, ncontacts, p, owner, broken, log, members, mark, en,
                     roundoff):
     """step.resolve_contacts one contact at a time (the same operations in the same order,

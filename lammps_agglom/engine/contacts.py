@@ -9,8 +9,8 @@ are recomputed here from the replicated tables, so every rank takes the same dec
 for bit.
 """
 import numpy as np
-from numba import njit
 
+from .jit import inline, kernel
 
 def candidate_pairs(pairs, n):
     """(m, 2) tag pairs (any order, duplicates, 1-based floats from LAMMPS) -> sorted unique
@@ -20,7 +20,7 @@ def candidate_pairs(pairs, n):
     return _unique_pairs(np.asarray(pairs, dtype=np.float64), n)
 
 
-@njit(cache=True)
+@kernel
 def _unique_pairs(pairs, n):
     # counting sort on the smaller index, then a short insertion sort of each row: O(m),
     # where np.unique's sort cost 5x more at 10^4 spheres (measured)
@@ -62,7 +62,7 @@ def _unique_pairs(pairs, n):
     return out[:k].copy()
 
 
-@njit(cache=True, inline="always")
+@inline
 def minimum_image(d, box, shift):
     """Wrap the separation d into the nearest image in place; shift gets the box vectors
     removed (integers)."""
@@ -75,7 +75,7 @@ def minimum_image(d, box, shift):
             d[r] -= s * box[r]
 
 
-@njit(cache=True, inline="always")
+@inline
 def _closer_than(t, i, j, margin, d, sh):
     """Is the gap |d| - (a_i + a_j) between spheres i and j (minimum image) below margin (m)?
     d (3,) and sh (3,) int are scratch."""
@@ -86,7 +86,7 @@ def _closer_than(t, i, j, margin, d, sh):
     return d[0] * d[0] + d[1] * d[1] + d[2] * d[2] < reach * reach
 
 
-@njit(cache=True)
+@kernel
 def touching(t, cand, out):
     """Rows of cand (sorted) whose spheres overlap and belong to different aggregates;
     writes them to out in the same order and returns their number."""
@@ -103,7 +103,7 @@ def touching(t, cand, out):
     return m
 
 
-@njit(cache=True)
+@kernel
 def near_pairs(t, cand, margin, out):
     """Rows of cand (in order) whose spheres' gap |d| - (a_i + a_j) is below margin (m),
     written to out; returns their number. Until the spheres have moved less than margin / 2

@@ -4,9 +4,9 @@ Plain data movement, compiled so that it costs little next to a LAMMPS step. Ima
 decoded as in LAMMPS with 32-bit imageint: 10 bits per dimension, offset 512.
 """
 import numpy as np
-from numba import njit
 
 from .flight import advance
+from .jit import inline, kernel
 
 IMGMAX = 512
 IMGMASK = 1023
@@ -14,18 +14,18 @@ IMGBITS = 10
 IMG2BITS = 20
 
 
-@njit(cache=True, inline="always")
+@inline
 def decode_image(img):
     return ((img & IMGMASK) - IMGMAX, ((img >> IMGBITS) & IMGMASK) - IMGMAX,
             (img >> IMG2BITS) - IMGMAX)
 
 
-@njit(cache=True, inline="always")
+@inline
 def encode_image(ix, iy, iz):
     return ((iz + IMGMAX) << IMG2BITS) | ((iy + IMGMAX) << IMGBITS) | (ix + IMGMAX)
 
 
-@njit(cache=True)
+@kernel
 def fly(t, dt, x, tag, image, nlocal):
     """Free flight over dt (s) and the local atoms' x written, in one compiled call. Returns
     advance's bound on the distance any sphere moved (m)."""
@@ -34,7 +34,7 @@ def fly(t, dt, x, tag, image, nlocal):
     return moved
 
 
-@njit(cache=True)
+@kernel
 def write_positions(t, x, tag, image, nlocal):
     """x of the local atoms from the unwrapped table positions: x = pos - image * box."""
     for k in range(nlocal):
@@ -45,7 +45,7 @@ def write_positions(t, x, tag, image, nlocal):
         x[k, 2] = t.pos[s, 2] - iz * t.box[2]
 
 
-@njit(cache=True)
+@kernel
 def apply_image_changes(t, tag, image, nlocal):
     """Add the pending image-flag changes of re-imaged spheres to the local atoms' flags."""
     for k in range(nlocal):
@@ -59,7 +59,7 @@ def apply_image_changes(t, tag, image, nlocal):
             image[k] = encode_image(ix + d0, iy + d1, iz + d2)
 
 
-@njit(cache=True)
+@kernel
 def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
     """Durable per-atom copy for dumps, restarts and data files: velocity v = V + W x (c - X),
     spin omega = W, aggregate id, body-frame offset, bond partners (tags, 0 = none) and the

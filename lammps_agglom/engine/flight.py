@@ -1,9 +1,9 @@
 """Free flight of every aggregate over one time step (docs/model.md section 2)."""
 import numpy as np
-from numba import njit
 
+from .jit import inline, kernel
 
-@njit(cache=True, inline="always")
+@inline
 def place_members(t, a):
     """Sphere centres of aggregate slot a from its rigid state: c = X + Q off. Returns the
     largest squared distance a centre moved in this placement, m^2."""
@@ -22,7 +22,7 @@ def place_members(t, a):
     return worst
 
 
-@njit(cache=True)
+@kernel
 def place_all(t):
     for a in range(t.size.shape[0]):
         if t.size[a] == 1:
@@ -32,7 +32,7 @@ def place_all(t):
             place_members(t, a)
 
 
-@njit(cache=True, inline="always")
+@inline
 def _rotate_body(Qall, a, Lb, axis, theta):
     """Rotate body a by theta about its principal axis `axis`: Q <- Q R, Lb <- R^T Lb."""
     c = np.cos(theta)
@@ -50,7 +50,7 @@ def _rotate_body(Qall, a, Lb, axis, theta):
     Lb[j] = -s * li + c * lj
 
 
-@njit(cache=True, inline="always")
+@inline
 def omega_from_L(t, a):
     """W = Q diag(1/Ib) Q^T L for aggregate slot a."""
     for r in range(3):
@@ -61,7 +61,7 @@ def omega_from_L(t, a):
         t.W[a, r] = acc
 
 
-@njit(cache=True)
+@kernel
 def advance(t, dt):
     """X += V dt for every aggregate; rigid bodies also rotate (torque-free, L fixed in the lab)
     by the symmetric splitting 1(dt/2) 2(dt/2) 3(dt) 2(dt/2) 1(dt/2) about the principal axes,
@@ -89,7 +89,7 @@ def advance(t, dt):
     return max(np.sqrt(v2max) * dt, _rotate_bodies(t, dt))
 
 
-@njit(cache=True)
+@kernel
 def _rotate_bodies(t, dt):
     """The rotation half of advance, members placed; returns the largest distance a member
     moved in this placement (m), measured, not bounded."""
@@ -111,14 +111,14 @@ def _rotate_bodies(t, dt):
     return np.sqrt(worst)
 
 
-@njit(cache=True)
+@kernel
 def totals(t):
     """(momentum (3,), angular momentum about the origin (3,), kinetic energy, total mass,
     momentum scale sum M|V|) over all aggregates, SI units."""
     return _sums(t, True)
 
 
-@njit(cache=True)
+@kernel
 def kinetic_totals(t):
     """(momentum (3,), kinetic energy, total mass) as totals gives them, bit for bit, without
     the angular momentum and the momentum scale: what the per-step energy test needs (half the
@@ -127,7 +127,7 @@ def kinetic_totals(t):
     return P, ke, mt
 
 
-@njit(cache=True, inline="always")
+@inline
 def _sums(t, angular):
     P = np.zeros(3)
     Lt = np.zeros(3)

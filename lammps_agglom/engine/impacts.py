@@ -5,22 +5,22 @@ written over plain arrays so that a step's contacts can be resolved in one compi
 tests/test_engine_kernels.py checks that the two agree to round-off.
 """
 import numpy as np
-from numba import njit
 
 from . import params as P_
+from .jit import inline, kernel
+from .tables import ADHESION, NOT_APPROACHING, REBOUND
 
-NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
 WORK_IMPACT = 36  # doubles of scratch solve_impact needs
 
 
-@njit(cache=True, inline="always")
+@inline
 def _cross(a, b, out):
     out[0] = a[1] * b[2] - a[2] * b[1]
     out[1] = a[2] * b[0] - a[0] * b[2]
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
+@kernel
 def restitution_exact(k, A_o, A_f):
     """e for the impact number k: the root in (0, 1) of the quadratic of docs/model.md section 4,
     or 0 when k >= A_f. Written as 2(A_f - k)/(b + sqrt(D)), which never cancels."""
@@ -32,7 +32,7 @@ def restitution_exact(k, A_o, A_f):
     return 2.0 * (A_f - k) / (b + np.sqrt(b * b - 4.0 * a * c))
 
 
-@njit(cache=True)
+@kernel
 def restitution_fixed_point(k, A_o, A_f, tol, relax, max_iter):
     """The paper's iteration for e (eqs. 6-8), relaxed: e <- e + w (g(e) - e) from e = 1,
     stopping at the first |g(e) - e| <= tol (then |e - e*| <= tol since g is non-increasing);
@@ -49,7 +49,7 @@ def restitution_fixed_point(k, A_o, A_f, tol, relax, max_iter):
     return e, max_iter
 
 
-@njit(cache=True)
+@kernel
 def _restitution(k, p):
     if p[P_.MODE] == 0.0:
         return restitution_exact(k, p[P_.A_O], p[P_.A_F])
@@ -58,13 +58,13 @@ def _restitution(k, p):
     return e
 
 
-@njit(cache=True, inline="always")
+@inline
 def _apply_K(K, v, out):
     for r in range(3):
         out[r] = K[r, 0] * v[0] + K[r, 1] * v[1] + K[r, 2] * v[2]
 
 
-@njit(cache=True)
+@kernel
 def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
     """Restitution law at friction coefficient mu: returns (e, P_n, slip after, k), or
     e = -1 and slip = -inf when n.K(n + mu t) <= 0 (the rigid-body Painleve case, possible
@@ -83,7 +83,7 @@ def _law(mu, n, t, K, un, ut_mag, scale_k, p, d, Kd):
     return e, Pn, slip, k
 
 
-@njit(cache=True)
+@kernel
 def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk):
     """K = (1/M1 + 1/M2) 1 - [R1]x I1^-1 [R1]x - [R2]x I2^-1 [R2]x (impulse on body 1 at C
     changes the relative contact velocity by K P). wk: 9 doubles of scratch."""
@@ -110,7 +110,7 @@ def collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk):
             K[r, col] -= c[r]
 
 
-@njit(cache=True, inline="always")
+@inline
 def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
     """Relative velocity u of body 1 to body 2 at the contact point C (R = C - X written to
     R1, R2) and its normal component u.n, m/s: > 0 means approaching."""
@@ -123,7 +123,7 @@ def contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u):
     return u[0] * n[0] + u[1] * n[1] + u[2] * n[2]
 
 
-@njit(cache=True)
+@kernel
 def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free_pair, p,
                  P_out, wk):
     """Impulse of one impact (docs/model.md section 4).

@@ -26,13 +26,13 @@ Momentum and angular momentum are conserved by every path (impulses are applied 
 and opposite pairs at the contact point; merges and splits conserve both).
 """
 import numpy as np
-from numba import njit
 
 from . import params as P_
 from .contacts import minimum_image
-from .impacts import NOT_APPROACHING, REBOUND, WORK_IMPACT, solve_impact
-from .state import ADHESIONS, IMPACTS, REBOUNDS
-from .step import ERR_BONDS_FULL, OK, _mark_owner, apply_rebound, inverse_inertia
+from .impacts import WORK_IMPACT, solve_impact
+from .jit import kernel
+from .step import _mark_owner, apply_rebound, inverse_inertia
+from .tables import ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND, REBOUNDS
 from .topology import WORK_TOPOLOGY, _break_marked, _is_new, merge, split
 
 
@@ -50,7 +50,7 @@ class Workspace:
         self.body0 = np.zeros((n, 9))      # V, W, L of a body at the start of the step
 
 
-@njit(cache=True)
+@kernel
 def _sphere_velocity(t, s, out):
     a = t.agg[s]
     dx = t.pos[s, 0] - t.X[a, 0]
@@ -61,7 +61,7 @@ def _sphere_velocity(t, s, out):
     out[2] = t.V[a, 2] + t.W[a, 0] * dy - t.W[a, 1] * dx
 
 
-@njit(cache=True)
+@kernel
 def _touch(t, a, duration, v0, dur, touched, tlist, nt):
     """Record the members of slot a for per-step restructuring: the velocity of each sphere
     first met (from the current, pre-impact state) and the shortest impact duration.
@@ -82,7 +82,7 @@ def _touch(t, a, duration, v0, dur, touched, tlist, nt):
     return nt
 
 
-@njit(cache=True)
+@kernel
 def _bond_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
     """Area A_s of the tested bonds of sphere s (0 when none is tested), summed in the
     same order and form as topology.restructure so that the literal path is bit-identical."""
@@ -103,7 +103,7 @@ def _bond_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
     return big if one else area
 
 
-@njit(cache=True)
+@kernel
 def restructure_impact(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken):
     """topology.restructure with the STRESS_DT and STRESS_AREA options (identical to it for
     their literal values): docs/model.md section 5 after one impact."""
@@ -152,7 +152,7 @@ def restructure_impact(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, durati
     return nbroken
 
 
-@njit(cache=True)
+@kernel
 def restructure_step(t, ws_v0, ws_dur, ws_touched, tlist, nt, newb, nnew, p, broken,
                      slot_mark):
     """Per-step restructuring: every sphere touched by this step's impacts is tested once,
@@ -203,7 +203,7 @@ def restructure_step(t, ws_v0, ws_dur, ws_touched, tlist, nt, newb, nnew, p, bro
     return nbroken
 
 
-@njit(cache=True)
+@kernel
 def _geometry(t, i, j, d, sh, n, C, X2):
     """Contact geometry of spheres i, j: returns False when they do not overlap."""
     B = t.agg[j]
@@ -223,13 +223,13 @@ def _geometry(t, i, j, d, sh, n, C, X2):
     return True
 
 
-@njit(cache=True)
+@kernel
 def _apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2):
     """step.apply_rebound with its own scratch."""
     apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, np.empty(3), np.empty(3))
 
 
-@njit(cache=True)
+@kernel
 def _sequential(t, contacts, qlist, nq, p, ws_owner, ws_broken, per_step, v0, dur, touched,
                 tlist, nt, newb, nnew):
     """The sequential loop (docs/model.md section 6) over contacts[qlist[:nq]]. With per_step the
@@ -318,7 +318,7 @@ def _sequential(t, contacts, qlist, nq, p, ws_owner, ws_broken, per_step, v0, du
     return OK, nimp, nt, nnew
 
 
-@njit(cache=True)
+@kernel
 def _find(parent, a):
     while parent[a] != a:
         parent[a] = parent[parent[a]]
@@ -326,13 +326,13 @@ def _find(parent, a):
     return a
 
 
-@njit(cache=True)
+@kernel
 def _body_ke(t, a):
     ke = 0.5 * t.M[a] * (t.V[a, 0] ** 2 + t.V[a, 1] ** 2 + t.V[a, 2] ** 2)
     return ke + 0.5 * (t.L[a, 0] * t.W[a, 0] + t.L[a, 1] * t.W[a, 1] + t.L[a, 2] * t.W[a, 2])
 
 
-@njit(cache=True)
+@kernel
 def _prestep(t, contacts, ncontacts, p, ws_owner, ws_broken, v0, dur, touched, tlist,
              newb, parent, body0):
     """contacts=prestep: see the module docstring. Returns (code, impacts, nt, nnew,
@@ -493,7 +493,7 @@ def _prestep(t, contacts, ncontacts, p, ws_owner, ws_broken, v0, dur, touched, t
     return OK, nimp, nt, nnew, nfall
 
 
-@njit(cache=True)
+@kernel
 def resolve_contacts_readings(t, contacts, ncontacts, p, owner, broken, v0, dur, touched,
                               tlist, slot_mark, body0):
     """step.resolve_contacts under the reading options of p (module docstring). The scratch

@@ -1,18 +1,17 @@
 """Sequential resolution of one step's contacts (docs/model.md section 6), compiled."""
 import numpy as np
-from numba import njit
 
 from . import params as P_
 from .contacts import minimum_image, touching
 from .flight import kinetic_totals
-from .impacts import ADHESION, NOT_APPROACHING, REBOUND, WORK_IMPACT, contact_velocity, solve_impact
-from .state import ADHESIONS, IMPACTS, REBOUNDS, as_ref
+from .impacts import WORK_IMPACT, contact_velocity, solve_impact
+from .jit import inline, kernel
+from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
+                     REBOUNDS, as_ref)
 from .topology import WORK_TOPOLOGY, merge, restructure
 
-OK, ERR_BONDS_FULL = 0, 1
 
-
-@njit(cache=True, inline="always")
+@inline
 def inverse_inertia(t, a, out):
     """Lab-frame I^-1 of slot a: Q diag(1/Ib) Q^T (isotropic for a free sphere)."""
     if t.size[a] == 1:
@@ -29,7 +28,7 @@ def inverse_inertia(t, a, out):
             out[r, c] = acc
 
 
-@njit(cache=True, inline="always")
+@inline
 def apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq):
     """Impulse P (N s) on body A at the contact point C, -P on body B seen at X2 (its image
     touching A); V, L and W updated (W = I^-1 L change, lab frame). R, tq: (3,) scratch."""
@@ -58,7 +57,7 @@ def apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq):
         t.dL_img[2] -= R[0] * P[1] - R[1] * P[0]
 
 
-@njit(cache=True, inline="always")
+@inline
 def _mark_owner(t, a, owner, value):
     s = t.head[a]
     while s >= 0:
@@ -66,13 +65,13 @@ def _mark_owner(t, a, owner, value):
         s = t.nxt[s]
 
 
-@njit(cache=True)
+@kernel
 def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts."""
     return _resolve_contacts(as_ref(t), contacts, ncontacts, p, owner, broken, log, nlog_max)
 
 
-@njit(cache=True)
+@kernel
 def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
@@ -178,7 +177,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     return OK, nimp, nlog
 
 
-@njit(cache=True)
+@kernel
 def contact_step(t, cand, out, p, owner, broken, log, nlog_max):
     """A step's contact work in one compiled call (each call from Python costs ~10-30 us):
     the touching pairs among the candidates (into out), resolved by resolve_contacts.

@@ -5,16 +5,14 @@ bond graph of the one aggregate an impact touched, which is what makes it cheap 
 after every impact; tests check it against the reference.
 """
 import numpy as np
-from numba import njit
 
 from . import params as P_
 from .flight import omega_from_L, place_members
-from .state import BONDS_BROKEN, SPLITS
+from .jit import kernel
+from .tables import BONDS_BROKEN, SPLITS
 
-ERR_BONDS_FULL = 1
 
-
-@njit(cache=True)
+@kernel
 def sym_eig3(A):
     """Eigenvalues (ascending) and right-handed orthonormal eigenvectors (columns) of a
     symmetric 3x3 matrix by cyclic Jacobi rotations. Written out rather than LAPACK: LAPACK's
@@ -26,7 +24,7 @@ def sym_eig3(A):
     return w, vec
 
 
-@njit(cache=True)
+@kernel
 def _sym_eig3(A, a, v, w, vec):
     """sym_eig3 into w (3,) and vec (3, 3); a and v are (3, 3) scratch."""
     for r in range(3):
@@ -87,7 +85,7 @@ WORK_BODY = 45  # doubles of scratch _set_body needs
 WORK_TOPOLOGY = 32 + WORK_BODY  # merge / restructure / split: their own 32, then _set_body's
 
 
-@njit(cache=True)
+@kernel
 def set_body_from_members(t, a, Vref, Wref, Xref):
     """Mass, centre of mass, principal axes, offsets and extent of slot a from its spheres
     (already listed under t.head[a]); rigid motion inherited from (Vref, Wref) about Xref:
@@ -95,7 +93,7 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
     _set_body(t, a, Vref, Wref, Xref, np.empty(WORK_BODY))
 
 
-@njit(cache=True)
+@kernel
 def _set_body(t, a, Vref, Wref, Xref, wk):
     """set_body_from_members with WORK_BODY doubles of scratch wk."""
     M = 0.0
@@ -180,7 +178,7 @@ def _set_body(t, a, Vref, Wref, Xref, wk):
     place_members(t, a)
 
 
-@njit(cache=True)
+@kernel
 def merge(t, A, B, i, j, shift, wk):
     """Adhesion of aggregates A and B through spheres i (of A) and j (of B), paper eq. 9.
     B is first moved by the box vector -shift into the image where j touches i. Returns the
@@ -258,7 +256,7 @@ def merge(t, A, B, i, j, shift, wk):
     return keep
 
 
-@njit(cache=True)
+@kernel
 def _remove_bond(t, s, b):
     n = t.nbond[s]
     for k in range(n):
@@ -269,7 +267,7 @@ def _remove_bond(t, s, b):
             return
 
 
-@njit(cache=True)
+@kernel
 def _is_new(s, b, newb, nnew):
     for q in range(nnew):
         if (newb[q, 0] == s and newb[q, 1] == b) or (newb[q, 0] == b and newb[q, 1] == s):
@@ -277,7 +275,7 @@ def _is_new(s, b, newb, nnew):
     return False
 
 
-@njit(cache=True)
+@kernel
 def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken):
     """Remove every bond of the marked spheres except the untested ones: the bond (new_i,
     new_j) and the newb[:nnew] pairs, unless test_all. Returns the number removed."""
@@ -302,7 +300,7 @@ def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken
     return nbroken
 
 
-@njit(cache=True)
+@kernel
 def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken, wk):
     """docs/model.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
     the spheres involved; owner[s] in {0, 1} tells which pre-impact body (Vb, Wb, Xb rows)
@@ -360,7 +358,7 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
     return nbroken
 
 
-@njit(cache=True)
+@kernel
 def split(t, a, wk):
     """Split slot a into the connected components of its bond graph; each keeps the rigid
     motion of a (V + W x (X_new - X), W). Component ids are their smallest tags.
