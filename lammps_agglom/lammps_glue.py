@@ -642,8 +642,8 @@ def _init_run(lmp):
     r.setdefault("energy", np.array([0.0, 0.0, -np.inf]))
     r.setdefault("wall_prev", 0.0)       # wall seconds of the runs this one resumes
     if not kparams.literal_reading(r["params"]):
-        from .engine.readings import Workspace
-        r.setdefault("ws", Workspace(n))
+        from .engine.tables import empty_workspace
+        r.setdefault("ws", empty_workspace(n))
     r["cand"] = None
     r["near"] = NearPairs(NEAR_MARGIN * cfg["rmax"])
     r["atoms"] = None  # set up may have moved the atoms in LAMMPS's arrays
@@ -759,23 +759,24 @@ def _post_force(lmp, r):
         r["atoms"] = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
     pairs = r["near"].pairs(t, r["cand"])
     step = lmp.extract_global("ntimestep")
-    if r["cfg"]["check_energy"] or "ws" in r:
+    ws = r.get("ws")  # a docs/model.md section 9 reading: its workspace (None: literal)
+    if ws is None and r["cfg"]["check_energy"]:
         m = touching(t, pairs, r["buf"]) if len(pairs) else 0
-        code, nimp, P = 0, 0, None
-        if m and "ws" in r:  # a docs/model.md section 9 reading (engine/readings.py)
-            from .engine.readings import resolve_contacts_readings
-            ws = r["ws"]
-            code, nimp, nfall = resolve_contacts_readings(
-                t, r["buf"], m, r["params"], r["owner"], r["broken"], ws.v0, ws.dur,
-                ws.touched, ws.tlist, ws.slot_mark, ws.body0)
-            r["fallbacks"] = r.get("fallbacks", 0) + nfall
-        elif m:
-            code, nimp = _resolve_checked(t, r, m)
+        code, nimp = _resolve_checked(t, r, m) if m else (0, 0)
         if nimp:
             P, ke, mt = kinetic_totals(t)
-    else:
+    elif ws is None:
         code, nimp, m, P, ke, mt = contact_step(t, pairs, r["buf"], r["params"], r["owner"],
                                                 r["broken"], r["log"], 0)
+    elif r["params"][kparams.CONTACTS] != 0.0:
+        from .engine.prestep import contact_step as prestep_contact_step
+        code, nimp, m, P, ke, mt, nfall = prestep_contact_step(
+            t, pairs, r["buf"], r["params"], r["owner"], r["broken"], ws)
+        r["fallbacks"] = r.get("fallbacks", 0) + nfall
+    else:
+        from .engine.step import reading_contact_step
+        code, nimp, m, P, ke, mt = reading_contact_step(
+            t, pairs, r["buf"], r["params"], r["owner"], r["broken"], r["log"], 0, ws)
     if code == ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {r['cfg']['max_bonds']} bonds; "
                           "raise -var max_bonds (polydisperse scenes need more)")

@@ -1,7 +1,9 @@
-"""docs/model.md section 9's reading options (lammps_agglom.engine.readings, -var restructure,
-stress_dt, stress_area, contacts, tol_e): each does what inputs/README.md says, conserves
-momentum and angular momentum, never raises the kinetic energy, and with every option at
-its literal value reproduces the default path (step.resolve_contacts) bit for bit."""
+"""docs/model.md section 9's reading options (-var restructure, stress_dt, stress_area, contacts,
+tol_e): options of the default path's kernels (lammps_agglom.engine.step, topology), except
+contacts prestep (lammps_agglom.engine.prestep). Each does what inputs/README.md says,
+conserves momentum and angular momentum, never raises the kinetic energy, and with every
+option at its literal value the workspace variant of step.resolve_contacts reproduces the
+literal one (no workspace) bit for bit."""
 import math
 
 import numpy as np
@@ -10,8 +12,9 @@ import pytest
 from lammps_agglom.engine import params, state
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.flight import advance, totals
-from lammps_agglom.engine.readings import Workspace, resolve_contacts_readings
+from lammps_agglom.engine import prestep
 from lammps_agglom.engine.step import resolve_contacts
+from lammps_agglom.engine.tables import empty_workspace
 from lammps_agglom.impact import Material
 from lammps_agglom.lammps_glue import configure, material_of
 from lammps_agglom.scene import Scene, generate
@@ -24,16 +27,27 @@ def packed(readings=None, sigma_u=200e6, dt=1e-7, mu=0.3, **opts):
     return params.pack_params(Material(sigma_u=sigma_u, mu=mu), readings=readings, dt=dt, **opts)
 
 
+def resolve_reading(t, c, m, p, ws, owner, broken):
+    """contacts[:m] under the readings of p, dispatched as the glue does: contacts prestep
+    to engine.prestep, every other reading to step.resolve_contacts with the workspace.
+    Returns (code, impacts, fallbacks)."""
+    if p[params.CONTACTS] != 0.0:
+        return prestep.resolve_contacts(t, c, m, p, owner, broken, ws)
+    code, nimp, _ = resolve_contacts(t, c, m, p, owner, broken, np.zeros((1, 6)), 0, ws)
+    return code, nimp, 0
+
+
 def resolve(t, contacts, p, ws=None):
     """Resolve the contacts with the readings path; returns (impacts, fallbacks)."""
-    ws = ws or Workspace(len(t.rad))
+    ws = ws or empty_workspace(len(t.rad))
+    n = len(t.rad)
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
-    code, nimp, nfall = resolve_contacts_readings(t, c, len(c), p, ws.owner, ws.broken, ws.v0,
-                                                  ws.dur, ws.touched, ws.tlist, ws.slot_mark,
-                                                  ws.body0)
+    code, nimp, nfall = resolve_reading(t, c, len(c), p, ws, np.zeros(n, dtype=np.int64),
+                                        np.zeros(n, dtype=np.bool_))
     assert code == 0
     # scratch arrays are handed back clean
     assert not ws.touched.any() and np.all(ws.slot_mark == -1) and np.all(np.isinf(ws.dur))
+    assert not ws.n.any()
     return nimp, nfall
 
 
@@ -211,7 +225,7 @@ def run_scene(p, nsteps, use_default=False, seed=3):
     largest relative KE change over a contact resolution (must be <= round-off)."""
     t, cand, dt = scene_tables(seed=seed)
     buf = np.zeros_like(cand)
-    ws = Workspace(len(t.rad))
+    ws = empty_workspace(len(t.rad))
     worst = -np.inf
     n = len(t.rad)
     owner, broken, log = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_), np.zeros((1, 6))
@@ -225,9 +239,7 @@ def run_scene(p, nsteps, use_default=False, seed=3):
         if use_default:
             code, _, _ = resolve_contacts(t, buf, m, p, owner, broken, log, 0)
         else:
-            code, _, _ = resolve_contacts_readings(t, buf, m, p, ws.owner, ws.broken, ws.v0,
-                                                   ws.dur, ws.touched, ws.tlist, ws.slot_mark,
-                                                   ws.body0)
+            code, _, _ = resolve_reading(t, buf, m, p, ws, owner, broken)
         assert code == 0
         worst = max(worst, (totals(t)[2] - ke_a) / ke_a)
     P1, L1, _, _, _ = totals(t)

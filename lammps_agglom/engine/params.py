@@ -6,8 +6,9 @@ import numpy as np
 # Indices into the packed parameter vector (see pack_params).
 H, A_O, A_F, ZETA, MU, SIGMA_U, RHO, TOL_E, FRICTION_CAP, MODE, FP_RELAX, FP_MAXIT, \
     STRESS_FACTOR, BONDS_ALL, RESTRUCTURE = range(15)
-# docs/model.md section 9 readings (engine/readings.py), appended so that the indices above keep
-# their meaning; all zero = the literal rules, which the default path step.py implements.
+# docs/model.md section 9 readings, appended so that the indices above keep their meaning; all
+# zero = the literal rules. STRESS_DT, STRESS_AREA and RESTRUCTURE_WHEN are options of the
+# default path's kernels (step.py, topology.py); CONTACTS = 1 is prestep.py.
 RESTRUCTURE_WHEN, STRESS_DT, STRESS_AREA, CONTACTS, SIM_DT = range(15, 20)
 NPARAM = 20
 

@@ -1,4 +1,22 @@
-"""Sequential resolution of one step's contacts (docs/model.md section 6), compiled."""
+"""Sequential resolution of one step's contacts (docs/model.md section 6), compiled.
+
+The one resolver: the literal rules, and the readings of docs/model.md section 9 as options
+read from the parameter vector p (params.py):
+
+  p[STRESS_DT]         0 the impact duration, eq. 8   1 the time step Delta t (p[SIM_DT])
+  p[STRESS_AREA]       0 sum over the tested bonds of A_f pi min(a_s, a_b)^2
+                       1 one bond's area (the largest), whatever the number of bonds
+  p[RESTRUCTURE_WHEN]  0 per impact (section 5)   1 once per step: each sphere touched by the
+                       step's impacts is tested with its velocity change over the whole step,
+                       bonds made during the step not tested (unless bonds_tested all), over
+                       the shortest impact its aggregate took part in during the step
+
+The first two are read by topology.restructure. Per-step restructuring needs the scratch of a
+tables.Workspace: the kernels take it as their last argument, ws, None on the literal path.
+numba compiles a separate variant for ws None, with the workspace code pruned at compile
+time, so the literal path does exactly the arithmetic it did before the options existed.
+contacts prestep, a different algorithm, is prestep.py; it reuses this loop.
+"""
 import numpy as np
 
 from . import params as P_
@@ -8,7 +26,8 @@ from .impacts import WORK_IMPACT, contact_velocity, solve_impact
 from .jit import inline, kernel
 from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
                      REBOUNDS, as_ref)
-from .topology import WORK_TOPOLOGY, merge, restructure
+from .topology import (WORK_TOPOLOGY, clear_touched, merge, record_touch, restructure,
+                       restructure_step)
 
 
 @inline
@@ -65,39 +84,101 @@ def _mark_owner(t, a, owner, value):
         s = t.nxt[s]
 
 
-@kernel
-def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
-    """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts."""
-    return _resolve_contacts(as_ref(t), contacts, ncontacts, p, owner, broken, log, nlog_max)
+@inline
+def contact_geometry(t, i, j, d, sh, n, C, X2):
+    """Contact of spheres i and j (minimum image): False when they do not overlap; else the
+    separation d (m), the box vectors sh removed from it, the unit normal n (i to j), the
+    contact point C (m) and X2, the centre of j's body in the image where j touches i."""
+    B = t.agg[j]
+    for r in range(3):
+        d[r] = t.pos[j, r] - t.pos[i, r]
+    minimum_image(d, t.box, sh)
+    dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    ai = t.rad[i]
+    aj = t.rad[j]
+    if dist >= ai + aj:
+        return False
+    f = ai / (ai + aj)
+    for r in range(3):
+        n[r] = d[r] / dist
+        C[r] = t.pos[i, r] + f * d[r]
+        # body B seen in the image where sphere j touches sphere i
+        X2[r] = t.X[B, r] - sh[r] * t.box[r]
+    return True
+
+
+@inline
+def contact_scratch():
+    """The scratch arrays of one contact's work, allocated once per loop over contacts:
+    (Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3, dtype=np.int64),
+            np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.empty(3), np.empty(3), np.empty(3), np.empty(WORK_IMPACT),
+            np.empty(WORK_TOPOLOGY))
+
+
+@inline
+def contact_impact(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2, R1, R2, u, wk_impact):
+    """The impact of the touching spheres i (of slot A) and j (of B), from the current
+    states and contact_geometry's C, n, X2: impacts.solve_impact, with the inverse inertias
+    into Iinv1, Iinv2 and the impulse on A into P. Most touching pairs are separating after
+    an earlier impact, so the approach is tested first, before the inertia work. Returns
+    (status, e, duration, mu_used)."""
+    if contact_velocity(t.X[A], t.V[A], t.W[A], X2, t.V[B], t.W[B], C, n, R1, R2, u) <= 0.0:
+        return NOT_APPROACHING, 1.0, 0.0, 0.0
+    inverse_inertia(t, A, Iinv1)
+    inverse_inertia(t, B, Iinv2)
+    free_pair = t.size[A] == 1 and t.size[B] == 1
+    status, e, duration, mu_used, k = solve_impact(
+        t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
+        C, n, min(t.rad[i], t.rad[j]), free_pair, p, P, wk_impact)
+    return status, e, duration, mu_used
 
 
 @kernel
-def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
+def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, ws=None):
+    """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts. With
+    p[RESTRUCTURE_WHEN] (and a Workspace ws) the step's restructuring follows the loop."""
+    tr = as_ref(t)
+    if ws is None:
+        return _resolve_contacts(tr, contacts, ncontacts, p, owner, broken, log, nlog_max, ws)
+    else:
+        ws.n[0] = 0
+        ws.n[1] = 0
+        code, nimp, nlog = _resolve_contacts(tr, contacts, ncontacts, p, owner, broken, log,
+                                             nlog_max, ws)
+        end_step(tr, ws, p, broken, code)
+        return code, nimp, nlog
+
+
+@kernel
+def end_step(t, ws, p, broken, code):
+    """After a step's impacts under per-step restructuring: restructure (unless the step
+    failed or nothing can break), then clear the workspace's records."""
+    if p[P_.RESTRUCTURE_WHEN] != 0.0 and p[P_.RESTRUCTURE] != 0.0 and code == OK:
+        restructure_step(t, ws, p, broken, np.empty(WORK_TOPOLOGY))
+    else:
+        clear_touched(ws)
+
+
+@kernel
+def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, ws):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
     owner (int64, N) and broken (bool, N) are scratch arrays. log receives one row per impact
     (i, j, status, e, duration, mu_used) while fewer than nlog_max rows; returns
-    (error code, number of impacts, number of rows logged)."""
-    Iinv1 = np.empty((3, 3))
-    Iinv2 = np.empty((3, 3))
-    d = np.empty(3)
-    sh = np.empty(3, dtype=np.int64)
-    C = np.empty(3)
-    n = np.empty(3)
-    X2 = np.empty(3)
-    P = np.empty(3)
+    (error code, number of impacts, number of rows logged). With a Workspace ws and
+    p[RESTRUCTURE_WHEN] the impacts are not followed by restructuring: the spheres they touch
+    and the bonds they make are recorded in ws for topology.restructure_step."""
+    Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology = contact_scratch()
     Vb = np.empty((2, 3))
     Wb = np.empty((2, 3))
     Xb = np.empty((2, 3))
     slots = np.empty(2, dtype=np.int64)
-    R1 = np.empty(3)
-    R2 = np.empty(3)
-    u = np.empty(3)
-    R = np.empty(3)
-    tq = np.empty(3)
-    wk_impact = np.empty(WORK_IMPACT)
-    wk_topology = np.empty(WORK_TOPOLOGY)
     restructuring = p[P_.RESTRUCTURE] != 0.0
+    per_step = False
+    if ws is not None:
+        per_step = p[P_.RESTRUCTURE_WHEN] != 0.0
     nimp = 0
     nlog = 0
     for q in range(ncontacts):
@@ -107,29 +188,10 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
         B = t.agg[j]
         if A == B:
             continue
-        for r in range(3):
-            d[r] = t.pos[j, r] - t.pos[i, r]
-        minimum_image(d, t.box, sh)
-        dist = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        ai = t.rad[i]
-        aj = t.rad[j]
-        if dist >= ai + aj:
+        if not contact_geometry(t, i, j, d, sh, n, C, X2):
             continue
-        f = ai / (ai + aj)
-        for r in range(3):
-            n[r] = d[r] / dist
-            C[r] = t.pos[i, r] + f * d[r]
-            # body B seen in the image where sphere j touches sphere i
-            X2[r] = t.X[B, r] - sh[r] * t.box[r]
-        # most touching pairs are separating after an earlier impact: test that first
-        if contact_velocity(t.X[A], t.V[A], t.W[A], X2, t.V[B], t.W[B], C, n, R1, R2, u) <= 0.0:
-            continue
-        inverse_inertia(t, A, Iinv1)
-        inverse_inertia(t, B, Iinv2)
-        free_pair = t.size[A] == 1 and t.size[B] == 1
-        status, e, duration, mu_used, k = solve_impact(
-            t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
-            C, n, min(ai, aj), free_pair, p, P, wk_impact)
+        status, e, duration, mu_used = contact_impact(t, i, j, A, B, C, n, X2, p, P, Iinv1,
+                                                      Iinv2, R1, R2, u, wk_impact)
         if status == NOT_APPROACHING:
             continue
         nimp += 1
@@ -142,6 +204,20 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
             log[nlog, 4] = duration
             log[nlog, 5] = mu_used
             nlog += 1
+        if ws is not None:
+            if per_step:
+                if restructuring:
+                    record_touch(t, A, duration, ws, R)
+                    record_touch(t, B, duration, ws, R)
+                if status == REBOUND:
+                    t.count[REBOUNDS] += 1
+                    apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq)
+                else:
+                    t.count[ADHESIONS] += 1
+                    if merge(t, A, B, i, j, sh, wk_topology) < 0:
+                        return ERR_BONDS_FULL, nimp, nlog
+                    record_bond(ws, i, j)
+                continue
         bonded = t.nbond[i] > 0 or t.nbond[j] > 0 or t.size[A] > 1 or t.size[B] > 1
         check = restructuring and (bonded or p[P_.BONDS_ALL] != 0.0)
         if check:
@@ -177,17 +253,38 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     return OK, nimp, nlog
 
 
+@inline
+def record_bond(ws, i, j):
+    """Per-step restructuring: the bond (i, j) was made during this step."""
+    k = ws.n[1]
+    ws.newb[k, 0] = i
+    ws.newb[k, 1] = j
+    ws.n[1] = k + 1
+
+
 @kernel
 def contact_step(t, cand, out, p, owner, broken, log, nlog_max):
     """A step's contact work in one compiled call (each call from Python costs ~10-30 us):
     the touching pairs among the candidates (into out), resolved by resolve_contacts.
     Returns (code, impacts, touching pairs, total momentum (3,), kinetic energy, total
-    mass); the last three only after an impact."""
+    mass); the last three only after an impact. The literal rules: no workspace."""
+    return _contact_step(t, cand, out, p, owner, broken, log, nlog_max, None)
+
+
+@kernel
+def reading_contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws):
+    """contact_step under the section 9 readings of p (module docstring; not contacts
+    prestep, which is prestep.contact_step), with the scratch of the Workspace ws."""
+    return _contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws)
+
+
+@kernel
+def _contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws):
     zero = np.zeros(3)
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
     if m == 0:
         return OK, 0, 0, zero, 0.0, 0.0
-    code, nimp, nlog = resolve_contacts(t, out, m, p, owner, broken, log, nlog_max)
+    code, nimp, nlog = resolve_contacts(t, out, m, p, owner, broken, log, nlog_max, ws)
     if code != OK or nimp == 0:
         return code, nimp, m, zero, 0.0, 0.0
     P, ke, mt = kinetic_totals(t)

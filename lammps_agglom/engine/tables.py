@@ -96,3 +96,24 @@ def empty_tables(n, max_bonds, box):
         count=np.zeros(NCOUNT, dtype=np.int64), dL_img=np.zeros(3),
         box=np.asarray(box, dtype=np.float64).copy(), scratch=np.full(n, -1, dtype=np.int64))
 
+
+Workspace = namedtuple("Workspace", [
+    # scratch of the per-step readings of docs/model.md section 9 (restructure step, contacts
+    # prestep); kept clean between steps
+    "v0",         # (N,3) velocity of a recorded sphere before its first impact of the step, m/s
+    "dur",        # (N,) shortest impact duration the sphere took part in this step, s (inf idle)
+    "touched",    # (N,) bool: sphere recorded this step
+    "tlist",      # (N,) int64 the recorded spheres, in the order first met
+    "newb",       # (N,2) int64 bonds made during the step (not tested unless bonds_tested all)
+    "n",          # (2,) int64 recorded spheres, bonds made (lengths of tlist and newb)
+    "slot_mark",  # (N,) int64 aggregate flags / union-find parents (prestep), -1 idle
+    "body0",      # (N,9) V, W, L of a body at the start of the step (prestep), SI units
+])
+
+
+def empty_workspace(n):
+    """A Workspace for n spheres, O(n) memory; allocated once per run."""
+    return Workspace(v0=np.zeros((n, 3)), dur=np.full(n, np.inf),
+                     touched=np.zeros(n, dtype=np.bool_), tlist=np.zeros(n, dtype=np.int64),
+                     newb=np.zeros((n, 2), dtype=np.int64), n=np.zeros(2, dtype=np.int64),
+                     slot_mark=np.full(n, -1, dtype=np.int64), body0=np.zeros((n, 9)))

@@ -8,7 +8,7 @@ import numpy as np
 
 from . import params as P_
 from .flight import omega_from_L, place_members
-from .jit import kernel
+from .jit import inline, kernel
 from .tables import BONDS_BROKEN, SPLITS
 
 
@@ -311,6 +311,9 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
     factor = p[P_.STRESS_FACTOR]
     A_f = p[P_.A_F]
     test_all = p[P_.BONDS_ALL] != 0.0
+    one = p[P_.STRESS_AREA] != 0.0  # docs/model.md section 9: stress_area one
+    dt = p[P_.SIM_DT] if p[P_.STRESS_DT] != 0.0 else duration  # section 9: stress_dt step
+    no_newb = t.bonds[:0]  # no bonds made earlier in the step are exempt here
     nmarked = 0
     count = 0
     for q in range(nslots):
@@ -320,15 +323,8 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
         a = slots[q]
         s = t.head[a]
         while s >= 0:
-            nb = t.nbond[s]
-            if nb > 0:
-                area = 0.0
-                for k in range(nb):
-                    b = t.bonds[s, k]
-                    if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)):
-                        continue
-                    amin = min(t.rad[s], t.rad[b])
-                    area += A_f * np.pi * amin * amin
+            if t.nbond[s] > 0:
+                area = tested_area(t, s, A_f, test_all, new_i, new_j, no_newb, 0, one)
                 if area > 0.0:
                     o = owner[s]
                     dv = wk[0:3]
@@ -343,19 +339,145 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
                         va = t.V[a, r] + t.W[a, p1] * dpa[p2] - t.W[a, p2] * dpa[p1]
                         vb = Vb[o, r] + Wb[o, p1] * dpb[p2] - Wb[o, p2] * dpb[p1]
                         dv[r] = va - vb
-                    F = factor * t.mass[s] * np.sqrt(dv[0] ** 2 + dv[1] ** 2 + dv[2] ** 2) / duration
-                    if F / area > sigma_u:
+                    dv2 = dv[0] ** 2 + dv[1] ** 2 + dv[2] ** 2
+                    if over_strength(factor, t.mass[s], dv2, dt, area, sigma_u):
                         broken[s] = True
                         marked[nmarked] = s
                         nmarked += 1
             s = t.nxt[s]
     if nmarked == 0:
         return 0
-    nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
-                            np.empty((0, 2), dtype=np.int64), 0, broken)
+    nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j, no_newb, 0, broken)
     for q in range(nslots):
         split(t, slots[q], wk)
     return nbroken
+
+
+@inline
+def tested_area(t, s, A_f, test_all, new_i, new_j, newb, nnew, one):
+    """Area A_s of the tested bonds of sphere s, m^2 (0 when none is tested): the sum of
+    A_f pi min(a_s, a_b)^2 over them (docs/model.md section 5), or with `one` the largest
+    single term (section 9, stress_area one). Untested unless test_all: the bond (new_i,
+    new_j) and the newb[:nnew] pairs (bonds made earlier in the step)."""
+    area = 0.0
+    big = 0.0
+    for k in range(t.nbond[s]):
+        b = t.bonds[s, k]
+        if not test_all:
+            if (s == new_i and b == new_j) or (s == new_j and b == new_i):
+                continue
+            if nnew > 0 and _is_new(s, b, newb, nnew):
+                continue
+        amin = min(t.rad[s], t.rad[b])
+        a2 = A_f * np.pi * amin * amin
+        area += a2
+        if a2 > big:
+            big = a2
+    return big if one else area
+
+
+@inline
+def over_strength(factor, m, dv2, dt, area, sigma_u):
+    """Does sphere s of mass m (kg), whose velocity changed by sqrt(dv2) (m/s) over dt (s),
+    break its bonds? Its stress F_s / A_s with F_s = factor m |dv| / dt (paper eq. 10 with
+    the stress factor of docs/model.md section 9), against sigma_u (Pa)."""
+    F = factor * m * np.sqrt(dv2) / dt
+    return F / area > sigma_u
+
+
+@inline
+def sphere_velocity(t, s, out):
+    """Velocity of sphere s from its aggregate's rigid motion, V + W x (c - X), m/s."""
+    a = t.agg[s]
+    dx = t.pos[s, 0] - t.X[a, 0]
+    dy = t.pos[s, 1] - t.X[a, 1]
+    dz = t.pos[s, 2] - t.X[a, 2]
+    out[0] = t.V[a, 0] + t.W[a, 1] * dz - t.W[a, 2] * dy
+    out[1] = t.V[a, 1] + t.W[a, 2] * dx - t.W[a, 0] * dz
+    out[2] = t.V[a, 2] + t.W[a, 0] * dy - t.W[a, 1] * dx
+
+
+@inline
+def record_touch(t, a, duration, ws, v):
+    """Per-step restructuring (docs/model.md section 9, restructure step): record the members
+    of slot a in the workspace ws before an impact changes them: the velocity of each sphere
+    first met this step (v: (3,) scratch) and the shortest impact duration (s) it took part
+    in."""
+    s = t.head[a]
+    while s >= 0:
+        if not ws.touched[s]:
+            ws.touched[s] = True
+            sphere_velocity(t, s, v)
+            for r in range(3):
+                ws.v0[s, r] = v[r]
+            ws.tlist[ws.n[0]] = s
+            ws.n[0] += 1
+        if duration < ws.dur[s]:
+            ws.dur[s] = duration
+        s = t.nxt[s]
+
+
+@kernel
+def restructure_step(t, ws, p, broken, wk):
+    """Per-step restructuring (docs/model.md section 9, restructure step): every sphere recorded
+    in ws this step is tested once, with its velocity change over the step, over the
+    shortest impact it took part in (or the time step, with stress_dt step); bonds made
+    during the step are not tested unless bonds_tested all. The aggregates that lost bonds
+    are split. The records are cleared. broken: scratch bool (N,); wk: WORK_TOPOLOGY
+    doubles. Returns the number of bonds broken."""
+    sigma_u = p[P_.SIGMA_U]
+    factor = p[P_.STRESS_FACTOR]
+    A_f = p[P_.A_F]
+    test_all = p[P_.BONDS_ALL] != 0.0
+    one = p[P_.STRESS_AREA] != 0.0
+    step_dt = p[P_.STRESS_DT] != 0.0
+    nt = ws.n[0]
+    nnew = ws.n[1]
+    marked = np.empty(nt, dtype=np.int64)
+    nmarked = 0
+    v = wk[0:3]
+    for q in range(nt):
+        s = ws.tlist[q]
+        if t.nbond[s] == 0:
+            continue
+        area = tested_area(t, s, A_f, test_all, -1, -1, ws.newb, nnew, one)
+        if area <= 0.0:
+            continue
+        sphere_velocity(t, s, v)
+        dv2 = 0.0
+        for r in range(3):
+            dv2 += (v[r] - ws.v0[s, r]) ** 2
+        dt = p[P_.SIM_DT] if step_dt else ws.dur[s]
+        if over_strength(factor, t.mass[s], dv2, dt, area, sigma_u):
+            broken[s] = True
+            marked[nmarked] = s
+            nmarked += 1
+    nbroken = 0
+    if nmarked > 0:
+        nbroken = _break_marked(t, marked, nmarked, test_all, -1, -1, ws.newb, nnew, broken)
+        # split each aggregate that holds a touched sphere, once
+        for q in range(nt):
+            a = t.agg[ws.tlist[q]]
+            if ws.slot_mark[a] < 0:
+                ws.slot_mark[a] = 1
+        for q in range(nt):
+            a = t.agg[ws.tlist[q]]
+            if ws.slot_mark[a] > 0:
+                ws.slot_mark[a] = -1
+                split(t, a, wk)
+    clear_touched(ws)
+    return nbroken
+
+
+@kernel
+def clear_touched(ws):
+    """Forget the step's records in ws (they are kept clean between steps)."""
+    for q in range(ws.n[0]):
+        s = ws.tlist[q]
+        ws.touched[s] = False
+        ws.dur[s] = np.inf
+    ws.n[0] = 0
+    ws.n[1] = 0
 
 
 @kernel
