@@ -2,7 +2,9 @@
 (lammps_agglom.impact.resolve_impact and lammps_agglom.aggregates.collide): same outcome
 (rebound or adhesion, bonds broken, resulting aggregates) and the same post-impact rigid
 motions to round-off, on random pairs of aggregates of 1-8 spheres."""
+import ast
 import zlib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -115,3 +117,65 @@ def test_sym_eig3_is_exact_and_right_handed():
         np.testing.assert_allclose(v @ np.diag(w) @ v.T, A, atol=1e-13 * np.abs(A).max())
         np.testing.assert_allclose(v.T @ v, np.eye(3), atol=1e-14)
         assert np.linalg.det(v) > 0 and np.all(np.diff(w) >= 0)
+
+
+# ----------------------------------------------------------------- kernel conventions
+PACKAGE = Path(__file__).resolve().parents[1] / "lammps_agglom"
+
+
+def _package_imports():
+    """{module: set of package modules it imports}, module-level and function-level alike
+    (relative imports resolved; `from .a import x` counts as importing a and, where x is a
+    module, a.x)."""
+    graph = {}
+    for path in PACKAGE.rglob("*.py"):
+        rel = path.relative_to(PACKAGE.parent).with_suffix("")
+        parts = list(rel.parts)
+        if parts[-1] == "__init__":
+            parts = parts[:-1]
+            base = parts
+        else:
+            base = parts[:-1]
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                mod = ".".join(base[:len(base) - (node.level - 1)]
+                               + (node.module.split(".") if node.module else []))
+                deps.add(mod)
+                deps.update(f"{mod}.{a.name}" for a in node.names)  # names may be modules
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("lammps_agglom"):
+                deps.add(node.module)
+                deps.update(f"{node.module}.{a.name}" for a in node.names)
+            elif isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names if a.name.startswith("lammps_agglom"))
+        graph[".".join(parts)] = deps
+    return {m: {d for d in deps if d in graph and d != m} for m, deps in graph.items()}
+
+
+def test_package_has_no_import_cycle_and_the_leaves_import_nothing():
+    graph = _package_imports()
+    assert "lammps_agglom.engine.tables" in graph and "lammps_agglom.engine.jit" in graph
+    assert graph["lammps_agglom.engine.jit"] == set()
+    assert graph["lammps_agglom.engine.tables"] == {"lammps_agglom.engine.jit"}
+    assert graph["lammps_agglom.engine.params"] == set()
+    state = {}  # depth-first search: 1 on the current path, 2 done
+
+    def visit(m, path):
+        state[m] = 1
+        for d in sorted(graph[m]):
+            assert state.get(d) != 1, f"import cycle: {' -> '.join(path + [m, d])}"
+            if d not in state:
+                visit(d, path + [m])
+        state[m] = 2
+    for m in sorted(graph):
+        if m not in state:
+            visit(m, [])
+
+
+def test_every_kernel_takes_its_flags_from_engine_jit():
+    """numba.njit appears only in engine/jit.py; every other module compiles through it."""
+    users = sorted(str(p.relative_to(PACKAGE)) for p in PACKAGE.rglob("*.py")
+                   if "njit" in p.read_text() and p.name != "jit.py")
+    assert users == []
+    compiled = [p for p in PACKAGE.rglob("*.py") if "@kernel" in p.read_text()]
+    assert len(compiled) >= 10  # the engine's modules and scene.py
