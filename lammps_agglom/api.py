@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 
 from .options import OptionError, RunOptions
+from .scene import scene_of
 
 
 class SimulationError(RuntimeError):
@@ -57,7 +58,7 @@ class Simulation:
         if self.workdir is not None:
             self.workdir.mkdir(parents=True, exist_ok=True)
             os.chdir(self.workdir)
-        r = runs.begin(runs.Run(opts, opts.make_scene(), api=True))
+        r = runs.begin(runs.Run(opts, scene_of(opts), api=True))
         lmp = None
         try:
             lmp = lammps(cmdargs=self.cmdargs(), comm=comm) if comm is not None else \

@@ -577,3 +577,12 @@ def _main(argv=None):
 
 if __name__ == "__main__":
     _main()
+
+
+def material_of(opts, scene):
+    """Material of a RunOptions and its Scene (sigma_u = Qh H; Qh inf: bonds never break).
+    Here rather than on RunOptions: options.py is a leaf module."""
+    return Material(H=scene.H, A_o=scene.A_o, A_f=scene.A_f, zeta=scene.zeta, mu=scene.mu,
+                    sigma_u=scene.Q_h * scene.H if math.isfinite(scene.Q_h) else math.inf,
+                    rho=scene.rho, restitution=opts.restitution,
+                    friction_cap=bool(opts.friction_cap), tol_e=opts.tol_e)

@@ -9,7 +9,8 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+
+from .engine.jit import kernel
 
 from .options import QV_MAX, OptionError
 from .options import default as _default
@@ -87,7 +88,7 @@ def radii(scene: Scene, rng):
     return a
 
 
-@njit(cache=True)
+@kernel
 def _pack(rad, L, seed_u, max_tries):
     """Random sequential addition in a periodic cube with a cell grid; largest first.
     Returns (positions, number placed)."""
@@ -143,7 +144,7 @@ def _pack(rad, L, seed_u, max_tries):
     return pos, n
 
 
-@njit(cache=True)
+@kernel
 def _relax(pos, rad, L, placed, seed_u, max_sweeps):
     """Finish a packing that random sequential addition could not: put spheres placed..n-1
     at random points, then push every overlapping pair apart along its line of centres
@@ -199,7 +200,7 @@ def _relax(pos, rad, L, placed, seed_u, max_sweeps):
     return False
 
 
-@njit(cache=True)
+@kernel
 def _push(pos, rad, L, i, j, d, disp):
     """Half of the overlap of spheres i and j (plus 1e-6 of their radii) as a move of i."""
     d2 = 0.0
@@ -331,3 +332,11 @@ def generate(scene: Scene):
     else:
         vel = polydisperse_velocities(rad ** 3, scene.derived["V_o"], rng)
     return pos, rad, vel
+
+
+def scene_of(opts):
+    """The validated, derived Scene of a RunOptions (the chain scene's derived box, count and
+    speed included). Here rather than on RunOptions: options.py is a leaf module."""
+    scene = Scene(**opts.scene_values())
+    scene.derive()
+    return scene

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from lammps_agglom import formats
+from lammps_agglom.scene import scene_of
 from lammps_agglom.options import (CHAIN_DEFAULTS, INT, OptionError, RunOptions, readme_table,
                                    specs)
 
@@ -146,7 +147,7 @@ def test_as_vars_round_trips():
 def test_chain_scene_derives_box_count_and_speed():
     from lammps_agglom.chain import CHAIN_RADIUS
     o = RunOptions.of(scene="chain", N=8, V=3.0)
-    s = o.make_scene()
+    s = scene_of(o)
     assert s.N_s == 9 and s.derived["r"] == pytest.approx(CHAIN_RADIUS, rel=1e-12)
     assert s.derived["V_o"] == pytest.approx(3.0, rel=1e-12)
     assert o.Tmax == 1e9 and o.steps == 60 and o.seed == 1

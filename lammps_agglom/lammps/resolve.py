@@ -1,8 +1,9 @@
 """The one place the layer calls the engine's contact resolution (docs/model.md section 6).
 
 `Resolver` picks, once per run, which kernel resolves a step's touching pairs: the default
-path (engine/step.py contact_step), the §9 readings (engine/readings.py) or the per-impact
-energy check (engine/checks.py). The layer sees only `Resolver.step` and `Resolver.warm_up`.
+path (engine/step.py contact_step), the same kernels with the §9 readings' options
+(step.reading_contact_step), the different algorithm of `contacts prestep`
+(engine/prestep.py) or the per-impact energy check (engine/checks.py). The layer sees only `Resolver.step` and `Resolver.warm_up`.
 """
 from __future__ import annotations
 
@@ -29,8 +30,9 @@ class Resolver:
         self.literal = kparams.literal_reading(run.params)
         self.ws = None
         if not self.literal:
-            from ..engine.readings import Workspace
-            self.ws = Workspace(n)
+            from ..engine.tables import empty_workspace
+            self.ws = empty_workspace(n)
+        self.prestep = run.params[kparams.CONTACTS] != 0.0
         self.mark = self.members = None
         if run.opts.check_energy:
             self.mark = np.zeros(n, dtype=np.bool_)
@@ -39,26 +41,29 @@ class Resolver:
     def step(self, pairs):
         r = self.run
         t = r.tables
-        if r.opts.check_energy or self.ws is not None:
+        ws = self.ws  # a docs/model.md section 9 reading: its workspace (None: literal)
+        if ws is None and r.opts.check_energy:
+            from ..engine.checks import resolve_checked
             m = touching(t, pairs, r.buf) if len(pairs) else 0
             code, nimp, P, ke, mt = 0, 0, None, None, None
-            if m and self.ws is not None:  # a docs/model.md section 9 reading
-                from ..engine.readings import resolve_contacts_readings
-                ws = self.ws
-                code, nimp, nfall = resolve_contacts_readings(
-                    t, r.buf, m, r.params, r.owner, r.broken, ws.v0, ws.dur,
-                    ws.touched, ws.tlist, ws.slot_mark, ws.body0)
-                r.fallbacks += nfall
-            elif m:
-                from ..engine.checks import resolve_checked
+            if m:
                 code, nimp = resolve_checked(t, r.buf, m, r.params, r.owner, r.broken, r.log,
                                              self.members, self.mark, r.energy,
                                              ENERGY_ROUNDOFF)
             if nimp:
                 P, ke, mt = kinetic_totals(t)
-        else:
+        elif ws is None:
             code, nimp, m, P, ke, mt = contact_step(t, pairs, r.buf, r.params, r.owner,
                                                     r.broken, r.log, 0)
+        elif self.prestep:
+            from ..engine.prestep import contact_step as prestep_contact_step
+            code, nimp, m, P, ke, mt, nfall = prestep_contact_step(
+                t, pairs, r.buf, r.params, r.owner, r.broken, ws)
+            r.fallbacks += nfall
+        else:
+            from ..engine.step import reading_contact_step
+            code, nimp, m, P, ke, mt = reading_contact_step(
+                t, pairs, r.buf, r.params, r.owner, r.broken, r.log, 0, ws)
         if code == ERR_BONDS_FULL:
             raise AgglomError(f"a sphere reached -var max_bonds {r.opts.max_bonds} bonds; "
                               "raise -var max_bonds (polydisperse scenes need more)")
