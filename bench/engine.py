@@ -61,7 +61,8 @@ def main(argv=None):
     # the measurement itself is bench/scale.py's, with a late window at every size
     import scale
     scale.main(["--sizes", *map(str, args.sizes), "--np", *map(str, args.np), "--steps",
-                str(args.steps), "--late", str(args.late), "--late-max", str(max(args.sizes))])
+                str(args.steps), "--late", str(args.late), "--late-max", str(max(args.sizes)),
+                "--scenes", "literal"])
 
 
 if __name__ == "__main__":

@@ -2,6 +2,16 @@
 
     python bench/scale.py [--sizes 1000 10000 100000 1000000] [--np 1 2] [--steps 300]
                           [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
+                          [--scenes literal qh6 sf022] [--agg-sizes 10000 30000 100000]
+                          [--agg-steps 1500] [--agg-rep 3] [--box 30000:2.88e-3]
+
+Two kinds of scene. The literal default scene (`literal`, below) and aggregating scenes, in
+which aggregates grow to thousands of spheres: `qh6` (-var Qh 6) and `sf022` (-var
+stress_factor 0.22). An aggregating scene runs --agg-steps steps from the start, against the
+baseline for the same steps in the same invocation, alternating, each figure the fastest of
+--agg-rep runs (serial). Its box is the literal scene's (Q_v = 0.2 at the paper's radius)
+unless --box N:L gives another side L (m) for N spheres; the default --box 30000:2.88e-3 is
+the scene issue 15 measured (smaller spheres, the same dimensionless scene).
 
 For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius) and rank count, in this one
 invocation: the baseline (bench/baseline.in: pair_style zero + fix nve/sphere, same atoms,
@@ -60,13 +70,38 @@ def measure(n, nranks, steps, late, do_late):
     return row
 
 
-def plot(rows, path):
+AGGREGATING = {"qh6": dict(Qh=6), "sf022": dict(stress_factor=0.22)}
+
+
+def measure_aggregating(name, n, L, steps, rep):
+    """One aggregating scene at N_s = n, box side L: (row) with the fastest engine and baseline
+    loop times of `rep` alternating runs, serial, `steps` steps from the start."""
+    common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9, steps=steps)
+    with tempfile.TemporaryDirectory() as d:
+        loop_time(ROOT / "inputs/agglom.in", 1, dict(Ns=1000, L=2e-3, steps=5), d)  # warm cache
+        base, eng = [], []
+        for _ in range(rep):
+            base.append(loop_time(ROOT / "bench/baseline.in", 1, common, d))
+            eng.append(loop_time(ROOT / "inputs/agglom.in", 1, dict(common, **AGGREGATING[name]), d))
+    tb, te, s = min(b[0] for b in base), min(e[0] for e in eng), eng[0][2]
+    row = dict(scene=name, N_s=n, L=L, np=1, steps=steps, base_s=tb, engine_s=te,
+               base_us=tb / steps * 1e6, engine_us=te / steps * 1e6, ratio=te / tb,
+               all_base_s=[b[0] for b in base], all_engine_s=[e[0] for e in eng],
+               impacts=s["impacts"], largest=s["largest_aggregates"][:1],
+               bonds_broken=s["bonds_broken"])
+    for key in ("restructure_scans", "restructure_skipped", "members_visited"):
+        if key in s:
+            row[key] = s[key]
+    return row
+
+
+def plot(rows, path, agg_rows=()):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(5.5, 4))
     for nranks, style in ((1, "-"), (2, "--")):
-        sel = sorted((r for r in rows if r["np"] == nranks), key=lambda r: r["N_s"])
+        sel = sorted((r for r in rows if r["np"] == nranks and "scene" not in r), key=lambda r: r["N_s"])
         if not sel:
             continue
         ns = [r["N_s"] for r in sel]
@@ -77,6 +112,15 @@ def plot(rows, path):
             n_l, e_l, b_l = zip(*late)
             ax.loglog(n_l, b_l, "C7" + style, marker="v", label=f"baseline, late state, np {nranks}")
             ax.loglog(n_l, e_l, "C1" + style, marker="^", label=f"engine, late, np {nranks}")
+    for name, colour in (("qh6", "C3"), ("sf022", "C2")):
+        sel = sorted((r for r in agg_rows if r["scene"] == name), key=lambda r: r["N_s"])
+        if sel:
+            ns = [r["N_s"] for r in sel]
+            label = " ".join(f"{k} {v}" for k, v in AGGREGATING[name].items())
+            ax.loglog(ns, [r["base_us"] for r in sel], "k:", marker="x",
+                      label=f"baseline, {sel[0]['steps']} steps from the start")
+            ax.loglog(ns, [r["engine_us"] for r in sel], colour + ":", marker="D",
+                      label=f"engine, {label}, {sel[0]['steps']} steps, np 1")
     ax.set_xlabel("N_s (spheres)")
     ax.set_ylabel("cost per step (us)")
     ax.legend(fontsize=8)
@@ -94,7 +138,35 @@ def main(argv=None):
     ap.add_argument("--late-max", type=int, default=100000, help="largest N_s given a late window")
     ap.add_argument("--json", help="write the rows here")
     ap.add_argument("--plot", help="write the log-log cost plot here (PNG)")
+    ap.add_argument("--scenes", nargs="+", default=["literal", "qh6", "sf022"],
+                    choices=["literal", *AGGREGATING])
+    ap.add_argument("--agg-sizes", type=int, nargs="+", default=[10000, 30000, 100000])
+    ap.add_argument("--agg-steps", type=int, default=1500)
+    ap.add_argument("--agg-rep", type=int, default=3)
+    ap.add_argument("--box", nargs="*", default=["30000:2.88e-3"],
+                    help="N:L pairs, box side L (m) of the aggregating scene at N spheres")
     args = ap.parse_args(argv)
+    boxes = {int(b.split(":")[0]): float(b.split(":")[1]) for b in args.box}
+    agg_rows = []
+    for name in (s for s in args.scenes if s != "literal"):
+        print(f"{'scene':>6} {'N_s':>8} {'L':>9} {'steps':>6} {'base s':>8} {'engine s':>9} "
+              f"{'ratio':>6} {'impacts':>9} {'largest':>8} {'scans':>9} {'skipped':>9} "
+              f"{'visited':>11}", flush=True)
+        for n in args.agg_sizes:
+            L = boxes.get(n, 2e-3 * (n / 1000) ** (1 / 3))
+            r = measure_aggregating(name, n, L, args.agg_steps, args.agg_rep)
+            agg_rows.append(r)
+            print(f"{name:>6} {n:>8} {L:>9.4g} {r['steps']:>6} {r['base_s']:>8.2f} "
+                  f"{r['engine_s']:>9.2f} {r['ratio']:>6.2f} {r['impacts']:>9} "
+                  f"{r['largest'][0] if r['largest'] else 0:>8} "
+                  f"{r.get('restructure_scans', '-'):>9} {r.get('restructure_skipped', '-'):>9} "
+                  f"{r.get('members_visited', '-'):>11}", flush=True)
+    if "literal" not in args.scenes:
+        if args.json:
+            Path(args.json).write_text(json.dumps(agg_rows, indent=1))
+        if args.plot:
+            plot([], args.plot, agg_rows)
+        return
     print(f"{'N_s':>8} {'np':>3} {'base us':>10} {'early us':>10} {'base late':>10} {'late us':>10} "
           f"{'early/base':>10} {'late/base':>9} {'impacts/s':>10} {'B/sphere base':>13} "
           f"{'B/sphere eng':>12}", flush=True)
@@ -116,9 +188,9 @@ def main(argv=None):
             print(f"np 1 -> 2 speed-up at N_s = {n}: baseline {one[0]['base_us'] / two[0]['base_us']:.2f}, "
                   f"engine early {one[0]['early_us'] / two[0]['early_us']:.2f}")
     if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=1))
+        Path(args.json).write_text(json.dumps(rows + agg_rows, indent=1))
     if args.plot:
-        plot(rows, args.plot)
+        plot(rows, args.plot, agg_rows)
 
 
 if __name__ == "__main__":

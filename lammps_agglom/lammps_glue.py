@@ -445,7 +445,7 @@ def _resume(lmp):
         t = tables_from_lammps(lmp, cfg["max_bonds"], [_RUN["scene"].L] * 3)
     except ValueError as exc:
         raise AgglomError(f"-var resume {cfg['resume']}: {exc}; resume from an earlier restart")
-    t.count[:] = side["count"]
+    t.count[:len(side["count"])] = side["count"]  # a sidecar from before a counter was added
     t.dL_img[:] = side["dL_img"]
     r["tables"] = t
     r.update(P0=np.array(side["P0"]), L0=np.array(side["L0"]), ke0=side["ke0"],
@@ -938,6 +938,8 @@ def finish(ptr):
                    scene=dict(Q_o=r["scene"].Q_o, Q_h=r["scene"].Q_h, N_s=r["scene"].N_s,
                               Q_v=r["scene"].Q_v, L=r["scene"].L, mu=r["scene"].mu,
                               seed=r["scene"].seed, **r["scene"].derived))
+    summary.update({k: int(t.count[getattr(kstate, k.upper())]) for k in  # issue 15's counters
+                    ("restructure_scans", "restructure_skipped", "members_visited")})
     if r["cfg"]["check_energy"]:
         summary.update(energy_checked_impacts=int(r["energy"][0]), energy_rises=int(r["energy"][1]),
                        max_energy_change=float(r["energy"][2]))

@@ -1,5 +1,6 @@
 """Material and option parameters packed into one float array for the kernels."""
 import math
+import os
 
 import numpy as np
 
@@ -9,7 +10,11 @@ H, A_O, A_F, ZETA, MU, SIGMA_U, RHO, TOL_E, FRICTION_CAP, MODE, FP_RELAX, FP_MAX
 # docs/model.md section 9 readings (engine/readings.py), appended so that the indices above keep
 # their meaning; all zero = the literal rules, which the default path step.py implements.
 RESTRUCTURE_WHEN, STRESS_DT, STRESS_AREA, CONTACTS, SIM_DT = range(15, 20)
-NPARAM = 20
+# Debug switch, not a model option: 1 = the restructuring scan visits every member even where the
+# bound of docs/model-bound.md rules a break out (the results are the same; tests compare them).
+NO_BOUND = 20
+NPARAM = 21
+NO_BOUND_ENV = "AGGLOM_NO_BOUND"  # =1 in the environment of a run sets p[NO_BOUND]
 
 READING_CHOICES = {  # -var name -> its values, literal first (index = the value stored in p)
     "restructure": ("impact", "step"),
@@ -22,10 +27,11 @@ READING_INDEX = {"restructure": RESTRUCTURE_WHEN, "stress_dt": STRESS_DT,
 
 
 def pack_params(material, stress_factor=2.0, bonds_tested="pre-existing", readings=None,
-                dt=0.0):
+                dt=0.0, no_bound=None):
     """Material (lammps_agglom.impact.Material) -> float64 vector read by the kernels.
     readings: {-var name: value} of READING_CHOICES (missing = literal); dt: the time step,
-    s (used by stress_dt=step)."""
+    s (used by stress_dt=step); no_bound: turn the restructuring bound off (a debug switch
+    for the tests; None: off where the environment has AGGLOM_NO_BOUND=1)."""
     p = np.zeros(NPARAM)
     p[H], p[A_O], p[A_F], p[ZETA] = material.H, material.A_o, material.A_f, material.zeta
     p[MU], p[RHO], p[TOL_E] = material.mu, material.rho, material.tol_e
@@ -40,6 +46,9 @@ def pack_params(material, stress_factor=2.0, bonds_tested="pre-existing", readin
     for name, value in (readings or {}).items():
         p[READING_INDEX[name]] = float(READING_CHOICES[name].index(value))
     p[SIM_DT] = dt
+    if no_bound is None:
+        no_bound = os.environ.get(NO_BOUND_ENV, "0") == "1"
+    p[NO_BOUND] = 1.0 if no_bound else 0.0
     return p
 
 

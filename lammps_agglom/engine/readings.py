@@ -31,9 +31,9 @@ from numba import njit
 from . import params as P_
 from .contacts import minimum_image
 from .impacts import NOT_APPROACHING, REBOUND, WORK_IMPACT, solve_impact
-from .state import ADHESIONS, IMPACTS, REBOUNDS
+from .state import ADHESIONS, IMPACTS, MEMBERS_VISITED, REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED
 from .step import ERR_BONDS_FULL, OK, _mark_owner, apply_rebound, inverse_inertia
-from .topology import WORK_TOPOLOGY, _break_marked, _is_new, merge, split
+from .topology import WORK_TOPOLOGY, _break_marked, _is_new, cannot_break, merge, split
 
 
 class Workspace:
@@ -117,6 +117,23 @@ def restructure_impact(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, durati
     count = 0
     for q in range(nslots):
         count += t.size[slots[q]]
+    if p[P_.NO_BOUND] == 0.0:
+        # the bound of topology.restructure, for the whole call: each slot's Tables.bond_ratio
+        # and extent (after the impact) hold for every body in it, whatever the reading
+        skip = 0
+        for o in range(2):
+            a = slots[0] if nslots == 1 else slots[o]
+            if t.bond_ratio[a] == np.inf:
+                continue
+            if not cannot_break(t, a, Vb, Wb, Xb, o, np.inf, t.bond_ratio[a], dt, p):
+                skip = -1
+                break
+            skip += 1
+        if skip >= 0:
+            t.count[RESTRUCTURE_SKIPPED] += skip
+            return 0
+    t.count[RESTRUCTURE_SCANS] += nslots
+    t.count[MEMBERS_VISITED] += count
     marked = np.empty(count, dtype=np.int64)
     nmarked = 0
     dv = np.empty(3)

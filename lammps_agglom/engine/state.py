@@ -10,8 +10,11 @@ import numpy as np
 from numba import njit, types
 from numba.experimental import structref
 
-# Counters in Tables.count
-IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, NCOUNT = range(6)
+# Counters in Tables.count. RESTRUCTURE_SCANS / RESTRUCTURE_SKIPPED: pre-impact bodies whose
+# members docs/model.md section 5 tested / whose test the bound of docs/model-bound.md ruled out
+# (bodies without a bond to test are neither); MEMBERS_VISITED: members those scans visited.
+IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, \
+    MEMBERS_VISITED, NCOUNT = range(9)
 
 Tables = namedtuple("Tables", [
     # spheres, by tag-1
@@ -36,6 +39,9 @@ Tables = namedtuple("Tables", [
     "Q",        # (N,3,3) orientation: lab = Q @ body (principal axes)
     "Ib",       # (N,3) principal moments of inertia, kg m^2
     "extent",   # (N,) largest |offset| + radius, m
+    "bond_ratio",  # (N,) min over the aggregate's bonds (s, b) of min(a_s, a_b)^2 / max(m_s, m_b),
+                   # m^2/kg; inf without bonds (docs/model-bound.md: the restructuring bound)
+    "tail",     # (N,) last sphere of the aggregate's member list
     # global
     "count",    # (NCOUNT,) int64 event counters
     "dL_img",   # (3,) angular momentum moved by re-imaging a body by a box vector
@@ -60,11 +66,11 @@ structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
 @njit(cache=True)
 def as_ref(t):
     """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
-    helpers: handing a 24-array tuple to a compiled function costs 24 reference-count
+    helpers: handing a 26-array tuple to a compiled function costs 26 reference-count
     updates each way (about 0.4 us a call, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
                      t.dirty, t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
-                     t.count, t.dL_img, t.box, t.scratch)
+                     t.bond_ratio, t.tail, t.count, t.dL_img, t.box, t.scratch)
 
 
 def empty_tables(n, max_bonds, box):
@@ -79,8 +85,8 @@ def empty_tables(n, max_bonds, box):
         dirty=np.zeros(n, dtype=np.bool_),
         size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64), M=np.zeros(n),
         X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)), L=np.zeros((n, 3)),
-        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n),
-        count=np.zeros(NCOUNT, dtype=np.int64), dL_img=np.zeros(3),
+        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n), bond_ratio=np.full(n, np.inf),
+        tail=np.arange(n, dtype=np.int64), count=np.zeros(NCOUNT, dtype=np.int64), dL_img=np.zeros(3),
         box=np.asarray(box, dtype=np.float64).copy(), scratch=np.full(n, -1, dtype=np.int64))
 
 
@@ -113,6 +119,7 @@ def bond_chain(t, members):
         t.bonds[b, t.nbond[b]] = s
         t.nbond[b] += 1
     t.head[a] = members[0]
+    t.tail[a] = members[-1]
     for s, nxt in zip(members, list(members[1:]) + [-1]):
         t.agg[s] = a
         t.nxt[s] = nxt
@@ -144,6 +151,7 @@ def tables_from_aggregates(placed, max_bonds, box):
         t.size[idx] = 0
         t.head[idx] = -1
         t.head[root] = root
+        t.tail[root] = idx[-1]
         for s, nxt in zip(idx, list(idx[1:]) + [-1]):
             t.agg[s] = root
             t.nxt[s] = nxt
@@ -208,11 +216,16 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         # linked lists in increasing tag order, built backwards
         for s in range(n - 1, -1, -1):
             a = t.agg[s]
+            if t.head[a] < 0:
+                t.tail[a] = s
             t.nxt[s] = t.head[a]
             t.head[a] = s
     else:
         t.nxt[:] = np.asarray(nxt)[order] - 1
         t.head[slots] = slots  # an aggregate's list starts at its id sphere (merge keeps it)
+        ends = np.flatnonzero(t.nxt < 0)
+        t.tail[t.agg[ends]] = ends
+    t.bond_ratio[:] = bond_ratios(t)
     if body is None:
         return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
     rec = body[slots]
@@ -242,6 +255,21 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     from .flight import place_all
     place_all(t)  # positions exactly as free flight computes them
     return t
+
+
+def bond_ratios(t):
+    """Tables.bond_ratio of every slot from the bonds (m^2/kg): per bond (s, b),
+    min(a_s, a_b)^2 / max(m_s, m_b), the same operations as topology.edge_ratio, and the
+    minimum per aggregate; inf where an aggregate has no bond (docs/model-bound.md)."""
+    n = len(t.rad)
+    b = t.bonds
+    has = b >= 0
+    bb = np.where(has, b, 0)
+    amin = np.minimum(t.rad[:, None], t.rad[bb])
+    e = np.where(has, (amin * amin) / np.maximum(t.mass[:, None], t.mass[bb]), np.inf)
+    ratio = np.full(n, np.inf)
+    np.minimum.at(ratio, t.agg, e.min(axis=1) if b.shape[1] else np.full(n, np.inf))
+    return ratio
 
 
 def _bodies_from_members(t, slots, counts, pos, vel, omega):

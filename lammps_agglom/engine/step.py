@@ -76,7 +76,9 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
 def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
-    owner (int64, N) and broken (bool, N) are scratch arrays. log receives one row per impact
+    broken (bool, N) is a scratch array; owner (int64, N) is not used by this path (the readings
+    path marks each sphere's pre-impact body in it; here restructure walks each body's part of
+    the member lists instead). log receives one row per impact
     (i, j, status, e, duration, mu_used) while fewer than nlog_max rows; returns
     (error code, number of impacts, number of rows logged)."""
     Iinv1 = np.empty((3, 3))
@@ -90,7 +92,10 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
     Vb = np.empty((2, 3))
     Wb = np.empty((2, 3))
     Xb = np.empty((2, 3))
-    slots = np.empty(2, dtype=np.int64)
+    Rb = np.empty(2)
+    ratio_b = np.empty(2)
+    head_b = np.empty(2, dtype=np.int64)
+    size_b = np.empty(2, dtype=np.int64)
     R1 = np.empty(3)
     R2 = np.empty(3)
     u = np.empty(3)
@@ -153,8 +158,13 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
                 Vb[1, r] = t.V[B, r]
                 Wb[1, r] = t.W[B, r]
                 Xb[1, r] = X2[r]
-            _mark_owner(t, A, owner, 0)
-            _mark_owner(t, B, owner, 1)
+            # what restructure's bound and its walk of each body need from before the impact
+            for o in range(2):
+                a = A if o == 0 else B
+                Rb[o] = t.extent[a]
+                ratio_b[o] = t.bond_ratio[a]
+                head_b[o] = t.head[a]
+                size_b[o] = t.size[a]
         if status == REBOUND:
             t.count[REBOUNDS] += 1
             apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq)
@@ -162,19 +172,16 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max):
                 # positions of B's spheres are in B's own image: use B's unshifted centre
                 for r in range(3):
                     Xb[1, r] = t.X[B, r]
-                slots[0] = A
-                slots[1] = B
-                restructure(t, slots, 2, Vb, Wb, Xb, owner, -1, -1, duration, p, broken,
-                            wk_topology)
+                restructure(t, A, B, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, -1, -1,
+                            duration, p, broken, wk_topology)
         else:
             t.count[ADHESIONS] += 1
             keep = merge(t, A, B, i, j, sh, wk_topology)
             if keep < 0:
                 return ERR_BONDS_FULL, nimp, nlog
             if check:
-                slots[0] = keep
-                restructure(t, slots, 1, Vb, Wb, Xb, owner, i, j, duration, p, broken,
-                            wk_topology)
+                restructure(t, keep, -1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
+                            duration, p, broken, wk_topology)
     return OK, nimp, nlog
 
 

@@ -9,9 +9,15 @@ from numba import njit
 
 from . import params as P_
 from .flight import omega_from_L, place_members
-from .state import BONDS_BROKEN, SPLITS
+from .state import BONDS_BROKEN, MEMBERS_VISITED, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SPLITS
 
 ERR_BONDS_FULL = 1
+
+# Round-off margins of the restructuring bound (docs/model-bound.md): a relative one on the bound
+# and on the threshold, and an absolute one, in units of the magnitudes the velocity change is
+# computed from. Both are far above what the scan's own rounding can reach.
+BOUND_REL = 1e-9
+BOUND_ABS = 16.0 * np.finfo(np.float64).eps
 
 
 @njit(cache=True)
@@ -89,10 +95,26 @@ WORK_TOPOLOGY = 32 + WORK_BODY  # merge / restructure / split: their own 32, the
 
 @njit(cache=True)
 def set_body_from_members(t, a, Vref, Wref, Xref):
-    """Mass, centre of mass, principal axes, offsets and extent of slot a from its spheres
-    (already listed under t.head[a]); rigid motion inherited from (Vref, Wref) about Xref:
-    V = Vref + Wref x (X - Xref), W = Wref, L = I W. Positions t.pos are unchanged."""
+    """Mass, centre of mass, principal axes, offsets, extent and bond ratio of slot a from its
+    spheres (already listed under t.head[a]); rigid motion inherited from (Vref, Wref) about
+    Xref: V = Vref + Wref x (X - Xref), W = Wref, L = I W. Positions t.pos are unchanged."""
     _set_body(t, a, Vref, Wref, Xref, np.empty(WORK_BODY))
+    ratio = np.inf
+    s = t.head[a]
+    while s >= 0:
+        for k in range(t.nbond[s]):
+            ratio = min(ratio, edge_ratio(t, s, t.bonds[s, k]))
+        s = t.nxt[s]
+    t.bond_ratio[a] = ratio
+
+
+@njit(cache=True, inline="always")
+def edge_ratio(t, s, b):
+    """min(a_s, a_b)^2 / max(m_s, m_b) of the bond (s, b), m^2/kg: for either sphere x of it,
+    no more than (its bonds' area A_x) / (A_f pi m_x), whether A_x sums all the bonds of x
+    or takes one (docs/model-bound.md). Tables.bond_ratio is its minimum over an aggregate."""
+    amin = min(t.rad[s], t.rad[b])
+    return (amin * amin) / max(t.mass[s], t.mass[b])
 
 
 @njit(cache=True)
@@ -229,11 +251,9 @@ def merge(t, A, B, i, j, shift, wk):
                  + M2 * (d2[p] * t.V[B, q] - d2[q] * t.V[B, p]))
     keep = min(A, B)
     gone = max(A, B)
-    # splice the lists: walk to the tail of `keep`
-    s = t.head[keep]
-    while t.nxt[s] >= 0:
-        s = t.nxt[s]
-    t.nxt[s] = t.head[gone]
+    # splice the lists: keep's members, then gone's (the order of the sums over members)
+    t.nxt[t.tail[keep]] = t.head[gone]
+    t.tail[keep] = t.tail[gone]
     s = t.head[gone]
     while s >= 0:
         t.agg[s] = keep
@@ -244,6 +264,7 @@ def merge(t, A, B, i, j, shift, wk):
     t.nbond[i] += 1
     t.bonds[j, t.nbond[j]] = i
     t.nbond[j] += 1
+    t.bond_ratio[keep] = min(t.bond_ratio[A], t.bond_ratio[B], edge_ratio(t, i, j))
     s = t.head[keep]
     while s >= 0:
         t.dirty[s] = True
@@ -303,25 +324,83 @@ def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken
 
 
 @njit(cache=True)
-def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, broken, wk):
-    """docs/model.md section 5 after one impact. slots[:nslots]: the aggregate slots that now hold
-    the spheres involved; owner[s] in {0, 1} tells which pre-impact body (Vb, Wb, Xb rows)
-    sphere s belonged to; (new_i, new_j) is the bond this impact made (-1 if none), not tested
-    unless p[BONDS_ALL]. broken: scratch bool (N,); wk: WORK_TOPOLOGY doubles. Returns the number of bonds broken; the
-    aggregates that lost bonds are split into their connected components."""
+def cannot_break(t, a, Vb, Wb, Xb, o, R_pre, ratio, dt, p):
+    """The restructuring bound (docs/model-bound.md): True when no member of the pre-impact body
+    o (rigid motion Vb[o], Wb[o] about Xb[o]), now in slot a, can have a bond broken by this
+    impact. Its velocity change is affine in d = c - X_a: dv = c_o + dW_o x d with
+    c_o = V_a - V_o - W_o x (X_a - X_o) and dW_o = W_a - W_o, so |dv| <= |c_o| + |dW_o| R with R
+    the larger of the member distances: min(extent of a, R_pre + |X_a - X_o|), R_pre the body's
+    extent before the impact (inf: not known). A member s breaks when
+    f m_s |dv| / dt / A_s > sigma_u, and A_s / m_s >= A_f pi ratio for every member with a tested
+    bond. The bound carries the margins BOUND_REL and BOUND_ABS, so that True is returned only
+    where the scan, rounding included, could not break a bond. dt: the stress time, s."""
+    x0 = t.X[a, 0] - Xb[o, 0]
+    x1 = t.X[a, 1] - Xb[o, 1]
+    x2 = t.X[a, 2] - Xb[o, 2]
+    c0 = t.V[a, 0] - Vb[o, 0] - (Wb[o, 1] * x2 - Wb[o, 2] * x1)
+    c1 = t.V[a, 1] - Vb[o, 1] - (Wb[o, 2] * x0 - Wb[o, 0] * x2)
+    c2 = t.V[a, 2] - Vb[o, 2] - (Wb[o, 0] * x1 - Wb[o, 1] * x0)
+    w0 = t.W[a, 0] - Wb[o, 0]
+    w1 = t.W[a, 1] - Wb[o, 1]
+    w2 = t.W[a, 2] - Wb[o, 2]
+    dX = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+    R = min(t.extent[a], R_pre + dX)
+    Va = np.sqrt(t.V[a, 0] ** 2 + t.V[a, 1] ** 2 + t.V[a, 2] ** 2)
+    Vo = np.sqrt(Vb[o, 0] ** 2 + Vb[o, 1] ** 2 + Vb[o, 2] ** 2)
+    Wa = np.sqrt(t.W[a, 0] ** 2 + t.W[a, 1] ** 2 + t.W[a, 2] ** 2)
+    Wo = np.sqrt(Wb[o, 0] ** 2 + Wb[o, 1] ** 2 + Wb[o, 2] ** 2)
+    rounding = BOUND_ABS * (Va + Vo + (Wa + Wo) * (R + dX))
+    bound = (np.sqrt(c0 * c0 + c1 * c1 + c2 * c2) + np.sqrt(w0 * w0 + w1 * w1 + w2 * w2) * R
+             + rounding) * (1.0 + BOUND_REL)
+    threshold = p[P_.SIGMA_U] * dt * p[P_.A_F] * np.pi * ratio * (1.0 - BOUND_REL)
+    # written so that NaN anywhere means "scan"
+    return p[P_.STRESS_FACTOR] * bound < threshold
+
+
+@njit(cache=True)
+def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i, new_j,
+                duration, p, broken, wk):
+    """docs/model.md section 5 after one impact, for the two pre-impact bodies o = 0, 1 (rigid
+    motion Vb[o], Wb[o] about Xb[o], extent Rb[o], Tables.bond_ratio ratio_b[o], member list
+    from head_b[o], size_b[o] members).
+    Rebound (slot1 >= 0): body 0 is now slot0, body 1 slot1. Adhesion (slot1 < 0): both are in
+    slot0, whose list is the members of the body that kept its slot, then the other's; the bond
+    (new_i, new_j) it made is not tested unless p[BONDS_ALL].
+    A body whose members the bound (cannot_break) rules out is not visited, unless
+    p[NO_BOUND]; the spheres tested, their order and the bonds broken are those of a scan of
+    every member. broken: scratch bool (N,); wk: WORK_TOPOLOGY doubles. Returns the number of
+    bonds broken; the aggregates that lost bonds are split into their connected components."""
     sigma_u = p[P_.SIGMA_U]
     factor = p[P_.STRESS_FACTOR]
     A_f = p[P_.A_F]
     test_all = p[P_.BONDS_ALL] != 0.0
+    use_bound = p[P_.NO_BOUND] == 0.0
+    merged = slot1 < 0
+    # bodies in list order: after an adhesion the one that kept its slot comes first
+    first = 1 if merged and head_b[1] == t.head[slot0] else 0
     nmarked = 0
-    count = 0
-    for q in range(nslots):
-        count += t.size[slots[q]]
-    marked = np.empty(count, dtype=np.int64)
-    for q in range(nslots):
-        a = slots[q]
-        s = t.head[a]
-        while s >= 0:
+    marked = np.empty(0, dtype=np.int64)
+    marked_in = np.zeros(2, dtype=np.bool_)
+    for q in range(2):
+        o = first if q == 0 else 1 - first
+        a = slot0 if merged or o == 0 else slot1
+        stop = head_b[1 - first] if merged and q == 0 else -1
+        if use_bound:
+            ratio = ratio_b[o]
+            if test_all and new_i >= 0:
+                ratio = min(ratio, edge_ratio(t, new_i, new_j))
+            if ratio == np.inf:
+                continue  # no bond among its members to test
+            if cannot_break(t, a, Vb, Wb, Xb, o, Rb[o], ratio, duration, p):
+                t.count[RESTRUCTURE_SKIPPED] += 1
+                continue
+        t.count[RESTRUCTURE_SCANS] += 1
+        t.count[MEMBERS_VISITED] += size_b[o]
+        if marked.shape[0] == 0:
+            marked = np.empty(size_b[0] + size_b[1], dtype=np.int64)
+        before = nmarked
+        s = head_b[o]
+        while s != stop:
             nb = t.nbond[s]
             if nb > 0:
                 area = 0.0
@@ -332,7 +411,6 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
                     amin = min(t.rad[s], t.rad[b])
                     area += A_f * np.pi * amin * amin
                 if area > 0.0:
-                    o = owner[s]
                     dv = wk[0:3]
                     dpb = wk[3:6]
                     dpa = wk[6:9]
@@ -351,12 +429,19 @@ def restructure(t, slots, nslots, Vb, Wb, Xb, owner, new_i, new_j, duration, p, 
                         marked[nmarked] = s
                         nmarked += 1
             s = t.nxt[s]
+        marked_in[o] = nmarked > before
     if nmarked == 0:
         return 0
     nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
                             np.empty((0, 2), dtype=np.int64), 0, broken)
-    for q in range(nslots):
-        split(t, slots[q], wk)
+    # bonds join members of one aggregate only, so a slot none of whose members broke a bond
+    # keeps its one component: splitting it would change nothing
+    if merged:
+        split(t, slot0, wk)
+    else:
+        for o in range(2):
+            if marked_in[o]:
+                split(t, slot0 if o == 0 else slot1, wk)
     return nbroken
 
 
@@ -414,16 +499,23 @@ def split(t, a, wk):
             root[c] = members[q]
     for c in range(ncomp):
         t.head[root[c]] = -1
+        t.bond_ratio[root[c]] = np.inf
     # rebuild lists in decreasing tag order so that each list ends up increasing
     order = np.sort(members)[::-1]
     for q in range(n):
         s = order[q]
         c = label[s]
         r = root[c]
+        if t.head[r] < 0:
+            t.tail[r] = s
         t.nxt[s] = t.head[r]
         t.head[r] = s
         t.agg[s] = r
         t.dirty[s] = True
+        for k in range(t.nbond[s]):
+            e = edge_ratio(t, s, t.bonds[s, k])
+            if e < t.bond_ratio[r]:
+                t.bond_ratio[r] = e
     for c in range(ncomp):
         _set_body(t, root[c], Vref, Wref, Xref, wk[32:32 + WORK_BODY])
     for q in range(n):
