@@ -821,7 +821,6 @@ def sync_atoms(lmp):
     r = _RUN
     nlocal = lmp.extract_global("nlocal")
     _write_back(r["tables"], _atom_arrays(lmp, nlocal, r["cfg"]["max_bonds"]), nlocal)
-    r["tables"].dirty[:] = False
 
 
 def observables(step=None):

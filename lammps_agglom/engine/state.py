@@ -27,7 +27,6 @@ Tables = namedtuple("Tables", [
     "bonds",    # (N,K) bond partners (tag-1), -1 empty
     "nbond",    # (N,) number of bonds
     "imgdelta", # (N,3) image-flag changes not yet written to LAMMPS
-    "dirty",    # (N,) sphere changed aggregate/offset/bonds/images since last write-back
     # aggregates, by slot
     "size",     # (N,) number of spheres, 0 = slot unused
     "head",     # (N,) first sphere of the aggregate
@@ -66,10 +65,10 @@ structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
 @njit(cache=True)
 def as_ref(t):
     """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
-    helpers: handing a 26-array tuple to a compiled function costs 26 reference-count
+    helpers: handing a 25-array tuple to a compiled function costs 25 reference-count
     updates each way (about 0.4 us a call, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
-                     t.dirty, t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
+                     t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
                      t.bond_ratio, t.tail, t.count, t.dL_img, t.box, t.scratch)
 
 
@@ -82,7 +81,6 @@ def empty_tables(n, max_bonds, box):
         agg=np.arange(n, dtype=np.int64), off=np.zeros((n, 3)),
         nxt=np.full(n, -1, dtype=np.int64), bonds=np.full((n, max_bonds), -1, dtype=np.int64),
         nbond=np.zeros(n, dtype=np.int64), imgdelta=np.zeros((n, 3), dtype=np.int64),
-        dirty=np.zeros(n, dtype=np.bool_),
         size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64), M=np.zeros(n),
         X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)), L=np.zeros((n, 3)),
         Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n), bond_ratio=np.full(n, np.inf),

@@ -220,7 +220,6 @@ def merge(t, A, B, i, j, shift, wk):
             for r in range(3):
                 t.pos[s, r] -= sv[r]
                 t.imgdelta[s, r] -= shift[r]
-            t.dirty[s] = True
             s = t.nxt[s]
         MB = t.M[B]
         VB = t.V[B]
@@ -265,10 +264,6 @@ def merge(t, A, B, i, j, shift, wk):
     t.bonds[j, t.nbond[j]] = i
     t.nbond[j] += 1
     t.bond_ratio[keep] = min(t.bond_ratio[A], t.bond_ratio[B], edge_ratio(t, i, j))
-    s = t.head[keep]
-    while s >= 0:
-        t.dirty[s] = True
-        s = t.nxt[s]
     zero = wk[18:21]
     for r in range(3):
         zero[r] = 0.0
@@ -314,9 +309,7 @@ def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken
                 continue
             _remove_bond(t, s, b)
             _remove_bond(t, b, s)
-            t.dirty[b] = True
             nbroken += 1
-        t.dirty[s] = True
     for q in range(nmarked):
         broken[marked[q]] = False
     t.count[BONDS_BROKEN] += nbroken
@@ -511,7 +504,6 @@ def split(t, a, wk):
         t.nxt[s] = t.head[r]
         t.head[r] = s
         t.agg[s] = r
-        t.dirty[s] = True
         for k in range(t.nbond[s]):
             e = edge_ratio(t, s, t.bonds[s, k])
             if e < t.bond_ratio[r]:
