@@ -4,6 +4,7 @@
                           [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
                           [--scenes literal qh6 sf022] [--agg-sizes 10000 30000 100000]
                           [--agg-steps 1500] [--agg-rep 3] [--box 30000:2.88e-3]
+                          [--rows FILE ...]
 
 Two kinds of scene. The literal default scene (`literal`, below) and aggregating scenes, in
 which aggregates grow to thousands of spheres: `qh6` (-var Qh 6) and `sf022` (-var
@@ -11,7 +12,9 @@ stress_factor 0.22). An aggregating scene runs --agg-steps steps from the start,
 baseline for the same steps in the same invocation, alternating, each figure the fastest of
 --agg-rep runs (serial). Its box is the literal scene's (Q_v = 0.2 at the paper's radius)
 unless --box N:L gives another side L (m) for N spheres; the default --box 30000:2.88e-3 is
-the scene issue 15 measured (smaller spheres, the same dimensionless scene).
+the scene issue 15 measured (smaller spheres, the same dimensionless scene). --rows adds the
+rows of earlier --json files to the table and the plot (e.g. the literal scene's, whose scale
+run takes hours at 10^6) without measuring them again.
 
 For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius) and rank count, in this one
 invocation: the baseline (bench/baseline.in: pair_style zero + fix nve/sphere, same atoms,
@@ -145,7 +148,9 @@ def main(argv=None):
     ap.add_argument("--agg-rep", type=int, default=3)
     ap.add_argument("--box", nargs="*", default=["30000:2.88e-3"],
                     help="N:L pairs, box side L (m) of the aggregating scene at N spheres")
+    ap.add_argument("--rows", nargs="*", default=[], help="earlier --json files to plot along")
     args = ap.parse_args(argv)
+    earlier = [r for f in args.rows for r in json.loads(Path(f).read_text())]
     boxes = {int(b.split(":")[0]): float(b.split(":")[1]) for b in args.box}
     agg_rows = []
     for name in (s for s in args.scenes if s != "literal"):
@@ -165,7 +170,8 @@ def main(argv=None):
         if args.json:
             Path(args.json).write_text(json.dumps(agg_rows, indent=1))
         if args.plot:
-            plot([], args.plot, agg_rows)
+            plot([r for r in earlier if "scene" not in r], args.plot,
+                 agg_rows + [r for r in earlier if "scene" in r])
         return
     print(f"{'N_s':>8} {'np':>3} {'base us':>10} {'early us':>10} {'base late':>10} {'late us':>10} "
           f"{'early/base':>10} {'late/base':>9} {'impacts/s':>10} {'B/sphere base':>13} "
@@ -190,7 +196,8 @@ def main(argv=None):
     if args.json:
         Path(args.json).write_text(json.dumps(rows + agg_rows, indent=1))
     if args.plot:
-        plot(rows, args.plot, agg_rows)
+        plot(rows + [r for r in earlier if "scene" not in r], args.plot,
+             agg_rows + [r for r in earlier if "scene" in r])
 
 
 if __name__ == "__main__":

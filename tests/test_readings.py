@@ -115,8 +115,10 @@ def test_restructure_step_equals_per_impact_for_one_impact(reading):
         resolve(a, [(0, 1)], packed(None, sigma_u=side * crit))
         resolve(b, [(0, 1)], packed({"restructure": "step"} if reading == "step" else None,
                                     sigma_u=side * crit))
-        for f in ("agg", "nbond", "V", "W", "X", "count"):
+        for f in ("agg", "nbond", "V", "W", "X"):
             np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        # the event counters (per-step restructuring has no restructuring-scan counters)
+        np.testing.assert_array_equal(a.count[:state.RESTRUCTURE_SCANS], b.count[:state.RESTRUCTURE_SCANS])
         assert a.count[state.BONDS_BROKEN] == (2 if side < 1 else 0)
 
 
@@ -243,7 +245,10 @@ def test_literal_options_reproduce_the_default_path_bit_for_bit(bonds_tested):
     b, _ = run_scene(p, 400)
     assert a.count[state.ADHESIONS] > 20 and a.count[state.BONDS_BROKEN] > 0
     for f in state.Tables._fields:
-        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+        x, y = getattr(a, f), getattr(b, f)
+        if f == "count":  # the paths skip restructuring scans per body / per impact
+            x, y = x[:state.RESTRUCTURE_SCANS], y[:state.RESTRUCTURE_SCANS]
+        np.testing.assert_array_equal(x, y, err_msg=f)
 
 
 @pytest.mark.parametrize("readings", [{"restructure": "step"}, {"stress_dt": "step"},

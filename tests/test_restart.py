@@ -63,6 +63,7 @@ def _scrambled_tables():
     kstate.bond_chain(t, [2, 5])
     # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1
     t.nxt[0], t.nxt[4], t.nxt[1] = 4, 1, -1
+    t.tail[0] = 1
     set_body_from_members(t, 0, t.V[0].copy(), t.W[0].copy(), t.X[0].copy())
     return t
 
@@ -89,7 +90,7 @@ def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
     live = t.size > 0
     for k in ("agg", "nxt", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
         assert np.array_equal(getattr(t, k), getattr(u, k)), k
-    for k in ("head", "M", "X", "V", "W", "L", "Q", "Ib"):
+    for k in ("head", "tail", "M", "X", "V", "W", "L", "Q", "Ib", "bond_ratio"):
         assert np.array_equal(getattr(t, k)[live], getattr(u, k)[live]), k
     assert np.allclose(t.extent[live], u.extent[live], rtol=1e-14, atol=0)
 

@@ -136,20 +136,20 @@ def test_bond_ratio_is_the_minimum_over_each_aggregate_and_restarts_rebuild_it()
         assert t.tail[a] == s
 
 
-SCENES = [
-    ("qh6", dict(Qh=6, Tmax=10)),
-    ("stress_factor", dict(stress_factor=0.22, Tmax=10)),
-    ("stress_area_one", dict(Qh=6, stress_area="one", Tmax=5)),  # the readings path
-]
+SCENES = {
+    "qh6": dict(Qh=6, Tmax=10),
+    "stress_factor": dict(stress_factor=0.22, Tmax=10),
+    "stress_area_one": dict(Qh=6, stress_area="one", Tmax=5),  # the readings path
+}
 
 
 @pytest.mark.lammps
-@pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
-@pytest.mark.parametrize("name,variables", SCENES, ids=[s[0] for s in SCENES])
-def test_whole_runs_are_identical_with_and_without_the_bound(lmp_run, monkeypatch, name,
-                                                             variables, np_):
-    if np_ == 2 and name != "qh6":
-        pytest.skip("np 2: one scene is enough (the golden test covers np 2 with the bound)")
+@pytest.mark.parametrize("name,np_", [("qh6", 1), ("stress_factor", 1), ("stress_area_one", 1),
+                                      pytest.param("qh6", 2, marks=pytest.mark.mpi)])
+def test_whole_runs_are_identical_with_and_without_the_bound(lmp_run, monkeypatch, name, np_):
+    """The same scene with the bound and with AGGLOM_NO_BOUND=1: the same history byte for
+    byte and the same summary, but for the restructuring counters, which show the skips."""
+    variables = SCENES[name]
     out = {}
     for bound in (True, False):
         monkeypatch.setenv(params.NO_BOUND_ENV, "0" if bound else "1")
