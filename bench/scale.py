@@ -102,8 +102,8 @@ def plot(rows, path, agg_rows=()):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    for nranks, style in ((1, "-"), (2, "--")):
+    fig, ax = plt.subplots(figsize=(8.5, 4.5) if agg_rows else (5.5, 4))
+    for nranks, style in ((1, "-"), (2, "--")) if not agg_rows else ((1, "-"),):
         sel = sorted((r for r in rows if r["np"] == nranks and "scene" not in r), key=lambda r: r["N_s"])
         if not sel:
             continue
@@ -115,18 +115,24 @@ def plot(rows, path, agg_rows=()):
             n_l, e_l, b_l = zip(*late)
             ax.loglog(n_l, b_l, "C7" + style, marker="v", label=f"baseline, late state, np {nranks}")
             ax.loglog(n_l, e_l, "C1" + style, marker="^", label=f"engine, late, np {nranks}")
+    base_drawn = False
     for name, colour in (("qh6", "C3"), ("sf022", "C2")):
         sel = sorted((r for r in agg_rows if r["scene"] == name), key=lambda r: r["N_s"])
         if sel:
             ns = [r["N_s"] for r in sel]
             label = " ".join(f"{k} {v}" for k, v in AGGREGATING[name].items())
-            ax.loglog(ns, [r["base_us"] for r in sel], "k:", marker="x",
-                      label=f"baseline, {sel[0]['steps']} steps from the start")
+            if not base_drawn:  # the baseline input ignores Qh and stress_factor
+                ax.loglog(ns, [r["base_us"] for r in sel], "k:", marker="x",
+                          label=f"baseline, {sel[0]['steps']} steps from the start, np 1")
+                base_drawn = True
             ax.loglog(ns, [r["engine_us"] for r in sel], colour + ":", marker="D",
                       label=f"engine, {label}, {sel[0]['steps']} steps, np 1")
     ax.set_xlabel("N_s (spheres)")
     ax.set_ylabel("cost per step (us)")
-    ax.legend(fontsize=8)
+    if agg_rows:
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    else:
+        ax.legend(fontsize=8)
     ax.grid(True, which="both", alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
@@ -143,7 +149,7 @@ def main(argv=None):
     ap.add_argument("--plot", help="write the log-log cost plot here (PNG)")
     ap.add_argument("--scenes", nargs="+", default=["literal", "qh6", "sf022"],
                     choices=["literal", *AGGREGATING])
-    ap.add_argument("--agg-sizes", type=int, nargs="+", default=[10000, 30000, 100000])
+    ap.add_argument("--agg-sizes", type=int, nargs="*", default=[10000, 30000, 100000])
     ap.add_argument("--agg-steps", type=int, default=1500)
     ap.add_argument("--agg-rep", type=int, default=3)
     ap.add_argument("--box", nargs="*", default=["30000:2.88e-3"],
