@@ -321,9 +321,9 @@ def cannot_break(t, a, Vb, Wb, Xb, o, R_pre, ratio, dt, p):
     """The restructuring bound (docs/model-bound.md): True when no member of the pre-impact body
     o (rigid motion Vb[o], Wb[o] about Xb[o]), now in slot a, can have a bond broken by this
     impact. Its velocity change is affine in d = c - X_a: dv = c_o + dW_o x d with
-    c_o = V_a - V_o - W_o x (X_a - X_o) and dW_o = W_a - W_o, so |dv| <= |c_o| + |dW_o| R with R
-    the larger of the member distances: min(extent of a, R_pre + |X_a - X_o|), R_pre the body's
-    extent before the impact (inf: not known). A member s breaks when
+    c_o = V_a - V_o - W_o x (X_a - X_o) and dW_o = W_a - W_o, so |dv| <= |c_o| + |dW_o| R, where
+    R = min(extent of a, R_pre + |X_a - X_o|) bounds every member's |d| (R_pre: the body's
+    extent before the impact; inf where it is not known). A member s breaks when
     f m_s |dv| / dt / A_s > sigma_u, and A_s / m_s >= A_f pi ratio for every member with a tested
     bond. The bound carries the margins BOUND_REL and BOUND_ABS, so that True is returned only
     where the scan, rounding included, could not break a bond. dt: the stress time, s."""
