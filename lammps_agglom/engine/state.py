@@ -7,8 +7,9 @@ defined in tables.py).
 import numpy as np
 
 from .flight import place_all
-from .tables import (ADHESIONS, BONDS_BROKEN, IMPACTS, NCOUNT, REBOUNDS, SPLITS,  # noqa: F401
-                     Tables, TablesRef, as_ref, empty_tables)
+from .tables import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_VISITED, NCOUNT,  # noqa: F401
+                     REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SPLITS, Tables,
+                     TablesRef, as_ref, empty_tables)
 from .topology import set_body_from_members
 
 def free_spheres(pos, rad, vel, omega, rho, box, max_bonds):
@@ -39,6 +40,7 @@ def bond_chain(t, members):
         t.bonds[b, t.nbond[b]] = s
         t.nbond[b] += 1
     t.head[a] = members[0]
+    t.tail[a] = members[-1]
     for s, nxt in zip(members, list(members[1:]) + [-1]):
         t.agg[s] = a
         t.nxt[s] = nxt
@@ -69,6 +71,7 @@ def tables_from_aggregates(placed, max_bonds, box):
         t.size[idx] = 0
         t.head[idx] = -1
         t.head[root] = root
+        t.tail[root] = idx[-1]
         for s, nxt in zip(idx, list(idx[1:]) + [-1]):
             t.agg[s] = root
             t.nxt[s] = nxt
@@ -133,11 +136,16 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         # linked lists in increasing tag order, built backwards
         for s in range(n - 1, -1, -1):
             a = t.agg[s]
+            if t.head[a] < 0:
+                t.tail[a] = s
             t.nxt[s] = t.head[a]
             t.head[a] = s
     else:
         t.nxt[:] = np.asarray(nxt)[order] - 1
         t.head[slots] = slots  # an aggregate's list starts at its id sphere (merge keeps it)
+        ends = np.flatnonzero(t.nxt < 0)
+        t.tail[t.agg[ends]] = ends
+    t.bond_ratio[:] = bond_ratios(t)
     if body is None:
         return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
     rec = body[slots]
@@ -166,6 +174,21 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         t.extent[a] = e
     place_all(t)  # positions exactly as free flight computes them
     return t
+
+
+def bond_ratios(t):
+    """Tables.bond_ratio of every slot from the bonds (m^2/kg): per bond (s, b),
+    min(a_s, a_b)^2 / max(m_s, m_b), the same operations as topology.edge_ratio, and the
+    minimum per aggregate; inf where an aggregate has no bond (docs/model.md section 10)."""
+    n = len(t.rad)
+    b = t.bonds
+    has = b >= 0
+    bb = np.where(has, b, 0)
+    amin = np.minimum(t.rad[:, None], t.rad[bb])
+    e = np.where(has, (amin * amin) / np.maximum(t.mass[:, None], t.mass[bb]), np.inf)
+    ratio = np.full(n, np.inf)
+    np.minimum.at(ratio, t.agg, e.min(axis=1) if b.shape[1] else np.full(n, np.inf))
+    return ratio
 
 
 def _bodies_from_members(t, slots, counts, pos, vel, omega):

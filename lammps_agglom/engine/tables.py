@@ -17,8 +17,12 @@ from numba.experimental import structref
 
 from .jit import kernel
 
-# Counters in Tables.count
-IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, NCOUNT = range(6)
+# Counters in Tables.count. RESTRUCTURE_SCANS / RESTRUCTURE_SKIPPED: pre-impact bodies whose
+# members docs/model.md section 5 tested / whose test the bound of docs/model.md section 10
+# ruled out (bodies without a bond to test are neither); MEMBERS_VISITED: members those scans
+# visited.
+IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, \
+    MEMBERS_VISITED, NCOUNT = range(9)
 
 # Status of one impact (impacts.solve_impact)
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
@@ -37,7 +41,6 @@ Tables = namedtuple("Tables", [
     "bonds",    # (N,K) bond partners (tag-1), -1 empty
     "nbond",    # (N,) number of bonds
     "imgdelta", # (N,3) image-flag changes not yet written to LAMMPS
-    "dirty",    # (N,) sphere changed aggregate/offset/bonds/images since last write-back
     # aggregates, by slot
     "size",     # (N,) number of spheres, 0 = slot unused
     "head",     # (N,) first sphere of the aggregate
@@ -49,6 +52,9 @@ Tables = namedtuple("Tables", [
     "Q",        # (N,3,3) orientation: lab = Q @ body (principal axes)
     "Ib",       # (N,3) principal moments of inertia, kg m^2
     "extent",   # (N,) largest |offset| + radius, m
+    "bond_ratio",  # (N,) min over the aggregate's bonds (s, b) of min(a_s, a_b)^2 / max(m_s, m_b),
+                   # m^2/kg; inf without bonds (docs/model.md section 10: the restructuring bound)
+    "tail",     # (N,) last sphere of the aggregate's member list
     # global
     "count",    # (NCOUNT,) int64 event counters
     "dL_img",   # (3,) angular momentum moved by re-imaging a body by a box vector
@@ -73,11 +79,11 @@ structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
 @kernel
 def as_ref(t):
     """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
-    helpers: handing a 24-array tuple to a compiled function costs 24 reference-count
+    helpers: handing a 25-array tuple to a compiled function costs 25 reference-count
     updates each way (about 0.4 us a call, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
-                     t.dirty, t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
-                     t.count, t.dL_img, t.box, t.scratch)
+                     t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
+                     t.bond_ratio, t.tail, t.count, t.dL_img, t.box, t.scratch)
 
 
 def empty_tables(n, max_bonds, box):
@@ -89,11 +95,11 @@ def empty_tables(n, max_bonds, box):
         agg=np.arange(n, dtype=np.int64), off=np.zeros((n, 3)),
         nxt=np.full(n, -1, dtype=np.int64), bonds=np.full((n, max_bonds), -1, dtype=np.int64),
         nbond=np.zeros(n, dtype=np.int64), imgdelta=np.zeros((n, 3), dtype=np.int64),
-        dirty=np.zeros(n, dtype=np.bool_),
         size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64), M=np.zeros(n),
         X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)), L=np.zeros((n, 3)),
-        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n),
-        count=np.zeros(NCOUNT, dtype=np.int64), dL_img=np.zeros(3),
+        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n), bond_ratio=np.full(n, np.inf),
+        tail=np.arange(n, dtype=np.int64), count=np.zeros(NCOUNT, dtype=np.int64),
+        dL_img=np.zeros(3),
         box=np.asarray(box, dtype=np.float64).copy(), scratch=np.full(n, -1, dtype=np.int64))
 
 

@@ -74,7 +74,6 @@ def sync_atoms(lmp, run):
     """Write the durable per-atom state of the local atoms (dump, restart, end of run)."""
     nlocal = lmp.extract_global("nlocal")
     write_back(run.tables, atom_arrays(lmp, nlocal, run.opts.max_bonds), nlocal)
-    run.tables.dirty[:] = False
 
 
 def new_atoms(lmp, t, max_bonds):

@@ -8,7 +8,8 @@ import time
 import numpy as np
 
 from ..engine.flight import totals
-from ..engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
+from ..engine.state import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_VISITED, REBOUNDS,
+                            RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED)
 from ..formats import HISTORY_COLUMNS
 from ..stats import aggregate_fractions, aggregate_stats
 
@@ -90,6 +91,10 @@ def summary(run, step):
                              dt_factor=scene.dt_factor,
                              contact_skin=opts.contact_skin),
                prestep_fallbacks=run.fallbacks,
+               # docs/model.md section 10: bodies scanned, bodies the bound ruled out, members
+               restructure_scans=int(t.count[RESTRUCTURE_SCANS]),
+               restructure_skipped=int(t.count[RESTRUCTURE_SKIPPED]),
+               members_visited=int(t.count[MEMBERS_VISITED]),
                scene=dict(Q_o=scene.Q_o, Q_h=scene.Q_h, N_s=scene.N_s,
                           Q_v=scene.Q_v, L=scene.L, mu=scene.mu,
                           seed=scene.seed, **scene.derived))

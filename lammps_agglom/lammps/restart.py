@@ -152,7 +152,7 @@ def resume(lmp, run):
         t = tables_from_lammps(lmp, opts.max_bonds, [run.scene.L] * 3)
     except ValueError as exc:
         raise AgglomError(f"-var resume {opts.resume}: {exc}; resume from an earlier restart")
-    t.count[:] = side["count"]
+    t.count[:len(side["count"])] = side["count"]  # a sidecar from before a counter was added
     t.dL_img[:] = side["dL_img"]
     run.tables = t
     run.P0, run.L0 = np.array(side["P0"]), np.array(side["L0"])
