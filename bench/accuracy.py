@@ -90,8 +90,7 @@ def _impact_kernel():
 def impact_cases(n, seed=2026):
     """n random approaching pairs: (tables factory, speed scale u, mean radius a)."""
     from lammps_agglom import aggregates as ref
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_engine_kernels import tables_of
+    from lammps_agglom.testing import tables_of
     from lammps_agglom.engine.flight import advance
     rng = np.random.default_rng(seed)
     cases = []

@@ -461,17 +461,29 @@ def missing_column_message(path, columns, name) -> str:
             f"dump ID all custom N FILE {ENGINE_DUMP_COLUMNS}")
 
 
-def open_dump(path, scan: Optional[DumpScan] = None):
-    """An MDAnalysis Universe on the dump with the extra columns in ``ts.data``."""
+def open_dump(path, scan: Optional[DumpScan] = None, columns=_WANTED_COLUMNS):
+    """An MDAnalysis Universe on the dump with ``columns`` (those the dump has) in ``ts.data``,
+    float64 as written, in id order."""
     import MDAnalysis as mda
 
     scan = scan or scan_dump(path)
-    cols = [c for c in _WANTED_COLUMNS if c in scan.columns]
+    cols = [c for c in columns if c in scan.columns]
     with warnings.catch_warnings():
         # No type/mass columns: MDAnalysis guesses them; we use radius**3 as mass anyway.
         warnings.filterwarnings("ignore", message="Guessed all Masses")
         warnings.filterwarnings("ignore", message="Set all atom types")
         return mda.Universe(str(path), format="LAMMPSDUMP", additional_columns=cols, dt=1.0)
+
+
+def dump_frames(path) -> list:
+    """Every frame of a dump as ``[(step, {column: values})]``: all the dump's columns, float64
+    as written, atoms in id order. A damaged dump raises its :class:`DumpError`."""
+    scan = scan_dump(path)
+    if scan.error is not None:
+        raise scan.error
+    u = open_dump(path, scan, columns=scan.columns)
+    return [(int(ts.data["step"]), {c: np.array(ts.data[c], dtype=float) for c in scan.columns})
+            for ts in u.trajectory]
 
 
 # --------------------------------------------------------------------------------------------

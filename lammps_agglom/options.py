@@ -2,7 +2,7 @@
 
 `RunOptions` is the only place these facts live. inputs/agglom.in's `index` lines,
 inputs/README.md's table, `scene.Scene`'s and `impact.Material`'s defaults are checked against
-it (tests/test_options.py) or derived from it. The LAMMPS layer reads the -vars as text and
+it (tests/unit/test_options.py) or derived from it. The LAMMPS layer reads the -vars as text and
 hands them to `RunOptions.from_vars`; the Python API (`lammps_agglom.Simulation`) passes its
 keywords to `RunOptions.of`. Either way a bad value raises `OptionError` with one line:
 
@@ -400,7 +400,7 @@ CHAIN_DEFAULTS = dict(seed=1, steps=60, Qk=1e-12, thermo_every=20, dump_file="du
 
 def readme_table(group="volume"):
     """inputs/README.md's table of the variables of agglom.in (group "volume") or of the
-    chain scene's own ones (group "chain"); tests/test_options.py checks the README holds it
+    chain scene's own ones (group "chain"); tests/unit/test_options.py checks the README holds it
     (its failure message prints the table to paste)."""
     rows = ["| variable | default | type | valid | unit | meaning |", "|---|---|---|---|---|---|"]
     for s in specs().values():

@@ -1,16 +1,7 @@
-"""Shared fixtures: running lmp on an input in a temporary folder, serial or under mpirun."""
-import json
-import os
-import shutil
-import subprocess
-from pathlib import Path
-
+"""Options, marker skips and fixtures for every test; the shared helpers are in helpers.py."""
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-INPUTS = ROOT / "inputs"
-HAVE_LMP = shutil.which("lmp") is not None
-HAVE_MPI = shutil.which("mpirun") is not None
+from helpers import HAVE_LMP, HAVE_MPI, run_lmp
 
 
 def pytest_addoption(parser):
@@ -28,23 +19,6 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip_lmp)
         if "mpi" in item.keywords and not HAVE_MPI:
             item.add_marker(skip_mpi)
-
-
-def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
-    """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None)."""
-    cmd = ["lmp", "-in", str(INPUTS / input_name), "-log", "log.lammps"]
-    for k, v in (variables or {}).items():
-        cmd += ["-var", k, str(v)]
-    if np > 1:
-        cmd = ["mpirun", "-np", str(np), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1")
-    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout,
-                          env=env)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
-    summary = Path(workdir, (variables or {}).get("summary", "summary.json"))
-    return proc, (json.loads(summary.read_text()) if summary.exists() else None)
 
 
 @pytest.fixture

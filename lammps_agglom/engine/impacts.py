@@ -2,7 +2,7 @@
 
 The same law as lammps_agglom.impact.resolve_impact (docs/model.md section 4, paper eqs. 1-8),
 written over plain arrays so that a step's contacts can be resolved in one compiled loop.
-tests/test_engine_kernels.py checks that the two agree to round-off.
+tests/engine/test_kernels.py checks that the two agree to round-off.
 """
 import numpy as np
 from numba import njit

@@ -2,7 +2,7 @@
 
 The default (docs/model.md sections 5-6 as written) is step.resolve_contacts, which the glue
 calls unless a -var below asks for another reading. resolve_contacts_readings reproduces it
-exactly when every option has its literal value (tests/test_readings.py checks that, bit
+exactly when every option has its literal value (tests/engine/test_readings.py checks that, bit
 for bit), and otherwise changes only what its option says:
 
   p[RESTRUCTURE_WHEN]  0 per impact (section 5)   1 once per step: each sphere's velocity

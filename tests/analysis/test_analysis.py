@@ -6,8 +6,6 @@ positions plus image flags, periodic box.
 from __future__ import annotations
 
 import csv
-import importlib.util
-import json
 import math
 import os
 import shutil
@@ -24,113 +22,19 @@ from lammps_agglom.analysis import (
 )
 from lammps_agglom.stats import aggregate_stats
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import DUMP_BOX, DUMP_COLS as COLS, DUMP_RADIUS, HISTORY_HEADER, META, ROOT as REPO
+from helpers import Scene, chain_centres, fcc_ball, frame_text, known_scene, load_script, write
+
+A = DUMP_RADIUS  # sphere radius, m
+D = 2 * A        # touching distance of equal spheres
+L = DUMP_BOX     # box side, m
+
 CLI = REPO / "analysis" / "cluster_stats.py"
-A = 1.0e-4  # sphere radius, m
-D = 2 * A   # touching distance of equal spheres
-L = 4.0e-3  # box side, m
-COLS = "id i_agg x y z vx vy vz radius ix iy iz"
-
-
-def _load_cli():
-    spec = importlib.util.spec_from_file_location("cluster_stats", CLI)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-cluster_stats = _load_cli()
-
-
-# ---------------------------------------------------------------------------------------------
-# Synthetic dumps
-# ---------------------------------------------------------------------------------------------
-
-def frame_text(step, ids, agg, xu, radius, L=L, lo=-L / 2, cols=COLS, fmt="%.17g"):
-    """One dump frame from unwrapped positions xu (n, 3): wrapped into [lo, lo+L) with image
-    flags, as LAMMPS writes them."""
-    xu = np.asarray(xu, float)
-    img = np.floor((xu - lo) / L).astype(int)
-    x = xu - img * L
-    radius = np.broadcast_to(radius, (len(ids),))
-    lines = ["ITEM: TIMESTEP", str(step), "ITEM: NUMBER OF ATOMS", str(len(ids)),
-             "ITEM: BOX BOUNDS pp pp pp"] + [f"{lo:.17g} {lo + L:.17g}"] * 3
-    lines.append("ITEM: ATOMS " + cols)
-    names = cols.split()
-    for k in np.argsort(ids):
-        vals = {"id": str(ids[k]), "i_agg": str(agg[k]), "x": fmt % x[k, 0], "y": fmt % x[k, 1],
-                "z": fmt % x[k, 2], "vx": "0", "vy": "0", "vz": "0",
-                "radius": fmt % radius[k], "ix": str(img[k, 0]), "iy": str(img[k, 1]),
-                "iz": str(img[k, 2]), "xu": fmt % xu[k, 0], "yu": fmt % xu[k, 1],
-                "zu": fmt % xu[k, 2]}
-        lines.append(" ".join(vals[c] for c in names))
-    return "\n".join(lines) + "\n"
-
-
-class Scene:
-    """Spheres with ids 1..n, aggregate ids = smallest member id, unwrapped positions."""
-
-    def __init__(self):
-        self.pos, self.agg = [], []
-
-    def add(self, centres, bonded=True):
-        centres = np.atleast_2d(np.asarray(centres, float))
-        first = len(self.pos) + 1
-        for k, c in enumerate(centres):
-            self.pos.append(c)
-            self.agg.append(first if bonded else first + k)
-        return self
-
-    @property
-    def ids(self):
-        return np.arange(1, len(self.pos) + 1)
-
-    def text(self, step=0, **kw):
-        return frame_text(step, self.ids, np.array(self.agg), np.array(self.pos), A, **kw)
+cluster_stats = load_script("cluster_stats")
 
 
 def chain(n, start, axis=0, spacing=0.999 * D):
-    c = np.zeros((n, 3))
-    c[:, axis] = np.arange(n) * spacing
-    return c + np.asarray(start, float)
-
-
-def fcc_ball(R, spacing=0.999 * D):
-    """FCC packing of touching spheres within radius R of the origin."""
-    s = spacing * math.sqrt(2)
-    k = int(R / s) + 2
-    base = np.array([[0, 0, 0], [.5, .5, 0], [.5, 0, .5], [0, .5, .5]])
-    g = np.mgrid[-k:k + 1, -k:k + 1, -k:k + 1].reshape(3, -1).T
-    p = (g[:, None, :] + base[None]).reshape(-1, 3) * s
-    return p[np.linalg.norm(p, axis=1) <= R]
-
-
-def known_scene():
-    """Chain of 5 across the x boundary, 2x2x2 cube across the (lo, lo, lo) corner, a dimer,
-    3 free spheres. Box [-L/2, L/2)."""
-    h = L / 2
-    s = Scene()
-    s.add(chain(5, [h - 2.2 * D, 0, 0]))                              # ids 1-5, agg 1, wraps x
-    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * 0.999 * D
-    s.add(cube + (-h - 0.5 * D))                                      # ids 6-13, agg 6, wraps xyz
-    s.add(chain(2, [0, 0.5e-3, 0]))                                    # ids 14-15, agg 14
-    s.add([[1e-3, -1e-3, 0], [-1e-3, 1e-3, 1e-3], [0, -1.5e-3, -1e-3]], bonded=False)
-    return s
-
-
-def write(path, *frames, meta=None):
-    Path(path).write_text("".join(frames))
-    if meta is not None:
-        Path(str(path) + ".json").write_text(json.dumps(meta))
-    return str(path)
-
-
-META = {"dt": 1e-6, "V_o": 20.0, "d_o": 4e-4, "r": A, "L": L, "N_s": 18, "Q_o": 4.0,
-        "Q_h": 0.5, "Q_v": 0.2, "mu": 0.3, "seed": 1, "dump_every": 10}
-
-
-HISTORY_HEADER = ("step,T,Q_a,Q_b,ke_ratio,aggregates,impacts,adhesions,rebounds,"
-                  "bonds_broken\n")
+    return chain_centres(n, start, spacing, axis)
 
 
 def rg_exact(xu, radius=A):

@@ -2,7 +2,6 @@
 exits with its status and exactly one ERROR line, word for word the catalogue's, and leaves
 the outputs of an earlier good run (CSVs and PNGs) byte for byte as they were; no temporary
 file stays behind."""
-import importlib.util
 import json
 import shutil
 import subprocess
@@ -11,23 +10,14 @@ from pathlib import Path
 
 import pytest
 
-from test_analysis import HISTORY_HEADER, META, known_scene, write
+from helpers import HISTORY_HEADER, META, ROOT as REPO, known_scene, load_script, write
 
-REPO = Path(__file__).resolve().parents[1]
 CLI = REPO / "analysis" / "cluster_stats.py"
 OUT = ["--csv", "res.csv", "--plot", "res.png", "--no-progress"]
 OUTPUTS = ("res.csv", "res_aggregates.csv", "res.png", "res_sizes.png", "res_largest.png")
 QA, QB = 15 / 18, 8 / 18  # known_scene's Q_a, Q_b in every frame
 
-
-def _load_cli():
-    spec = importlib.util.spec_from_file_location("cluster_stats_cli", CLI)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-cluster_stats = _load_cli()
+cluster_stats = load_script("cluster_stats", "cluster_stats_cli")
 
 # id: (arguments, exit status, the ERROR line)
 CASES = {

@@ -1,13 +1,12 @@
 """analysis/sweep.py: the points of Figures 3 and 4, reading names, and which runs count as
 finished (the runner's resume logic). No LAMMPS run here."""
 import json
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "analysis"))
-import sweep  # noqa: E402
+from helpers import load_script
+
+sweep = load_script("sweep")
 
 
 def test_points_are_the_papers():

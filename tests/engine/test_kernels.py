@@ -13,13 +13,8 @@ from lammps_agglom.engine.flight import advance, kinetic_totals, totals
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.engine.topology import sym_eig3
 from lammps_agglom.impact import Material
-
-BOX = 1.0  # m: far larger than the clusters, so no periodic image is involved
-
-
-def tables_of(aggs, max_bonds=12):
-    """Replicated tables holding the given reference aggregates (ids 0..N-1 in order)."""
-    return state.tables_from_aggregates([(a, 0, 0.0) for a in aggs], max_bonds, [BOX] * 3)
+from lammps_agglom.testing import ISOLATED_BOX as BOX
+from lammps_agglom.testing import tables_of
 
 
 def run_kernel(t, i, j, material, **opts):

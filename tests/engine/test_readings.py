@@ -303,7 +303,7 @@ def test_reading_run_in_lammps_conserves_and_reports(lmp_run):
 def test_reading_run_does_not_depend_on_rank_count(tmp_path):
     """The readings path replicates the same events on every rank too: np 1 and np 2 give the
     same history, bit for bit."""
-    from conftest import run_lmp
+    from helpers import run_lmp
     runs = []
     for np_ in (1, 2):
         d = tmp_path / f"np{np_}"

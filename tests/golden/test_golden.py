@@ -5,11 +5,12 @@ commit e5e69a8 (before the redesigns of issues 8, 11 and 15), must give the same
 New summary keys and new keys in the summary's `scene` block are allowed; every recorded
 key must keep its value. wall_seconds and ranks are not results."""
 import json
-from pathlib import Path
 
 import pytest
 
-GOLDEN = Path(__file__).resolve().parent / "data" / "golden"
+from helpers import ROOT
+
+GOLDEN = ROOT / "tests" / "data" / "golden"
 SCENES = [line.split() for line in (GOLDEN / "scenes.txt").read_text().splitlines() if line.strip()]
 NOT_RESULTS = {"wall_seconds", "ranks"}
 

@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from conftest import run_lmp
+from helpers import run_lmp
 
 pytestmark = pytest.mark.lammps
 SMALL = dict(Ns=200, Tmax=0.5)

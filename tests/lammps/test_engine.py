@@ -6,7 +6,10 @@ import numpy as np
 import pytest
 
 from lammps_agglom import impact
+from lammps_agglom.analysis import dump_frames
 from lammps_agglom.impact import Material, RigidBody
+
+from helpers import run_lmp
 
 pytestmark = pytest.mark.lammps
 MAT = Material()
@@ -15,14 +18,6 @@ MAT = Material()
 def read_history(path):
     with open(path) as fh:
         return list(csv.DictReader(fh))
-
-
-def read_last_dump_frame(path):
-    lines = open(path).read().splitlines()
-    start = max(i for i, l in enumerate(lines) if l.startswith("ITEM: ATOMS"))
-    cols = lines[start].split()[2:]
-    rows = np.array([[float(x) for x in l.split()] for l in lines[start + 1:]])
-    return {c: rows[:, k] for k, c in enumerate(cols)}
 
 
 def chain(lmp_run, N, V, Qh=0.5, **extra):
@@ -56,7 +51,7 @@ def test_chain_reproduces_v_stick_and_v_break_within_1_percent(lmp_run, N, Qh):
 def test_two_sphere_impact_in_lammps_equals_pure_core(lmp_run, V):
     """N = 1: two free spheres head-on, with the dump read back against resolve_impact."""
     s = chain(lmp_run, 1, V, dump_every=20, steps=20)
-    frame = read_last_dump_frame(lmp_run.dir / "dump.chain")
+    frame = dump_frames(lmp_run.dir / "dump.chain")[-1][1]
     r = s["scene"]["r"]
     m = 4 / 3 * math.pi * r ** 3 * MAT.rho
     I = 0.4 * m * r * r * np.eye(3)
@@ -69,17 +64,6 @@ def test_two_sphere_impact_in_lammps_equals_pure_core(lmp_run, V):
     np.testing.assert_allclose(vx, [ref.body1.velocity[0], ref.body2.velocity[0]],
                                rtol=1e-5, atol=1e-6 * V)  # dump text keeps 6 digits
     assert frame["i_agg"][order].tolist() == ([1, 1] if ref.adhered else [1, 2])
-
-
-def dump_frame_at(path, step):
-    lines = open(path).read().splitlines()
-    for i, l in enumerate(lines):
-        if l == "ITEM: TIMESTEP" and int(lines[i + 1]) == step:
-            n = int(lines[i + 3])
-            cols = lines[i + 8].split()[2:]
-            rows = np.array([[float(x) for x in r.split()] for r in lines[i + 9:i + 9 + n]])
-            return {c: rows[:, k] for k, c in enumerate(cols)}
-    raise AssertionError(f"no frame at step {step}")
 
 
 @pytest.mark.parametrize("V", [1.0, 6.0])
@@ -119,7 +103,7 @@ def test_two_aggregate_impact_in_lammps_equals_pure_core(lmp_run, V):
     for agg in col.aggregates:
         v_ref[agg.ids] = agg.sphere_velocities()
         agg_ref[agg.ids] = int(np.min(agg.ids)) + 1
-    f = dump_frame_at(lmp_run.dir / "dump.chain", k)
+    f = dict(dump_frames(lmp_run.dir / "dump.chain"))[k]
     order = np.argsort(f["id"])
     v = np.stack([f[c][order] for c in ("vx", "vy", "vz")], axis=1)
     assert np.abs(v_ref).max() > 0.05 * V and np.abs(v_ref[:, 1]).max() > 1e-3 * V  # it spins
@@ -150,13 +134,12 @@ def test_below_v_min_no_bond_can_form(lmp_run):
 def test_results_do_not_depend_on_rank_count(tmp_path):
     """np 1, 2 and 4 (oversubscribed): identical event counts and history, bit for bit, on a
     scene where aggregates form across rank and periodic boundaries."""
-    from conftest import run_lmp
     runs = []
     for np_ in (1, 2, 4):
         d = tmp_path / f"np{np_}"
         d.mkdir()
         _, s = run_lmp(d, "agglom.in", dict(Ns=400, Qh=4, Tmax=8, dump_every=200), np=np_)
-        runs.append((s, (d / "history.csv").read_text(), read_last_dump_frame(d / "dump.agglom")))
+        runs.append((s, (d / "history.csv").read_text(), dump_frames(d / "dump.agglom")[-1][1]))
     s1, h1, f1 = runs[0]
     assert s1["adhesions"] > 50
     # some aggregate straddles the periodic box: its spheres carry different image flags
@@ -181,7 +164,6 @@ def test_results_do_not_depend_on_the_neighbor_skin(tmp_path):
     skin of 0.1 radii (rebuilt every step or two), the default 0.6 and 3 radii give the same
     history bit for bit, also at np 2 where pairs cross ranks, and the engine re-read the list
     exactly as often as LAMMPS rebuilt it."""
-    from conftest import run_lmp
     runs = {}
     for skin, np_ in ((0.6, 1), (0.1, 1), (3.0, 1), (0.1, 2)):
         d = tmp_path / f"skin{skin}_np{np_}"
@@ -208,7 +190,6 @@ def test_exception_on_one_rank_ends_every_rank(tmp_path, where, rank):
     """A Python exception on one rank (injected by the AGGLOM_FAULT test hook, in the contact
     callback or in the free-flight callback) stops all ranks within seconds: exit status 1,
     one ERROR line, no traceback, and the history rows written before it stay."""
-    from conftest import run_lmp
     import os
     os.environ["AGGLOM_FAULT"] = f"{where}:{rank}:20"
     try:

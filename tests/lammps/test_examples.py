@@ -4,11 +4,9 @@ and its thermo output compared with inputs/log.29Sep21.agglom.default, within to
 The run is deterministic on one machine and bit-identical across rank counts, but another
 machine's libm or compiler may change the last bits of a step and with them, impacts later,
 the sequence of events: hence tolerances on the end state rather than equality."""
-from pathlib import Path
-
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers import ROOT
 
 
 def thermo_rows(text):

@@ -1,5 +1,6 @@
-"""Restart without loss (issue 6): -var restart_every / -var resume, the kill test, the
-per-atom rebuild of the tables (tables_from_atoms) and the write_data / read_data round trip."""
+"""Restart without loss (issue 6): -var restart_every / -var resume, the kill test and the
+write_data / read_data round trip (the per-atom rebuild of the tables, tables_from_atoms, is
+tested without LAMMPS in tests/engine/test_state.py)."""
 import csv
 import json
 import math
@@ -7,15 +8,13 @@ import shutil
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import INPUTS, run_lmp
-from lammps_agglom.engine import state as kstate
-from lammps_agglom.engine.exchange import write_atoms
-from lammps_agglom.engine.topology import set_body_from_members
+from lammps_agglom.analysis import dump_frames
+
+from helpers import INPUTS, run_lmp
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
@@ -50,68 +49,6 @@ def assert_history_continuous(rows, every):
     assert np.all(gaps[:-1] == every) and 0 < gaps[-1] <= every, steps
 
 
-# ---------------------------------------------------------------- tables_from_atoms, no LAMMPS
-def _scrambled_tables():
-    """Six spheres: a chain {0, 1, 4} with member list 0, 4, 1 (not in tag order, as merges
-    leave it), a dimer {2, 5}, a free sphere 3; spinning bodies."""
-    rng = np.random.default_rng(3)
-    n, r = 6, 1e-4
-    pos = np.array([[0, 0, 0], [4.1, 0, 0], [0, 3, 0], [9, 9, 9], [2, 0, 0], [0, 5, 0]]) * r
-    t = kstate.free_spheres(pos + 1e-3, np.full(n, r), rng.normal(size=(n, 3)),
-                            rng.normal(size=(n, 3)) * 1e3, 6000.0, [0.01] * 3, 4)
-    kstate.bond_chain(t, [0, 1, 4])
-    kstate.bond_chain(t, [2, 5])
-    # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1
-    t.nxt[0], t.nxt[4], t.nxt[1] = 4, 1, -1
-    set_body_from_members(t, 0, t.V[0].copy(), t.W[0].copy(), t.X[0].copy())
-    return t
-
-
-def _per_atom(t, perm):
-    """What the glue writes to the per-atom arrays (write_atoms + i_nxt), in atom order perm."""
-    n, K = len(t.rad), t.bonds.shape[1]
-    tag = (perm + 1).astype(np.int64)
-    v, om, off = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
-    agg, bonds = np.zeros(n, dtype=np.int32), np.zeros((n, K), dtype=np.int32)
-    body = np.zeros((n, kstate.BODY_FIELDS))
-    write_atoms(t, tag, n, v, om, agg, off, bonds, body)
-    nxt = t.nxt[perm] + 1
-    return tag, agg, off, bonds, body, nxt, v, om
-
-
-def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
-    t = _scrambled_tables()
-    assert list(_members(t, 0)) == [0, 4, 1]  # the case that needs i_nxt
-    perm = np.array([3, 5, 0, 2, 4, 1])
-    tag, agg, off, bonds, body, nxt, _, _ = _per_atom(t, perm)
-    u = kstate.tables_from_atoms(tag, None, t.rad[perm], t.mass[perm], agg, off, bonds, body,
-                                 t.box, 4, nxt=nxt)
-    live = t.size > 0
-    for k in ("agg", "nxt", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
-        assert np.array_equal(getattr(t, k), getattr(u, k)), k
-    for k in ("head", "M", "X", "V", "W", "L", "Q", "Ib"):
-        assert np.array_equal(getattr(t, k)[live], getattr(u, k)[live]), k
-    assert np.allclose(t.extent[live], u.extent[live], rtol=1e-14, atol=0)
-
-
-def _members(t, a):
-    s = t.head[a]
-    while s >= 0:
-        yield s
-        s = t.nxt[s]
-
-
-def test_tables_from_atoms_rejects_corrupt_member_lists():
-    t = _scrambled_tables()
-    perm = np.arange(6)
-    tag, agg, off, bonds, body, nxt, _, _ = _per_atom(t, perm)
-    nxt[4] = 0  # list 0 -> 4 ends early: sphere 1 is lost
-    with pytest.raises(ValueError, match="member list of aggregate 1 is corrupt"):
-        kstate.tables_from_atoms(tag, None, t.rad, t.mass, agg, off, bonds, body, t.box, 4,
-                                 nxt=nxt)
-
-
-# ---------------------------------------------------------------- restart in LAMMPS
 pytestmark = pytest.mark.lammps
 
 
@@ -162,24 +99,14 @@ def test_resumed_run_equals_uninterrupted(uninterrupted, tmp_path, np_):
     fa, fb = dump_frames(d / "dump.agglom"), dump_frames(tmp_path / "dump.agglom")
     assert [f[0] for f in fa] == [f[0] for f in fb] == sorted({f[0] for f in fa})
     for (_, x), (_, y) in zip(fa, fb):
-        assert np.array_equal(x[:, [0, 1, 5, 6, 7, 8]], y[:, [0, 1, 5, 6, 7, 8]])
+        for c in ("id", "i_agg", "vx", "vy", "vz", "radius"):
+            assert np.array_equal(x[c], y[c]), c
         assert np.abs(unwrap(x) - unwrap(y)).max() < 1e-8
 
 
-def dump_frames(path):
-    """[(step, rows)] of a dump with columns id i_agg x y z vx vy vz radius ix iy iz."""
-    lines = Path(path).read_text().splitlines()
-    out = []
-    for i, line in enumerate(lines):
-        if line == "ITEM: TIMESTEP":
-            n = int(lines[i + 3])
-            rows = np.array([[float(v) for v in l.split()] for l in lines[i + 9:i + 9 + n]])
-            out.append((int(lines[i + 1]), rows))
-    return out
-
-
-def unwrap(rows, L=2e-3):
-    return rows[:, 2:5] + rows[:, 9:12] * L
+def unwrap(frame, L=2e-3):
+    """Unwrapped positions (n, 3) [m] of a dump frame from x y z and the image flags."""
+    return np.stack([frame[c] + frame["i" + c] * L for c in "xyz"], axis=1)
 
 
 def test_kill_mid_run_then_resume(tmp_path):

@@ -11,19 +11,7 @@ from lammps_agglom.aggregates import (
 from lammps_agglom.impact import (
     Material, RigidBody, restitution, v_break, v_break_paper, v_min, v_stick)
 
-A = 72.6e-6  # [m]
-
-
-def bisect_threshold(pred, lo, hi):
-    assert not pred(lo) and pred(hi)
-    while True:
-        mid = 0.5 * (lo + hi)
-        if not lo < mid < hi:
-            return hi
-        if pred(mid):
-            hi = mid
-        else:
-            lo = mid
+from helpers import A, bisect_threshold, chain_aggregate as chain
 
 
 def connected(agg):
@@ -173,12 +161,6 @@ def test_split_keeps_every_sphere_velocity_and_conserves():
 
 def free(i, x, v, mat, radius=A):
     return Aggregate.from_spheres([i], [[x, 0, 0]], [radius], mat.rho, (), [v, 0, 0])
-
-
-def chain(N, first_id, x0, v, mat):
-    ids = np.arange(first_id, first_id + N)
-    return Aggregate.from_spheres(ids, [[x0 + 2 * A * k, 0, 0] for k in range(N)], np.full(N, A), mat.rho,
-                                  [(i, i + 1) for i in ids[:-1]], [v, 0, 0])
 
 
 def test_stress_per_sphere_by_hand():

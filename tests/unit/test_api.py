@@ -6,13 +6,11 @@ import json
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
-from conftest import HAVE_LMP, HAVE_MPI, run_lmp
+from helpers import ROOT, run_lmp
 
-ROOT = Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
 NOT_RESULTS = {"wall_seconds", "ranks"}
@@ -44,9 +42,6 @@ if MPI.COMM_WORLD.rank == 0:
     json.dump(out, open("out.json", "w"))
 """
 
-pytestmark = pytest.mark.lammps
-
-
 def _python_api(tmp_path, np=1):
     cmd = [sys.executable, "-c", SCRIPT, json.dumps(API)]
     if np > 1:
@@ -64,6 +59,7 @@ def _same_results(a, b):
             assert a[key] == b[key], (key, a.get(key), b.get(key))
 
 
+@pytest.mark.lammps
 @pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
 def test_simulation_gives_what_lmp_gives(tmp_path, np_):
     out, stdout = _python_api(tmp_path, np_)

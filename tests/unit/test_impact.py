@@ -10,21 +10,7 @@ from lammps_agglom.impact import (
     resolve_impact, restitution, restitution_fixed_point, restitution_map, v_break, v_break_paper,
     v_min, v_min_wall, v_stick)
 
-A = 72.6e-6  # the paper's sphere radius [m]
-
-
-def bisect_threshold(sticks, lo, hi):
-    """Smallest speed at which sticks(V) holds, bracketed by lo (False) and hi (True), to the
-    last double."""
-    assert not sticks(lo) and sticks(hi)
-    while True:
-        mid = 0.5 * (lo + hi)
-        if not lo < mid < hi:
-            return hi
-        if sticks(mid):
-            hi = mid
-        else:
-            lo = mid
+from helpers import A, bisect_threshold, chain_body
 
 
 def sphere(centre, velocity, material, radius=A, omega=0.0):
@@ -162,16 +148,11 @@ def test_v_min_wall(mat):
     assert V == pytest.approx(v_min_wall(mat), rel=1e-9)
 
 
-def straight_chain(N, x0, velocity, mat):
-    centres = np.array([[x0 + 2 * A * i, 0.0, 0.0] for i in range(N)])
-    return body_from_spheres(centres, np.full(N, A), mat.rho, velocity)
-
-
 def test_v_stick_chain_of_1_to_64():
     mat = Material()
     for N in range(1, 65):
         def sticks(V):
-            chain = straight_chain(N, 2 * A, [-V, 0, 0], mat)
+            chain = chain_body(N, 2 * A, [-V, 0, 0], mat)
             imp = resolve_impact(sphere([0, 0, 0], [V, 0, 0], mat), chain, [0, 0, 0], A,
                                  [2 * A, 0, 0], A, mat)
             return imp.adhered

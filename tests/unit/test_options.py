@@ -3,7 +3,6 @@ tables, Scene's and Material's defaults and the dump columns agree with it; ever
 value is refused with one line naming the -var, the value and the valid range."""
 import math
 import re
-from pathlib import Path
 
 import pytest
 
@@ -11,8 +10,7 @@ from lammps_agglom import formats
 from lammps_agglom.options import (CHAIN_DEFAULTS, INT, OptionError, RunOptions, readme_table,
                                    specs)
 
-ROOT = Path(__file__).resolve().parents[1]
-INPUTS = ROOT / "inputs"
+from helpers import INPUTS, ROOT
 
 
 def index_lines(path):

@@ -1,0 +1,69 @@
+"""lammps_agglom.engine.state.tables_from_atoms: the tables rebuilt from the per-atom arrays
+the glue writes (restart, read_data), bit for bit, and corrupt member lists refused. No
+LAMMPS."""
+import numpy as np
+import pytest
+
+from lammps_agglom.engine import state as kstate
+from lammps_agglom.engine.exchange import write_atoms
+from lammps_agglom.engine.topology import set_body_from_members
+
+
+def _scrambled_tables():
+    """Six spheres: a chain {0, 1, 4} with member list 0, 4, 1 (not in tag order, as merges
+    leave it), a dimer {2, 5}, a free sphere 3; spinning bodies."""
+    rng = np.random.default_rng(3)
+    n, r = 6, 1e-4
+    pos = np.array([[0, 0, 0], [4.1, 0, 0], [0, 3, 0], [9, 9, 9], [2, 0, 0], [0, 5, 0]]) * r
+    t = kstate.free_spheres(pos + 1e-3, np.full(n, r), rng.normal(size=(n, 3)),
+                            rng.normal(size=(n, 3)) * 1e3, 6000.0, [0.01] * 3, 4)
+    kstate.bond_chain(t, [0, 1, 4])
+    kstate.bond_chain(t, [2, 5])
+    # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1
+    t.nxt[0], t.nxt[4], t.nxt[1] = 4, 1, -1
+    set_body_from_members(t, 0, t.V[0].copy(), t.W[0].copy(), t.X[0].copy())
+    return t
+
+
+def _per_atom(t, perm):
+    """What the glue writes to the per-atom arrays (write_atoms + i_nxt), in atom order perm."""
+    n, K = len(t.rad), t.bonds.shape[1]
+    tag = (perm + 1).astype(np.int64)
+    v, om, off = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    agg, bonds = np.zeros(n, dtype=np.int32), np.zeros((n, K), dtype=np.int32)
+    body = np.zeros((n, kstate.BODY_FIELDS))
+    write_atoms(t, tag, n, v, om, agg, off, bonds, body)
+    nxt = t.nxt[perm] + 1
+    return tag, agg, off, bonds, body, nxt, v, om
+
+
+def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
+    t = _scrambled_tables()
+    assert list(_members(t, 0)) == [0, 4, 1]  # the case that needs i_nxt
+    perm = np.array([3, 5, 0, 2, 4, 1])
+    tag, agg, off, bonds, body, nxt, _, _ = _per_atom(t, perm)
+    u = kstate.tables_from_atoms(tag, None, t.rad[perm], t.mass[perm], agg, off, bonds, body,
+                                 t.box, 4, nxt=nxt)
+    live = t.size > 0
+    for k in ("agg", "nxt", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
+        assert np.array_equal(getattr(t, k), getattr(u, k)), k
+    for k in ("head", "M", "X", "V", "W", "L", "Q", "Ib"):
+        assert np.array_equal(getattr(t, k)[live], getattr(u, k)[live]), k
+    assert np.allclose(t.extent[live], u.extent[live], rtol=1e-14, atol=0)
+
+
+def _members(t, a):
+    s = t.head[a]
+    while s >= 0:
+        yield s
+        s = t.nxt[s]
+
+
+def test_tables_from_atoms_rejects_corrupt_member_lists():
+    t = _scrambled_tables()
+    perm = np.arange(6)
+    tag, agg, off, bonds, body, nxt, _, _ = _per_atom(t, perm)
+    nxt[4] = 0  # list 0 -> 4 ends early: sphere 1 is lost
+    with pytest.raises(ValueError, match="member list of aggregate 1 is corrupt"):
+        kstate.tables_from_atoms(tag, None, t.rad, t.mass, agg, off, bonds, body, t.box, 4,
+                                 nxt=nxt)

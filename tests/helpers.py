@@ -1,0 +1,189 @@
+"""Helpers shared by the tests (importable as ``helpers``: pyproject's pytest ``pythonpath``
+puts tests/ on sys.path). Running lmp, bisection of thresholds, chain builders, synthetic dumps
+and loading the scripts of analysis/. Dumps are read with the package's own reader,
+lammps_agglom.analysis.dump_frames."""
+import importlib.util
+import json
+import math
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+INPUTS = ROOT / "inputs"
+HAVE_LMP = shutil.which("lmp") is not None
+HAVE_MPI = shutil.which("mpirun") is not None
+
+A = 72.6e-6  # the paper's sphere radius [m]
+ROUNDOFF = 1e-12  # an impact's relative energy change that would count as a rise
+
+
+# --------------------------------------------------------------------------------------------
+# Running LAMMPS
+# --------------------------------------------------------------------------------------------
+
+def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
+    """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None)."""
+    cmd = ["lmp", "-in", str(INPUTS / input_name), "-log", "log.lammps"]
+    for k, v in (variables or {}).items():
+        cmd += ["-var", k, str(v)]
+    if np > 1:
+        cmd = ["mpirun", "-np", str(np), "--oversubscribe"] + cmd
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout,
+                          env=env)
+    if check and proc.returncode != 0:
+        raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n"
+                             f"{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
+    summary = Path(workdir, (variables or {}).get("summary", "summary.json"))
+    return proc, (json.loads(summary.read_text()) if summary.exists() else None)
+
+
+# --------------------------------------------------------------------------------------------
+# Thresholds and chains
+# --------------------------------------------------------------------------------------------
+
+def bisect_threshold(pred, lo, hi):
+    """Smallest x at which pred(x) holds, bracketed by lo (False) and hi (True), to the last
+    double."""
+    assert not pred(lo) and pred(hi)
+    while True:
+        mid = 0.5 * (lo + hi)
+        if not lo < mid < hi:
+            return hi
+        if pred(mid):
+            hi = mid
+        else:
+            lo = mid
+
+
+def chain_centres(n, start, spacing=2 * A, axis=0):
+    """Centres [m] of n spheres in a straight line along ``axis``, the first at ``start``,
+    ``spacing`` apart (2 A: touching spheres of the paper's radius)."""
+    c = np.zeros((n, 3))
+    c[:, axis] = np.arange(n) * spacing
+    return c + np.asarray(start, float)
+
+
+def chain_body(N, x0, velocity, mat, radius=A):
+    """The rigid body of a straight chain of N touching spheres along x, the first at x0."""
+    from lammps_agglom.aggregates import body_from_spheres
+    return body_from_spheres(chain_centres(N, [x0, 0.0, 0.0], 2 * radius), np.full(N, radius),
+                             mat.rho, velocity)
+
+
+def chain_aggregate(N, first_id, x0, v, mat, radius=A):
+    """A straight bonded chain of N touching spheres along x (ids first_id.., the first at
+    x0), moving at v along x."""
+    from lammps_agglom.aggregates import Aggregate
+    ids = np.arange(first_id, first_id + N)
+    return Aggregate.from_spheres(ids, chain_centres(N, [x0, 0, 0], 2 * radius),
+                                  np.full(N, radius), mat.rho, [(i, i + 1) for i in ids[:-1]],
+                                  [v, 0, 0])
+
+
+# --------------------------------------------------------------------------------------------
+# Synthetic dumps for the analysis
+# --------------------------------------------------------------------------------------------
+
+DUMP_RADIUS = 1.0e-4  # sphere radius of the synthetic dumps [m]
+DUMP_BOX = 4.0e-3     # their box side [m]
+DUMP_COLS = "id i_agg x y z vx vy vz radius ix iy iz"
+_D = 2 * DUMP_RADIUS   # touching distance of equal spheres
+META = {"dt": 1e-6, "V_o": 20.0, "d_o": 4e-4, "r": DUMP_RADIUS, "L": DUMP_BOX, "N_s": 18,
+        "Q_o": 4.0, "Q_h": 0.5, "Q_v": 0.2, "mu": 0.3, "seed": 1, "dump_every": 10}
+HISTORY_HEADER = ("step,T,Q_a,Q_b,ke_ratio,aggregates,impacts,adhesions,rebounds,"
+                  "bonds_broken\n")
+
+
+def frame_text(step, ids, agg, xu, radius, L=DUMP_BOX, lo=-DUMP_BOX / 2, cols=DUMP_COLS,
+               fmt="%.17g"):
+    """One dump frame from unwrapped positions xu (n, 3): wrapped into [lo, lo+L) with image
+    flags, as LAMMPS writes them."""
+    xu = np.asarray(xu, float)
+    img = np.floor((xu - lo) / L).astype(int)
+    x = xu - img * L
+    radius = np.broadcast_to(radius, (len(ids),))
+    lines = ["ITEM: TIMESTEP", str(step), "ITEM: NUMBER OF ATOMS", str(len(ids)),
+             "ITEM: BOX BOUNDS pp pp pp"] + [f"{lo:.17g} {lo + L:.17g}"] * 3
+    lines.append("ITEM: ATOMS " + cols)
+    names = cols.split()
+    for k in np.argsort(ids):
+        vals = {"id": str(ids[k]), "i_agg": str(agg[k]), "x": fmt % x[k, 0], "y": fmt % x[k, 1],
+                "z": fmt % x[k, 2], "vx": "0", "vy": "0", "vz": "0",
+                "radius": fmt % radius[k], "ix": str(img[k, 0]), "iy": str(img[k, 1]),
+                "iz": str(img[k, 2]), "xu": fmt % xu[k, 0], "yu": fmt % xu[k, 1],
+                "zu": fmt % xu[k, 2]}
+        lines.append(" ".join(vals[c] for c in names))
+    return "\n".join(lines) + "\n"
+
+
+class Scene:
+    """Spheres with ids 1..n, aggregate ids = smallest member id, unwrapped positions."""
+
+    def __init__(self):
+        self.pos, self.agg = [], []
+
+    def add(self, centres, bonded=True):
+        centres = np.atleast_2d(np.asarray(centres, float))
+        first = len(self.pos) + 1
+        for k, c in enumerate(centres):
+            self.pos.append(c)
+            self.agg.append(first if bonded else first + k)
+        return self
+
+    @property
+    def ids(self):
+        return np.arange(1, len(self.pos) + 1)
+
+    def text(self, step=0, **kw):
+        return frame_text(step, self.ids, np.array(self.agg), np.array(self.pos), DUMP_RADIUS,
+                          **kw)
+
+
+def fcc_ball(R, spacing=0.999 * _D):
+    """FCC packing of touching spheres within radius R of the origin."""
+    s = spacing * math.sqrt(2)
+    k = int(R / s) + 2
+    base = np.array([[0, 0, 0], [.5, .5, 0], [.5, 0, .5], [0, .5, .5]])
+    g = np.mgrid[-k:k + 1, -k:k + 1, -k:k + 1].reshape(3, -1).T
+    p = (g[:, None, :] + base[None]).reshape(-1, 3) * s
+    return p[np.linalg.norm(p, axis=1) <= R]
+
+
+def known_scene():
+    """Chain of 5 across the x boundary, 2x2x2 cube across the (lo, lo, lo) corner, a dimer,
+    3 free spheres. Box [-L/2, L/2)."""
+    h = DUMP_BOX / 2
+    s = Scene()
+    s.add(chain_centres(5, [h - 2.2 * _D, 0, 0], 0.999 * _D))        # ids 1-5, agg 1, wraps x
+    cube = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) * 0.999 * _D
+    s.add(cube + (-h - 0.5 * _D))                                     # ids 6-13, agg 6, wraps xyz
+    s.add(chain_centres(2, [0, 0.5e-3, 0], 0.999 * _D))               # ids 14-15, agg 14
+    s.add([[1e-3, -1e-3, 0], [-1e-3, 1e-3, 1e-3], [0, -1.5e-3, -1e-3]], bonded=False)
+    return s
+
+
+def write(path, *frames, meta=None):
+    """A dump file of the given frames' text, and its DUMP.json when meta is given."""
+    Path(path).write_text("".join(frames))
+    if meta is not None:
+        Path(str(path) + ".json").write_text(json.dumps(meta))
+    return str(path)
+
+
+# --------------------------------------------------------------------------------------------
+# The scripts of analysis/
+# --------------------------------------------------------------------------------------------
+
+def load_script(name, module_name=None):
+    """The script analysis/<name>.py as a module (the scripts are not a package)."""
+    spec = importlib.util.spec_from_file_location(module_name or name,
+                                                  ROOT / "analysis" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
