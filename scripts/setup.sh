@@ -37,7 +37,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ] || ! "$py" -c "import l
   # numpy stays below 2: Debian's compiled scipy 1.10 and lammps module need numpy 1.x.
   "$py" -m pip install -q --disable-pip-version-check "numpy>=1.26,<2" "MDAnalysis==2.11.0" "numba==0.68.1"
   # ovito declares numpy>=2, yet its compiled modules import and render on numpy 1.26
-  # (tests/test_render.py); --no-deps keeps numpy 1.x, so its own dependencies are pinned here.
+  # (tests/analysis/test_render.py); --no-deps keeps numpy 1.x, so its own dependencies are pinned here.
   "$py" -m pip install -q --disable-pip-version-check --no-deps "ovito==3.17.2" \
     "PySide6-Essentials==6.12.1" "shiboken6==6.12.1" "traits==7.3.0"
   "$py" -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e "$here"

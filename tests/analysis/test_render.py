@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import ROOT, run_lmp
+from helpers import ROOT, run_lmp
 
 RENDER = ROOT / "analysis" / "render.py"
 spec = importlib.util.spec_from_file_location("render", RENDER)
