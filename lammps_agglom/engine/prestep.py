@@ -24,7 +24,7 @@ from . import params as P_
 from .contacts import minimum_image, touching
 from .flight import kinetic_totals
 from .jit import kernel
-from .step import (_resolve_contacts, apply_rebound, contact_geometry, contact_impact,
+from .step import (_resolve_contacts, apply_rebound, approaches, contact_geometry, impact_of,
                    contact_scratch, end_step, inverse_inertia, record_bond)
 from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
                      REBOUNDS, as_ref)
@@ -68,8 +68,10 @@ def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
         A, B = t.agg[i], t.agg[j]
         if A == B or not contact_geometry(t, i, j, d, sh, n, C, X2):
             continue
-        st, e, duration, mu_used = contact_impact(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2,
-                                                  R1, R2, u, wk_impact)
+        if not approaches(t, A, B, C, n, X2, R1, R2, u):
+            continue
+        st, e, duration, mu_used = impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2,
+                                             wk_impact)
         if st == NOT_APPROACHING:
             continue
         status[q] = st
