@@ -30,6 +30,10 @@ from .formats import DUMP_COLUMNS, HISTORY_COLUMNS
 
 INT, FLOAT, CHOICE, TEXT = "int", "float", "choice", "text"
 QV_MAX = 0.35  # random sequential addition jams near 0.38; beyond 0.35 it is impractically slow
+# Characters a file -var cannot hold: LAMMPS's variable and dump commands split words at
+# blanks, strip quotes, expand $ and cut at #, & continues a line, and in a dump or restart
+# name * is the step and % the rank.
+FILE_NAME_BAD = " \t\n\"'$&#*%"
 
 
 class OptionError(ValueError):
@@ -63,7 +67,8 @@ class Spec:
         if self.choices:
             return " or ".join(_fmt(c) for c in self.choices)
         if self.kind == TEXT:
-            return "a file name"
+            return ("a file name without blanks, quotes or any of $ & # * % (LAMMPS's "
+                    "commands split or expand them)")
         head = "an integer " if self.kind == INT else ""
         lo, hi = self.lo, self.hi
         if lo is not None and hi is not None:
@@ -86,7 +91,10 @@ class Spec:
         return f"must be {text}"
 
     def ok(self, value):
-        if self.kind in (CHOICE, TEXT):
+        if self.kind == TEXT:
+            return isinstance(value, str) and value != "" and \
+                not any(c in FILE_NAME_BAD for c in value)
+        if self.kind == CHOICE:
             return isinstance(value, str) and (not self.choices or value in self.choices)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
             return False
@@ -104,7 +112,11 @@ class Spec:
 
     def check(self, value):
         if not self.ok(value):
-            raise OptionError(f"-var {self.name} {value!r} is invalid: it {self.must(value)}")
+            fix = ""
+            if self.kind == TEXT and isinstance(value, str) and value:
+                fix = "; rename it, e.g. " + "".join("_" if c in FILE_NAME_BAD else c
+                                                    for c in value)
+            raise OptionError(f"-var {self.name} {value!r} is invalid: it {self.must(value)}{fix}")
 
 
 def _fmt(v):
@@ -304,6 +316,18 @@ class RunOptions:
     def readings(self):
         """The §9 readings {name: value}, in engine/params.py's order."""
         return {k: getattr(self, k) for k in READING_CHOICES}
+
+    def recorded(self):
+        """The options that define the run, as the summary's and the dump sidecar's `scene`
+        block records them: every option but the output ones (and the chain scene's own only
+        in that scene). (spec, key): key is the scene.Scene field where the option sets one,
+        else the -var name."""
+        out = []
+        for s in specs().values():
+            if s.group == "output" or (s.group == "chain" and self.scene != "chain"):
+                continue
+            out.append((s, s.scene_field or s.name))
+        return out
 
     def scene_values(self):
         """{scene.Scene field: value}; the chain scene's derived box, count and speed."""

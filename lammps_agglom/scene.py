@@ -70,6 +70,13 @@ class Scene:
         d_o = self.L / (self.N_s * self.Q_v) ** (1 / 3)
         dt = self.dt_factor * r / V_o
         if 4.5 * r * self.radius_ratio ** (2 / 3) > self.L / 2:
+            if self.radius_ratio != 1:
+                raise SceneError(
+                    f"-var radius_ratio {self.radius_ratio!r} is invalid with -var L {self.L!r} "
+                    f"and -var Ns {self.N_s!r}: the largest radius r * radius_ratio^(2/3) = "
+                    f"{r * self.radius_ratio ** (2 / 3):.3g} m must be below L/9 = "
+                    f"{self.L / 9:.3g} m, i.e. radius_ratio <= "
+                    f"{(self.L / (9 * r)) ** 1.5:.3g} here; lower radius_ratio, or raise L or Ns")
             raise SceneError(f"-var L {self.L} is too small for {self.N_s} spheres: the box must"
                              " be wider than 9 sphere radii; raise Ns or L")
         self.derived = dict(r=r, V_o=V_o, v_min_wall=v_min_wall, d_o=d_o, dt=dt,

@@ -32,7 +32,7 @@ def atom_arrays(lmp, nlocal, max_bonds):
             raise AgglomError(f"atom_style has no '{name}': use atom_style sphere")
     arr["agg"] = npy.extract_atom("i_agg")
     arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
-    arr["bonds"] = npy.extract_atom("i2_bond", LAMMPS_INT_2D, nlocal, max_bonds)
+    arr["bonds"] = _int_columns(lmp, "i2_bond", nlocal, max_bonds)
     # the rigid state (kstate.BODY_FIELDS = 24) in two 12-column halves: X V W L and Q Ib, so
     # that write_data lines stay under the 256 characters read_data of LAMMPS 2021 accepts
     arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, 12)
@@ -41,6 +41,21 @@ def atom_arrays(lmp, nlocal, max_bonds):
     if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "nxt")):
         raise AgglomError(f"fix property/atom is missing or incomplete: {fix_hint(max_bonds)}")
     return arr
+
+
+def _int_columns(lmp, name, nlocal, ncols):
+    """An int per-atom array of fix property/atom as an (nlocal, ncols) view. The numpy
+    wrapper of LAMMPS reads a one-column 2D array (-var max_bonds 1) as a 1D one through
+    the row-pointer array itself, so that case is read from the first row's data."""
+    from lammps import LAMMPS_INT_2D
+    if ncols > 1:
+        return lmp.numpy.extract_atom(name, LAMMPS_INT_2D, nlocal, ncols)
+    import ctypes
+    raw = lmp.extract_atom(name, LAMMPS_INT_2D)
+    if not raw or nlocal == 0:
+        return None if not raw else np.zeros((0, 1), dtype=np.int32)
+    data = ctypes.cast(raw[0], ctypes.POINTER(ctypes.c_int32 * nlocal)).contents
+    return np.frombuffer(data, dtype=np.int32).reshape(nlocal, 1)
 
 
 def fix_hint(max_bonds):

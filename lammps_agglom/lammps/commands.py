@@ -10,10 +10,11 @@ from ..engine import state as kstate
 from ..formats import RESTART_FILE, dump_columns_text
 from ..options import OptionError, RunOptions, specs
 from ..scene import generate
-from . import output, restart
+from . import checks, output, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, sync_atoms
-from .lib import AgglomError, fail_setup, lmp_of, rank, read_vars, string_variable
+from .lib import (AgglomError, comm_of, fail_setup, lmp_of, rank, read_vars, say,
+                  string_variable)
 
 
 def _api_run(lmp):
@@ -28,20 +29,26 @@ def setup(ptr):
     """`python agglom_setup invoke`: validate every -var and define the agglom_* variables."""
     lmp = lmp_of(ptr)
     r = _api_run(lmp)
+    api = r is not None
+    err = None
     try:
-        if r is None:
-            opts = RunOptions.from_vars(read_vars(lmp, specs()))
-            r = runs.Run(opts, opts.make_scene())
-        if r.opts.resume != "none":
-            r.resume = restart.read_sidecar(r.opts.resume, restart.scene_id(r))
+        if not api:
+            err = checks.unknown_vars(own_vars_text=string_variable(lmp, "agglom_own_vars"))
+        if err is None:
+            if r is None:
+                opts = RunOptions.from_vars(read_vars(lmp, specs()))
+                r = runs.Run(opts, opts.make_scene())
+            err = _run_checks(lmp, r)
     except (OptionError, ValueError, OverflowError) as exc:
-        fail_setup(lmp, str(exc), r)
+        err = str(exc)
+    # every rank checked (the file system or memory of a node may differ): all stop together
+    err = _agreed(lmp, err)
+    if err is not None:
+        fail_setup(lmp, err, r)
         return
     runs.begin(r)
     r.install_hook()
     opts, scene, d = r.opts, r.scene, r.scene.derived
-    if r.resume is not None:
-        r.nsteps = max(r.nsteps, r.resume["step"])
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", r.cut),
                         ("agglom_skin", opts.contact_skin * r.rmax), ("agglom_nsteps", r.nsteps),
                         ("agglom_dump_every", opts.dump_every), ("agglom_Vo", d["V_o"]),
@@ -56,8 +63,40 @@ def setup(ptr):
     lmp.command(f"variable agglom_resume_file string {opts.resume}")
     lmp.command(f"variable agglom_dump_append string {'no' if r.resume is None else 'yes'}")
     if rank(lmp) == 0:
-        print(f"agglom: Ns={scene.N_s} r={d['r']:.6g} m V_o={d['V_o']:.6g} m/s dt={d['dt']:.6g} s "
-              f"d_o={d['d_o']:.6g} m, {r.nsteps} steps at most (T <= {opts.Tmax})", flush=True)
+        say(f"agglom: Ns={scene.N_s} r={d['r']:.6g} m V_o={d['V_o']:.6g} m/s dt={d['dt']:.6g} s "
+            f"d_o={d['d_o']:.6g} m, {r.nsteps} steps at most (T <= {opts.Tmax})")
+
+
+def _run_checks(lmp, r):
+    """The checks before the box exists (lammps/checks.py): memory, output paths, resume."""
+    opts = r.opts
+    err = checks.too_much_memory(opts, r.scene.N_s, _ranks_on_node(lmp))
+    if err is None:
+        err = checks.unwritable_output(opts, rank(lmp))
+    if err is None and opts.resume != "none":
+        r.resume = restart.read_sidecar(opts.resume, restart.scene_id(r))
+        err = (checks.resume_past_limit(opts, r.resume, r.nsteps)
+               or checks.resume_dump_every(opts, r.resume))
+    return err
+
+
+def _agreed(lmp, err):
+    """The first rank's error of all ranks' (None if none failed)."""
+    if lmp.extract_setting("world_size") > 1:
+        comm = comm_of(lmp)
+        if comm is not None:
+            return next((e for e in comm.allgather(err) if e), None)
+    return err
+
+
+def _ranks_on_node(lmp):
+    if lmp.extract_setting("world_size") == 1:
+        return 1
+    try:
+        from mpi4py import MPI
+        return comm_of(lmp).Split_type(MPI.COMM_TYPE_SHARED).Get_size()
+    except Exception:  # no mpi4py or no shared-memory split: assume every rank here
+        return lmp.extract_setting("world_size")
 
 
 def create_scene(ptr):

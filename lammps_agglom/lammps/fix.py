@@ -19,7 +19,7 @@ from ..engine.state import ADHESIONS
 from . import output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
-from .lib import AgglomError, comm_of, lmp_of, rank
+from .lib import AgglomError, comm_of, lmp_of, rank, say
 from .resolve import Resolver
 
 NEAR_MARGIN = 0.2  # near-pair margin, largest radii (contacts.NearPairs; docs/engine.md)
@@ -36,12 +36,29 @@ class AgglomFix:
             self.run.fix = self
 
     def init(self):
+        """Before each `run`. A failure does not go through LAMMPS's error path (in-process,
+        Simulation, that would end the caller): the ranks agree on it, rank 0 prints the ERROR
+        line and the run is marked failed, so that v_done halts it at its first step and
+        agglom_finish ends the input. Only without a run is LAMMPS's error path left."""
+        r = self.run
+        err = None
         try:
-            init_run(self.lmp, self.run)
-        except AgglomError as exc:
-            if rank(self.lmp) == 0:
-                print(f"ERROR: {exc}", flush=True)
-            raise
+            init_run(self.lmp, r)
+            fault_point("init", r, self.lmp)
+        except Exception as exc:
+            err = error_text(exc)
+        if self.lmp.extract_setting("world_size") > 1:
+            comm = comm_of(self.lmp)
+            if comm is not None:
+                err = next((e for e in comm.allgather(err) if e), None)
+        if err is None:
+            return
+        if r is None:
+            raise AgglomError(err)
+        if rank(self.lmp) == 0 and not r.failed:
+            say(f"ERROR: {err}")
+        r.failed = r.failed or err
+        r.failed_seen = False
 
     def initial_integrate(self, vflag):
         r = self.run
@@ -111,7 +128,7 @@ def error_text(exc):
 
 
 def fault_point(where, r, lmp):
-    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> raises on that rank at that step, so that
+    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises on that rank at that step, so that
     tests can check that a Python exception on one rank ends every rank cleanly."""
     spec = os.environ.get("AGGLOM_FAULT")
     if spec:
@@ -145,7 +162,7 @@ def post_force(ptr, vflag=0):
         err = next((e for e in errs if e), None)
     if err:
         if r.rank == 0:
-            print(f"ERROR: {err}", flush=True)
+            say(f"ERROR: {err}")
         r.failed = err
         r.failed_seen = True
 
@@ -186,11 +203,15 @@ def _post_force(lmp, r):
             sync_atoms(lmp, r)
         if r.rank == 0:
             r.pending = restart.snapshot(r, step)
+    if step % opts.thermo_every == 0:
+        output.progress(r, step)  # a line beside the thermo row, never inside it
 
 
 # thermo columns (python-style variables) and the stop test (fix halt)
 def _obs():
     r = runs.current()
+    if r.tables is None or r.ke0 is None:  # a run that failed before its start: halted next
+        return dict(T=0.0, Q_a=0.0, Q_b=0.0, aggregates=0, ke_ratio=1.0, impacts=0)
     step = r.fix.lmp.extract_global("ntimestep") if r.fix else 0
     return output.observables(r, step)
 

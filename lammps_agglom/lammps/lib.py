@@ -59,10 +59,36 @@ def fail_setup(lmp, message, run=None):
     on every rank. `lmp -in`: quit 1. In-process (Simulation): the rest of the input is
     skipped (jump to its end label) and Simulation.run() raises, since quit would end the
     caller's process."""
-    text = message.replace('"', "'")
-    lmp.command(f'print "ERROR: {text}"')
+    # the screen gets the exact line from rank 0; the log a copy through LAMMPS's print,
+    # which would expand $ and split at quotes
+    if rank(lmp) == 0:
+        say(f"ERROR: {message}")
+    text = message.replace('"', "'").replace("$", "(dollar)")
+    lmp.command(f'print "ERROR: {text}" screen no')
     if run is not None and run.api:
         run.failed = message
         lmp.command(f"jump SELF {END_LABEL}")
         return
     lmp.command("quit 1")
+
+
+def _libc():
+    try:
+        return ctypes.CDLL(None)
+    except OSError:  # no C library to reach: Python's own flush is all there is
+        return None
+
+
+_LIBC = _libc()
+
+
+def say(text):
+    """Print whole lines beside LAMMPS's own screen output. LAMMPS writes through C stdio,
+    which buffers when stdout is a file or a pipe, while Python writes through its own
+    buffer: without care a line of ours lands inside a thermo row. So C's buffers are
+    flushed first (fflush(NULL)), then our line goes out whole and flushed."""
+    if _LIBC is not None:
+        _LIBC.fflush(None)
+    import sys
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()

@@ -3,6 +3,7 @@ dump's scene sidecar DUMP.json and the summary JSON."""
 from __future__ import annotations
 
 import json
+import os
 import time
 
 import numpy as np
@@ -10,7 +11,12 @@ import numpy as np
 from ..engine.flight import totals
 from ..engine.state import ADHESIONS, BONDS_BROKEN, IMPACTS, REBOUNDS
 from ..formats import HISTORY_COLUMNS
+from ..options import specs
 from ..stats import aggregate_fractions, aggregate_stats
+from .lib import say
+
+PROGRESS_ENV = "AGGLOM_PROGRESS_SECONDS"  # wall seconds between progress lines (default 10)
+PROGRESS_SECONDS = 10.0
 
 
 def observables(run, step):
@@ -45,9 +51,24 @@ def history_row(run, step):
     if run.last_hist == step:
         return
     run.last_hist = step
+    run.max_size = max(run.max_size, int(run.tables.size.max()))
     with open(run.opts.history, "a") as fh:
         fh.write(",".join(repr(o[k]) if isinstance(o[k], float) else str(o[k])
                           for k in HISTORY_COLUMNS) + "\n")
+
+
+def scene_record(run):
+    """{key: value} of every option that defines the run (RunOptions.recorded: Scene field
+    names where there is one, else -var names) and the radii's range r_min, r_max (m) beside
+    the mean-cube radius r, so that a polydisperse run is told from the default one."""
+    opts, scene = run.opts, run.scene
+    rec = {}
+    for spec, key in opts.recorded():
+        rec[key] = getattr(scene, spec.scene_field) if spec.scene_field else \
+            getattr(opts, spec.name)
+    rad = run.tables.rad
+    rec.update(r_min=float(rad.min()), r_max=float(rad.max()))
+    return rec
 
 
 def write_meta(run):
@@ -59,6 +80,7 @@ def write_meta(run):
     meta = dict(dt=d["dt"], V_o=d["V_o"], d_o=d["d_o"], r=d["r"], L=scene.L, N_s=scene.N_s,
                 Q_o=scene.Q_o, Q_h=scene.Q_h, Q_v=scene.Q_v, mu=scene.mu, seed=scene.seed,
                 dump_every=opts.dump_every)
+    meta.update({k: v for k, v in scene_record(run).items() if k not in meta})
     with open(opts.dump_file + ".json", "w") as fh:
         json.dump(meta, fh, indent=1)
 
@@ -93,6 +115,7 @@ def summary(run, step):
                scene=dict(Q_o=scene.Q_o, Q_h=scene.Q_h, N_s=scene.N_s,
                           Q_v=scene.Q_v, L=scene.L, mu=scene.mu,
                           seed=scene.seed, **scene.derived))
+    out["scene"].update({k: v for k, v in scene_record(run).items() if k not in out["scene"]})
     if opts.check_energy:
         out.update(energy_checked_impacts=int(run.energy[0]), energy_rises=int(run.energy[1]),
                    max_energy_change=float(run.energy[2]))
@@ -102,6 +125,73 @@ def summary(run, step):
 def write_summary(run, out):
     with open(run.opts.summary, "w") as fh:
         json.dump(out, fh, indent=1)
-    print(f"agglom: done in {out['steps']} steps, T = {out['T']:.4g}, KE/KE0 = "
-          f"{out['ke_ratio']:.3g}, {out['impacts']} impacts, Q_a = {out['Q_a']:.4g}, "
-          f"Q_b = {out['Q_b']:.4g}; summary in {run.opts.summary}", flush=True)
+    for line in end_lines(run, out):
+        say(line)
+
+
+def _shown(x):
+    """A ratio for the screen: round-off below zero (-1e-16) shown as 0 (not in the files)."""
+    return 0.0 if -1e-12 < x < 0 else x
+
+
+def literal_paper_scene(opts):
+    """Every option of the model, the §9 readings and the material at the paper's literal
+    value (RunOptions' defaults), in the volume scene."""
+    return opts.scene == "volume" and all(
+        getattr(opts, s.name) == s.default for s in specs().values()
+        if s.group in ("model", "reading", "material"))
+
+
+def end_lines(run, out):
+    """The screen's summary of a finished run: what was reached, the aggregates, the files;
+    and, for the literal paper scene that made nothing beyond dimers, why and what to try."""
+    opts = run.opts
+    limit = "steps" if run.nsteps == opts.steps else "Tmax"
+    why = (f"KE/KE0 <= Qk = {opts.Qk:g}" if out["steps"] + run.step0 < run.nsteps
+           else f"-var {limit}")
+    largest = out["largest_aggregates"][:5]
+    files = [f"summary {opts.summary}", f"history {opts.history}"]
+    if opts.dump_every:
+        files.append(f"dump {opts.dump_file} (+ {opts.dump_file}.json)")
+    if opts.restart_every:
+        files.append(f"restarts {', '.join(run.committed) or 'none committed'}")
+    lines = [
+        f"agglom: done in {out['steps']} steps, T = {out['T']:.4g}, KE/KE0 = "
+        f"{_shown(out['ke_ratio']):.3g}, {out['impacts']} impacts, Q_a = {out['Q_a']:.4g}, "
+        f"Q_b = {out['Q_b']:.4g}; summary in {opts.summary}",
+        f"agglom: reached T = {out['T']:.4g} (stopped by {why}); Q_a = {out['Q_a']:.4g}, "
+        f"Q_b = {out['Q_b']:.4g}; {out['aggregates']} aggregates, the largest "
+        f"{' '.join(str(s) for s in largest)} spheres",
+        "agglom: files: " + "; ".join(files)]
+    biggest = max(run.max_size, largest[0] if largest else 0)
+    if literal_paper_scene(opts) and biggest <= 2:
+        lines.append(
+            f"agglom: note: no aggregate grew past {biggest} spheres: with the literal rules "
+            "(stress_factor 2) the next impact breaks the bonds of every dimer "
+            "(docs/RESULTS.md sections 4-5); -var stress_factor 0.22 shows the paper's trends "
+            "(Figures 3 and 4)")
+    return lines
+
+
+def progress(run, step, now=None):
+    """Rank 0, at thermo steps: a progress line beside the thermo output once every
+    AGGLOM_PROGRESS_SECONDS (10) wall seconds: elapsed wall time and an estimate of the time
+    left to the step limit (the run may stop earlier, at KE/KE0 <= Qk)."""
+    now = time.time() if now is None else now
+    if run.rank != 0:
+        return
+    try:
+        every = float(os.environ.get(PROGRESS_ENV, PROGRESS_SECONDS))
+    except ValueError:
+        every = PROGRESS_SECONDS
+    if run.progress_at is None:  # the first thermo step of this process: the rate's origin
+        run.progress_at = run.progress_start = (now, step)
+        return
+    t0, s0 = run.progress_start
+    if now - run.progress_at[0] < every or step <= s0:
+        return
+    run.progress_at = (now, step)
+    elapsed = now - run.wall0 if run.wall0 is not None else now - t0
+    left = (now - t0) / (step - s0) * max(0, run.nsteps - step)
+    say(f"agglom: progress step {step} of {run.nsteps} ({100 * step / run.nsteps:.1f} %), "
+        f"wall {elapsed:.1f} s elapsed, about {left:.1f} s left")

@@ -28,6 +28,32 @@ def scene_id(run):
     return out
 
 
+_NUM, _INT, _LIST, _TEXT = (int, float), (int,), (list,), (str,)
+# The sidecar of SIDECAR_FORMAT (formats.py), key by key: the JSON types each must have.
+SIDECAR_SCHEMA = dict(
+    format=_TEXT, step=_INT, natoms=_INT, scene=(dict,), count=_LIST, dL_img=_LIST, P0=_LIST,
+    L0=_LIST, ke0=_NUM, mtot=_NUM, pscale=_NUM, lscale=_NUM, ke=_NUM, step0=_INT,
+    hist_every=_INT, last_hist=_INT + (type(None),), rebuilds=_INT, energy=_LIST,
+    wall_seconds=_NUM, history=_TEXT, dump_every=_INT, file=_TEXT, bytes=_INT, crc32=_INT)
+
+
+def schema_error(side):
+    """What is wrong with a parsed sidecar (its format first, then each key), or None."""
+    if not isinstance(side, dict):
+        return "is not a JSON object"
+    if side.get("format") != SIDECAR_FORMAT:
+        return (f"has format {side.get('format')!r}, and this version reads "
+                f"{SIDECAR_FORMAT!r}")
+    for key, types in SIDECAR_SCHEMA.items():
+        if key not in side:
+            return f"lacks the key {key!r}"
+        v = side[key]
+        if isinstance(v, bool) or not isinstance(v, types):
+            return (f"has a wrong {key!r}: {type(v).__name__} "
+                    f"{str(v)[:40]!r}, expected {' or '.join(t.__name__ for t in types)}")
+    return None
+
+
 def crc(path):
     value = 0
     with open(path, "rb") as fh:
@@ -53,10 +79,13 @@ def read_sidecar(path, here):
     try:
         with open(side_path) as fh:
             side = json.load(fh)
-        assert side.get("format") == SIDECAR_FORMAT
     except Exception:
         raise SceneError(f"-var resume {path}: sidecar {side_path} is unreadable or not a "
                          "lammps-agglom sidecar; resume from an earlier restart")
+    bad = schema_error(side)
+    if bad:
+        raise SceneError(f"-var resume {path}: sidecar {side_path} {bad}; resume from an "
+                         "earlier restart (or one written by this version)")
     if os.path.getsize(path) != side["bytes"] or crc(path) != side["crc32"]:
         raise SceneError(f"-var resume {path} is corrupt: its size or checksum differs from "
                          f"{side_path}; resume from an earlier restart")
@@ -90,7 +119,8 @@ def snapshot(run, step):
                 step0=int(run.step0), hist_every=int(run.hist_every),
                 last_hist=run.last_hist, rebuilds=int(run.rebuilds),
                 energy=[float(x) for x in run.energy],
-                wall_seconds=run.wall_prev + time.time() - run.wall0, history=history)
+                wall_seconds=run.wall_prev + time.time() - run.wall0, history=history,
+                dump_every=int(run.opts.dump_every))
 
 
 def commit_restart(run):

@@ -51,6 +51,9 @@ class Run:
         self.rebuilds = 0
         self.fallbacks = 0
         self.obs = None              # observables cache (output.observables)
+        self.max_size = 0            # the largest aggregate seen at a history row (rank 0)
+        self.progress_at = None      # (wall, step) of the last progress line (output.progress)
+        self.progress_start = None   # (wall, step) where the progress estimate starts
         self.summary = None          # the summary dict, once agglom_finish wrote it (rank 0)
         self._prev_hook = None
 
