@@ -127,8 +127,12 @@ def unwritable_output(opts, rank=0):
             continue
         why = _writable(path, tag)
         if why:
-            return (f"-var {name} {opts.__dict__[name]} cannot be written: {path}: {why}; give a "
-                    f"path in a writable folder (e.g. -var {name} {os.path.basename(path) or path})")
+            value = getattr(opts, name)
+            example = os.path.basename(value) or value
+            if os.path.isdir(value):
+                example = os.path.join(value, os.path.basename(specs()[name].default))
+            return (f"-var {name} {value} cannot be written: {path}: {why}; give a file in a "
+                    f"writable folder (e.g. -var {name} {example})")
     return None
 
 
