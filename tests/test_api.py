@@ -72,7 +72,9 @@ def test_simulation_gives_what_lmp_gives(tmp_path, np_):
     _same_results(out["summary"], by_lmp)
     assert out["summary"]["ranks"] == np_
     recorded = json.loads((GOLDEN / "api.summary.json").read_text())
-    _same_results({k: out["summary"][k] for k in recorded}, recorded)
+    got = {k: out["summary"][k] for k in recorded}
+    got["scene"] = {k: got["scene"][k] for k in recorded["scene"]}  # new scene keys allowed
+    _same_results(got, recorded)
     history = (tmp_path / "api" / "history.csv").read_bytes()
     assert history == (tmp_path / "lmp" / "history.csv").read_bytes()
     assert history == (GOLDEN / "api.history.csv").read_bytes()
