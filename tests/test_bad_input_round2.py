@@ -5,6 +5,7 @@ traceback, no hang (timeout) at np 2 (the output-path cases also serially), and 
 files already in the folder byte for byte (an existing history.csv is not truncated when the
 summary path is bad). Plus the library-level checks without LAMMPS."""
 import json
+import os
 import re
 import shutil
 import types
@@ -190,7 +191,7 @@ def test_end_lines_explain_the_dimers_of_the_literal_scene_only():
     assert lines[0].startswith("agglom: done in 48 steps, T = 0.5092, KE/KE0 = 0, ")
     assert lines[1] == ("agglom: reached T = 0.5092 (stopped by -var Tmax); Q_a = 0.24, "
                         "Q_b = 0.01; 176 aggregates, the largest 2 2 1 spheres")
-    assert lines[2] == "agglom: files: summary summary.json; history history.csv"
+    assert lines[2] == f"agglom: files in {os.getcwd()}: summary summary.json; history history.csv"
     assert "-var stress_factor 0.22 shows the paper's trends" in lines[3]
     assert len(end_lines(_fake_run(stress_factor=0.22), out)) == 3
     big = _fake_run()

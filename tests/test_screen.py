@@ -66,8 +66,8 @@ def test_screen_lines_whole_progress_beside_thermo_and_the_end_summary(tmp_path)
     assert re.match(r"agglom: done in 48 steps, T = 0\.5092, KE/KE0 = ", tail[0]), tail
     assert re.match(rf"agglom: reached T = 0\.5092 \(stopped by -var Tmax\); Q_a = {NUM}, "
                     rf"Q_b = {NUM}; \d+ aggregates, the largest( \d+)+ spheres$", tail[1]), tail
-    assert tail[2] == ("agglom: files: summary summary.json; history history.csv; dump "
-                       "dump.agglom (+ dump.agglom.json)")
+    assert tail[2] == (f"agglom: files in {a}: summary summary.json; history history.csv; "
+                       "dump dump.agglom (+ dump.agglom.json)")
     assert tail[3].startswith("agglom: note: no aggregate grew past 2 spheres") and \
         "-var stress_factor 0.22" in tail[3]
 

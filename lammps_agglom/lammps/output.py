@@ -162,7 +162,7 @@ def end_lines(run, out):
         f"agglom: reached T = {out['T']:.4g} (stopped by {why}); Q_a = {out['Q_a']:.4g}, "
         f"Q_b = {out['Q_b']:.4g}; {out['aggregates']} aggregates, the largest "
         f"{' '.join(str(s) for s in largest)} spheres",
-        "agglom: files: " + "; ".join(files)]
+        f"agglom: files in {os.getcwd()}: " + "; ".join(files)]
     biggest = max(run.max_size, largest[0] if largest else 0)
     if literal_paper_scene(opts) and biggest <= 2:
         lines.append(
