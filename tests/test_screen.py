@@ -62,7 +62,8 @@ def test_screen_lines_whole_progress_beside_thermo_and_the_end_summary(tmp_path)
     for lines in (screen, quiet):
         ours = [l for l in lines if "agglom:" in l]
         assert all(l.startswith("agglom: ") for l in ours), ours  # never inside a row
-    tail = [l for l in screen if l.startswith("agglom: ") and "progress" not in l][-4:]
+    tail = [l for l in screen if l.startswith("agglom: ")
+            and not l.startswith("agglom: progress")][-4:]
     assert re.match(r"agglom: done in 48 steps, T = 0\.5092, KE/KE0 = ", tail[0]), tail
     assert re.match(rf"agglom: reached T = 0\.5092 \(stopped by -var Tmax\); Q_a = {NUM}, "
                     rf"Q_b = {NUM}; \d+ aggregates, the largest( \d+)+ spheres$", tail[1]), tail
