@@ -22,7 +22,7 @@ def atom_views(lmp):
 
 
 def atom_arrays(lmp, nlocal, max_bonds):
-    from lammps import LAMMPS_DOUBLE_2D, LAMMPS_INT_2D
+    from lammps import LAMMPS_DOUBLE_2D
     npy = lmp.numpy
     arr = dict(tag=npy.extract_atom("id"), x=npy.extract_atom("x"), v=npy.extract_atom("v"),
                omega=npy.extract_atom("omega"), radius=npy.extract_atom("radius"),

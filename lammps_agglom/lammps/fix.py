@@ -128,8 +128,9 @@ def error_text(exc):
 
 
 def fault_point(where, r, lmp):
-    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises on that rank at that step, so that
-    tests can check that a Python exception on one rank ends every rank cleanly."""
+    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises
+    on that rank at that step, so that tests can check that a Python exception on one rank
+    ends every rank cleanly."""
     spec = os.environ.get("AGGLOM_FAULT")
     if spec:
         w, rk, step = spec.split(":")
