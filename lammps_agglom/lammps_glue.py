@@ -112,6 +112,8 @@ def _string_variable(lmp, name):
     import ctypes
     from lammps import constants
     if hasattr(constants, "LMP_VAR_STRING"):  # newer LAMMPS
+        if not lmp.has_id("variable", name):
+            return None  # undefined: LAMMPS 2025 raises on it instead of returning NULL
         val = lmp.extract_variable(name, None, constants.LMP_VAR_STRING)
         return None if val is None else str(val)
     f = lmp.lib.lammps_extract_variable
@@ -855,7 +857,8 @@ def _history_row(lmp, step):
         return
     r["last_hist"] = step
     with open(r["cfg"]["history"], "a") as fh:
-        fh.write(",".join(repr(o[k]) if isinstance(o[k], float) else str(o[k])
+        # float(): numpy 2 writes repr(np.float64(x)) as "np.float64(x)"
+        fh.write(",".join(repr(float(o[k])) if isinstance(o[k], float) else str(o[k])
                           for k in HISTORY_COLUMNS) + "\n")
 
 

@@ -1,0 +1,159 @@
+"""The run of inputs/agglom.in on a LAMMPS without the PYTHON package, through `fix external`.
+
+The PyPI `lammps` wheel (22 Jul 2025) has no PYTHON package: no `python` command, no
+`fix python/move`, no `fix python/invoke` and no python-style variables. It has
+`fix external pf/callback`, whose Python callback LAMMPS calls in `post_force` of every step
+and once in the run's set-up. This module issues, from Python, the commands that
+inputs/agglom.in issues, and drives the same glue functions (lammps_agglom.lammps_glue:
+setup, create_scene, AgglomFix, post_force, finish), so that the same -vars give the same
+history and summary. It decides nothing about the physics.
+
+The one difference is when the free flight runs. With fix python/move, step n is
+    initial_integrate: flight to x(n)  ->  neighbor check/rebuild on x(n)  ->  post_force: contacts at n
+and fix external has only the post_force hook, so its callback is phase-shifted:
+    callback at step n: contacts at n (x(n) was written by the previous callback, so LAMMPS's
+    neighbor check at n saw x(n)), then the flight of step n+1 (x(n+1) written).
+The callback of the set-up flies step 1 of the run; the callback of the run's last step, or of
+the step at which the energy test stops the run (fix halt on v_done), does not fly.
+LAMMPS writes dumps and restarts at the end of step n, after the callback has written
+x(n+1): the callback keeps x(n) in the per-atom array d2_agglom_xn on dump steps, and the dump
+writes those columns under the names x y z (dump_modify colname). The restart files of this
+path hold x(n+1); a resumed run rewrites x from the rigid state (d2_body) before its first
+step, so it continues bit for bit all the same.
+
+Thermo columns and the stop test are internal-style variables that the callback sets
+(lammps.set_internal_variable, LAMMPS 7Feb2024 or later).
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+
+from .. import lammps_glue as glue
+
+FIX_ID = "agglom_move"     # fix external pf/callback: contacts at n, then flight to n+1
+XN = "agglom_xn"           # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
+THERMO = [("T", "v_T"), ("Qa", "v_Qa"), ("Qb", "v_Qb"), ("Nagg", "v_aggregates"),
+          ("KE", "v_ke_ratio"), ("impacts", "v_impacts")]  # variable name, glue function
+
+
+def preload_mpi():
+    """Load the PyPI `mpich` package's libmpi.so.12 globally before `import lammps`: the
+    wheel's liblammps.so finds its MPI only through $ORIGIN, so without this the import fails
+    with 'libmpi.so.12: cannot open shared object file'. Does nothing where it is absent."""
+    lib = os.path.join(sys.prefix, "lib", "libmpi.so.12")
+    if os.path.isfile(lib):
+        ctypes.CDLL(lib, mode=ctypes.RTLD_GLOBAL)
+
+
+def capsule(lmp):
+    """A PyCapsule of the LAMMPS handle, as LAMMPS passes it to Python callbacks: the glue's
+    functions take that (`lammps(ptr=...)`)."""
+    new = ctypes.pythonapi.PyCapsule_New
+    new.restype = ctypes.py_object
+    new.argtypes = [ctypes.c_void_p, ctypes.c_char_p, ctypes.c_void_p]
+    return new(lmp.lmp.value, None, None)
+
+
+class ExternalRun:
+    """One run of the agglom.in scene on an open LAMMPS instance (`lmp`, made with the -vars
+    as `-var NAME VALUE` command-line arguments). `run()` returns the exit status."""
+
+    def __init__(self, lmp):
+        self.lmp = lmp
+        self.ptr = capsule(lmp)
+        self.fix = None
+        self.calls = 0        # callbacks so far: the first one is the run's set-up
+        self.laststep = 0
+        self.dump_every = 0
+        self.thermo_every = 1
+
+    def v(self, name):
+        return self.lmp.extract_variable(name)
+
+    def commands(self, text):
+        for line in text.strip().splitlines():
+            self.lmp.command(line.strip())
+
+    def run(self):
+        lmp = self.lmp
+        self.commands("""
+            units           si
+            atom_style      sphere
+            atom_modify     map array
+            boundary        p p p""")
+        glue.setup(self.ptr)  # validates the -vars; on a bad one: ERROR line and quit 1
+        if self.v("agglom_resume") > 0:
+            lmp.command(f"read_restart {glue._string_variable(lmp, 'agglom_resume_file')}")
+        else:
+            self.commands("""
+                region          box block 0 ${agglom_L} 0 ${agglom_L} 0 ${agglom_L}
+                create_box      1 box""")
+        cfg = glue._RUN["cfg"]
+        self.commands(f"""
+            fix             agglom all property/atom i_agg d2_off 3 i2_bond {cfg['max_bonds']} i_nxt
+            fix             agglom_body all property/atom d2_body 12
+            fix             agglom_axes all property/atom d2_axes 12
+            fix             agglom_dumpx all property/atom d2_{XN} 3""")
+        glue.create_scene(self.ptr)
+        self.commands(f"""
+            pair_style      zero ${{agglom_cut}}
+            pair_coeff      * *
+            neighbor        ${{agglom_skin}} bin
+            neigh_modify    every 1 delay 0 check yes
+            timestep        ${{agglom_dt}}
+            compute         {glue.PAIRS_COMPUTE} all property/local natom1 natom2
+            fix             {FIX_ID} all external pf/callback 1 1""")
+        lmp.set_fix_external_callback(FIX_ID, self.callback, None)
+        for name, _ in THERMO + [("done", None)]:
+            lmp.command(f"variable        {name} internal 0")
+        self.commands("""
+            thermo_style    custom step v_T v_Qa v_Qb v_Nagg v_KE v_impacts
+            thermo_modify   norm no
+            thermo          ${agglom_thermo}
+            fix             agglom_stop all halt 1 v_done > 0.5 error continue""")
+        self.dump_every = int(self.v("agglom_dump_every"))
+        self.thermo_every = int(self.v("agglom_thermo"))
+        self.laststep = int(self.v("agglom_nsteps"))
+        if self.dump_every > 0:
+            cols = glue.DUMP_COLUMNS.replace("x y z", f"d2_{XN}[1] d2_{XN}[2] d2_{XN}[3]")
+            self.commands(f"""
+                dump agglom_dump all custom ${{agglom_dump_every}} ${{agglom_dump_file}} {cols}
+                dump_modify agglom_dump sort id append ${{agglom_dump_append}}
+                dump_modify agglom_dump colname d2_{XN}[1] x colname d2_{XN}[2] y colname d2_{XN}[3] z""")
+        if self.v("agglom_restart_every") > 0:
+            lmp.command("restart ${agglom_restart_every} ${agglom_restart_file}.*")
+        self.fix = glue.AgglomFix(self.ptr)
+        try:
+            self.fix.init()
+        except glue.AgglomError:
+            return 1  # the ERROR line is printed
+        lmp.command("run             ${agglom_nsteps} upto")
+        glue.finish(self.ptr)  # a failed run quits here with status 1
+        return 0
+
+    def callback(self, caller, step, nlocal, tag, x, f):
+        """fix external, every step: contacts at `step`, then the flight to step + 1."""
+        setup = self.calls == 0
+        self.calls += 1
+        try:
+            if not setup:
+                glue.post_force(None)  # errors of any rank are gathered there
+            lmp = self.lmp
+            done = glue.v_done()
+            lmp.set_internal_variable("done", done)
+            if setup or step % self.thermo_every == 0 or step >= self.laststep or done:
+                for name, func in THERMO:
+                    lmp.set_internal_variable(name, getattr(glue, func)())
+            # fix halt stops the run at the end of a step with v_done set: no flight after it
+            # (the set-up flies whatever v_done says, as fix python/move's first step does)
+            if step >= self.laststep or (done and not setup):
+                return
+            if self.dump_every and step % self.dump_every == 0:
+                from lammps import LAMMPS_DOUBLE_2D
+                xn = lmp.numpy.extract_atom(f"d2_{XN}", LAMMPS_DOUBLE_2D, nlocal, 3)
+                xn[:nlocal] = x[:nlocal]
+            self.fix.initial_integrate(0)  # its errors reach post_force at the next step
+        except Exception as exc:  # a bug: post_force of the next step gathers it from any rank
+            glue._RUN["pending_error"] = glue._error_text(exc)
