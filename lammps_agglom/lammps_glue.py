@@ -73,7 +73,11 @@ sys.excepthook = _quiet_hook
 def _fail_setup(lmp, message):
     """Outside a run: one ERROR line on screen and in the log, then every rank quits."""
     text = message.replace('"', "'")
-    lmp.command(f'print "ERROR: {text}"')
+    # through a string variable: LAMMPS 2025's print refuses text with an odd number of '
+    lmp.command("variable agglom_error string none")
+    setter = getattr(lmp, "set_string_variable", None) or lmp.set_variable  # 2025 | 2021
+    setter("agglom_error", f"ERROR: {text}")
+    lmp.command('print "${agglom_error}"')
     lmp.command("quit 1")
 
 

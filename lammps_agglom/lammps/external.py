@@ -146,14 +146,15 @@ class ExternalRun:
             if setup or step % self.thermo_every == 0 or step >= self.laststep or done:
                 for name, func in THERMO:
                     lmp.set_internal_variable(name, getattr(glue, func)())
+            if self.dump_every and step % self.dump_every == 0:
+                # the dump at the end of this step shows x(step), as it does with python/move
+                from lammps import LAMMPS_DOUBLE_2D
+                xn = lmp.numpy.extract_atom(f"d2_{XN}", LAMMPS_DOUBLE_2D, nlocal, 3)
+                xn[:nlocal] = x[:nlocal]
             # fix halt stops the run at the end of a step with v_done set: no flight after it
             # (the set-up flies whatever v_done says, as fix python/move's first step does)
             if step >= self.laststep or (done and not setup):
                 return
-            if self.dump_every and step % self.dump_every == 0:
-                from lammps import LAMMPS_DOUBLE_2D
-                xn = lmp.numpy.extract_atom(f"d2_{XN}", LAMMPS_DOUBLE_2D, nlocal, 3)
-                xn[:nlocal] = x[:nlocal]
             self.fix.initial_integrate(0)  # its errors reach post_force at the next step
         except Exception as exc:  # a bug: post_force of the next step gathers it from any rank
             glue._RUN["pending_error"] = glue._error_text(exc)

@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# The pip-only path, as a user without root would take it: a fresh venv made with pip alone
+# (no --system-site-packages, no Debian LAMMPS), `pip install .` (LAMMPS from the PyPI `lammps`
+# wheel, MPI from the PyPI `mpich` package), then a short subset of the tests there:
+# tests/test_pip_path.py (same history and summary as Debian's lmp, np 1 and 2) and the pure
+# tests that need no lmp. Extra arguments go to pytest.
+#   AGGLOM_PIP_VENV  where the venv goes (default .pipvenv; it is made anew each time)
+#   PYTHON           the Python to make it from (default python3; 3.10 or newer)
+set -euo pipefail
+here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="${AGGLOM_PIP_VENV:-$here/.pipvenv}"
+python="${PYTHON:-python3}"
+
+start=$SECONDS
+rm -rf "$venv"
+"$python" -m venv "$venv"
+# the versions this path was checked with (docs/lammps-versions.md); plain `pip install .`
+# takes the newest
+"$venv/bin/python" -m pip install -q --disable-pip-version-check \
+  "lammps==2025.7.22.4.0" "mpich==5.0.2" "mpi4py==4.1.2" "numba==0.68.1" "MDAnalysis==2.11.0" \
+  "pytest>=7" "$here" 2>&1 | grep -v "is ignored: it is neither a file nor a directory" || true
+"$venv/bin/python" -c "import lammps_agglom, lammps, numba, numpy" \
+  || { echo "test-pip: the install in $venv is incomplete" >&2; exit 1; }
+echo "test-pip: fresh venv $venv with pip alone in $((SECONDS - start)) s"
+
+# run from a folder outside the checkout, so that the installed package (not ./lammps_agglom)
+# is what the tests import; Debian's lmp, OpenMPI and python3-lammps stay out of sight
+cd "$(mktemp -d)"
+unset PYTHONPATH
+export OMP_NUM_THREADS=1 PATH="$venv/bin:$PATH"
+exec "$venv/bin/python" -m pytest -p no:cacheprovider -c "$here/pyproject.toml" \
+  --rootdir "$here" "$here/tests/test_pip_path.py" "$here/tests/test_impact.py" \
+  "$here/tests/test_stats.py" "$here/tests/test_aggregates.py" -m "not lammps and not slow" "$@"

@@ -1,0 +1,147 @@
+"""The pip-only path (issue 14): `lammps-agglom run` on the PyPI `lammps` wheel (22 Jul 2025,
+no PYTHON package, so the engine is called back through fix external) gives the results that
+Debian's `lmp -in inputs/agglom.in` (29 Sep 2021, fix python/move) recorded.
+
+These tests run only in a venv made with pip alone (scripts/test-pip.sh makes one and runs
+them); anywhere else they are skipped, with the reason."""
+import hashlib
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+GOLDEN = ROOT / "tests" / "data" / "golden"
+BIN = Path(sys.prefix) / "bin"
+API = ["-var", "Qo", "5", "-var", "Ns", "400", "-var", "seed", "11", "-var", "steps", "2000"]
+NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds"}  # time, layout, a perf counter
+
+PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); import lammps; "
+         "l = lammps.lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite']); "
+         "print(int(l.has_package('PYTHON')), l.version())")
+
+
+def _probe():
+    """Why this is not a pip-path venv, or None. Asked in a child process: a LAMMPS instance
+    here would initialise MPI in pytest's own process."""
+    if not (BIN / "lammps-agglom").exists():
+        return f"no lammps-agglom in {BIN}: not a pip-path venv (scripts/test-pip.sh makes one)"
+    try:
+        out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
+                             timeout=60).stdout.split()
+    except subprocess.TimeoutExpired:
+        return "the LAMMPS python module hangs on start"
+    if len(out) != 2:
+        return "the LAMMPS python module does not start here (scripts/test-pip.sh makes a venv)"
+    if out[0] == "1":
+        return (f"this LAMMPS ({out[1]}) has the PYTHON package: not the pip-only path "
+                "(scripts/test-pip.sh runs these tests in a venv made with pip alone)")
+    return None
+
+
+WHY = _probe()
+pytestmark = [pytest.mark.pip, pytest.mark.skipif(WHY is not None, reason=WHY or "")]
+
+
+def run(workdir, args, np=1, check=True):
+    cmd = [str(BIN / "lammps-agglom"), "run", *args]
+    if np > 1:
+        cmd = [str(BIN / "mpiexec"), "-n", str(np)] + cmd
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=600,
+                          env=env)
+    if check:
+        assert proc.returncode == 0, f"{' '.join(cmd)}: {proc.returncode}\n{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}"
+    return proc
+
+
+def thermo(text):
+    """{column: [values]} of a log's first thermo block (LAMMPS 2025 indents its header)."""
+    lines = [line.strip() for line in text.splitlines()]
+    start = next(k for k, line in enumerate(lines) if line.startswith("Step "))
+    cols, rows = lines[start].split(), []
+    for line in lines[start + 1:]:
+        if line.startswith("Loop time") or not line:
+            break
+        rows.append(line.split())
+    return {c: [r[k] for r in rows if len(r) == len(cols)] for k, c in enumerate(cols)}
+
+
+def assert_same_as_recorded(workdir, name):
+    assert (workdir / "history.csv").read_bytes() == (GOLDEN / f"{name}.history.csv").read_bytes()
+    got = json.loads((workdir / "summary.json").read_text())
+    want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
+    for key, value in want.items():
+        if key not in NOT_RESULTS:
+            assert got[key] == value, (key, got[key], value)
+    assert thermo((workdir / "log.lammps").read_text()) == thermo(
+        (GOLDEN / f"{name}.thermo.txt").read_text())
+
+
+@pytest.mark.parametrize("np_", [1, 2])
+def test_api_scene_gives_debians_history_and_summary(tmp_path, np_):
+    """The issue's scene, recorded by Debian's lmp (tests/data/golden/api.*), at np 1 and 2."""
+    run(tmp_path, API, np=np_)
+    assert_same_as_recorded(tmp_path, "api")
+    assert json.loads((tmp_path / "summary.json").read_text())["ranks"] == np_
+
+
+# sha256 of dump files written by Debian's `lmp -in inputs/agglom.in` (LAMMPS 29Sep2021,
+# fix python/move) with these -vars: each frame at step n holds x(n), as there.
+DEBIAN_DUMPS = {
+    # ends at the step limit; frames every 50 steps
+    "steps": (API[:-1] + ["200", "-var", "dump_every", "50"],
+              "b31f9664b0f4ef77b57d4b1fe3b1fd3c792012ddf074105df3fb1194bef45a37"),
+    # the energy test (-var Qk) stops it at step 269, between two frames: the final state
+    # ends the dump (write_dump after the run)
+    "energy": (API[:-3] + ["-var", "Qk", "0.07", "-var", "dump_every", "50"],
+               "62315ff824ad5f93909280f6a96e943e7124bd6b739ead98b5e7b2f69d579b3c"),
+}
+
+
+@pytest.mark.parametrize("case", list(DEBIAN_DUMPS))
+def test_dump_is_debians_byte_for_byte(tmp_path, case):
+    args, sha = DEBIAN_DUMPS[case]
+    run(tmp_path, args)
+    assert hashlib.sha256((tmp_path / "dump.agglom").read_bytes()).hexdigest() == sha
+
+
+def test_resume_continues_bit_for_bit(tmp_path):
+    """Restart files of this path hold x(n+1) (the callback has flown ahead when LAMMPS writes
+    them); a run resumed from one rewrites x from the rigid state and ends as the whole run."""
+    scene = ["-var", "Qo", "10", "-var", "Qh", "100", "-var", "Ns", "200", "-var", "seed", "7",
+             "-var", "steps", "300", "-var", "thermo_every", "50", "-var", "restart_every", "100"]
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    whole.mkdir()
+    part.mkdir()
+    run(whole, scene)
+    for name in ("restart.agglom.200", "restart.agglom.200.json"):
+        (part / name).write_bytes((whole / name).read_bytes())
+    run(part, scene + ["-var", "resume", "restart.agglom.200"])
+    assert (part / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (whole, part))
+    assert a["adhesions"] > 0 and a["bonds_broken"] > 0  # a scene with merges and splits
+    assert {k: v for k, v in a.items() if k not in NOT_RESULTS} == \
+        {k: v for k, v in b.items() if k not in NOT_RESULTS}
+
+
+@pytest.mark.parametrize("np_", [1, 2])
+def test_bad_var_stops_with_one_error_line(tmp_path, np_):
+    """As with lmp: one ERROR line (LAMMPS 2025's print refuses the ' of V'_min), status 1."""
+    proc = run(tmp_path, ["-var", "Qo", "-1"], np=np_, check=False)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode != 0
+    assert [line for line in out.splitlines() if line.startswith("ERROR")] == \
+        ["ERROR: -var Qo -1.0 is invalid: it must be > 0 (V_o = Qo * V'_min)"]
+    assert "Traceback" not in out
+
+
+def test_python_callback_is_refused_without_the_python_package(tmp_path):
+    proc = run(tmp_path, ["--callback", "python"], check=False)
+    errors = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
+    assert proc.returncode == 1
+    assert len(errors) == 1 and errors[0].startswith(
+        "ERROR: --callback python needs LAMMPS's PYTHON package"), errors
