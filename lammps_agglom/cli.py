@@ -63,7 +63,7 @@ def main(argv=None):
     for name, value in args.var:
         cmdargs += ["-var", name, value]
     lmp = lammps(cmdargs=cmdargs, comm=comm) if comm is not None else lammps(cmdargs=cmdargs)
-    python = lmp.has_package("PYTHON")
+    python = "PYTHON" in lmp.installed_packages  # has_package() is newer than 2021
     how = args.callback if args.callback != "auto" else ("python" if python else "external")
     if how == "python" and not python:
         _error(lmp, "--callback python needs LAMMPS's PYTHON package, which this LAMMPS "

@@ -78,6 +78,12 @@ class ExternalRun:
 
     def run(self):
         lmp = self.lmp
+        if not hasattr(lmp, "set_internal_variable"):
+            if lmp.extract_setting("world_rank") == 0:
+                print(f"ERROR: --callback external needs LAMMPS 7Feb2024 or later (its python "
+                      f"module's set_internal_variable); this LAMMPS is {lmp.version()}: use "
+                      "--callback python (fix python/move) or pip install lammps", flush=True)
+            return 1
         self.commands("""
             units           si
             atom_style      sphere
