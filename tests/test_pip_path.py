@@ -21,7 +21,7 @@ NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds"}  # time, layout, a
 
 PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); import lammps; "
          "l = lammps.lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite']); "
-         "print(int(l.has_package('PYTHON')), l.version())")
+         "print(int('PYTHON' in l.installed_packages), l.version())")
 
 
 def _probe():
