@@ -16,11 +16,16 @@ rm -rf "$venv"
 "$python" -m venv "$venv"
 # the versions this path was checked with (docs/lammps-versions.md); plain `pip install .`
 # takes the newest
-"$venv/bin/python" -m pip install -q --disable-pip-version-check \
-  "lammps==2025.7.22.4.0" "mpich==5.0.2" "mpi4py==4.1.2" "numba==0.68.1" "MDAnalysis==2.11.0" \
-  "pytest>=7" "$here" 2>&1 | grep -v "is ignored: it is neither a file nor a directory" || true
-"$venv/bin/python" -c "import lammps_agglom, lammps, numba, numpy" \
-  || { echo "test-pip: the install in $venv is incomplete" >&2; exit 1; }
+# (MDAnalysis 2.11 needs Python 3.11; 2.9 is the newest for 3.10)
+log="$(mktemp)"
+if ! "$venv/bin/python" -m pip install -q --disable-pip-version-check \
+    "lammps==2025.7.22.4.0" "mpich==5.0.2" "mpi4py==4.1.2" "numba==0.68.1" \
+    "MDAnalysis==2.11.0; python_version >= '3.11'" "MDAnalysis==2.9.0; python_version < '3.11'" \
+    "pytest>=7" "$here" > "$log" 2>&1; then
+  grep -v "is ignored: it is neither a file nor a directory" "$log" >&2
+  echo "test-pip: pip install into $venv failed" >&2
+  exit 1
+fi
 echo "test-pip: fresh venv $venv with pip alone in $((SECONDS - start)) s"
 
 # run from a folder outside the checkout, so that the installed package (not ./lammps_agglom)

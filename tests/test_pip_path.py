@@ -3,7 +3,8 @@ no PYTHON package, so the engine is called back through fix external) gives the 
 Debian's `lmp -in inputs/agglom.in` (29 Sep 2021, fix python/move) recorded.
 
 These tests run only in a venv made with pip alone (scripts/test-pip.sh makes one and runs
-them); anywhere else they are skipped, with the reason."""
+them); anywhere else they are skipped, with the reason. The last test runs the same command in
+scripts/setup.sh's venv, where it runs inputs/agglom.in through fix python/move."""
 import hashlib
 import json
 import os
@@ -25,25 +26,29 @@ PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); 
 
 
 def _probe():
-    """Why this is not a pip-path venv, or None. Asked in a child process: a LAMMPS instance
-    here would initialise MPI in pytest's own process."""
+    """("pip" | "python" | None, why not the pip path). Asked in a child process: a LAMMPS
+    instance here would initialise MPI in pytest's own process."""
     if not (BIN / "lammps-agglom").exists():
-        return f"no lammps-agglom in {BIN}: not a pip-path venv (scripts/test-pip.sh makes one)"
+        return None, f"no lammps-agglom in {BIN}: not a pip-path venv (scripts/test-pip.sh makes one)"
     try:
         out = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True,
                              timeout=60).stdout.split()
     except subprocess.TimeoutExpired:
-        return "the LAMMPS python module hangs on start"
+        return None, "the LAMMPS python module hangs on start"
     if len(out) != 2:
-        return "the LAMMPS python module does not start here (scripts/test-pip.sh makes a venv)"
+        return None, "the LAMMPS python module does not start here (scripts/test-pip.sh makes a venv)"
     if out[0] == "1":
-        return (f"this LAMMPS ({out[1]}) has the PYTHON package: not the pip-only path "
-                "(scripts/test-pip.sh runs these tests in a venv made with pip alone)")
-    return None
+        return "python", (f"this LAMMPS ({out[1]}) has the PYTHON package: not the pip-only path "
+                          "(scripts/test-pip.sh runs these tests in a venv made with pip alone)")
+    return "pip", ""
 
 
-WHY = _probe()
-pytestmark = [pytest.mark.pip, pytest.mark.skipif(WHY is not None, reason=WHY or "")]
+KIND, WHY = _probe()
+
+
+def PIP(test):
+    """A test of the pip-only path: marked `pip`, skipped elsewhere with the reason."""
+    return pytest.mark.pip(pytest.mark.skipif(KIND != "pip", reason=WHY)(test))
 
 
 def run(workdir, args, np=1, check=True):
@@ -81,6 +86,7 @@ def assert_same_as_recorded(workdir, name):
         (GOLDEN / f"{name}.thermo.txt").read_text())
 
 
+@PIP
 @pytest.mark.parametrize("np_", [1, 2])
 def test_api_scene_gives_debians_history_and_summary(tmp_path, np_):
     """The issue's scene, recorded by Debian's lmp (tests/data/golden/api.*), at np 1 and 2."""
@@ -102,6 +108,7 @@ DEBIAN_DUMPS = {
 }
 
 
+@PIP
 @pytest.mark.parametrize("case", list(DEBIAN_DUMPS))
 def test_dump_is_debians_byte_for_byte(tmp_path, case):
     args, sha = DEBIAN_DUMPS[case]
@@ -109,6 +116,7 @@ def test_dump_is_debians_byte_for_byte(tmp_path, case):
     assert hashlib.sha256((tmp_path / "dump.agglom").read_bytes()).hexdigest() == sha
 
 
+@PIP
 def test_resume_continues_bit_for_bit(tmp_path):
     """Restart files of this path hold x(n+1) (the callback has flown ahead when LAMMPS writes
     them); a run resumed from one rewrites x from the rigid state and ends as the whole run."""
@@ -128,6 +136,7 @@ def test_resume_continues_bit_for_bit(tmp_path):
         {k: v for k, v in b.items() if k not in NOT_RESULTS}
 
 
+@PIP
 @pytest.mark.parametrize("np_", [1, 2])
 def test_bad_var_stops_with_one_error_line(tmp_path, np_):
     """As with lmp: one ERROR line (LAMMPS 2025's print refuses the ' of V'_min), status 1."""
@@ -139,9 +148,27 @@ def test_bad_var_stops_with_one_error_line(tmp_path, np_):
     assert "Traceback" not in out
 
 
+@PIP
 def test_python_callback_is_refused_without_the_python_package(tmp_path):
     proc = run(tmp_path, ["--callback", "python"], check=False)
     errors = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
     assert proc.returncode == 1
     assert len(errors) == 1 and errors[0].startswith(
         "ERROR: --callback python needs LAMMPS's PYTHON package"), errors
+
+
+@pytest.mark.lammps
+@pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
+@pytest.mark.skipif(KIND != "python", reason="needs a LAMMPS with the PYTHON package "
+                    "(scripts/setup.sh's venv)")
+def test_cli_runs_agglom_in_where_python_exists(tmp_path, np_):
+    """The other path of the same command: inputs/agglom.in in-process (fix python/move)."""
+    cmd = [str(BIN / "lammps-agglom"), "run", *API]
+    if np_ > 1:
+        cmd = ["mpirun", "-np", str(np_), "--oversubscribe"] + cmd
+    env = dict(os.environ, OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1",
+               OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
+                          env=env, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert_same_as_recorded(tmp_path, "api")
