@@ -100,8 +100,7 @@ class ExternalRun:
         self.commands(f"""
             fix             agglom all property/atom i_agg d2_off 3 i2_bond {cfg['max_bonds']} i_nxt
             fix             agglom_body all property/atom d2_body 12
-            fix             agglom_axes all property/atom d2_axes 12
-            fix             agglom_dumpx all property/atom d2_{XN} 3""")
+            fix             agglom_axes all property/atom d2_axes 12""")
         glue.create_scene(self.ptr)
         self.commands(f"""
             pair_style      zero ${{agglom_cut}}
@@ -125,6 +124,7 @@ class ExternalRun:
         if self.dump_every > 0:
             cols = glue.DUMP_COLUMNS.replace("x y z", f"d2_{XN}[1] d2_{XN}[2] d2_{XN}[3]")
             self.commands(f"""
+                fix             agglom_dumpx all property/atom d2_{XN} 3
                 dump agglom_dump all custom ${{agglom_dump_every}} ${{agglom_dump_file}} {cols}
                 dump_modify agglom_dump sort id append ${{agglom_dump_append}}
                 dump_modify agglom_dump colname d2_{XN}[1] x colname d2_{XN}[2] y colname d2_{XN}[3] z""")
