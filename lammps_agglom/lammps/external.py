@@ -4,9 +4,11 @@ The PyPI `lammps` wheel (22 Jul 2025) has no PYTHON package: no `python` command
 `fix python/move`, no `fix python/invoke` and no python-style variables. It has
 `fix external pf/callback`, whose Python callback LAMMPS calls in `post_force` of every step
 and once in the run's set-up. This module issues, from Python, the commands that
-inputs/agglom.in issues, and drives the same glue functions (lammps_agglom.lammps_glue:
-setup, create_scene, AgglomFix, post_force, finish), so that the same -vars give the same
-history and summary. It decides nothing about the physics.
+inputs/agglom.in issues, and drives the same functions of this layer (commands.setup,
+commands.create_scene, fix.AgglomFix, fix.post_force, the thermo functions of fix.py,
+commands.finish), so that the same -vars give the same history and summary. It decides
+nothing about the physics. Simulation.run() (lammps_agglom/api.py) calls `run()` where
+backend.choose() says `external`.
 
 The one difference is when the free flight runs. With fix python/move, step n is
     initial_integrate: flight to x(n)  ->  neighbor check/rebuild on x(n)  ->  post_force: contacts at n
@@ -30,12 +32,15 @@ import ctypes
 import os
 import sys
 
-from .. import lammps_glue as glue
+from ..formats import dump_columns_text
+from . import commands, fix
+from .atoms import PAIRS_COMPUTE
+from .lib import AgglomError, string_variable
 
 FIX_ID = "agglom_move"     # fix external pf/callback: contacts at n, then flight to n+1
 XN = "agglom_xn"           # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
-THERMO = [("T", "v_T"), ("Qa", "v_Qa"), ("Qb", "v_Qb"), ("Nagg", "v_aggregates"),
-          ("KE", "v_ke_ratio"), ("impacts", "v_impacts")]  # variable name, glue function
+THERMO = [("T", fix.v_T), ("Qa", fix.v_Qa), ("Qb", fix.v_Qb), ("Nagg", fix.v_aggregates),
+          ("KE", fix.v_ke_ratio), ("impacts", fix.v_impacts)]  # variable, thermo function
 
 
 def preload_mpi():
@@ -48,7 +53,7 @@ def preload_mpi():
 
 
 def capsule(lmp):
-    """A PyCapsule of the LAMMPS handle, as LAMMPS passes it to Python callbacks: the glue's
+    """A PyCapsule of the LAMMPS handle, as LAMMPS passes it to Python callbacks: the layer's
     functions take that (`lammps(ptr=...)`)."""
     new = ctypes.pythonapi.PyCapsule_New
     new.restype = ctypes.py_object
@@ -56,12 +61,19 @@ def capsule(lmp):
     return new(lmp.lmp.value, None, None)
 
 
-class ExternalRun:
-    """One run of the agglom.in scene on an open LAMMPS instance (`lmp`, made with the -vars
-    as `-var NAME VALUE` command-line arguments). `run()` returns the exit status."""
+def run(lmp, r):
+    """Simulation.run()'s time loop on `lmp` for the begun Run `r`; a failure leaves r.failed
+    set (its ERROR line printed) and returns."""
+    r.from_input = False
+    ExternalRun(lmp, r).run()
 
-    def __init__(self, lmp):
-        self.lmp = lmp
+
+class ExternalRun:
+    """The agglom.in scene on an open LAMMPS instance `lmp` (made with the run's -vars on its
+    command line) for the begun Run `r`."""
+
+    def __init__(self, lmp, r):
+        self.lmp, self.r = lmp, r
         self.ptr = capsule(lmp)
         self.fix = None
         self.calls = 0        # callbacks so far: the first one is the run's set-up
@@ -77,38 +89,35 @@ class ExternalRun:
             self.lmp.command(line.strip())
 
     def run(self):
-        lmp = self.lmp
-        if not hasattr(lmp, "set_internal_variable"):
-            if lmp.extract_setting("world_rank") == 0:
-                print(f"ERROR: --callback external needs LAMMPS 7Feb2024 or later (its python "
-                      f"module's set_internal_variable); this LAMMPS is {lmp.version()}: use "
-                      "--callback python (fix python/move) or pip install lammps", flush=True)
-            return 1
+        lmp, r = self.lmp, self.r
         self.commands("""
             units           si
             atom_style      sphere
             atom_modify     map array
             boundary        p p p""")
-        glue.setup(self.ptr)  # validates the -vars; on a bad one: ERROR line and quit 1
+        commands.setup(self.ptr)  # a bad option: its ERROR line, r.failed
+        if r.failed:
+            return
         if self.v("agglom_resume") > 0:
-            lmp.command(f"read_restart {glue._string_variable(lmp, 'agglom_resume_file')}")
+            lmp.command(f"read_restart {string_variable(lmp, 'agglom_resume_file')}")
         else:
             self.commands("""
                 region          box block 0 ${agglom_L} 0 ${agglom_L} 0 ${agglom_L}
                 create_box      1 box""")
-        cfg = glue._RUN["cfg"]
         self.commands(f"""
-            fix             agglom all property/atom i_agg d2_off 3 i2_bond {cfg['max_bonds']} i_nxt
+            fix             agglom all property/atom i_agg d2_off 3 i2_bond {r.opts.max_bonds} i_nxt
             fix             agglom_body all property/atom d2_body 12
             fix             agglom_axes all property/atom d2_axes 12""")
-        glue.create_scene(self.ptr)
+        commands.create_scene(self.ptr)
+        if r.failed:
+            return
         self.commands(f"""
             pair_style      zero ${{agglom_cut}}
             pair_coeff      * *
             neighbor        ${{agglom_skin}} bin
             neigh_modify    every 1 delay 0 check yes
             timestep        ${{agglom_dt}}
-            compute         {glue.PAIRS_COMPUTE} all property/local natom1 natom2
+            compute         {PAIRS_COMPUTE} all property/local natom1 natom2
             fix             {FIX_ID} all external pf/callback 1 1""")
         lmp.set_fix_external_callback(FIX_ID, self.callback, None)
         for name, _ in THERMO + [("done", None)]:
@@ -122,7 +131,7 @@ class ExternalRun:
         self.thermo_every = int(self.v("agglom_thermo"))
         self.laststep = int(self.v("agglom_nsteps"))
         if self.dump_every > 0:
-            cols = glue.DUMP_COLUMNS.replace("x y z", f"d2_{XN}[1] d2_{XN}[2] d2_{XN}[3]")
+            cols = dump_columns_text().replace("x y z", f"d2_{XN}[1] d2_{XN}[2] d2_{XN}[3]")
             self.commands(f"""
                 fix             agglom_dumpx all property/atom d2_{XN} 3
                 dump agglom_dump all custom ${{agglom_dump_every}} ${{agglom_dump_file}} {cols}
@@ -130,14 +139,14 @@ class ExternalRun:
                 dump_modify agglom_dump colname d2_{XN}[1] x colname d2_{XN}[2] y colname d2_{XN}[3] z""")
         if self.v("agglom_restart_every") > 0:
             lmp.command("restart ${agglom_restart_every} ${agglom_restart_file}.*")
-        self.fix = glue.AgglomFix(self.ptr)
+        self.fix = fix.AgglomFix(self.ptr)
         try:
-            self.fix.init()
-        except glue.AgglomError:
-            return 1  # the ERROR line is printed
+            self.fix.init()  # prints the ERROR line of a failure
+        except AgglomError as exc:
+            r.failed = str(exc)
+            return
         lmp.command("run             ${agglom_nsteps} upto")
-        glue.finish(self.ptr)  # a failed run quits here with status 1
-        return 0
+        commands.finish(self.ptr)
 
     def callback(self, caller, step, nlocal, tag, x, f):
         """fix external, every step: contacts at `step`, then the flight to step + 1."""
@@ -145,13 +154,13 @@ class ExternalRun:
         self.calls += 1
         try:
             if not setup:
-                glue.post_force(None)  # errors of any rank are gathered there
+                fix.post_force(None)  # errors of any rank are gathered there
             lmp = self.lmp
-            done = glue.v_done()
+            done = fix.v_done()
             lmp.set_internal_variable("done", done)
             if setup or step % self.thermo_every == 0 or step >= self.laststep or done:
                 for name, func in THERMO:
-                    lmp.set_internal_variable(name, getattr(glue, func)())
+                    lmp.set_internal_variable(name, func())
             if self.dump_every and step % self.dump_every == 0:
                 # the dump at the end of this step shows x(step), as it does with python/move
                 from lammps import LAMMPS_DOUBLE_2D
@@ -163,4 +172,4 @@ class ExternalRun:
                 return
             self.fix.initial_integrate(0)  # its errors reach post_force at the next step
         except Exception as exc:  # a bug: post_force of the next step gathers it from any rank
-            glue._RUN["pending_error"] = glue._error_text(exc)
+            self.r.pending_error = fix.error_text(exc)
