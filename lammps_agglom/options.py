@@ -313,21 +313,6 @@ class RunOptions:
             out.update(chain_values(self))
         return out
 
-    def make_scene(self):
-        """The validated, derived `scene.Scene` of these options."""
-        from .scene import Scene
-        scene = Scene(**self.scene_values())
-        scene.derive()
-        return scene
-
-    def material(self, scene):
-        """`impact.Material` of these options (sigma_u = Qh H)."""
-        from .impact import Material
-        return Material(H=scene.H, A_o=scene.A_o, A_f=scene.A_f, zeta=scene.zeta, mu=scene.mu,
-                        sigma_u=scene.Q_h * scene.H if math.isfinite(scene.Q_h) else math.inf,
-                        rho=scene.rho, restitution=self.restitution,
-                        friction_cap=bool(self.friction_cap), tol_e=self.tol_e)
-
 
 @functools.lru_cache(maxsize=None)
 def _spec_table():

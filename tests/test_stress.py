@@ -17,7 +17,8 @@ from lammps_agglom.engine.contacts import NearPairs, candidate_pairs, minimum_im
 from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.options import RunOptions
-from lammps_agglom.scene import generate
+from lammps_agglom.impact import material_of
+from lammps_agglom.scene import generate, scene_of
 
 DRIFT = 1e-10        # momentum and angular momentum, relative (the issue's bar)
 ROUNDOFF = 1e-12     # an impact's relative energy change that would count as a rise
@@ -108,10 +109,10 @@ def test_stress_run(name, variables, tmp_path):
 def _busy_tables():
     """A dense, sticky, breakable scene advanced until many pairs touch."""
     opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=2.0)
-    scene = opts.make_scene()
+    scene = scene_of(opts)
     pos, rad, vel = generate(scene)
     t = kstate.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3, 12)
-    p = kparams.pack_params(opts.material(scene))
+    p = kparams.pack_params(material_of(opts, scene))
     n = len(rad)
     allpairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     return t, p, candidate_pairs(allpairs + 1, n), scene.derived["dt"]

@@ -9,7 +9,7 @@ from ..chain import chain_scene
 from ..engine import state as kstate
 from ..formats import RESTART_FILE, dump_columns_text
 from ..options import OptionError, RunOptions, specs
-from ..scene import generate
+from ..scene import generate, scene_of
 from . import output, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, sync_atoms
@@ -31,7 +31,7 @@ def setup(ptr):
     try:
         if r is None:
             opts = RunOptions.from_vars(read_vars(lmp, specs()))
-            r = runs.Run(opts, opts.make_scene())
+            r = runs.Run(opts, scene_of(opts))
         if r.opts.resume != "none":
             r.resume = restart.read_sidecar(r.opts.resume, restart.scene_id(r))
     except (OptionError, ValueError, OverflowError) as exc:
