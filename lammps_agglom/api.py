@@ -5,9 +5,10 @@
 
 `Simulation(**options)` takes the -var names of inputs/agglom.in (inputs/README.md) as
 keywords, checked by `RunOptions` at once. `.run()` creates a LAMMPS instance in this process
-(LAMMPS's Python module, `lammps.lammps`), runs the same input file that `lmp -in` runs, in the
-current directory or `workdir`, and returns the summary dict (the keys of summary.json). It
-writes the same files: log.lammps, history.csv, summary.json, and the dump and restarts when
+(LAMMPS's Python module, `lammps.lammps`), runs the same input file that `lmp -in` runs (on a
+LAMMPS without the PYTHON package, its commands through fix external: lammps/external.py),
+in the current directory or `workdir`, and returns the summary dict (the keys of
+summary.json). It writes the same files: log.lammps, history.csv, summary.json, and the dump and restarts when
 asked. Under mpirun every rank calls `.run()` (mpi4py's COMM_WORLD, or `comm=`); every rank
 gets the summary. Runs follow one another in one process: each has its own LAMMPS instance and
 its own lammps.lammps.run.Run.
@@ -28,10 +29,11 @@ class SimulationError(RuntimeError):
 class Simulation:
     """One run of the agglomeration model; see the module docstring and docs/api.md."""
 
-    def __init__(self, workdir=None, comm=None, **options):
+    def __init__(self, workdir=None, comm=None, callback="auto", **options):
         self.options = RunOptions.of(**options)   # OptionError: one line, as the -var would
         self.workdir = None if workdir is None else Path(workdir)
         self.comm = comm
+        self.callback = callback  # auto | python | external (lammps/backend.py)
         self.summary = None
 
     def __repr__(self):
@@ -48,6 +50,8 @@ class Simulation:
     def run(self):
         """Run to the end; returns the summary dict. Raises SimulationError if the run
         stopped with an ERROR (the input's files are left as `lmp -in` leaves them)."""
+        from .lammps.external import preload_mpi
+        preload_mpi()  # the PyPI wheel's MPI, before lammps and mpi4py load
         from lammps import lammps
 
         from .lammps import backend
@@ -63,8 +67,18 @@ class Simulation:
         try:
             lmp = lammps(cmdargs=self.cmdargs(), comm=comm) if comm is not None else \
                 lammps(cmdargs=self.cmdargs())
-            path = backend.input_file(backend.choose(lmp), opts.scene)
-            lmp.file(str(path))
+            try:
+                how = backend.choose(lmp, self.callback)
+            except RuntimeError as exc:
+                if lmp.extract_setting("world_rank") == 0:
+                    print(f"ERROR: {exc}", flush=True)
+                r.failed = str(exc)
+                how = None
+            if how == backend.EXTERNAL:
+                from .lammps import external
+                external.run(lmp, r)
+            elif how is not None:
+                lmp.file(str(backend.input_file(how, opts.scene)))
         finally:
             if lmp is not None:
                 lmp.close()

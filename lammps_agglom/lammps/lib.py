@@ -32,6 +32,8 @@ def string_variable(lmp, name):
     equal- and atom-style variables, while its C call returns the text for other styles."""
     from lammps import constants
     if hasattr(constants, "LMP_VAR_STRING"):  # newer LAMMPS
+        if not lmp.has_id("variable", name):
+            return None  # undefined: LAMMPS 2025 raises on it instead of returning NULL
         val = lmp.extract_variable(name, None, constants.LMP_VAR_STRING)
         return None if val is None else str(val)
     f = lmp.lib.lammps_extract_variable
@@ -60,14 +62,18 @@ def fail_setup(lmp, message, run=None):
     skipped (jump to its end label) and Simulation.run() raises, since quit would end the
     caller's process."""
     # the screen gets the exact line from rank 0; the log a copy through LAMMPS's print,
-    # which would expand $ and split at quotes
+    # which would expand $ (and, in 2025, refuses an odd number of '): through a string variable
     if rank(lmp) == 0:
         say(f"ERROR: {message}")
     text = message.replace('"', "'").replace("$", "(dollar)")
-    lmp.command(f'print "ERROR: {text}" screen no')
+    lmp.command("variable agglom_error string none")
+    setter = getattr(lmp, "set_string_variable", None) or lmp.set_variable  # 2025 | 2021
+    setter("agglom_error", f"ERROR: {text}")
+    lmp.command('print "${agglom_error}" screen no')
     if run is not None and run.api:
         run.failed = message
-        lmp.command(f"jump SELF {END_LABEL}")
+        if run.from_input:  # commands issued from Python (lammps/external.py) just stop
+            lmp.command(f"jump SELF {END_LABEL}")
         return
     lmp.command("quit 1")
 

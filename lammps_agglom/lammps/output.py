@@ -54,7 +54,8 @@ def history_row(run, step):
     run.last_hist = step
     run.max_size = max(run.max_size, int(run.tables.size.max()))
     with open(run.opts.history, "a") as fh:
-        fh.write(",".join(repr(o[k]) if isinstance(o[k], float) else str(o[k])
+        # float(): numpy 2 writes repr(np.float64(x)) as "np.float64(x)"
+        fh.write(",".join(repr(float(o[k])) if isinstance(o[k], float) else str(o[k])
                           for k in HISTORY_COLUMNS) + "\n")
 
 

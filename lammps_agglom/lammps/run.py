@@ -21,6 +21,7 @@ class Run:
     def __init__(self, opts, scene, api=False):
         d = scene.derived
         self.opts, self.scene, self.api = opts, scene, api
+        self.from_input = True       # wired by an input file; False: by lammps/external.py
         self.resume = None           # the restart sidecar dict of -var resume, or None
         self.nsteps = int(min(opts.steps, math.ceil(opts.Tmax / d["T_per_step"])))
         # contacts only: d < a_i + a_j <= 2 a_max (the polydisperse scene's largest radius)
