@@ -187,3 +187,16 @@ def load_script(name, module_name=None):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def assert_recorded_summary(got, want, not_results=("wall_seconds", "ranks")):
+    """Every key of a recorded summary `want` has its value in `got` (but the keys in
+    not_results); new keys are allowed, in the `scene` block too (tests/data/golden/README.md)."""
+    for key, value in want.items():
+        if key in not_results:
+            continue
+        if key == "scene":
+            for k, v in value.items():
+                assert got["scene"][k] == v, ("scene", k, got["scene"][k], v)
+        else:
+            assert got[key] == value, (key, got[key], value)

@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from helpers import ROOT
+from helpers import ROOT, assert_recorded_summary
 
 GOLDEN = ROOT / "tests" / "data" / "golden"
 SCENES = [line.split() for line in (GOLDEN / "scenes.txt").read_text().splitlines() if line.strip()]
@@ -46,14 +46,7 @@ def test_outputs_are_byte_identical_to_the_recorded_ones(lmp_run, scene, np_):
     history = (lmp_run.dir / "history.csv").read_bytes()
     assert history == (GOLDEN / f"{name}.history.csv").read_bytes()
     want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
-    for key, value in want.items():
-        if key in NOT_RESULTS:
-            continue
-        if key == "scene":
-            for k, v in value.items():
-                assert summary["scene"][k] == v, (k, summary["scene"][k], v)
-        else:
-            assert summary[key] == value, (key, summary[key], value)
+    assert_recorded_summary(summary, want, NOT_RESULTS)
     got = _thermo((lmp_run.dir / "log.lammps").read_text())
     ref = _thermo((GOLDEN / f"{name}.thermo.txt").read_text())
     for col, values in ref.items():

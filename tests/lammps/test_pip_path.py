@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from helpers import assert_recorded_summary
+
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 BIN = Path(sys.prefix) / "bin"
@@ -79,9 +81,7 @@ def assert_same_as_recorded(workdir, name):
     assert (workdir / "history.csv").read_bytes() == (GOLDEN / f"{name}.history.csv").read_bytes()
     got = json.loads((workdir / "summary.json").read_text())
     want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
-    for key, value in want.items():
-        if key not in NOT_RESULTS:
-            assert got[key] == value, (key, got[key], value)
+    assert_recorded_summary(got, want, NOT_RESULTS)
     assert thermo((workdir / "log.lammps").read_text()) == thermo(
         (GOLDEN / f"{name}.thermo.txt").read_text())
 
