@@ -200,3 +200,14 @@ def assert_recorded_summary(got, want, not_results=("wall_seconds", "ranks")):
                 assert got["scene"][k] == v, ("scene", k, got["scene"][k], v)
         else:
             assert got[key] == value, (key, got[key], value)
+
+
+def one_error_line(proc):
+    """A rejected run: non-zero exit, exactly one line with ERROR, no traceback. Returns
+    (that line, the whole output)."""
+    out = proc.stdout + proc.stderr
+    errors = [l for l in out.splitlines() if "ERROR" in l]
+    assert proc.returncode != 0
+    assert len(errors) == 1, out[-3000:]
+    assert "Traceback" not in out
+    return errors[0], out

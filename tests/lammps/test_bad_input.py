@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from helpers import run_lmp
+from helpers import one_error_line, run_lmp
 
 pytestmark = pytest.mark.lammps
 SMALL = dict(Ns=200, Tmax=0.5)
@@ -77,12 +77,9 @@ def test_bad_input_stops_with_one_error_line(case, np_, tmp_path, restart_dir):
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     proc, _ = run_lmp(tmp_path, input_name, dict(SMALL, **variables), np=np_, timeout=60,
                       check=False)
-    out = proc.stdout + proc.stderr
-    errors = [l for l in out.splitlines() if "ERROR" in l]
-    assert proc.returncode != 0
-    assert len(errors) == 1, out[-3000:]
-    assert errors[0].startswith("ERROR: ") and message in errors[0], errors[0]
-    assert "Traceback" not in out and "not reached" not in out
+    line, out = one_error_line(proc)
+    assert line.startswith("ERROR: ") and message in line, line
+    assert "not reached" not in out
     for name, content in before.items():
         assert (tmp_path / name).read_bytes() == content, f"{name} was changed"
     assert not (tmp_path / "log.lammps").read_text().count("Step "), "a run started"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import ROOT, run_lmp
+from helpers import ROOT, one_error_line, run_lmp
 
 SMALL = dict(Ns=200, Tmax=0.5)
 RESTART = "restart.agglom.20"
@@ -103,12 +103,8 @@ def test_round2_bad_input_one_catalogued_error_line(case, np_, tmp_path, restart
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.is_file()}
     proc, _ = run_lmp(tmp_path, input_name, dict(SMALL, **variables), np=np_, timeout=60,
                       check=False)
-    out = proc.stdout + proc.stderr
-    errors = [l for l in out.splitlines() if "ERROR" in l]
-    assert proc.returncode != 0
-    assert len(errors) == 1, out[-3000:]
-    assert matches(errors[0], message), f"\n{errors[0]}\n{message}"
-    assert "Traceback" not in out
+    line, out = one_error_line(proc)
+    assert matches(line, message), f"\n{line}\n{message}"
     for name, content in before.items():
         assert (tmp_path / name).read_bytes() == content, f"{name} was changed"
     assert not [p.name for p in tmp_path.iterdir() if p.name.startswith(".agglom-probe")]

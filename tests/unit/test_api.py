@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from helpers import ROOT, run_lmp
+from helpers import ROOT, assert_recorded_summary, run_lmp
 
 GOLDEN = ROOT / "tests" / "data" / "golden"
 API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
@@ -68,9 +68,7 @@ def test_simulation_gives_what_lmp_gives(tmp_path, np_):
     _same_results(out["summary"], by_lmp)
     assert out["summary"]["ranks"] == np_
     recorded = json.loads((GOLDEN / "api.summary.json").read_text())
-    got = {k: out["summary"][k] for k in recorded}
-    got["scene"] = {k: got["scene"][k] for k in recorded["scene"]}  # new scene keys allowed
-    _same_results(got, recorded)
+    assert_recorded_summary(out["summary"], recorded)
     history = (tmp_path / "api" / "history.csv").read_bytes()
     assert history == (tmp_path / "lmp" / "history.csv").read_bytes()
     assert history == (GOLDEN / "api.history.csv").read_bytes()
