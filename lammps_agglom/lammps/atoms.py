@@ -60,8 +60,9 @@ def _int_columns(lmp, name, nlocal, ncols):
 
 def fix_hint(max_bonds):
     return (f"define 'fix agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt', "
-            "'fix agglom_body all property/atom d2_body 12' and 'fix agglom_axes all "
-            "property/atom d2_axes 12' before agglom_scene, as inputs/agglom.in does")
+            "'fix agglom_body all property/atom d2_body 12', 'fix agglom_axes all "
+            "property/atom d2_axes 12' and 'fix agglom_frame all property/atom d2_frame 14' "
+            "before agglom_scene, as inputs/agglom.in does")
 
 
 def check_input(lmp, max_bonds):

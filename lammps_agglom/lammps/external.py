@@ -107,7 +107,8 @@ class ExternalRun:
         self.commands(f"""
             fix             agglom all property/atom i_agg d2_off 3 i2_bond {r.opts.max_bonds} i_nxt
             fix             agglom_body all property/atom d2_body 12
-            fix             agglom_axes all property/atom d2_axes 12""")
+            fix             agglom_axes all property/atom d2_axes 12
+            fix             agglom_frame all property/atom d2_frame 14""")
         commands.create_scene(self.ptr)
         if r.failed:
             return
