@@ -13,7 +13,7 @@ HISTORY_COLUMNS = ("step", "T", "Q_a", "Q_b", "ke_ratio", "aggregates", "impacts
                    "adhesions", "rebounds", "bonds_broken")
 
 RESTART_FILE = "restart.agglom"  # restart files restart.agglom.<step>, sidecars <file>.json
-SIDECAR_FORMAT = "lammps-agglom restart sidecar 2"  # 2: dump_every recorded
+SIDECAR_FORMAT = "lammps-agglom restart sidecar 3"  # 3: body frames (d2_frame); 2: dump_every
 RESTARTS_KEPT = 2                # committed restarts a run keeps (older ones it wrote go)
 
 

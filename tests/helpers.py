@@ -180,10 +180,11 @@ def write(path, *frames, meta=None):
 # The scripts of analysis/
 # --------------------------------------------------------------------------------------------
 
-def load_script(name, module_name=None):
-    """The script analysis/<name>.py as a module (the scripts are not a package)."""
+def load_script(name, module_name=None, folder="analysis"):
+    """The script <folder>/<name>.py (analysis/ or bench/) as a module (the scripts are not a
+    package)."""
     spec = importlib.util.spec_from_file_location(module_name or name,
-                                                  ROOT / "analysis" / f"{name}.py")
+                                                  ROOT / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -62,8 +62,9 @@ def apply_image_changes(t, tag, image, nlocal):
 @kernel
 def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
     """Durable per-atom copy for dumps, restarts and data files: velocity v = V + W x (c - X),
-    spin omega = W, aggregate id, body-frame offset, bond partners (tags, 0 = none) and the
-    aggregate's rigid state (X, V, W, L, Q, Ib) on every one of its atoms."""
+    spin omega = W, aggregate id, offset in the body's reference frame, bond partners (tags,
+    0 = none) and the aggregate's record on every one of its atoms, in the columns of
+    state.body_record: X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0 for none)."""
     K = bonds.shape[1]
     for k in range(nlocal):
         s = tag[k] - 1
@@ -85,6 +86,10 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
         for r in range(3):
             for c in range(3):
                 body[k, 12 + 3 * r + c] = t.Q[a, r, c]
+                body[k, 24 + 3 * r + c] = t.P[a, r, c]
+            body[k, 33 + r] = t.c[a, r]
+        body[k, 36] = t.reach[a]
+        body[k, 37] = t.bond_ratio[a] if t.bond_ratio[a] < np.inf else 0.0
         agg[k] = a + 1
         for b in range(K):
             bonds[k, b] = t.bonds[s, b] + 1

@@ -5,21 +5,37 @@ from .jit import inline, kernel
 
 @inline
 def place_sphere(t, a, s):
-    """Centre of sphere s of aggregate slot a from the rigid state: c = X + Q off. Returns the
-    squared distance it moved, m^2."""
+    """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
+    h = X - G c, kept by update_frame). Returns the squared distance it moved, m^2."""
     moved = 0.0
     for r in range(3):
-        c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
-                         + t.Q[a, r, 2] * t.off[s, 2])
+        c = t.h[a, r] + (t.G[a, r, 0] * t.off[s, 0] + t.G[a, r, 1] * t.off[s, 1]
+                         + t.G[a, r, 2] * t.off[s, 2])
         moved += (c - t.pos[s, r]) ** 2
         t.pos[s, r] = c
     return moved
 
 
 @inline
+def update_frame(t, a):
+    """The body's affine map from its reference frame to the lab, from its record: G = Q P and
+    h = X - G c. For a frame that is the principal frame at the centre of mass (P = 1, c = 0:
+    a body built from its members) G = Q and h = X to the last bit, so that its members are
+    placed at X + Q off exactly as without a separate frame."""
+    for r in range(3):
+        for k in range(3):
+            t.G[a, r, k] = t.Q[a, r, 0] * t.P[a, 0, k] + t.Q[a, r, 1] * t.P[a, 1, k] \
+                + t.Q[a, r, 2] * t.P[a, 2, k]
+    for r in range(3):
+        t.h[a, r] = t.X[a, r] - (t.G[a, r, 0] * t.c[a, 0] + t.G[a, r, 1] * t.c[a, 1]
+                                 + t.G[a, r, 2] * t.c[a, 2])
+
+
+@inline
 def place_members(t, a):
-    """Sphere centres of aggregate slot a from its rigid state (place_sphere). Returns the
-    largest squared distance a centre moved in this placement, m^2."""
+    """Sphere centres of aggregate slot a from its rigid state (place_sphere), its frame
+    updated first. Returns the largest squared distance a centre moved, m^2."""
+    update_frame(t, a)
     worst = 0.0
     s = t.head[a]
     while s >= 0:
@@ -35,7 +51,7 @@ def place_all(t):
     for a in range(t.size.shape[0]):
         if t.size[a] == 1:
             for r in range(3):
-                t.pos[a, r] = t.X[a, r]
+                t.pos[t.head[a], r] = t.X[a, r]
         elif t.size[a] > 1:
             place_members(t, a)
 
@@ -99,11 +115,12 @@ def advance(t, dt):
 
 @kernel
 def _rotate_bodies(t, dt):
-    """The rotation half of advance, members placed; returns the largest distance a member
-    moved in this placement (m), measured, not bounded. The members are placed in sphere
-    order, not by walking each body's member list: each centre is X + Q off on its own, so the
-    order changes no bit, and the sweep through the sphere arrays is cache-friendly (measured
-    232 against 317 us a step on a 3e4-sphere aggregating state). No body, no pass."""
+    """The rotation half of advance, each body's frame updated (G, h: one affine map per body)
+    and its members placed; returns the largest distance a member moved in this placement (m),
+    measured, not bounded. The members are placed in sphere order, not by walking each body's
+    member list: each centre is h + G off on its own, so the order changes no bit, and the
+    sweep through the sphere arrays is cache-friendly (measured 232 against 317 us a step on
+    a 3e4-sphere aggregating state). No body, no pass."""
     Lb = np.empty(3)
     nbodies = 0
     for a in range(t.size.shape[0]):
@@ -119,6 +136,7 @@ def _rotate_bodies(t, dt):
             _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
             _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
+        update_frame(t, a)
     worst = 0.0
     if nbodies == 0:
         return worst

@@ -58,7 +58,8 @@ def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
     X2q = np.zeros((m, 3))
     shq = np.zeros((m, 3), dtype=np.int64)
     durq = np.zeros(m)
-    Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology = contact_scratch()
+    Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs = \
+        contact_scratch()
     # 1. every impact from the pre-step states (nothing is applied yet)
     nimp = 0
     slots_used = np.empty(2 * m, dtype=np.int64)
@@ -192,7 +193,7 @@ def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
             for r in range(3):
                 d[r] = t.pos[j, r] - t.pos[i, r]
             minimum_image(d, t.box, sh)
-            if merge(t, A, B, i, j, sh, wk_topology) < 0:
+            if merge(t, A, B, i, j, sh, fs, wk_topology) < 0:
                 return ERR_BONDS_FULL, nimp, nfall
             record_bond(ws, i, j)
             if restructuring:

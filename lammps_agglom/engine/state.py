@@ -6,47 +6,61 @@ defined in tables.py).
 """
 import numpy as np
 
-from .flight import place_all
-from .tables import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_VISITED, NCOUNT,  # noqa: F401
-                     REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SPLITS, Tables,
-                     TablesRef, as_ref, empty_tables)
+from .flight import place_all, update_frame
+from .records import free_records, member_masses
+from .tables import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_TOUCHED,  # noqa: F401
+                     MEMBERS_VISITED, NCOUNT, REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED,
+                     SMALLER_PARTS, SPLITS, Tables, TablesRef, as_ref, empty_tables,
+                     mass_unit_of)
 from .topology import set_body_from_members
+
 
 def free_spheres(pos, rad, vel, omega, rho, box, max_bonds):
     """Tables of free spheres (every sphere its own aggregate). SI units."""
     n = len(rad)
-    t = empty_tables(n, max_bonds, box)
+    mass = 4.0 / 3.0 * np.pi * np.asarray(rad) ** 3 * rho
+    t = empty_tables(n, max_bonds, box, mass_unit_of(mass))
     t.pos[:] = pos
     t.rad[:] = rad
-    t.mass[:] = 4.0 / 3.0 * np.pi * rad ** 3 * rho
-    t.M[:] = t.mass
+    t.mass[:] = mass
     t.X[:] = pos
     t.V[:] = vel
     t.W[:] = omega
     t.Ib[:] = (0.4 * t.mass * rad ** 2)[:, None]
     t.L[:] = t.Ib * t.W
-    t.extent[:] = rad
+    free_records(t)
     return t
+
+
+def _link(t, a, members):
+    """Slot a lists `members` in this order (agg, head, tail, nxt, prv); the other slots of
+    those spheres are emptied."""
+    members = [int(s) for s in members]
+    for k, s in enumerate(members):
+        t.agg[s] = a
+        t.nxt[s] = members[k + 1] if k + 1 < len(members) else -1
+        t.prv[s] = members[k - 1] if k > 0 else -1
+        if s != a:
+            t.size[s] = 0
+            t.head[s] = t.tail[s] = -1
+    t.head[a], t.tail[a] = members[0], members[-1]
+
+
+def _add_bond(t, s, b):
+    row = sorted(list(t.bonds[s, :t.nbond[s]]) + [b])
+    t.bonds[s, :len(row)] = row
+    t.nbond[s] = len(row)
 
 
 def bond_chain(t, members):
     """Bond consecutive spheres of `members` (increasing indices) into one rigid aggregate
     that keeps the motion of its first sphere."""
     members = np.asarray(members, dtype=np.int64)
-    a = members[0]
+    a = int(members[0])
     for s, b in zip(members[:-1], members[1:]):
-        t.bonds[s, t.nbond[s]] = b
-        t.nbond[s] += 1
-        t.bonds[b, t.nbond[b]] = s
-        t.nbond[b] += 1
-    t.head[a] = members[0]
-    t.tail[a] = members[-1]
-    for s, nxt in zip(members, list(members[1:]) + [-1]):
-        t.agg[s] = a
-        t.nxt[s] = nxt
-        if s != a:
-            t.size[s] = 0
-            t.head[s] = -1
+        _add_bond(t, int(s), int(b))
+        _add_bond(t, int(b), int(s))
+    _link(t, a, members)
     set_body_from_members(t, a, t.V[a].copy(), t.W[a].copy(), t.X[a].copy())
 
 
@@ -59,7 +73,8 @@ def tables_from_aggregates(placed, max_bonds, box):
     placed = [(a, int(first), np.asarray(shift, dtype=float) + np.zeros(3))
               for a, first, shift in placed]
     n = max(first + int(np.max(a.ids)) + 1 for a, first, _ in placed)
-    t = empty_tables(n, max_bonds, box)
+    masses = np.concatenate([np.asarray(a.masses, dtype=float) for a, _, _ in placed])
+    t = empty_tables(n, max_bonds, box, mass_unit_of(masses))
     for a, first, shift in placed:
         ids = np.sort(np.asarray(a.ids))
         order = [a.index_of(i) for i in ids]
@@ -67,55 +82,51 @@ def tables_from_aggregates(placed, max_bonds, box):
         t.pos[idx] = a.centres[order] + shift
         t.rad[idx] = a.radii[order]
         t.mass[idx] = a.masses[order]
-        root = idx[0]
-        t.size[idx] = 0
-        t.head[idx] = -1
-        t.head[root] = root
-        t.tail[root] = idx[-1]
-        for s, nxt in zip(idx, list(idx[1:]) + [-1]):
-            t.agg[s] = root
-            t.nxt[s] = nxt
+        root = int(idx[0])
+        _link(t, root, idx)
         for (i, j) in a.bonds:
-            i, j = i + first, j + first
-            t.bonds[i, t.nbond[i]] = j
-            t.nbond[i] += 1
-            t.bonds[j, t.nbond[j]] = i
-            t.nbond[j] += 1
+            _add_bond(t, i + first, j + first)
+            _add_bond(t, j + first, i + first)
         b = a.body
         set_body_from_members(t, root, b.velocity.copy(), b.omega.copy(), b.com + shift)
     return t
 
 
-# Per-atom durable copy: the body state of each aggregate is stored on its root atom (the
-# sphere whose tag is the aggregate id) so that a restart rebuilds the tables bit for bit.
-BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3  # X, V, W, L, Q, Ib
+# Per-atom durable copy: the record of each aggregate is written on every one of its atoms and
+# read back from the atom whose tag is the aggregate id, so that a restart rebuilds the tables
+# bit for bit. M is not stored: the exact mass is a function of the members (records.py).
+BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3 + 9 + 3 + 1 + 1  # X, V, W, L, Q, Ib, P, c, reach, bond_ratio
 
 
 def body_record(t, slots):
-    """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib for the given slots."""
+    """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0
+    where a body has no bond: inf does not survive every reader) for the given slots."""
+    ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
     return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
-                           t.Q[slots].reshape(-1, 9), t.Ib[slots]], axis=1)
+                           t.Q[slots].reshape(-1, 9), t.Ib[slots], t.P[slots].reshape(-1, 9),
+                           t.c[slots], t.reach[slots, None], ratio[:, None]], axis=1)
 
 
 def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None,
                       vel=None, omega=None):
     """Rebuild the tables from gathered per-atom data (global, any order): the inverse of
-    what the glue writes back. tag, agg_id, bonds and nxt are 1-based LAMMPS tags (0 = none).
-    nxt (the next sphere of each aggregate's member list) restores the list order, which
-    fixes the order of the sums over members (M, centre of mass, inertia) and so makes the
-    rebuilt tables continue bit for bit; without it the lists are in increasing tag order.
-    With body (a restart: d2_body holds X, V, W, L, Q, Ib at full precision) pos is not used:
-    positions follow from the rigid state exactly as free flight places them. With body None
-    (a data file: write_data keeps custom doubles to 6 digits only) each aggregate is rebuilt
-    from its members' unwrapped positions pos, velocities vel and spins omega, to round-off."""
+    what the layer writes back. tag, agg_id, bonds and nxt are 1-based LAMMPS tags (0 = none).
+    nxt (the next sphere of each aggregate's member list) restores the list order (nothing
+    computed depends on it: sums over members run in tag order); without it the lists are in
+    increasing tag order. With body (a restart: the records at full precision, body_record's
+    columns) pos is not used: positions follow from the records exactly as free flight places
+    them. With body None (a data file: write_data keeps custom doubles to 6 digits only) each
+    aggregate is rebuilt from its members' unwrapped positions pos, velocities vel and spins
+    omega, to round-off, in a new frame."""
     n = len(tag)
     order = np.argsort(tag)
     tag = tag[order]
     if not np.array_equal(tag, np.arange(1, n + 1)):
         raise ValueError("atom ids must be exactly 1..N (use reset_atom_ids)")
-    t = empty_tables(n, max_bonds, box)
+    mass = np.asarray(mass, dtype=float)[order]
+    t = empty_tables(n, max_bonds, box, mass_unit_of(mass))
     t.rad[:] = rad[order]
-    t.mass[:] = mass[order]
+    t.mass[:] = mass
     t.agg[:] = agg_id[order] - 1
     if t.agg.min() < 0 or t.agg.max() >= n:
         raise ValueError("aggregate ids must be atom ids (i_agg is unset or corrupt)")
@@ -123,57 +134,76 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     b = bonds[order] - 1
     if b.shape[1] > max_bonds:
         raise ValueError(f"the atoms hold {b.shape[1]} bond slots, more than max_bonds {max_bonds}")
-    t.bonds[:, :b.shape[1]] = b
-    t.nbond[:] = (b >= 0).sum(axis=1)
+    # bond lists in increasing order, empty slots last (the engine keeps them so)
+    b = np.sort(np.where(b >= 0, b, n), axis=1)
+    t.bonds[:, :b.shape[1]] = np.where(b < n, b, -1)
+    t.nbond[:] = (b < n).sum(axis=1)
     body = None if body is None else body[order]
     t.size[:] = 0
     slots, counts = np.unique(t.agg, return_counts=True)
     t.size[slots] = counts
     if np.any(t.agg[slots] != slots):
-        raise ValueError("aggregate ids must be the smallest atom id of each aggregate")
+        raise ValueError("aggregate ids must be the atom id of one of the aggregate's atoms")
     t.head[:] = -1
+    t.tail[:] = -1
     if nxt is None:
         # linked lists in increasing tag order, built backwards
         for s in range(n - 1, -1, -1):
             a = t.agg[s]
             if t.head[a] < 0:
                 t.tail[a] = s
+            else:
+                t.prv[t.head[a]] = s
             t.nxt[s] = t.head[a]
             t.head[a] = s
     else:
-        t.nxt[:] = np.asarray(nxt)[order] - 1
-        t.head[slots] = slots  # an aggregate's list starts at its id sphere (merge keeps it)
-        ends = np.flatnonzero(t.nxt < 0)
-        t.tail[t.agg[ends]] = ends
-    t.bond_ratio[:] = bond_ratios(t)
+        _lists_from_nxt(t, np.asarray(nxt)[order] - 1)
     if body is None:
+        t.bond_ratio[:] = bond_ratios(t)
         return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
     rec = body[slots]
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
     t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
     t.Ib[slots] = rec[:, 21:24]
-    ext = np.linalg.norm(t.off, axis=1) + t.rad
-    t.M[:] = 0.0
-    t.extent[:] = 0.0
+    t.P[slots] = rec[:, 24:33].reshape(-1, 3, 3)
+    t.c[slots] = rec[:, 33:36]
+    t.reach[slots] = rec[:, 36]
+    t.bond_ratio[slots] = np.where(rec[:, 37] > 0, rec[:, 37], np.inf)
+    member_masses(t)
     single = slots[counts == 1]
-    t.M[single] = t.mass[single]
-    t.extent[single] = t.rad[single]
+    t.P[single] = np.eye(3)
+    t.c[single] = 0.0
     for a in slots[counts > 1]:
-        # M summed in list order, as topology.set_body_from_members sums it
-        M, e, k, s = 0.0, 0.0, 0, t.head[a]
-        while s >= 0 and k <= n:
-            if t.agg[s] != a:
-                raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
-            M += t.mass[s]
-            e = max(e, ext[s])
-            k += 1
-            s = t.nxt[s]
-        if k != t.size[a]:
-            raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
-        t.M[a] = M
-        t.extent[a] = e
+        update_frame(t, a)
     place_all(t)  # positions exactly as free flight computes them
+    free_records(t)
     return t
+
+
+def _lists_from_nxt(t, nxt):
+    """Member lists from nxt (0-based, -1 ends a list), checked: every list starts at the one
+    member no other member points to, visits exactly its aggregate's members and ends."""
+    n = len(nxt)
+    pointed = np.zeros(n, dtype=bool)
+    ok = nxt >= 0
+    if np.any(nxt[ok] >= n) or np.any(t.agg[nxt[ok]] != t.agg[ok]):
+        bad = int(t.agg[np.flatnonzero(ok)[0]]) + 1 if ok.any() else 1
+        raise ValueError(f"member list of aggregate {bad} is corrupt (i_nxt)")
+    pointed[nxt[ok]] = True
+    t.nxt[:] = nxt
+    for s in np.flatnonzero(~pointed):
+        a = t.agg[s]
+        if t.head[a] >= 0:
+            raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
+        t.head[a] = s
+    for a in np.flatnonzero(t.size > 0):
+        k, prev, s = 0, -1, t.head[a]
+        while s >= 0 and k <= t.size[a]:
+            t.prv[s] = prev
+            prev, s, k = s, t.nxt[s], k + 1
+        if s >= 0 or k != t.size[a]:
+            raise ValueError(f"member list of aggregate {a + 1} is corrupt (i_nxt)")
+        t.tail[a] = prev
 
 
 def bond_ratios(t):

@@ -24,7 +24,9 @@ from .contacts import minimum_image, touching
 from .flight import kinetic_totals
 from .impacts import WORK_IMPACT, contact_velocity, solve_impact
 from .jit import inline, kernel
-from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
+from .audit import audit_slot
+from .records import extent_bound
+from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
                      REBOUNDS, as_ref)
 from .topology import (WORK_TOPOLOGY, clear_touched, merge, record_touch, restructure,
                        restructure_step)
@@ -102,11 +104,11 @@ def contact_geometry(t, i, j, d, sh, n, C, X2):
 @inline
 def contact_scratch():
     """The scratch arrays of one contact's work, allocated once per loop over contacts:
-    (Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology)."""
+    (Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs)."""
     return (np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3, dtype=np.int64),
             np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
             np.empty(3), np.empty(3), np.empty(3), np.empty(WORK_IMPACT),
-            np.empty(WORK_TOPOLOGY))
+            np.empty(WORK_TOPOLOGY), np.empty(3))
 
 
 @inline
@@ -170,7 +172,8 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, w
     (error code, number of impacts, number of rows logged). With a Workspace ws and
     p[RESTRUCTURE_WHEN] the impacts are not followed by restructuring: the spheres they touch
     and the bonds they make are recorded in ws for topology.restructure_step."""
-    Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology = contact_scratch()
+    Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs = \
+        contact_scratch()
     Vb = np.empty((2, 3))
     Wb = np.empty((2, 3))
     Xb = np.empty((2, 3))
@@ -217,9 +220,12 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, w
                 if status == REBOUND:
                     t.count[REBOUNDS] += 1
                     apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq)
+                    if t.audit[AUDIT_ON] != 0.0:
+                        audit_slot(t, A)
+                        audit_slot(t, B)
                 else:
                     t.count[ADHESIONS] += 1
-                    if merge(t, A, B, i, j, sh, wk_topology) < 0:
+                    if merge(t, A, B, i, j, sh, fs, wk_topology) < 0:
                         return ERR_BONDS_FULL, nimp, nlog
                     record_bond(ws, i, j)
                 continue
@@ -236,13 +242,16 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, w
             # what restructure's bound and its walk of each body need from before the impact
             for o in range(2):
                 a = A if o == 0 else B
-                Rb[o] = t.extent[a]
+                Rb[o] = extent_bound(t, a)
                 ratio_b[o] = t.bond_ratio[a]
                 head_b[o] = t.head[a]
                 size_b[o] = t.size[a]
         if status == REBOUND:
             t.count[REBOUNDS] += 1
             apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq)
+            if t.audit[AUDIT_ON] != 0.0:
+                audit_slot(t, A)
+                audit_slot(t, B)
             if check:
                 # positions of B's spheres are in B's own image: use B's unshifted centre
                 for r in range(3):
@@ -251,10 +260,15 @@ def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, w
                             duration, p, broken, wk_topology)
         else:
             t.count[ADHESIONS] += 1
-            keep = merge(t, A, B, i, j, sh, wk_topology)
+            keep = merge(t, A, B, i, j, sh, fs, wk_topology)
             if keep < 0:
                 return ERR_BONDS_FULL, nimp, nlog
             if check:
+                # the merge moved the smaller body into the larger one's image: the pre-impact
+                # centres follow the positions (fs is nonzero only when A was the one moved)
+                for r in range(3):
+                    Xb[0, r] += fs[r]
+                    Xb[1, r] += fs[r]
                 restructure(t, keep, -1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
                             duration, p, broken, wk_topology)
     return OK, nimp, nlog

@@ -1,9 +1,11 @@
 """The replicated tables and the codes the kernels return: the engine's shared vocabulary.
 
 Every rank holds the same copy of the tables and applies the same events. Spheres are
-indexed by LAMMPS tag - 1; an aggregate lives in the slot of its id - 1, its id being the
-smallest tag among its spheres (a free sphere is its own aggregate). Ids are thus unique,
-independent of the number of ranks, and reproducible after a restart.
+indexed by LAMMPS tag - 1; an aggregate lives in the slot of its id - 1, its id being the tag
+of one of its spheres (docs/model.md section 1: a free sphere is its own aggregate; a merge
+keeps the larger body's id, a split leaves the id with the part that holds its sphere and gives
+every other part its smallest tag). Ids are thus unique, need no counter, do not depend on the
+number of ranks, and are reproducible after a restart.
 
 A leaf: it imports nothing from the package except the compilation flags (jit.py, which
 imports nothing either), so that every kernel module can import it without a cycle. The
@@ -20,9 +22,22 @@ from .jit import kernel
 # Counters in Tables.count. RESTRUCTURE_SCANS / RESTRUCTURE_SKIPPED: pre-impact bodies whose
 # members docs/model.md section 5 tested / whose test the bound of docs/model.md section 10
 # ruled out (bodies without a bond to test are neither); MEMBERS_VISITED: members those scans
-# visited.
+# visited. MEMBERS_TOUCHED: spheres whose per-sphere state merges and splits read or wrote
+# (the smaller part of a merge; at a split the spheres its search labelled and, where the part
+# that stays changes its id, its members); SMALLER_PARTS: the sum of the smaller parts' sizes
+# (a merge: the smaller body; a split: the parts that leave), so that their ratio says what a
+# merge or a split costs against the smaller side (docs/engine.md).
 IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, \
-    MEMBERS_VISITED, NCOUNT = range(9)
+    MEMBERS_VISITED, MEMBERS_TOUCHED, SMALLER_PARTS, NCOUNT = range(11)
+
+# Tables.audit: the bookkeeping audit (engine/audit.py; AGGLOM_AUDIT_RECORDS=1 in a run's
+# environment). AUDIT_ON: 1 = audit every record an event changes; AUDIT_RECORDS: records
+# audited; AUDIT_FAILURES: exact checks failed (members, ids, bonds, mass, the bounds); then the
+# largest relative deviations of the incremental record from the one rebuilt from its members.
+AUDIT_ON, AUDIT_RECORDS, AUDIT_FAILURES, AUDIT_POS, AUDIT_X, AUDIT_P, AUDIT_L, AUDIT_I, \
+    AUDIT_IB, AUDIT_EXTENT, NAUDIT = range(11)
+AUDIT_NAMES = ("on", "records", "failures", "position", "centre", "momentum",
+               "angular_momentum", "inertia", "principal_moments", "extent_over_bound")
 
 # Status of one impact (impacts.solve_impact)
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
@@ -36,30 +51,40 @@ Tables = namedtuple("Tables", [
     "rad",      # (N,) radius, m
     "mass",     # (N,) mass, kg
     "agg",      # (N,) aggregate slot (= id-1)
-    "off",      # (N,3) body-frame offset from the aggregate's centre of mass, m
+    "off",      # (N,3) position in its aggregate's reference frame, m (c = h + G off)
     "nxt",      # (N,) next sphere of the same aggregate (-1 ends the list)
-    "bonds",    # (N,K) bond partners (tag-1), -1 empty
+    "prv",      # (N,) previous sphere of the same aggregate (-1 starts the list)
+    "bonds",    # (N,K) bond partners (tag-1) in increasing order, then -1
     "nbond",    # (N,) number of bonds
     "imgdelta", # (N,3) image-flag changes not yet written to LAMMPS
     # aggregates, by slot
     "size",     # (N,) number of spheres, 0 = slot unused
     "head",     # (N,) first sphere of the aggregate
-    "M",        # (N,) mass, kg
+    "tail",     # (N,) last sphere of the aggregate's member list
+    "Mq",       # (N,2) uint64 the mass exactly, as an integer of mass_unit[0] (low, high word)
+    "M",        # (N,) mass, kg: Mq correctly rounded (a function of the member set alone)
     "X",        # (N,3) unwrapped centre of mass, m
     "V",        # (N,3) velocity, m/s
     "W",        # (N,3) angular velocity, rad/s
     "L",        # (N,3) angular momentum about X, kg m^2/s
-    "Q",        # (N,3,3) orientation: lab = Q @ body (principal axes)
+    "Q",        # (N,3,3) orientation: lab = Q @ principal
     "Ib",       # (N,3) principal moments of inertia, kg m^2
-    "extent",   # (N,) largest |offset| + radius, m
-    "bond_ratio",  # (N,) min over the aggregate's bonds (s, b) of min(a_s, a_b)^2 / max(m_s, m_b),
-                   # m^2/kg; inf without bonds (docs/model.md section 10: the restructuring bound)
-    "tail",     # (N,) last sphere of the aggregate's member list
+    "P",        # (N,3,3) fixed rotation of the reference frame: principal = P @ reference
+    "c",        # (N,3) centre of mass in the reference frame, m
+    "G",        # (N,3,3) derived, Q @ P: lab = G @ reference (kept current by flight, merges)
+    "h",        # (N,3) derived, X - G c: where the reference origin is, m (bodies only)
+    "reach",    # (N,) upper bound of |off| + radius over the members, m: the extent about X
+                # is at most reach + |c| (docs/model.md section 10)
+    "bond_ratio",  # (N,) lower bound of the min over the aggregate's bonds (s, b) of
+                   # min(a_s, a_b)^2 / max(m_s, m_b), m^2/kg; inf without bonds (section 10)
     # global
     "count",    # (NCOUNT,) int64 event counters
     "dL_img",   # (3,) angular momentum moved by re-imaging a body by a box vector
     "box",      # (3,) periodic box lengths, m
+    "mass_unit",  # (1,) 2^E, kg: every sphere mass is an integer multiple of it (exact sums)
+    "audit",    # (NAUDIT,) the bookkeeping audit's switch and results (AUDIT_*)
     "scratch",  # (N,) int64 work array, kept at -1 between uses
+    "search",   # (N,2) int64 work array of splits: visited list, queue links (any content)
 ])
 
 
@@ -79,28 +104,44 @@ structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
 @kernel
 def as_ref(t):
     """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
-    helpers: handing a 25-array tuple to a compiled function costs 25 reference-count
-    updates each way (about 0.4 us a call, measured), a struct reference costs one."""
-    return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.bonds, t.nbond, t.imgdelta,
-                     t.size, t.head, t.M, t.X, t.V, t.W, t.L, t.Q, t.Ib, t.extent,
-                     t.bond_ratio, t.tail, t.count, t.dL_img, t.box, t.scratch)
+    helpers: handing a 34-array tuple to a compiled function costs 34 reference-count
+    updates each way (about 0.4 us a call for 24, measured), a struct reference costs one."""
+    return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
+                     t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
+                     t.Ib, t.P, t.c, t.G, t.h, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
+                     t.mass_unit, t.audit, t.scratch, t.search)
 
 
-def empty_tables(n, max_bonds, box):
-    """Allocate tables for n spheres; O(n) memory (about 60 doubles per sphere)."""
-    q = np.zeros((n, 3, 3))
-    q[:, 0, 0] = q[:, 1, 1] = q[:, 2, 2] = 1.0
+def mass_unit_of(masses):
+    """2^E (kg) with E the exponent of the last mantissa bit of the smallest mass: every mass
+    is then an integer multiple of it, so that sums of masses can be kept exactly."""
+    masses = np.asarray(masses, dtype=np.float64)
+    if masses.size == 0 or not np.all(masses > 0):
+        return 1.0
+    _, e = np.frexp(masses.min())
+    return float(np.ldexp(1.0, int(e) - 53))
+
+
+def empty_tables(n, max_bonds, box, mass_unit=1.0):
+    """Allocate tables for n spheres; O(n) memory (about 90 doubles per sphere)."""
+    eye = np.zeros((n, 3, 3))
+    eye[:, 0, 0] = eye[:, 1, 1] = eye[:, 2, 2] = 1.0
+    audit = np.zeros(NAUDIT)
     return Tables(
         pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),
         agg=np.arange(n, dtype=np.int64), off=np.zeros((n, 3)),
-        nxt=np.full(n, -1, dtype=np.int64), bonds=np.full((n, max_bonds), -1, dtype=np.int64),
+        nxt=np.full(n, -1, dtype=np.int64), prv=np.full(n, -1, dtype=np.int64),
+        bonds=np.full((n, max_bonds), -1, dtype=np.int64),
         nbond=np.zeros(n, dtype=np.int64), imgdelta=np.zeros((n, 3), dtype=np.int64),
-        size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64), M=np.zeros(n),
-        X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)), L=np.zeros((n, 3)),
-        Q=q, Ib=np.zeros((n, 3)), extent=np.zeros(n), bond_ratio=np.full(n, np.inf),
-        tail=np.arange(n, dtype=np.int64), count=np.zeros(NCOUNT, dtype=np.int64),
-        dL_img=np.zeros(3),
-        box=np.asarray(box, dtype=np.float64).copy(), scratch=np.full(n, -1, dtype=np.int64))
+        size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64),
+        tail=np.arange(n, dtype=np.int64), Mq=np.zeros((n, 2), dtype=np.uint64),
+        M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
+        L=np.zeros((n, 3)), Q=eye.copy(), Ib=np.zeros((n, 3)), P=eye.copy(),
+        c=np.zeros((n, 3)), G=eye, h=np.zeros((n, 3)), reach=np.zeros(n),
+        bond_ratio=np.full(n, np.inf), count=np.zeros(NCOUNT, dtype=np.int64),
+        dL_img=np.zeros(3), box=np.asarray(box, dtype=np.float64).copy(),
+        mass_unit=np.array([float(mass_unit)]), audit=audit,
+        scratch=np.full(n, -1, dtype=np.int64), search=np.zeros((n, 2), dtype=np.int64))
 
 
 Workspace = namedtuple("Workspace", [

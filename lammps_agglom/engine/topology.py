@@ -1,15 +1,29 @@
-"""Merges (paper eq. 9), restructuring (section 5, docs/model.md section 5) and splits, compiled.
+"""Merges (paper eq. 9), restructuring (section 5, docs/model.md section 5) and splits, compiled,
+each at the cost of the smaller part.
 
-Reference: lammps_agglom.aggregates (numpy + scipy.sparse.csgraph). The split here walks the
-bond graph of the one aggregate an impact touched, which is what makes it cheap enough to run
-after every impact; tests check it against the reference.
+- A merge builds the merged record from the two records alone (masses and momenta summed, L
+  about the new centre, the inertia by the parallel-axis theorem), O(1). The larger body keeps
+  its id and its reference frame, so its members' offsets do not change; only the smaller
+  body's members get offsets in that frame, its slot, and new image flags where it moves by a
+  box vector (docs/model.md section 4).
+- A split searches the bond graph from the ends of the broken bonds at once and stops as soon
+  as one part is left unexplored (the part that stays, the largest) or every search has met:
+  its cost is the size of the parts that leave. Each part that leaves gets its record from its
+  members, summed in increasing tag order; the part that stays keeps the frame and gets its
+  record by subtracting them (mass, momentum, angular momentum and inertia about the old centre
+  of mass), so that the totals are conserved by construction.
+Reference: lammps_agglom.aggregates (numpy + scipy.sparse.csgraph); tests check the two agree.
 """
 import numpy as np
 
 from . import params as P_
-from .flight import omega_from_L, place_members
+from .audit import audit_slot
+from .flight import omega_from_L, update_frame
 from .jit import inline, kernel
-from .tables import BONDS_BROKEN, MEMBERS_VISITED, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SPLITS
+from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
+                      fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
+from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED,
+                     RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS)
 
 # Round-off margins of the restructuring bound (docs/model.md section 10): a relative one on the bound
 # and on the threshold, and an absolute one, in units of the magnitudes the velocity change is
@@ -17,219 +31,109 @@ from .tables import BONDS_BROKEN, MEMBERS_VISITED, RESTRUCTURE_SCANS, RESTRUCTUR
 BOUND_REL = 1e-9
 BOUND_ABS = 16.0 * np.finfo(np.float64).eps
 
-
-@kernel
-def sym_eig3(A):
-    """Eigenvalues (ascending) and right-handed orthonormal eigenvectors (columns) of a
-    symmetric 3x3 matrix by cyclic Jacobi rotations. Written out rather than LAPACK: LAPACK's
-    result for degenerate moments (every dimer) depends on its threading, and the tables
-    must come out bit-identical on every rank and every launch."""
-    w = np.empty(3)
-    vec = np.empty((3, 3))
-    _sym_eig3(A, np.empty((3, 3)), np.empty((3, 3)), w, vec)
-    return w, vec
-
-
-@kernel
-def _sym_eig3(A, a, v, w, vec):
-    """sym_eig3 into w (3,) and vec (3, 3); a and v are (3, 3) scratch."""
-    for r in range(3):
-        for c in range(3):
-            a[r, c] = A[r, c]
-            v[r, c] = 0.0
-        v[r, r] = 1.0
-    for sweep in range(50):
-        off = a[0, 1] ** 2 + a[0, 2] ** 2 + a[1, 2] ** 2
-        scale = a[0, 0] ** 2 + a[1, 1] ** 2 + a[2, 2] ** 2
-        if off <= 1e-36 * scale:
-            break
-        for p, q in ((0, 1), (0, 2), (1, 2)):
-            if a[p, q] == 0.0:
-                continue
-            theta = (a[q, q] - a[p, p]) / (2.0 * a[p, q])
-            tt = (1.0 if theta >= 0.0 else -1.0) / (abs(theta) + np.sqrt(theta * theta + 1.0))
-            c = 1.0 / np.sqrt(tt * tt + 1.0)
-            sn = tt * c
-            for k in range(3):
-                akp = a[k, p]
-                akq = a[k, q]
-                a[k, p] = c * akp - sn * akq
-                a[k, q] = sn * akp + c * akq
-            for k in range(3):
-                apk = a[p, k]
-                aqk = a[q, k]
-                a[p, k] = c * apk - sn * aqk
-                a[q, k] = sn * apk + c * aqk
-            for k in range(3):
-                vkp = v[k, p]
-                vkq = v[k, q]
-                v[k, p] = c * vkp - sn * vkq
-                v[k, q] = sn * vkp + c * vkq
-    # ascending order of the diagonal, ties kept in index order (as a stable argsort)
-    d0, d1, d2 = a[0, 0], a[1, 1], a[2, 2]
-    i0, i1, i2 = 0, 1, 2
-    if d1 < d0:
-        d0, d1, i0, i1 = d1, d0, i1, i0
-    if d2 < d1:
-        d1, d2, i1, i2 = d2, d1, i2, i1
-        if d1 < d0:
-            d0, d1, i0, i1 = d1, d0, i1, i0
-    w[0], w[1], w[2] = d0, d1, d2
-    for r in range(3):
-        vec[r, 0] = v[r, i0]
-        vec[r, 1] = v[r, i1]
-        vec[r, 2] = v[r, i2]
-    det = (vec[0, 0] * (vec[1, 1] * vec[2, 2] - vec[1, 2] * vec[2, 1])
-           - vec[0, 1] * (vec[1, 0] * vec[2, 2] - vec[1, 2] * vec[2, 0])
-           + vec[0, 2] * (vec[1, 0] * vec[2, 1] - vec[1, 1] * vec[2, 0]))
-    if det < 0.0:
-        for r in range(3):
-            vec[r, 2] = -vec[r, 2]
-
-
-WORK_BODY = 45  # doubles of scratch _set_body needs
-WORK_TOPOLOGY = 32 + WORK_BODY  # merge / restructure / split: their own 32, then _set_body's
+WORK_OWN = 96  # doubles of scratch merge and split use themselves
+WORK_TOPOLOGY = WORK_OWN + WORK_RECORD  # merge / restructure / split: their own, then fresh_record's
 
 
 @kernel
 def set_body_from_members(t, a, Vref, Wref, Xref):
-    """Mass, centre of mass, principal axes, offsets, extent and bond ratio of slot a from its
-    spheres (already listed under t.head[a]); rigid motion inherited from (Vref, Wref) about
-    Xref: V = Vref + Wref x (X - Xref), W = Wref, L = I W. Positions t.pos are unchanged."""
-    _set_body(t, a, Vref, Wref, Xref, np.empty(WORK_BODY))
-    ratio = np.inf
+    """The record of slot a from its spheres (already listed under t.head[a]), summed in
+    increasing tag order (records.fresh_record: a new frame, rigid motion inherited from (Vref,
+    Wref) about Xref); the list keeps its order. Positions t.pos are unchanged. For the
+    builders of tables (state.py)."""
+    n = 0
     s = t.head[a]
     while s >= 0:
-        for k in range(t.nbond[s]):
-            ratio = min(ratio, edge_ratio(t, s, t.bonds[s, k]))
+        n += 1
         s = t.nxt[s]
-    t.bond_ratio[a] = ratio
+    listed = np.empty(n, dtype=np.int64)
+    s = t.head[a]
+    for q in range(n):
+        listed[q] = s
+        s = t.nxt[s]
+    fresh_record(t, a, np.sort(listed), n, Vref, Wref, Xref, np.empty(WORK_RECORD))
+    update_frame(t, a)
+    for q in range(n):
+        t.prv[listed[q]] = listed[q - 1] if q > 0 else -1
+        t.nxt[listed[q]] = listed[q + 1] if q + 1 < n else -1
+    t.head[a] = listed[0]
+    t.tail[a] = listed[n - 1]
 
 
 @inline
-def edge_ratio(t, s, b):
-    """min(a_s, a_b)^2 / max(m_s, m_b) of the bond (s, b), m^2/kg: for either sphere x of it,
-    no more than (its bonds' area A_x) / (A_f pi m_x), whether A_x sums all the bonds of x
-    or takes one (docs/model.md section 10). Tables.bond_ratio is its minimum over an aggregate."""
-    amin = min(t.rad[s], t.rad[b])
-    return (amin * amin) / max(t.mass[s], t.mass[b])
+def insert_bond(t, s, b):
+    """Add b to the bond list of s, kept in increasing order (the order is then a function of
+    the bonds alone, whatever the order in which they were made and broken)."""
+    k = t.nbond[s]
+    while k > 0 and t.bonds[s, k - 1] > b:
+        t.bonds[s, k] = t.bonds[s, k - 1]
+        k -= 1
+    t.bonds[s, k] = b
+    t.nbond[s] += 1
 
 
-@kernel
-def _set_body(t, a, Vref, Wref, Xref, wk):
-    """set_body_from_members with WORK_BODY doubles of scratch wk."""
-    M = 0.0
-    X = wk[0:3]
-    for r in range(3):
-        X[r] = 0.0
-    s = t.head[a]
-    n = 0
-    while s >= 0:
-        m = t.mass[s]
-        M += m
-        for r in range(3):
-            X[r] += m * t.pos[s, r]
-        n += 1
-        s = t.nxt[s]
-    for r in range(3):
-        X[r] /= M
-    t.M[a] = M
-    t.size[a] = n
-    d = wk[3:6]
-    for r in range(3):
-        d[r] = X[r] - Xref[r]
-    t.V[a, 0] = Vref[0] + (Wref[1] * d[2] - Wref[2] * d[1])
-    t.V[a, 1] = Vref[1] + (Wref[2] * d[0] - Wref[0] * d[2])
-    t.V[a, 2] = Vref[2] + (Wref[0] * d[1] - Wref[1] * d[0])
-    for r in range(3):
-        t.X[a, r] = X[r]
-        t.W[a, r] = Wref[r]
-    if n == 1:
-        s = t.head[a]
-        for r in range(3):
-            for c in range(3):
-                t.Q[a, r, c] = 0.0
-            t.Q[a, r, r] = 1.0
-        iso = 0.4 * t.mass[s] * t.rad[s] ** 2
-        for r in range(3):
-            t.Ib[a, r] = iso
-            t.L[a, r] = iso * Wref[r]
-            t.off[s, r] = 0.0
-            t.pos[s, r] = X[r]  # identical, not just close: free flight places it at X
-        t.extent[a] = t.rad[s]
+@inline
+def remove_bond(t, s, b):
+    """Remove b from the bond list of s, keeping it in order."""
+    n = t.nbond[s]
+    k = 0
+    while k < n and t.bonds[s, k] != b:
+        k += 1
+    if k == n:
         return
-    I = wk[6:15].reshape((3, 3))
-    for r in range(3):
-        for c in range(3):
-            I[r, c] = 0.0
-    s = t.head[a]
-    while s >= 0:
-        m = t.mass[s]
-        iso = 0.4 * m * t.rad[s] ** 2
-        for r in range(3):
-            d[r] = t.pos[s, r] - X[r]
-        d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
-        for r in range(3):
-            I[r, r] += iso + m * d2
-            for c in range(3):
-                I[r, c] -= m * d[r] * d[c]
-        s = t.nxt[s]
-    w = wk[15:18]
-    vec = wk[18:27].reshape((3, 3))
-    _sym_eig3(I, wk[27:36].reshape((3, 3)), wk[36:45].reshape((3, 3)), w, vec)
-    for r in range(3):
-        for c in range(3):
-            t.Q[a, r, c] = vec[r, c]
-    for r in range(3):
-        t.Ib[a, r] = w[r]
-        t.L[a, r] = I[r, 0] * Wref[0] + I[r, 1] * Wref[1] + I[r, 2] * Wref[2]
-    ext = 0.0
-    s = t.head[a]
-    while s >= 0:
-        for r in range(3):
-            d[r] = t.pos[s, r] - X[r]
-        for k in range(3):
-            t.off[s, k] = vec[0, k] * d[0] + vec[1, k] * d[1] + vec[2, k] * d[2]
-        e = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) + t.rad[s]
-        if e > ext:
-            ext = e
-        s = t.nxt[s]
-    t.extent[a] = ext
-    # Positions are re-placed from the new rigid state so that later free flight continues
-    # from exactly what place_members computes (the change is round-off).
-    place_members(t, a)
+    for q in range(k, n - 1):
+        t.bonds[s, q] = t.bonds[s, q + 1]
+    t.bonds[s, n - 1] = -1
+    t.nbond[s] = n - 1
 
 
 @kernel
-def merge(t, A, B, i, j, shift, wk):
-    """Adhesion of aggregates A and B through spheres i (of A) and j (of B), paper eq. 9.
-    B is first moved by the box vector -shift into the image where j touches i. Returns the
-    merged slot (the smaller id) or -1 if sphere i or j has no room for another bond.
-    wk: WORK_TOPOLOGY doubles of scratch."""
+def merge(t, A, B, i, j, shift, frame_shift, wk):
+    """Adhesion of aggregates A and B through spheres i (of A) and j (of B), paper eq. 9, from
+    the two records (module docstring). The spheres touch with B seen at X_B - shift box; the
+    smaller body is moved by a box vector into the larger one's image (its spheres' image flags
+    with it), and frame_shift (3,) receives what was added to A's positions (zero unless A is
+    the one moved), so that a caller holding centres in A's image can follow. Returns the
+    merged slot (the larger body's; at equal sizes the smaller id) or -1 if sphere i or j has
+    no room for another bond. wk: WORK_TOPOLOGY doubles of scratch."""
     K = t.bonds.shape[1]
     if t.nbond[i] >= K or t.nbond[j] >= K:
         return -1
+    nA = t.size[A]
+    nB = t.size[B]
+    if nA > nB or (nA == nB and A < B):
+        keep = A
+        other = B
+    else:
+        keep = B
+        other = A
+    for r in range(3):
+        frame_shift[r] = 0.0
     if shift[0] != 0 or shift[1] != 0 or shift[2] != 0:
+        sign = -1 if other == B else 1
         sv = wk[0:3]
         for r in range(3):
-            sv[r] = shift[r] * t.box[r]
-        s = t.head[B]
+            sv[r] = sign * shift[r] * t.box[r]
+        s = t.head[other]
         while s >= 0:
             for r in range(3):
-                t.pos[s, r] -= sv[r]
-                t.imgdelta[s, r] -= shift[r]
+                t.pos[s, r] += sv[r]
+                t.imgdelta[s, r] += sign * shift[r]
             s = t.nxt[s]
-        MB = t.M[B]
-        VB = t.V[B]
-        # re-imaging changes sum X x MV by (-sv) x M_B V_B: book it, it is not a physical change
-        t.dL_img[0] += -(sv[1] * VB[2] - sv[2] * VB[1]) * MB
-        t.dL_img[1] += -(sv[2] * VB[0] - sv[0] * VB[2]) * MB
-        t.dL_img[2] += -(sv[0] * VB[1] - sv[1] * VB[0]) * MB
+        Mo = t.M[other]
+        # re-imaging changes sum X x MV by sv x M_o V_o: book it, it is not a physical change
+        t.dL_img[0] += (sv[1] * t.V[other, 2] - sv[2] * t.V[other, 1]) * Mo
+        t.dL_img[1] += (sv[2] * t.V[other, 0] - sv[0] * t.V[other, 2]) * Mo
+        t.dL_img[2] += (sv[0] * t.V[other, 1] - sv[1] * t.V[other, 0]) * Mo
         for r in range(3):
-            t.X[B, r] -= sv[r]
+            t.X[other, r] += sv[r]
+        if other == A:
+            for r in range(3):
+                frame_shift[r] = sv[r]
     M1 = t.M[A]
     M2 = t.M[B]
-    M3 = M1 + M2
+    lo, hi = mq_add(t.Mq[A, 0], t.Mq[A, 1], t.Mq[B, 0], t.Mq[B, 1])
+    M3 = mq_value(t, lo, hi)
     X3 = wk[3:6]
     V3 = wk[6:9]
     for r in range(3):
@@ -246,41 +150,102 @@ def merge(t, A, B, i, j, shift, wk):
         q = (r + 2) % 3
         L3[r] = (t.L[A, r] + t.L[B, r] + M1 * (d1[p] * t.V[A, q] - d1[q] * t.V[A, p])
                  + M2 * (d2[p] * t.V[B, q] - d2[q] * t.V[B, p]))
-    keep = min(A, B)
-    gone = max(A, B)
-    # splice the lists: keep's members, then gone's (the order of the sums over members)
-    t.nxt[t.tail[keep]] = t.head[gone]
-    t.tail[keep] = t.tail[gone]
-    s = t.head[gone]
+    # the inertia about X3 from the two lab tensors (parallel-axis theorem), then its axes
+    I3 = wk[18:27].reshape((3, 3))
+    Ik = wk[27:36].reshape((3, 3))
+    lab_inertia(t, A, I3)
+    add_parallel_axis(I3, M1, d1, 1.0)
+    lab_inertia(t, B, Ik)
+    add_parallel_axis(Ik, M2, d2, 1.0)
+    for r in range(3):
+        for c in range(3):
+            I3[r, c] += Ik[r, c]
+    w = wk[36:39]
+    vec = wk[39:48].reshape((3, 3))
+    _sym_eig3(I3, wk[48:57].reshape((3, 3)), wk[57:66].reshape((3, 3)), w, vec)
+    # the larger body's frame is kept: G = Q P of keep (current), its origin h = X - G c
+    hK = wk[66:69]
+    for r in range(3):
+        hK[r] = t.X[keep, r] - (t.G[keep, r, 0] * t.c[keep, 0] + t.G[keep, r, 1] * t.c[keep, 1]
+                                + t.G[keep, r, 2] * t.c[keep, 2])
+    dd = wk[69:72]
+    reach = t.reach[keep]
+    s = t.head[other]
     while s >= 0:
+        for r in range(3):
+            dd[r] = t.pos[s, r] - hK[r]
+        for k in range(3):
+            t.off[s, k] = t.G[keep, 0, k] * dd[0] + t.G[keep, 1, k] * dd[1] + t.G[keep, 2, k] * dd[2]
+        e = np.sqrt(t.off[s, 0] ** 2 + t.off[s, 1] ** 2 + t.off[s, 2] ** 2) + t.rad[s]
+        if e > reach:
+            reach = e
         t.agg[s] = keep
         s = t.nxt[s]
-    t.size[gone] = 0
-    t.head[gone] = -1
-    t.bonds[i, t.nbond[i]] = j
-    t.nbond[i] += 1
-    t.bonds[j, t.nbond[j]] = i
-    t.nbond[j] += 1
+    # P = Q3^T G_keep and the centre in the kept frame, c = c_keep + G_keep^T (X3 - X_keep)
+    for r in range(3):
+        dd[r] = X3[r] - t.X[keep, r]
+    for k in range(3):
+        t.c[keep, k] += t.G[keep, 0, k] * dd[0] + t.G[keep, 1, k] * dd[1] + t.G[keep, 2, k] * dd[2]
+    for r in range(3):
+        for k in range(3):
+            t.P[keep, r, k] = (vec[0, r] * t.G[keep, 0, k] + vec[1, r] * t.G[keep, 1, k]
+                               + vec[2, r] * t.G[keep, 2, k])
+    # splice the lists: keep's members, then other's
+    t.nxt[t.tail[keep]] = t.head[other]
+    t.prv[t.head[other]] = t.tail[keep]
+    t.tail[keep] = t.tail[other]
+    insert_bond(t, i, j)
+    insert_bond(t, j, i)
     t.bond_ratio[keep] = min(t.bond_ratio[A], t.bond_ratio[B], edge_ratio(t, i, j))
-    zero = wk[18:21]
+    t.reach[keep] = reach
+    t.Mq[keep, 0] = lo
+    t.Mq[keep, 1] = hi
+    t.M[keep] = M3
+    t.size[keep] = nA + nB
     for r in range(3):
-        zero[r] = 0.0
-    _set_body(t, keep, V3, zero, X3, wk[32:32 + WORK_BODY])  # sets M, X (= X3), axes, offsets
-    for r in range(3):
+        t.X[keep, r] = X3[r]
+        t.V[keep, r] = V3[r]
         t.L[keep, r] = L3[r]
+        t.Ib[keep, r] = w[r]
+        for c in range(3):
+            t.Q[keep, r, c] = vec[r, c]
+    t.size[other] = 0
+    t.head[other] = -1
+    t.tail[other] = -1
     omega_from_L(t, keep)
+    update_frame(t, keep)
+    n_other = nB if other == B else nA
+    t.count[MEMBERS_TOUCHED] += n_other
+    t.count[SMALLER_PARTS] += n_other
+    if t.audit[AUDIT_ON] != 0.0:
+        audit_slot(t, keep)
     return keep
 
 
 @kernel
-def _remove_bond(t, s, b):
-    n = t.nbond[s]
-    for k in range(n):
-        if t.bonds[s, k] == b:
-            t.bonds[s, k] = t.bonds[s, n - 1]
-            t.bonds[s, n - 1] = -1
-            t.nbond[s] = n - 1
-            return
+def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken, brk):
+    """Remove every bond of the marked spheres except the untested ones: the bond (new_i,
+    new_j) and the newb[:nnew] pairs, unless test_all. The removed bonds go to brk (rows
+    (min, max)) for the splits. Returns the number removed."""
+    nbroken = 0
+    for q in range(nmarked):
+        s = marked[q]
+        k = 0
+        while k < t.nbond[s]:
+            b = t.bonds[s, k]
+            if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)
+                                 or (nnew > 0 and _is_new(s, b, newb, nnew))):
+                k += 1
+                continue
+            remove_bond(t, s, b)
+            remove_bond(t, b, s)
+            brk[nbroken, 0] = min(s, b)
+            brk[nbroken, 1] = max(s, b)
+            nbroken += 1
+    for q in range(nmarked):
+        broken[marked[q]] = False
+    t.count[BONDS_BROKEN] += nbroken
+    return nbroken
 
 
 @kernel
@@ -292,36 +257,13 @@ def _is_new(s, b, newb, nnew):
 
 
 @kernel
-def _break_marked(t, marked, nmarked, test_all, new_i, new_j, newb, nnew, broken):
-    """Remove every bond of the marked spheres except the untested ones: the bond (new_i,
-    new_j) and the newb[:nnew] pairs, unless test_all. Returns the number removed."""
-    nbroken = 0
-    for q in range(nmarked):
-        s = marked[q]
-        k = 0
-        while k < t.nbond[s]:
-            b = t.bonds[s, k]
-            if not test_all and ((s == new_i and b == new_j) or (s == new_j and b == new_i)
-                                 or (nnew > 0 and _is_new(s, b, newb, nnew))):
-                k += 1
-                continue
-            _remove_bond(t, s, b)
-            _remove_bond(t, b, s)
-            nbroken += 1
-    for q in range(nmarked):
-        broken[marked[q]] = False
-    t.count[BONDS_BROKEN] += nbroken
-    return nbroken
-
-
-@kernel
 def cannot_break(t, a, Vb, Wb, Xb, o, R_pre, ratio, dt, p):
     """The restructuring bound (docs/model.md section 10): True when no member of the pre-impact body
     o (rigid motion Vb[o], Wb[o] about Xb[o]), now in slot a, can have a bond broken by this
     impact. Its velocity change is affine in d = c - X_a: dv = c_o + dW_o x d with
     c_o = V_a - V_o - W_o x (X_a - X_o) and dW_o = W_a - W_o, so |dv| <= |c_o| + |dW_o| R, where
-    R = min(extent of a, R_pre + |X_a - X_o|) bounds every member's |d| (R_pre: the body's
-    extent before the impact; inf where it is not known). A member s breaks when
+    R = min(extent bound of a, R_pre + |X_a - X_o|) bounds every member's |d| (R_pre: the
+    body's extent bound before the impact; inf where it is not known). A member s breaks when
     f m_s |dv| / dt / A_s > sigma_u, and A_s / m_s >= A_f pi ratio for every member with a tested
     bond. The bound carries the margins BOUND_REL and BOUND_ABS, so that True is returned only
     where the scan, rounding included, could not break a bond. dt: the stress time, s."""
@@ -335,7 +277,7 @@ def cannot_break(t, a, Vb, Wb, Xb, o, R_pre, ratio, dt, p):
     w1 = t.W[a, 1] - Wb[o, 1]
     w2 = t.W[a, 2] - Wb[o, 2]
     dX = np.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
-    R = min(t.extent[a], R_pre + dX)
+    R = min(extent_bound(t, a), R_pre + dX)
     Va = np.sqrt(t.V[a, 0] ** 2 + t.V[a, 1] ** 2 + t.V[a, 2] ** 2)
     Vo = np.sqrt(Vb[o, 0] ** 2 + Vb[o, 1] ** 2 + Vb[o, 2] ** 2)
     Wa = np.sqrt(t.W[a, 0] ** 2 + t.W[a, 1] ** 2 + t.W[a, 2] ** 2)
@@ -352,7 +294,7 @@ def cannot_break(t, a, Vb, Wb, Xb, o, R_pre, ratio, dt, p):
 def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i, new_j,
                 duration, p, broken, wk):
     """docs/model.md section 5 after one impact, for the two pre-impact bodies o = 0, 1 (rigid
-    motion Vb[o], Wb[o] about Xb[o], extent Rb[o], Tables.bond_ratio ratio_b[o], member list
+    motion Vb[o], Wb[o] about Xb[o], extent bound Rb[o], Tables.bond_ratio ratio_b[o], member list
     from head_b[o], size_b[o] members).
     Rebound (slot1 >= 0): body 0 is now slot0, body 1 slot1. Adhesion (slot1 < 0): both are in
     slot0, whose list is the members of the body that kept its slot, then the other's; the bond
@@ -420,16 +362,17 @@ def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i,
         marked_in[o] = nmarked > before
     if nmarked == 0:
         return 0
+    brk = np.empty((nmarked * t.bonds.shape[1], 2), dtype=np.int64)
     nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
-                            no_newb, 0, broken)
+                            no_newb, 0, broken, brk)
     # bonds join members of one aggregate only, so a slot none of whose members broke a bond
     # keeps its one component: splitting it would change nothing
     if merged:
-        split(t, slot0, wk)
+        split(t, slot0, brk, nbroken, wk)
     else:
         for o in range(2):
             if marked_in[o]:
-                split(t, slot0 if o == 0 else slot1, wk)
+                split(t, slot0 if o == 0 else slot1, brk, nbroken, wk)
     return nbroken
 
 
@@ -534,17 +477,19 @@ def restructure_step(t, ws, p, broken, wk):
             nmarked += 1
     nbroken = 0
     if nmarked > 0:
-        nbroken = _break_marked(t, marked, nmarked, test_all, -1, -1, ws.newb, nnew, broken)
-        # split each aggregate that holds a touched sphere, once
-        for q in range(nt):
-            a = t.agg[ws.tlist[q]]
+        brk = np.empty((nmarked * t.bonds.shape[1], 2), dtype=np.int64)
+        nbroken = _break_marked(t, marked, nmarked, test_all, -1, -1, ws.newb, nnew, broken,
+                                brk)
+        # split each aggregate that lost a bond, once
+        for q in range(nbroken):
+            a = t.agg[brk[q, 0]]
             if ws.slot_mark[a] < 0:
                 ws.slot_mark[a] = 1
-        for q in range(nt):
-            a = t.agg[ws.tlist[q]]
+        for q in range(nbroken):
+            a = t.agg[brk[q, 0]]
             if ws.slot_mark[a] > 0:
                 ws.slot_mark[a] = -1
-                split(t, a, wk)
+                split(t, a, brk, nbroken, wk)
     clear_touched(ws)
     return nbroken
 
@@ -560,79 +505,333 @@ def clear_touched(ws):
     ws.n[1] = 0
 
 
+
+@inline
+def _find(parent, g):
+    while parent[g] != g:
+        parent[g] = parent[parent[g]]
+        g = parent[g]
+    return g
+
+
 @kernel
-def split(t, a, wk):
-    """Split slot a into the connected components of its bond graph; each keeps the rigid
-    motion of a (V + W x (X_new - X), W). Component ids are their smallest tags.
+def split(t, a, brk, nbrk, wk):
+    """Split slot a into the connected components of its bond graph after the bonds brk[:nbrk]
+    (rows (min, max) tags - 1; those of other slots are ignored) broke. Returns the number of
+    parts (1: still one body).
+
+    The search: a breadth-first search from every end of a broken bond (the seeds, in
+    increasing tag order), one node per active search per round; searches that meet join.
+    A search whose queue empties has found a whole part. The k bonds that broke make at most
+    k + 1 parts (exactly that many in a tree, and the engine's bonds form trees: docs/model.md
+    section 10.3), so once k parts are found, or one search is left, the active searches are
+    all in the last part; the search stops there as soon as they have labelled at least as
+    many spheres as the largest part found (or when no search is active). That part, or else
+    the largest part found (at equal sizes the one of the smaller seed), is the part that
+    stays; every other part leaves. Every part holds a seed when the body falls apart, so the
+    cost is about the size of the parts that leave, and a body that is still connected (a
+    cycle: only a user's data file makes them) is usually found so within a few bonds.
+    Each part that leaves gets its record from its members in increasing tag order
+    (records.fresh_record: a new frame, the rigid motion of a). The part that stays keeps a's
+    frame and its record is a's minus the parts that leave: mass exactly; first moment,
+    momentum, angular momentum and inertia about a's centre of mass X. Its reach and
+    bond_ratio stay a's (bounds of a subset). Ids: the part holding the sphere a keeps the id;
+    every other part takes its smallest tag (the part that stays finds it by walking its
+    members, as likely as the id's sphere is to leave).
     wk: WORK_TOPOLOGY doubles of scratch."""
+    seeds = np.empty(2 * nbrk, dtype=np.int64)
+    ns = 0
+    kbr = 0  # bonds of slot a that broke: a cut can add one part at most
+    for q in range(nbrk):
+        if t.agg[brk[q, 0]] == a:
+            kbr += 1
+            for e in range(2):
+                seeds[ns] = brk[q, e]
+                ns += 1
+    if ns == 0:
+        return 1
+    seeds = np.sort(seeds[:ns])
+    k = 0
+    for q in range(ns):
+        if q == 0 or seeds[q] != seeds[k - 1]:
+            seeds[k] = seeds[q]
+            k += 1
+    ns = k
     label = t.scratch  # -1 everywhere on entry and on exit
-    members = np.empty(t.size[a], dtype=np.int64)
-    n = 0
-    s = t.head[a]
-    while s >= 0:
-        members[n] = s
-        n += 1
-        s = t.nxt[s]
-    stack = np.empty(n, dtype=np.int64)
-    ncomp = 0
-    for q in range(n):
-        s0 = members[q]
-        if label[s0] >= 0:
-            continue
-        label[s0] = ncomp
-        top = 0
-        stack[top] = s0
-        top += 1
-        while top > 0:
-            top -= 1
-            s = stack[top]
+    vis = t.search[:, 0]
+    link = t.search[:, 1]
+    parent = np.arange(ns)
+    qh = np.empty(ns, dtype=np.int64)
+    qt = np.empty(ns, dtype=np.int64)
+    cnt = np.ones(ns, dtype=np.int64)
+    done = np.zeros(ns, dtype=np.bool_)
+    nv = 0
+    for g in range(ns):
+        s = seeds[g]
+        label[s] = g
+        vis[nv] = s
+        nv += 1
+        link[s] = -1
+        qh[g] = s
+        qt[g] = s
+    active = ns
+    ndone = 0
+    biggest = 0
+    while True:
+        for g in range(ns):
+            if parent[g] != g or done[g]:
+                continue
+            s = qh[g]
+            qh[g] = link[s]
+            if qh[g] < 0:
+                qt[g] = -1
+            root = g
             for k in range(t.nbond[s]):
                 b = t.bonds[s, k]
-                if label[b] < 0:
-                    label[b] = ncomp
-                    stack[top] = b
-                    top += 1
-        ncomp += 1
-    if ncomp == 1:
-        for q in range(n):
-            label[members[q]] = -1
+                lb = label[b]
+                if lb < 0:
+                    label[b] = root
+                    vis[nv] = b
+                    nv += 1
+                    link[b] = -1
+                    if qt[root] < 0:
+                        qh[root] = b
+                    else:
+                        link[qt[root]] = b
+                    qt[root] = b
+                    cnt[root] += 1
+                else:
+                    r2 = _find(parent, lb)
+                    if r2 != root:  # two searches met: one search from now on
+                        lo = min(root, r2)
+                        hi = max(root, r2)
+                        parent[hi] = lo
+                        if qh[hi] >= 0:
+                            if qt[lo] < 0:
+                                qh[lo] = qh[hi]
+                            else:
+                                link[qt[lo]] = qh[hi]
+                            qt[lo] = qt[hi]
+                        cnt[lo] += cnt[hi]
+                        active -= 1
+                        root = lo
+            if qh[root] < 0:
+                done[root] = True
+                active -= 1
+                ndone += 1
+                if cnt[root] > biggest:
+                    biggest = cnt[root]
+        if active == 0:
+            break
+        if active == 1 or ndone == kbr:
+            # the active searches are all in one part: the only one left (kbr cuts make at
+            # most kbr + 1 parts, exactly that many in a tree); it stays once it is known to be
+            # at least as large as every part found
+            explored = 0
+            for g in range(ns):
+                if parent[g] == g and not done[g]:
+                    explored += cnt[g]
+                    root = g
+            if explored >= biggest:
+                break
+    # the part that stays: the active searches' (one part), or else the largest part found
+    stay = -1
+    if active > 0:
+        for g in range(ns):
+            if parent[g] == g and not done[g]:
+                if stay < 0:
+                    stay = g
+                else:  # one part: its searches become one
+                    parent[g] = stay
+    else:
+        for g in range(ns):
+            if parent[g] == g and (stay < 0 or cnt[g] > cnt[stay]):
+                stay = g
+    nparts = 0
+    part_of = np.full(ns, -1, dtype=np.int64)
+    for g in range(ns):
+        if parent[g] == g and g != stay:
+            part_of[g] = nparts
+            nparts += 1
+    t.count[MEMBERS_TOUCHED] += nv
+    if nparts == 0:
+        for q in range(nv):
+            label[vis[q]] = -1
         return 1
-    Vref = wk[21:24]
-    Wref = wk[24:27]
-    Xref = wk[27:30]
+    # the spheres that leave, by part and then by tag
+    nleave = 0
+    for q in range(nv):
+        if _find(parent, label[vis[q]]) != stay:
+            nleave += 1
+    key = np.empty(nleave, dtype=np.int64)
+    N = t.agg.shape[0]
+    k = 0
+    for q in range(nv):
+        s = vis[q]
+        r = _find(parent, label[s])
+        if r != stay:
+            key[k] = part_of[r] * N + s
+            k += 1
+    key.sort()
+    holder = _find(parent, label[a]) if label[a] >= 0 else stay  # the part of the id's sphere
+    for q in range(nv):
+        label[vis[q]] = -1
+    # a's record before any slot is written: a part may take the slot a
+    old = wk[0:48]
+    Mold = t.M[a]
+    lo_old = t.Mq[a, 0]
+    hi_old = t.Mq[a, 1]
     for r in range(3):
-        Vref[r] = t.V[a, r]
-        Wref[r] = t.W[a, r]
-        Xref[r] = t.X[a, r]
-    # members are in increasing tag order within each component list built below, so the
-    # first member met of each component is its smallest tag (members is a sorted list? no:
-    # take the minimum explicitly).
-    root = np.full(ncomp, t.size.shape[0], dtype=np.int64)
-    for q in range(n):
-        c = label[members[q]]
-        if members[q] < root[c]:
-            root[c] = members[q]
-    for c in range(ncomp):
-        t.head[root[c]] = -1
-        t.bond_ratio[root[c]] = np.inf
-    # rebuild lists in decreasing tag order so that each list ends up increasing
-    order = np.sort(members)[::-1]
-    for q in range(n):
-        s = order[q]
-        c = label[s]
-        r = root[c]
-        if t.head[r] < 0:
-            t.tail[r] = s
-        t.nxt[s] = t.head[r]
-        t.head[r] = s
-        t.agg[s] = r
-        for k in range(t.nbond[s]):
-            e = edge_ratio(t, s, t.bonds[s, k])
-            if e < t.bond_ratio[r]:
-                t.bond_ratio[r] = e
-    for c in range(ncomp):
-        _set_body(t, root[c], Vref, Wref, Xref, wk[32:32 + WORK_BODY])
-    for q in range(n):
-        label[members[q]] = -1
-    t.count[SPLITS] += ncomp - 1
-    return ncomp
+        old[r] = t.X[a, r]
+        old[3 + r] = t.V[a, r]
+        old[6 + r] = t.W[a, r]
+        old[9 + r] = t.L[a, r]
+        old[12 + r] = t.c[a, r]
+        old[15 + r] = t.Ib[a, r]
+        for c in range(3):
+            old[18 + 3 * r + c] = t.G[a, r, c]
+            old[27 + 3 * r + c] = t.Q[a, r, c]
+    reach_old = t.reach[a]
+    ratio_old = t.bond_ratio[a]
+    n_old = t.size[a]
+    Xo = old[0:3]
+    Vo = old[3:6]
+    Wo = old[6:9]
+    # the leaving spheres out of a's member list
+    for q in range(nleave):
+        s = key[q] % N
+        p_ = t.prv[s]
+        n_ = t.nxt[s]
+        if p_ >= 0:
+            t.nxt[p_] = n_
+        else:
+            t.head[a] = n_
+        if n_ >= 0:
+            t.prv[n_] = p_
+        else:
+            t.tail[a] = p_
+    s_head = t.head[a]
+    s_tail = t.tail[a]
+    # each part that leaves, from its members; the sums the part that stays subtracts
+    sum_lo = np.uint64(0)
+    sum_hi = np.uint64(0)
+    first_moment = wk[48:51]
+    momentum = wk[51:54]
+    ang = wk[54:57]
+    Isum = wk[57:66].reshape((3, 3))
+    Ik = wk[66:75].reshape((3, 3))
+    dk = wk[75:78]
+    for r in range(3):
+        first_moment[r] = 0.0
+        momentum[r] = 0.0
+        ang[r] = 0.0
+        for c in range(3):
+            Isum[r, c] = 0.0
+    slots = np.empty(nparts, dtype=np.int64)
+    q0 = 0
+    n_leave = 0
+    for part in range(nparts):
+        q1 = q0
+        while q1 < nleave and key[q1] // N == part:
+            q1 += 1
+        members = np.empty(q1 - q0, dtype=np.int64)
+        for q in range(q0, q1):
+            members[q - q0] = key[q] % N
+        r_part = -1
+        for g in range(ns):
+            if part_of[g] == part:
+                r_part = g
+        slot = a if r_part == holder else members[0]
+        slots[part] = slot
+        n = q1 - q0
+        n_leave += n
+        fresh_record(t, slot, members, n, Vo, Wo, Xo, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+        update_frame(t, slot)
+        sum_lo, sum_hi = mq_add(sum_lo, sum_hi, t.Mq[slot, 0], t.Mq[slot, 1])
+        Mk = t.M[slot]
+        for r in range(3):
+            dk[r] = t.X[slot, r] - Xo[r]
+            first_moment[r] += Mk * dk[r]
+            momentum[r] += Mk * t.V[slot, r]
+        ang[0] += t.L[slot, 0] + Mk * (dk[1] * t.V[slot, 2] - dk[2] * t.V[slot, 1])
+        ang[1] += t.L[slot, 1] + Mk * (dk[2] * t.V[slot, 0] - dk[0] * t.V[slot, 2])
+        ang[2] += t.L[slot, 2] + Mk * (dk[0] * t.V[slot, 1] - dk[1] * t.V[slot, 0])
+        lab_inertia(t, slot, Ik)
+        add_parallel_axis(Ik, Mk, dk, 1.0)
+        for r in range(3):
+            for c in range(3):
+                Isum[r, c] += Ik[r, c]
+        q0 = q1
+    # the part that stays: its id, then its record
+    n_stay = n_old - n_leave
+    sS = a
+    if holder != stay:
+        sS = s_head
+        s = s_head
+        while s >= 0:
+            if s < sS:
+                sS = s
+            s = t.nxt[s]
+        s = s_head
+        while s >= 0:
+            t.agg[s] = sS
+            s = t.nxt[s]
+        t.count[MEMBERS_TOUCHED] += 2 * n_stay
+    t.head[sS] = s_head
+    t.tail[sS] = s_tail
+    if n_stay == 1:
+        single = np.empty(1, dtype=np.int64)
+        single[0] = s_head
+        fresh_record(t, sS, single, 1, Vo, Wo, Xo, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+        update_frame(t, sS)
+    else:
+        lo, hi = mq_sub(lo_old, hi_old, sum_lo, sum_hi)
+        MS = mq_value(t, lo, hi)
+        t.Mq[sS, 0] = lo
+        t.Mq[sS, 1] = hi
+        t.M[sS] = MS
+        t.size[sS] = n_stay
+        dS = wk[78:81]
+        for r in range(3):
+            dS[r] = -first_moment[r] / MS
+            t.X[sS, r] = Xo[r] + dS[r]
+            t.V[sS, r] = (Mold * Vo[r] - momentum[r]) / MS
+        VS0, VS1, VS2 = t.V[sS, 0], t.V[sS, 1], t.V[sS, 2]
+        t.L[sS, 0] = old[9] - ang[0] - MS * (dS[1] * VS2 - dS[2] * VS1)
+        t.L[sS, 1] = old[10] - ang[1] - MS * (dS[2] * VS0 - dS[0] * VS2)
+        t.L[sS, 2] = old[11] - ang[2] - MS * (dS[0] * VS1 - dS[1] * VS0)
+        # a's lab inertia about X, minus the parts about X, moved to X_S
+        IS = wk[57:66].reshape((3, 3))  # over Isum, element by element
+        for r in range(3):
+            for c in range(3):
+                IS[r, c] = (old[27 + 3 * r] * old[15] * old[27 + 3 * c]
+                            + old[27 + 3 * r + 1] * old[16] * old[27 + 3 * c + 1]
+                            + old[27 + 3 * r + 2] * old[17] * old[27 + 3 * c + 2]) - Isum[r, c]
+        add_parallel_axis(IS, MS, dS, -1.0)
+        w = wk[81:84]
+        vec = wk[84:93].reshape((3, 3))
+        _sym_eig3(IS, wk[WORK_OWN:WORK_OWN + 9].reshape((3, 3)),
+                  wk[WORK_OWN + 9:WORK_OWN + 18].reshape((3, 3)), w, vec)
+        for r in range(3):
+            t.Ib[sS, r] = w[r]
+            for c in range(3):
+                t.Q[sS, r, c] = vec[r, c]
+        # the kept frame: P = Q_S^T G_a, c = c_a + G_a^T (X_S - X)
+        for r in range(3):
+            for k in range(3):
+                t.P[sS, r, k] = (vec[0, r] * old[18 + k] + vec[1, r] * old[21 + k]
+                                 + vec[2, r] * old[24 + k])
+        for k in range(3):
+            t.c[sS, k] = old[12 + k] + (old[18 + k] * dS[0] + old[21 + k] * dS[1]
+                                        + old[24 + k] * dS[2])
+        t.reach[sS] = reach_old
+        t.bond_ratio[sS] = ratio_old
+        omega_from_L(t, sS)
+        update_frame(t, sS)
+    t.count[SPLITS] += nparts
+    t.count[SMALLER_PARTS] += n_leave
+    if t.audit[AUDIT_ON] != 0.0:
+        audit_slot(t, sS)
+        for part in range(nparts):
+            audit_slot(t, slots[part])
+    return nparts + 1

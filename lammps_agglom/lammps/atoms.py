@@ -10,6 +10,7 @@ from .lib import AgglomError, comm_of
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
 PAIRS_COMPUTE = "agglom_pairs"   # compute property/local natom1 natom2 (the neighbor list)
+FRAME_COLUMNS = 14               # d2_frame: a body's reference frame P (9) and c (3), reach, bond_ratio
 
 
 def atom_views(lmp):
@@ -33,12 +34,14 @@ def atom_arrays(lmp, nlocal, max_bonds):
     arr["agg"] = npy.extract_atom("i_agg")
     arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
     arr["bonds"] = _int_columns(lmp, "i2_bond", nlocal, max_bonds)
-    # the rigid state (kstate.BODY_FIELDS = 24) in two 12-column halves: X V W L and Q Ib, so
-    # that write_data lines stay under the 256 characters read_data of LAMMPS 2021 accepts
+    # the record (kstate.BODY_FIELDS = 38) in three parts: X V W L (d2_body), Q Ib (d2_axes),
+    # P c reach bond_ratio (d2_frame), so that write_data lines stay under the 256 characters
+    # read_data of LAMMPS 2021 accepts
     arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, 12)
     arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, 12)
+    arr["frame"] = npy.extract_atom("d2_frame", LAMMPS_DOUBLE_2D, nlocal, FRAME_COLUMNS)
     arr["nxt"] = npy.extract_atom("i_nxt")
-    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "nxt")):
+    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "frame", "nxt")):
         raise AgglomError(f"fix property/atom is missing or incomplete: {fix_hint(max_bonds)}")
     return arr
 
@@ -82,7 +85,8 @@ def write_back(t, arr, nlocal):
     write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
                 arr["off"], arr["bonds"], body)
     arr["body"][:nlocal] = body[:, :12]
-    arr["axes"][:nlocal] = body[:, 12:]
+    arr["axes"][:nlocal] = body[:, 12:24]
+    arr["frame"][:nlocal] = body[:, 24:]
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
@@ -112,7 +116,8 @@ def tables_from_lammps(lmp, max_bonds, box, data_file=False):
     arr = atom_arrays(lmp, nlocal, max_bonds)
     img = np.array([decode_image(i) for i in arr["image"][:nlocal]]).reshape(-1, 3)
     arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
-    arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal]], axis=1)
+    arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal],
+                                  arr["frame"][:nlocal]], axis=1)
     keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
             "v", "omega")
     local = [np.array(arr[k][:nlocal]) for k in keys]

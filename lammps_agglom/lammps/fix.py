@@ -15,7 +15,9 @@ from ..engine import params as kparams
 from ..engine.contacts import NearPairs
 from ..engine.exchange import apply_image_changes, fly
 from ..engine.flight import totals
+from ..engine.audit import AUDIT_ENV, audit_images
 from ..engine.state import ADHESIONS
+from ..engine.tables import AUDIT_ON
 from ..impact import material_of
 from . import output, restart
 from . import run as runs
@@ -107,6 +109,7 @@ def init_run(lmp, r):
     r.near = NearPairs(NEAR_MARGIN * r.rmax)
     r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
     r.adhesions_seen = t.count[ADHESIONS]
+    t.audit[AUDIT_ON] = 1.0 if os.environ.get(AUDIT_ENV, "0") == "1" else 0.0
     if r.P0 is None:
         P0, L0, ke0, mt, pscale = totals(t)
         c = 0.5 * t.box
@@ -193,6 +196,12 @@ def _post_force(lmp, r):
             t.imgdelta[:] = 0
         r.adhesions_seen = t.count[ADHESIONS]
         r.ke = ke - 0.5 * np.dot(P, P) / mt
+    if t.audit[AUDIT_ON]:
+        # the bookkeeping audit (engine/audit.py): every local atom's image flags against the
+        # unwrapped centres, once the step's image changes have reached LAMMPS
+        npy = lmp.numpy
+        audit_images(t, npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"),
+                     lmp.extract_global("nlocal"))
     dumped = opts.dump_every and step % opts.dump_every == 0
     if dumped:
         sync_atoms(lmp, r)

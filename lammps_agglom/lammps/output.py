@@ -9,8 +9,9 @@ import time
 import numpy as np
 
 from ..engine.flight import totals
-from ..engine.state import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_VISITED, REBOUNDS,
-                            RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED)
+from ..engine.state import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_TOUCHED, MEMBERS_VISITED,
+                            REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS)
+from ..engine.tables import AUDIT_NAMES, AUDIT_ON
 from ..formats import HISTORY_COLUMNS
 from ..options import specs
 from ..stats import aggregate_fractions, aggregate_stats
@@ -118,10 +119,17 @@ def summary(run, step):
                restructure_scans=int(t.count[RESTRUCTURE_SCANS]),
                restructure_skipped=int(t.count[RESTRUCTURE_SKIPPED]),
                members_visited=int(t.count[MEMBERS_VISITED]),
+               # docs/engine.md: what merges and splits cost against their smaller parts
+               members_touched=int(t.count[MEMBERS_TOUCHED]),
+               smaller_parts=int(t.count[SMALLER_PARTS]),
                scene=dict(Q_o=scene.Q_o, Q_h=scene.Q_h, N_s=scene.N_s,
                           Q_v=scene.Q_v, L=scene.L, mu=scene.mu,
                           seed=scene.seed, **scene.derived))
     out["scene"].update({k: v for k, v in scene_record(run).items() if k not in out["scene"]})
+    if t.audit[AUDIT_ON]:
+        # the bookkeeping audit (engine/audit.py): records audited, exact checks failed, the
+        # largest relative deviations from the records rebuilt from their members
+        out["record_audit"] = {name: float(v) for name, v in zip(AUDIT_NAMES[1:], t.audit[1:])}
     if opts.check_energy:
         out.update(energy_checked_impacts=int(run.energy[0]), energy_rises=int(run.energy[1]),
                    max_energy_change=float(run.energy[2]))

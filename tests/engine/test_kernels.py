@@ -55,9 +55,12 @@ def test_kernel_equals_reference_collide(mode, mu):
         counts["rebound"] += col.rebound
         counts["broke"] += col.bonds_broken > 0
         for agg in col.aggregates:
-            root = int(np.min(agg.ids))
+            # the engine's slot of this aggregate: its id is the tag of one of its spheres
+            # (docs/model.md section 1), not necessarily the smallest
+            root = int(t.agg[int(np.min(agg.ids))])
             members = np.flatnonzero(t.agg == root)
             assert sorted(members) == sorted(int(x) for x in agg.ids)
+            assert root in members
             vs = max(np.linalg.norm(agg.body.velocity), speed)
             np.testing.assert_allclose(t.V[root], agg.body.velocity, rtol=0, atol=1e-11 * vs)
             ws = vs / 1e-4 + np.linalg.norm(agg.body.omega)

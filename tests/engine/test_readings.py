@@ -150,7 +150,7 @@ def test_restructure_step_tests_the_net_change_over_the_step():
     P0, L0, ke0, _, ps = totals(b)
     nimp, _ = resolve(b, contacts, packed({"restructure": "step"}, sigma_u=weak))
     assert nimp == 2 and b.count[state.ADHESIONS] == 2 and b.count[state.BONDS_BROKEN] == 0
-    assert b.size[0] == N + 2
+    assert b.size[b.agg[0]] == N + 2  # one body (its id: the chain's, the larger part's)
     P1, L1, ke1, _, _ = totals(b)
     np.testing.assert_allclose(P1, P0, rtol=0, atol=1e-14 * ps)
     assert ke1 <= ke0

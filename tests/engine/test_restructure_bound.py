@@ -12,6 +12,7 @@ from lammps_agglom.engine import params, state
 from lammps_agglom.engine.contacts import minimum_image, touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.engine.step import resolve_contacts
+from lammps_agglom.engine.records import extent_bound
 from lammps_agglom.engine.topology import cannot_break, edge_ratio
 from lammps_agglom.impact import Material
 from lammps_agglom.scene import Scene, generate
@@ -43,6 +44,8 @@ def _audit(t0, pair, p_on, p_off, p_rigid, tally):
     nimp, row = _resolve(rigid, pair, p_rigid)
     assert _resolve(full, pair, p_off)[0] == nimp and _resolve(fast, pair, p_on)[0] == nimp
     for name, a, b in zip(state.Tables._fields, full, fast):
+        if name == "search":  # the splits' work array: any content between uses
+            continue
         if name == "count":  # all but the restructuring counters
             a, b = a[:state.RESTRUCTURE_SCANS], b[:state.RESTRUCTURE_SCANS]
         assert np.array_equal(a, b), f"{name} differs with and without the bound"
@@ -53,8 +56,13 @@ def _audit(t0, pair, p_on, p_off, p_rigid, tally):
     test_all = p_on[params.BONDS_ALL] != 0.0
     Vb = np.array([t0.V[A], t0.V[B]])
     Wb = np.array([t0.W[A], t0.W[B]])
-    # as step.py: body B seen in the image where j touches i after a merge, its own otherwise
-    Xb = np.array([t0.X[A], t0.X[B] - sh * t0.box if merged else t0.X[B]])
+    # as step.py: after a merge the pre-impact centres in the image of the merged body (the
+    # smaller body moved into the larger one's), each body's own after a rebound
+    keep = int(rigid.agg[i])
+    if merged and keep == B:
+        Xb = np.array([t0.X[A] + sh * t0.box, t0.X[B]])
+    else:
+        Xb = np.array([t0.X[A], t0.X[B] - sh * t0.box if merged else t0.X[B]])
     # bonds lost in the full scan: a pre-existing bond joins two members of one body and is
     # lost only if one of them broke; the bond this impact made (tested with bonds_tested=all)
     # is lost only if i (body 0) or j (body 1) broke
@@ -69,8 +77,9 @@ def _audit(t0, pair, p_on, p_off, p_rigid, tally):
         if ratio == np.inf:
             skip[o] = True  # no bond to test: not scanned
             continue
-        a = min(A, B) if merged else a0
-        skip[o] = bool(cannot_break(rigid, a, Vb, Wb, Xb, o, t0.extent[a0], ratio, row[4], p_on))
+        a = keep if merged else a0
+        skip[o] = bool(cannot_break(rigid, a, Vb, Wb, Xb, o, extent_bound(t0, a0), ratio,
+                                    row[4], p_on))
         post = full.nbond[members].sum() - (new_kept and np.isin((i, j), members).sum())
         broke = bool(post < t0.nbond[members].sum())
         tally[(skip[o], broke)] += 1
@@ -120,20 +129,25 @@ def test_the_bound_never_skips_a_scan_that_breaks_a_bond(case):
     assert t.size.max() >= 20
 
 
-def test_bond_ratio_is_the_minimum_over_each_aggregate_and_restarts_rebuild_it():
-    """Tables.bond_ratio kept through merges and splits equals the value recomputed from the
-    bonds (what tables_from_atoms does at a restart), and the list tails are the lists' ends."""
+def test_bond_ratio_bounds_the_minimum_over_each_aggregate_and_the_lists_are_whole():
+    """Tables.bond_ratio kept through merges and splits is a lower bound of the value
+    recomputed from the bonds (state.bond_ratios, what a data file's rebuild uses): exact after
+    a merge and for a part that leaves a split, a bound for the part that stays; and every
+    member list runs from head to tail, linked both ways."""
     scene = Scene(N_s=300, L=2e-3 * 0.3 ** (1 / 3), seed=5, Q_h=6.0, radius_ratio=2.0)
     t, _ = _run_audited(scene, 250)
     live = np.flatnonzero(t.size > 0)
-    np.testing.assert_array_equal(t.bond_ratio[live], state.bond_ratios(t)[live])
+    exact = state.bond_ratios(t)[live]
+    assert np.all(t.bond_ratio[live] <= exact)
     assert np.isinf(t.bond_ratio[live[t.size[live] == 1]]).all()
     assert (t.size[live] > 1).sum() > 10
+    assert np.count_nonzero(t.bond_ratio[live] == exact) > 10
     for a in live:
-        s = t.head[a]
-        while t.nxt[s] >= 0:
-            s = t.nxt[s]
-        assert t.tail[a] == s
+        s, prev, n = t.head[a], -1, 0
+        while s >= 0:
+            assert t.agg[s] == a and t.prv[s] == prev
+            prev, s, n = s, t.nxt[s], n + 1
+        assert t.tail[a] == prev and n == t.size[a]
 
 
 SCENES = {

@@ -6,7 +6,6 @@ import pytest
 
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.exchange import write_atoms
-from lammps_agglom.engine.topology import set_body_from_members
 
 
 def _scrambled_tables():
@@ -19,10 +18,11 @@ def _scrambled_tables():
                             rng.normal(size=(n, 3)) * 1e3, 6000.0, [0.01] * 3, 4)
     kstate.bond_chain(t, [0, 1, 4])
     kstate.bond_chain(t, [2, 5])
-    # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1
+    # the member order a merge of {0, 4} with {1} leaves: 0, 4, 1 (nothing computed depends on
+    # it, but a rebuild restores it)
     t.nxt[0], t.nxt[4], t.nxt[1] = 4, 1, -1
+    t.prv[0], t.prv[4], t.prv[1] = -1, 0, 4
     t.tail[0] = 1
-    set_body_from_members(t, 0, t.V[0].copy(), t.W[0].copy(), t.X[0].copy())
     return t
 
 
@@ -46,11 +46,11 @@ def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
     u = kstate.tables_from_atoms(tag, None, t.rad[perm], t.mass[perm], agg, off, bonds, body,
                                  t.box, 4, nxt=nxt)
     live = t.size > 0
-    for k in ("agg", "nxt", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
+    for k in ("agg", "nxt", "prv", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
         assert np.array_equal(getattr(t, k), getattr(u, k)), k
-    for k in ("head", "tail", "M", "X", "V", "W", "L", "Q", "Ib", "bond_ratio"):
+    for k in ("head", "tail", "Mq", "M", "X", "V", "W", "L", "Q", "Ib", "P", "c", "G", "h",
+              "reach", "bond_ratio"):
         assert np.array_equal(getattr(t, k)[live], getattr(u, k)[live]), k
-    assert np.allclose(t.extent[live], u.extent[live], rtol=1e-14, atol=0)
 
 
 def _members(t, a):

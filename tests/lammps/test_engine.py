@@ -99,16 +99,19 @@ def test_two_aggregate_impact_in_lammps_equals_pure_core(lmp_run, V):
     col = collide(A, B, M - 1, M, mat)
     assert s["adhesions"] == int(col.adhered) and col.adhered == (V > 3)
     v_ref = np.zeros((M + N, 3))
-    agg_ref = np.zeros(M + N, dtype=int)
     for agg in col.aggregates:
         v_ref[agg.ids] = agg.sphere_velocities()
-        agg_ref[agg.ids] = int(np.min(agg.ids)) + 1
     f = dict(dump_frames(lmp_run.dir / "dump.chain"))[k]
     order = np.argsort(f["id"])
     v = np.stack([f[c][order] for c in ("vx", "vy", "vz")], axis=1)
     assert np.abs(v_ref).max() > 0.05 * V and np.abs(v_ref[:, 1]).max() > 1e-3 * V  # it spins
     np.testing.assert_allclose(v, v_ref, rtol=0, atol=2e-5 * V)  # the dump keeps 6 digits
-    assert f["i_agg"][order].astype(int).tolist() == agg_ref.tolist()
+    # the same aggregates; each one's id is the tag of one of its spheres (docs/model.md 1)
+    i_agg = f["i_agg"][order].astype(int)
+    for agg in col.aggregates:
+        ids = set(i_agg[agg.ids].tolist())
+        assert len(ids) == 1 and ids.pop() - 1 in agg.ids
+    assert len(set(i_agg.tolist())) == len(col.aggregates)
 
 
 def test_small_paper_scene_conserves_and_never_gains_energy(lmp_run):

@@ -100,11 +100,11 @@ def test_api_scene_gives_debians_history_and_summary(tmp_path, np_):
 DEBIAN_DUMPS = {
     # ends at the step limit; frames every 50 steps
     "steps": (API[:-1] + ["200", "-var", "dump_every", "50"],
-              "b31f9664b0f4ef77b57d4b1fe3b1fd3c792012ddf074105df3fb1194bef45a37"),
+              "9a99ab41a9232dd199a0ec30a59959ca2057f22b7f78e5d9d41fdd2e72747b66"),
     # the energy test (-var Qk) stops it at step 269, between two frames: the final state
     # ends the dump (write_dump after the run)
     "energy": (API[:-3] + ["-var", "Qk", "0.07", "-var", "dump_every", "50"],
-               "62315ff824ad5f93909280f6a96e943e7124bd6b739ead98b5e7b2f69d579b3c"),
+               "efbd8d090e4b098d361f40aa3155e7e96c544a976e669dd7ed89504243b300d3"),
 }
 
 
