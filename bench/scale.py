@@ -76,25 +76,43 @@ def measure(n, nranks, steps, late, do_late):
 AGGREGATING = {"qh6": dict(Qh=6), "sf022": dict(stress_factor=0.22)}
 
 
-def measure_aggregating(name, n, L, steps, rep):
+def measure_aggregating(name, n, L, steps, rep, seed=None, other=None):
     """One aggregating scene at N_s = n, box side L: (row) with the fastest engine and baseline
-    loop times of `rep` alternating runs, serial, `steps` steps from the start."""
+    loop times of `rep` alternating runs, serial, `steps` steps from the start. With `other`
+    (the root of another checkout) its engine runs too, alternating with the others, in the
+    same invocation: the same scene through that checkout's inputs/agglom.in and package."""
     common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9, steps=steps)
+    if seed is not None:
+        common["seed"] = seed
     with tempfile.TemporaryDirectory() as d:
         loop_time(ROOT / "inputs/agglom.in", 1, dict(Ns=1000, L=2e-3, steps=5), d)  # warm cache
-        base, eng = [], []
+        if other:
+            loop_time(Path(other) / "inputs/agglom.in", 1, dict(Ns=1000, L=2e-3, steps=5), d,
+                      root=other)
+        base, eng, oth = [], [], []
         for _ in range(rep):
             base.append(loop_time(ROOT / "bench/baseline.in", 1, common, d))
             eng.append(loop_time(ROOT / "inputs/agglom.in", 1, dict(common, **AGGREGATING[name]), d))
+            if other:
+                oth.append(loop_time(Path(other) / "inputs/agglom.in", 1,
+                                     dict(common, **AGGREGATING[name]), d, root=other))
     tb, te, s = min(b[0] for b in base), min(e[0] for e in eng), eng[0][2]
-    row = dict(scene=name, N_s=n, L=L, np=1, steps=steps, base_s=tb, engine_s=te,
+    row = dict(scene=name, N_s=n, L=L, np=1, steps=steps, seed=seed, base_s=tb, engine_s=te,
                base_us=tb / steps * 1e6, engine_us=te / steps * 1e6, ratio=te / tb,
+               # the engine's own cost per sphere and step: what it adds to plain LAMMPS
+               own_us_per_sphere_step=(te - tb) / (n * steps) * 1e6,
                all_base_s=[b[0] for b in base], all_engine_s=[e[0] for e in eng],
                impacts=s["impacts"], largest=s["largest_aggregates"][:1],
-               bonds_broken=s["bonds_broken"])
-    for key in ("restructure_scans", "restructure_skipped", "members_visited"):
+               bonds_broken=s["bonds_broken"], adhesions=s["adhesions"])
+    for key in ("restructure_scans", "restructure_skipped", "members_visited",
+                "members_touched", "smaller_parts"):
         if key in s:
             row[key] = s[key]
+    if other:
+        to = min(o[0] for o in oth)
+        row.update(other=str(other), other_s=to, other_ratio=to / tb,
+                   other_own_us_per_sphere_step=(to - tb) / (n * steps) * 1e6,
+                   all_other_s=[o[0] for o in oth], other_largest=oth[0][2]["largest_aggregates"][:1])
     return row
 
 
@@ -155,23 +173,31 @@ def main(argv=None):
     ap.add_argument("--box", nargs="*", default=["30000:2.88e-3"],
                     help="N:L pairs, box side L (m) of the aggregating scene at N spheres")
     ap.add_argument("--rows", nargs="*", default=[], help="earlier --json files to plot along")
+    ap.add_argument("--seed", type=int, help="the aggregating scenes' -var seed (default: the input's)")
+    ap.add_argument("--other", help="root of another checkout whose engine runs the aggregating "
+                                    "scenes too, alternating, in the same invocation")
     args = ap.parse_args(argv)
     earlier = [r for f in args.rows for r in json.loads(Path(f).read_text())]
     boxes = {int(b.split(":")[0]): float(b.split(":")[1]) for b in args.box}
     agg_rows = []
     for name in (s for s in args.scenes if s != "literal"):
         print(f"{'scene':>6} {'N_s':>8} {'L':>9} {'steps':>6} {'base s':>8} {'engine s':>9} "
-              f"{'ratio':>6} {'impacts':>9} {'largest':>8} {'scans':>9} {'skipped':>9} "
-              f"{'visited':>11}", flush=True)
+              f"{'ratio':>6} {'own us':>7} {'impacts':>9} {'largest':>8} {'scans':>9} "
+              f"{'skipped':>9} {'visited':>11} {'touched':>9} {'smaller':>9}"
+              + (f" {'other s':>8} {'ratio':>6} {'own us':>7}" if args.other else ""), flush=True)
         for n in args.agg_sizes:
             L = boxes.get(n, 2e-3 * (n / 1000) ** (1 / 3))
-            r = measure_aggregating(name, n, L, args.agg_steps, args.agg_rep)
+            r = measure_aggregating(name, n, L, args.agg_steps, args.agg_rep, args.seed, args.other)
             agg_rows.append(r)
             print(f"{name:>6} {n:>8} {L:>9.4g} {r['steps']:>6} {r['base_s']:>8.2f} "
-                  f"{r['engine_s']:>9.2f} {r['ratio']:>6.2f} {r['impacts']:>9} "
-                  f"{r['largest'][0] if r['largest'] else 0:>8} "
+                  f"{r['engine_s']:>9.2f} {r['ratio']:>6.2f} {r['own_us_per_sphere_step']:>7.3f} "
+                  f"{r['impacts']:>9} {r['largest'][0] if r['largest'] else 0:>8} "
                   f"{r.get('restructure_scans', '-'):>9} {r.get('restructure_skipped', '-'):>9} "
-                  f"{r.get('members_visited', '-'):>11}", flush=True)
+                  f"{r.get('members_visited', '-'):>11} {r.get('members_touched', '-'):>9} "
+                  f"{r.get('smaller_parts', '-'):>9}"
+                  + (f" {r['other_s']:>8.2f} {r['other_ratio']:>6.2f} "
+                     f"{r['other_own_us_per_sphere_step']:>7.3f}" if args.other else ""),
+                  flush=True)
     if "literal" not in args.scenes:
         if args.json:
             Path(args.json).write_text(json.dumps(agg_rows, indent=1))
