@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 import subprocess
 import sys
@@ -39,10 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+from lammps_agglom import launch
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "runs" / "accuracy"
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 REF = dict(dt_factor=1 / 80, restitution="exact", tol_e=0.1, contact_skin=0.6)
 KNOBS = {
     # 1/160 (finer than the reference) shows how much of the error is chaos, not dt
@@ -237,10 +236,8 @@ def scene_dir(scene, cfg, seed):
 def _launch(d, variables):
     d.mkdir(parents=True, exist_ok=True)
     (d / "summary.json").unlink(missing_ok=True)
-    cmd = ["lmp", "-in", str(ROOT / "inputs/agglom.in"), "-log", "log.lammps", "-screen", "none"]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    return subprocess.Popen(cmd, cwd=d, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    cmd = launch.lmp(ROOT / "inputs/agglom.in", variables, extra=("-screen", "none"))
+    return subprocess.Popen(cmd, cwd=d, env=launch.env(), stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
 
 
 def cmd_scene(args):

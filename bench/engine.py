@@ -20,22 +20,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+from lammps_agglom import launch
+
 ROOT = Path(__file__).resolve().parents[1]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 
 
 def loop_time(inp, nranks, variables, cwd, with_memory=False, run=0):
     """Run lmp once; returns (loop seconds, steps, summary or None[, peak RSS in bytes of the
     largest process: rank or mpirun, from wait4]) of the run-th `run` command of the input
     (-1: its last; a tuple of indices gives a tuple of seconds and of steps)."""
-    cmd = ["lmp", "-in", str(inp), "-log", "log.lammps", "-var", "agglom_root", str(ROOT)]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    if nranks > 1:
-        cmd = ["mpirun", "-np", str(nranks), "--oversubscribe"] + cmd
+    cmd = launch.lmp(inp, variables, nranks, extra=("-var", "agglom_root", ROOT))
     with open(Path(cwd, "stdout.txt"), "w") as out_fh:
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out_fh, stderr=subprocess.STDOUT, env=ENV)
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out_fh, stderr=subprocess.STDOUT,
+                                env=launch.env())
         _, status, usage = os.wait4(proc.pid, 0)
         proc.returncode = os.waitstatus_to_exitcode(status)
     out = Path(cwd, "stdout.txt").read_text()

@@ -22,16 +22,15 @@ two constants are equal.
 import argparse
 import json
 import math
-import os
 import subprocess
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from lammps_agglom import launch
+
 ROOT = Path(__file__).resolve().parents[1]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 SCENES = {"qh6": dict(Qh=6), "sf022": dict(stress_factor=0.22), "literal": {}}
 QUANTITIES = ("Q_a", "Q_b", "largest", "impacts")
 TIMES = ("T10", "end")
@@ -40,11 +39,8 @@ TIMES = ("T10", "end")
 def run_one(variables):
     """One lmp run of inputs/agglom.in with these -vars in a fresh folder: its summary."""
     with tempfile.TemporaryDirectory() as d:
-        cmd = ["lmp", "-in", str(ROOT / "inputs/agglom.in"), "-log", "log.lammps",
-               "-screen", "none"]
-        for k, v in variables.items():
-            cmd += ["-var", k, str(v)]
-        proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=ENV)
+        cmd = launch.lmp(ROOT / "inputs/agglom.in", variables, extra=("-screen", "none"))
+        proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=launch.env())
         if proc.returncode:
             sys.exit(f"ensemble run failed: {' '.join(cmd)}\n{proc.stdout[-2000:]}"
                      f"{proc.stderr[-1000:]}")

@@ -2,11 +2,29 @@
 
 Public API (docs/api.md): `Simulation` runs inputs/agglom.in in this process and returns its
 summary; `RunOptions` holds and checks every option (-var); `OptionError` and
-`SimulationError` are what they raise.
+`SimulationError` are what they raise; `__version__`.
+
+Modules, from the top down (each imports only the ones below it):
+    cli.py, api.py     `lammps-agglom run | stats | render`; `Simulation`
+    analysis/          the dump reader, run checks, geometry, contacts, AggregateAnalysis;
+                       the `stats` and `render` commands (no numba, no LAMMPS)
+    lammps/            the one layer that talks to LAMMPS (docs/api.md)
+    scene.py, chain.py the scenes: packing and velocities (numba), the chain experiment
+    engine/            the compiled engine: tables and the kernels of a time step
+    aggregates.py,     the reference physics in pure numpy (public, docs/physics-core.md)
+    impact.py
+    material.py        `Material`, the parameters of an impact, and the Material of a run
+    options.py         `RunOptions`, every option once (reads engine/params.py's choices)
+    stats.py, formats.py, testing.py, launch.py
+                       cluster statistics; the files a run writes; helpers of the tests
+                       and benchmarks; how they start LAMMPS
+Importing the package loads neither numba nor LAMMPS: `Simulation` does when it runs.
 """
 import hashlib as _hashlib
 import os as _os
 from pathlib import Path as _Path
+
+__version__ = "0.1.0"
 
 
 def _cache_dir():

@@ -19,7 +19,6 @@ import os
 from pathlib import Path
 
 from .options import OptionError, RunOptions
-from .scene import scene_of
 
 
 class SimulationError(RuntimeError):
@@ -56,6 +55,7 @@ class Simulation:
 
         from .lammps import backend
         from .lammps import run as runs
+        from .scene import scene_of  # numba: loaded by the run, not by the import
         comm = self.comm if self.comm is not None else _world()
         opts = self.options
         here = os.getcwd()

@@ -1,11 +1,17 @@
-"""`lammps-agglom run -var NAME VALUE ...`: a run of inputs/agglom.in's scene in this process.
+"""`lammps-agglom`: the command line, three subcommands.
 
-It takes the -vars of inputs/agglom.in (inputs/README.md) and writes the same files
-(log.lammps, history.csv, summary.json, dumps, restarts) in the current directory, through
-`Simulation` (lammps_agglom/api.py). Under `mpiexec -n K` every rank runs it. The LAMMPS it
-finds decides how the engine is called back (lammps/backend.py): fix python/move where LAMMPS
-has the PYTHON package (Debian's 2021, a cluster build), fix external where it has not (the
-PyPI wheel); `--callback` chooses one.
+    lammps-agglom run -var NAME VALUE ...     a run of inputs/agglom.in's scene in this process
+    lammps-agglom stats DUMP ... --csv ...    aggregate statistics and plots (analysis/cluster_stats.py)
+    lammps-agglom render DUMP -o OUT.png      pictures of the aggregates (analysis/render.py)
+
+`run` takes the -vars of inputs/agglom.in (`lammps-agglom run --help` lists them, from
+RunOptions) and writes the same files (log.lammps, history.csv, summary.json, dumps, restarts)
+in the current directory, through `Simulation` (lammps_agglom/api.py). Under `mpiexec -n K`
+every rank runs it. The LAMMPS it finds decides how the engine is called back
+(lammps/backend.py): fix python/move where LAMMPS has the PYTHON package (Debian's 2021, a
+cluster build), fix external where it has not (the PyPI wheel); `--callback` chooses one.
+`stats` and `render` are lammps_agglom.analysis.cluster_stats and .render, the modules the
+scripts of analysis/ run, with their options and exit statuses.
 """
 from __future__ import annotations
 
@@ -13,21 +19,33 @@ import argparse
 import sys
 
 CALLBACKS = ("auto", "python", "external")  # lammps/backend.py CHOICES
+# the subcommands with their own parser: (module of lammps_agglom.analysis, what it does)
+ANALYSIS = {"stats": ("cluster_stats", "aggregate statistics (CSV) and plots of dump files"),
+            "render": ("render", "pictures of the aggregates in a dump (OVITO)")}
 
 
 def parse(argv):
+    from . import __version__
+    from .options import help_text
     p = argparse.ArgumentParser(
         prog="lammps-agglom",
         description="Agglomeration and refragmentation of rigid sphere aggregates (LAMMPS).")
-    sub = p.add_subparsers(dest="command", required=True)
+    p.add_argument("--version", action="version", version=f"lammps-agglom {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{run,stats,render}")
     run = sub.add_parser("run", help="run the scene of inputs/agglom.in (-var NAME VALUE ...)",
-                         description="Run the scene of inputs/agglom.in; every -var is "
-                         "explained in inputs/README.md.")
+                         description="Run the scene of inputs/agglom.in in this process; "
+                         "it writes log.lammps, history.csv,\nsummary.json and, when asked, "
+                         "dumps and restarts in the current directory.",
+                         epilog="the -vars, by group (default, valid values, meaning):\n"
+                         + help_text(),
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
     run.add_argument("-var", "-v", nargs=2, action="append", default=[],
-                     metavar=("NAME", "VALUE"), help="an inputs/agglom.in variable")
+                     metavar=("NAME", "VALUE"), help="an inputs/agglom.in variable (below)")
     run.add_argument("--callback", choices=CALLBACKS, default="auto",
                      help="python: fix python/move (needs LAMMPS's PYTHON package); external: "
                      "fix external; auto (default): python where PYTHON exists, else external")
+    for name, (_, what) in ANALYSIS.items():
+        sub.add_parser(name, help=f"{what}; lammps-agglom {name} --help", add_help=False)
     return p.parse_args(argv)
 
 
@@ -40,8 +58,13 @@ def _rank():
 
 
 def main(argv=None):
-    """The exit status: 0, or 1 after one ERROR line."""
-    args = parse(sys.argv[1:] if argv is None else argv)
+    """The exit status: 0, or 1 after one ERROR line (stats and render: theirs)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv and argv[0] in ANALYSIS:
+        import importlib
+        module = importlib.import_module(f".analysis.{ANALYSIS[argv[0]][0]}", __package__)
+        return module.main(argv[1:], prog=f"lammps-agglom {argv[0]}")
+    args = parse(argv)
     from .lammps.external import preload_mpi
     preload_mpi()  # before mpi4py and lammps load (the PyPI wheel's MPICH)
     from .api import Simulation, SimulationError

@@ -18,124 +18,18 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
 
-from .options import default as _default
-
-RESTITUTION_METHODS = ("exact", "fixed-point")
+from .material import RESTITUTION_METHODS, Material  # noqa: F401  (public here: the reference API)
 
 # Slip below this fraction of |u| has no defined direction: no friction (docs/model.md section 4).
 SLIP_EPS = 1e-12
 # |n.K t| below this fraction of sqrt(n.K n  t.K t) counts as "no n-t coupling" (two free
 # spheres, or a sphere on a wall): e is then independent of mu and the cap is closed-form.
 DECOUPLED_EPS = 1e-12
-
-
-# --------------------------------------------------------------------------------------------
-# Material
-# --------------------------------------------------------------------------------------------
-
-def _invalid(name, value, rule):
-    return ValueError(f"Material.{name} = {value!r} is invalid: {rule}")
-
-
-@dataclass
-class Material:
-    """Material and model parameters; defaults are the paper's section 6 values.
-
-    H       Vickers hardness [Pa]                          (eq. 6)
-    A_o,A_f contact-area coefficients, 0 <= A_o < A_f [-] (eq. 7)
-    zeta    impact-duration scale factor [-]               (eq. 8)
-    mu      Coulomb friction coefficient [-]               (eq. 3)
-    sigma_u ultimate bond strength [Pa]; None -> H/2 (Q_h = 1/2); math.inf: bonds never break
-    rho     sphere density [kg/m^3]
-    tol_e   tolerance of the paper's fixed-point iteration for e [-]
-    restitution  'exact' (closed form, default) or 'fixed-point' (the paper's iteration)
-    friction_cap cap mu so that friction never reverses the slip (docs/model.md section 4)
-    fixed_point_relaxation  omega of e <- e + omega (g(e) - e); 1 is the paper's (undamped)
-    fixed_point_max_iter    cap on the number of g evaluations
-    """
-
-    # the defaults are the -var defaults (lammps_agglom.options, the one table)
-    H: float = _default("H")
-    A_o: float = _default("Ao")
-    A_f: float = _default("Af")
-    zeta: float = _default("zeta")
-    mu: float = _default("mu")
-    sigma_u: Optional[float] = None
-    rho: float = _default("rho")
-    tol_e: float = _default("tol_e")
-    restitution: str = _default("restitution")
-    friction_cap: bool = bool(_default("friction_cap"))
-    # 0.25 < 2/(1 + max g') ~ 0.29 makes the relaxed map a contraction (factor <= 0.75) on
-    # all of [0, 1] for every k with the default A_o, A_f; see docs/physics-core.md.
-    fixed_point_relaxation: float = 0.25
-    fixed_point_max_iter: int = 200
-
-    def __post_init__(self):
-        if self.sigma_u is None:
-            object.__setattr__(self, "sigma_u", self.H / 2.0)
-        self.validate()
-        object.__setattr__(self, "_ready", True)
-
-    def __setattr__(self, name, value):
-        # Mutation stays allowed (others may tweak a field) but never leaves it non-physical.
-        if getattr(self, "_ready", False) and name in {f.name for f in fields(self)}:
-            old = getattr(self, name)
-            object.__setattr__(self, name, value)
-            try:
-                self.validate()
-            except ValueError:
-                object.__setattr__(self, name, old)
-                raise
-        else:
-            object.__setattr__(self, name, value)
-
-    @property
-    def Q_h(self) -> float:
-        """Strength-to-hardness ratio sigma_u/H [-] (paper section 6)."""
-        return self.sigma_u / self.H
-
-    def validate(self) -> None:
-        """Raise ValueError naming the first non-physical field and its valid range."""
-        def finite_pos(name, unit):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(v) and v > 0):
-                raise _invalid(name, v, f"must be > 0 and finite ({unit})")
-
-        finite_pos("H", "Pa")
-        if not (isinstance(self.A_f, (int, float, np.floating, np.integer))
-                and math.isfinite(self.A_f) and self.A_f > 0):
-            raise _invalid("A_f", self.A_f, "must be > 0 and finite (dimensionless)")
-        if not (isinstance(self.A_o, (int, float, np.floating, np.integer))
-                and 0 <= self.A_o < self.A_f):
-            raise _invalid("A_o", self.A_o, f"must satisfy 0 <= A_o < A_f = {self.A_f!r} "
-                                             "(dimensionless)")
-        finite_pos("zeta", "dimensionless")
-        if not (isinstance(self.mu, (int, float, np.floating, np.integer))
-                and math.isfinite(self.mu) and self.mu >= 0):
-            raise _invalid("mu", self.mu, "must be >= 0 and finite (dimensionless)")
-        if not (isinstance(self.sigma_u, (int, float, np.floating, np.integer))
-                and self.sigma_u >= 0):
-            raise _invalid("sigma_u", self.sigma_u, "must be >= 0 (Pa); math.inf means "
-                                                     "bonds never break")
-        finite_pos("rho", "kg/m^3")
-        finite_pos("tol_e", "dimensionless")
-        if self.restitution not in RESTITUTION_METHODS:
-            raise _invalid("restitution", self.restitution,
-                           f"must be one of {RESTITUTION_METHODS}")
-        if not isinstance(self.friction_cap, (bool, np.bool_)):
-            raise _invalid("friction_cap", self.friction_cap, "must be True or False")
-        w = self.fixed_point_relaxation
-        if not (isinstance(w, (int, float, np.floating, np.integer)) and 0 < w <= 1):
-            raise _invalid("fixed_point_relaxation", w, "must satisfy 0 < omega <= 1 "
-                                                         "(dimensionless)")
-        m = self.fixed_point_max_iter
-        if not (isinstance(m, (int, np.integer)) and not isinstance(m, bool) and m >= 1):
-            raise _invalid("fixed_point_max_iter", m, "must be an integer >= 1")
 
 
 # --------------------------------------------------------------------------------------------
@@ -577,12 +471,3 @@ def _main(argv=None):
 
 if __name__ == "__main__":
     _main()
-
-
-def material_of(opts, scene):
-    """Material of a RunOptions and its Scene (sigma_u = Qh H; Qh inf: bonds never break).
-    Here rather than on RunOptions: options.py is a leaf module."""
-    return Material(H=scene.H, A_o=scene.A_o, A_f=scene.A_f, zeta=scene.zeta, mu=scene.mu,
-                    sigma_u=scene.Q_h * scene.H if math.isfinite(scene.Q_h) else math.inf,
-                    rho=scene.rho, restitution=opts.restitution,
-                    friction_cap=bool(opts.friction_cap), tol_e=opts.tol_e)

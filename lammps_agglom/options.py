@@ -387,9 +387,30 @@ def unknown_message(name):
 
 
 # ---------------------------------------------------------------------- cross-option checks
+def ao_below_af(ao, af, names=("Ao", "Af")):
+    """The rule 0 <= Ao < Af, as a message's end ("must satisfy ..."), or None where it holds.
+    impact.Material applies it to its fields A_o, A_f (names)."""
+    if 0 <= ao < af:
+        return None
+    return f"must satisfy 0 <= {names[0]} < {names[1]} = {af!r}"
+
+
 def _ao_below_af(o):
-    if not o.Ao < o.Af:
-        raise OptionError(f"-var Ao {o.Ao!r} is invalid: it must satisfy 0 <= Ao < Af = {o.Af!r}")
+    rule = ao_below_af(o.Ao, o.Af)
+    if rule:
+        raise OptionError(f"-var Ao {o.Ao!r} is invalid: it {rule}")
+
+
+def _radius_ratio_against_ns(o):
+    # masses a^3 span at most radius_ratio^3: with Ns - 1 >= that no sphere outweighs all the
+    # others together, so speeds V_o with zero momentum exist (scene.generate)
+    n = int(o.N + o.M if o.scene == "chain" else o.Ns)  # the chain scene's count is N + M
+    if o.radius_ratio != 1 and o.radius_ratio ** 3 > n - 1:
+        raise OptionError(
+            f"-var radius_ratio {o.radius_ratio!r} is invalid with -var Ns {n!r}: "
+            f"it must satisfy radius_ratio^3 <= Ns - 1 = {n - 1}, or the "
+            "heaviest sphere may outweigh all the others and equal speeds V_o cannot sum "
+            "to zero momentum; raise Ns or lower radius_ratio")
 
 
 def _energy_check_literal(o):
@@ -398,9 +419,10 @@ def _energy_check_literal(o):
                           "leave restructure, stress_dt, stress_area and contacts at their defaults")
 
 
-# Checks that involve several options, run after every option passed alone. Issue 13's
-# radius_ratio against L and Ns goes here (it needs the derived radius: scene.Scene.derive).
-CROSS_CHECKS: Tuple[Callable[[RunOptions], None], ...] = (_ao_below_af, _energy_check_literal)
+# Checks that involve several options, run after every option passed alone. radius_ratio
+# against L is not here: it needs the derived radius (scene.Scene.derive).
+CROSS_CHECKS: Tuple[Callable[[RunOptions], None], ...] = (_ao_below_af, _energy_check_literal,
+                                                          _radius_ratio_against_ns)
 
 # inputs/chain_impact.in's own defaults (the rest are RunOptions'); Tmax is no limit there.
 CHAIN_DEFAULTS = dict(seed=1, steps=60, Qk=1e-12, thermo_every=20, dump_file="dump.chain",
@@ -425,6 +447,33 @@ def readme_table(group="volume"):
         rows.append(f"| `{s.name}` | {_fmt_default(s.default)} | {s.kind} | {_md(rule)} | "
                     f"{s.unit} | {_md(s.doc)} |")
     return "\n".join(rows)
+
+
+GROUP_TITLES = {"scene": "the scene (docs/model.md section 8)", "run": "the run",
+                "output": "outputs and long jobs", "model": "model options",
+                "material": "material (paper section 6)",
+                "reading": "docs/model.md section 9 readings (the first value is the literal rule)",
+                "chain": "the chain scene (-var scene chain, inputs/chain_impact.in)"}
+
+
+def help_text(width=92):
+    """The -vars as `lammps-agglom run --help` lists them: by group, each with its default,
+    its valid values and its meaning."""
+    import textwrap
+    groups = {}
+    for s in specs().values():
+        groups.setdefault(s.group, []).append(s)
+    out = []
+    for group, members in groups.items():
+        out.append(f"{GROUP_TITLES.get(group, group)}:")
+        for s in members:
+            unit = f" {s.unit}" if s.unit and s.unit not in s.must() else ""
+            head = f"  -var {s.name} (default {_fmt_default(s.default)}{unit}): {s.must()}"
+            out += textwrap.wrap(head, width, subsequent_indent="      ",
+                                 break_on_hyphens=False)
+            out += textwrap.wrap(s.doc, width, initial_indent="      ",
+                                 subsequent_indent="      ", break_on_hyphens=False)
+    return "\n".join(out)
 
 
 def _fmt_default(v):

@@ -12,7 +12,7 @@ import numpy as np
 
 from .engine.jit import kernel
 
-from .options import QV_MAX, OptionError
+from .options import OptionError
 from .options import default as _default
 from .options import specs as _specs
 
@@ -42,28 +42,25 @@ class Scene:
     derived: dict = field(default_factory=dict)
 
     def validate(self):
+        """RunOptions' validation (the one there is) of these fields as the -vars they are:
+        OptionError (SceneError) with the -var's message."""
+        from .options import RunOptions
+        values = {}
         for spec in _specs().values():
             if spec.scene_field:
                 value = getattr(self, spec.scene_field)
-                spec.check(float(value) if isinstance(value, (int, np.integer)) else value)
-        if not self.A_o < self.A_f:
-            raise SceneError(f"-var Ao {self.A_o!r} is invalid: it must satisfy "
-                             f"0 <= Ao < Af = {self.A_f!r}")
-        if self.radius_ratio != 1 and self.radius_ratio ** 3 > self.N_s - 1:
-            # masses a^3 span at most radius_ratio^3: with N_s - 1 >= that no sphere outweighs
-            # all the others together, so speeds V_o with zero momentum exist (generate)
-            raise SceneError(
-                f"-var radius_ratio {self.radius_ratio!r} is invalid with -var Ns {self.N_s!r}: "
-                f"it must satisfy radius_ratio^3 <= Ns - 1 = {int(self.N_s) - 1}, or the "
-                "heaviest sphere may outweigh all the others and equal speeds V_o cannot sum "
-                "to zero momentum; raise Ns or lower radius_ratio")
+                values[spec.name] = float(value) if isinstance(value, (int, np.integer)) \
+                    else value
+        RunOptions(**values)
         self.N_s = int(self.N_s)
         self.seed = int(self.seed)
         return self
 
-    def derive(self):
-        """r, V'_min, V_o, dt, d_o (paper section 6)."""
-        self.validate()
+    def derive(self, validate=True):
+        """r, V'_min, V_o, dt, d_o (paper section 6). validate=False: the fields come from a
+        RunOptions, which has checked them (scene_of)."""
+        if validate:
+            self.validate()
         v_min_wall = math.sqrt(3 * self.zeta * self.H * self.A_f / (2 * self.rho))
         # equal volume fraction: mean of r^3 sets the radius scale for polydisperse scenes
         r = (3 * self.Q_v * self.L ** 3 / (4 * math.pi * self.N_s)) ** (1 / 3)
@@ -342,8 +339,10 @@ def generate(scene: Scene):
 
 
 def scene_of(opts):
-    """The validated, derived Scene of a RunOptions (the chain scene's derived box, count and
-    speed included). Here rather than on RunOptions: options.py is a leaf module."""
+    """The derived Scene of a RunOptions (the chain scene's derived box, count and speed
+    included). The options are checked already; derive() adds the check that needs the
+    radius (the largest sphere against L). Here rather than on RunOptions: scene.py compiles
+    kernels (numba), which options.py does not load."""
     scene = Scene(**opts.scene_values())
-    scene.derive()
+    scene.derive(validate=False)
     return scene

@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
-# The pip-only path, as a user without root would take it: a fresh venv made with pip alone
-# (no --system-site-packages, no Debian LAMMPS), `pip install .` (LAMMPS from the PyPI `lammps`
-# wheel, MPI from the PyPI `mpich` package), then a short subset of the tests there:
-# tests/lammps/test_pip_path.py (same history and summary as Debian's lmp, np 1 and 2) and the pure
-# tests that need no lmp. Extra arguments go to pytest.
+# The non-editable installs (the tests marked `pip`, run here with --run-pip):
+# 1. the pip-only path, as a user without root would take it: a fresh venv made with pip alone
+#    (no --system-site-packages, no Debian LAMMPS), `pip install .` (LAMMPS from the PyPI
+#    `lammps` wheel, MPI from the PyPI `mpich` package), then a short subset of the tests there:
+#    tests/lammps/test_pip_path.py (same history and summary as Debian's lmp, np 1 and 2) and
+#    the pure tests that need no lmp;
+# 2. from that pytest, tests/install/test_install.py: `pip install` (not -e) into a venv that
+#    sees Debian's LAMMPS and mpi4py, used from outside the checkout (about 5 minutes more).
+# Extra arguments go to pytest.
 #   AGGLOM_PIP_VENV  where the venv goes (default .pipvenv; it is made anew each time)
 #   PYTHON           the Python to make it from (default python3; 3.10 or newer)
 set -euo pipefail
@@ -34,5 +38,6 @@ cd "$(mktemp -d)"
 unset PYTHONPATH
 export OMP_NUM_THREADS=1 PATH="$venv/bin:$PATH"
 exec "$venv/bin/python" -m pytest -p no:cacheprovider -c "$here/pyproject.toml" \
-  --rootdir "$here" "$here/tests/lammps/test_pip_path.py" "$here/tests/unit/test_impact.py" \
-  "$here/tests/unit/test_stats.py" "$here/tests/unit/test_aggregates.py" -m "not lammps and not slow" "$@"
+  --rootdir "$here" --run-pip "$here/tests/lammps/test_pip_path.py" "$here/tests/unit/test_impact.py" \
+  "$here/tests/unit/test_stats.py" "$here/tests/unit/test_aggregates.py" \
+  "$here/tests/install/test_install.py" -m "not lammps and not slow" "$@"

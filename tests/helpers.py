@@ -1,16 +1,18 @@
 """Helpers shared by the tests (importable as ``helpers``: pyproject's pytest ``pythonpath``
-puts tests/ on sys.path). Running lmp, bisection of thresholds, chain builders, synthetic dumps
-and loading the scripts of analysis/. Dumps are read with the package's own reader,
+puts tests/ on sys.path). Running lmp (through lammps_agglom.launch, as bench/ does), bisection
+of thresholds, chain builders, a busy engine scene, synthetic dumps and loading the scripts of
+analysis/ and bench/. Dumps are read with the package's own reader,
 lammps_agglom.analysis.dump_frames."""
 import importlib.util
 import json
 import math
-import os
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
+
+from lammps_agglom import launch
 
 ROOT = Path(__file__).resolve().parents[1]
 INPUTS = ROOT / "inputs"
@@ -27,15 +29,9 @@ ROUNDOFF = 1e-12  # an impact's relative energy change that would count as a ris
 
 def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
     """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None)."""
-    cmd = ["lmp", "-in", str(INPUTS / input_name), "-log", "log.lammps"]
-    for k, v in (variables or {}).items():
-        cmd += ["-var", k, str(v)]
-    if np > 1:
-        cmd = ["mpirun", "-np", str(np), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1")
+    cmd = launch.lmp(INPUTS / input_name, variables, np)
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout,
-                          env=env)
+                          env=launch.env())
     if check and proc.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
@@ -84,6 +80,24 @@ def chain_aggregate(N, first_id, x0, v, mat, radius=A):
     return Aggregate.from_spheres(ids, chain_centres(N, [x0, 0, 0], 2 * radius),
                                   np.full(N, radius), mat.rho, [(i, i + 1) for i in ids[:-1]],
                                   [v, 0, 0])
+
+
+def busy_tables():
+    """Engine tables of a dense, sticky, breakable scene (300 spheres, every pair a candidate),
+    its packed parameters, the candidate pairs and the time step: (t, p, cand, dt)."""
+    from lammps_agglom.engine import params, state
+    from lammps_agglom.engine.contacts import candidate_pairs
+    from lammps_agglom.material import material_of
+    from lammps_agglom.options import RunOptions
+    from lammps_agglom.scene import generate, scene_of
+    opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=2.0)
+    scene = scene_of(opts)
+    pos, rad, vel = generate(scene)
+    t = state.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3, 12)
+    n = len(rad)
+    allpairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
+    return t, params.pack_params(material_of(opts)), candidate_pairs(allpairs + 1, n), \
+        scene.derived["dt"]
 
 
 # --------------------------------------------------------------------------------------------
@@ -177,13 +191,14 @@ def write(path, *frames, meta=None):
 
 
 # --------------------------------------------------------------------------------------------
-# The scripts of analysis/
+# The scripts of analysis/ and bench/
 # --------------------------------------------------------------------------------------------
 
-def load_script(name, module_name=None):
-    """The script analysis/<name>.py as a module (the scripts are not a package)."""
+def load_script(name, module_name=None, folder="analysis"):
+    """The script <folder>/<name>.py (analysis/, bench/) as a module (the scripts are not a
+    package)."""
     spec = importlib.util.spec_from_file_location(module_name or name,
-                                                  ROOT / "analysis" / f"{name}.py")
+                                                  ROOT / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod

@@ -7,9 +7,9 @@ from ..engine import state as kstate
 from ..engine.contacts import candidate_pairs
 from ..engine.exchange import write_atoms
 from .lib import AgglomError, comm_of
+from .wiring import PAIRS_COMPUTE, per_atom_fixes
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
-PAIRS_COMPUTE = "agglom_pairs"   # compute property/local natom1 natom2 (the neighbor list)
 
 
 def atom_views(lmp):
@@ -59,10 +59,9 @@ def _int_columns(lmp, name, nlocal, ncols):
 
 
 def fix_hint(max_bonds):
-    return (f"define 'fix agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt', "
-            "'fix agglom_body all property/atom d2_body 12', 'fix agglom_axes all "
-            "property/atom d2_axes 12' and 'fix agglom_frame all property/atom d2_frame 14' "
-            "before agglom_scene, as inputs/agglom.in does")
+    fixes = [f"'{' '.join(line.split())}'" for line in per_atom_fixes(max_bonds).splitlines()]
+    return (f"define {', '.join(fixes[:-1])} and {fixes[-1]} before agglom_scene, as "
+            "inputs/agglom.in does")
 
 
 def check_input(lmp, max_bonds):

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-INPUTS = Path(__file__).resolve().parents[2] / "inputs"
+# the input files, installed with the package (inputs/ at the top of a checkout holds the same
+# files: tests/lammps/test_wiring.py)
+INPUTS = Path(__file__).resolve().parents[1] / "inputs"
 PYTHON = "python"      # fix python/move + fix python/invoke (LAMMPS with the PYTHON package)
 EXTERNAL = "external"  # fix external pf/callback (lammps/external.py; LAMMPS 7Feb2024 or later)
 CHOICES = ("auto", PYTHON, EXTERNAL)

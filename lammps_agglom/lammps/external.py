@@ -3,10 +3,10 @@
 The PyPI `lammps` wheel (22 Jul 2025) has no PYTHON package: no `python` command, no
 `fix python/move`, no `fix python/invoke` and no python-style variables. It has
 `fix external pf/callback`, whose Python callback LAMMPS calls in `post_force` of every step
-and once in the run's set-up. This module issues, from Python, the commands that
-inputs/agglom.in issues, and drives the same functions of this layer (commands.setup,
-commands.create_scene, fix.AgglomFix, fix.post_force, the thermo functions of fix.py,
-commands.finish), so that the same -vars give the same history and summary. It decides
+and once in the run's set-up. This module issues, from Python, the commands of the input
+files (lammps/wiring.py, backend external), and drives the same functions of this layer
+(commands.setup, commands.create_scene, fix.AgglomFix, fix.post_force, the thermo functions of
+fix.py, commands.finish), so that the same -vars give the same history and summary. It decides
 nothing about the physics. Simulation.run() (lammps_agglom/api.py) calls `run()` where
 backend.choose() says `external`.
 
@@ -32,15 +32,13 @@ import ctypes
 import os
 import sys
 
-from ..formats import dump_columns_text
-from . import commands, fix
-from .atoms import PAIRS_COMPUTE
-from .lib import AgglomError, string_variable
+from . import commands, fix, wiring
+from .backend import EXTERNAL
+from .lib import AgglomError
 
-FIX_ID = "agglom_move"     # fix external pf/callback: contacts at n, then flight to n+1
-XN = "agglom_xn"           # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
-THERMO = [("T", fix.v_T), ("Qa", fix.v_Qa), ("Qb", fix.v_Qb), ("Nagg", fix.v_aggregates),
-          ("KE", fix.v_ke_ratio), ("impacts", fix.v_impacts)]  # variable, thermo function
+FIX_ID = wiring.MOVE_FIX   # fix external pf/callback: contacts at n, then flight to n+1
+XN = wiring.XN             # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
+THERMO = [(name, getattr(fix, func)) for name, func in wiring.THERMO]  # variable, function
 
 
 def preload_mpi():
@@ -69,7 +67,7 @@ def run(lmp, r):
 
 
 class ExternalRun:
-    """The agglom.in scene on an open LAMMPS instance `lmp` (made with the run's -vars on its
+    """The run's scene on an open LAMMPS instance `lmp` (made with the run's -vars on its
     command line) for the begun Run `r`."""
 
     def __init__(self, lmp, r):
@@ -84,69 +82,38 @@ class ExternalRun:
     def v(self, name):
         return self.lmp.extract_variable(name)
 
-    def commands(self, text):
-        for line in text.strip().splitlines():
-            self.lmp.command(line.strip())
-
     def run(self):
-        lmp, r = self.lmp, self.r
-        self.commands("""
-            units           si
-            atom_style      sphere
-            atom_modify     map array
-            boundary        p p p""")
+        """The scene's commands (lammps/wiring.py, backend external) and the layer's steps
+        between them; a failed step has printed its ERROR line and set r.failed: stop."""
+        for item in wiring.commands(self.r.opts.scene, EXTERNAL):
+            if isinstance(item, wiring.Hook):
+                getattr(self, "_" + item)()
+                if self.r.failed:
+                    return
+            else:
+                self.lmp.command(item)
+
+    def _setup(self):
         commands.setup(self.ptr)  # a bad option: its ERROR line, r.failed
-        if r.failed:
-            return
-        if self.v("agglom_resume") > 0:
-            lmp.command(f"read_restart {string_variable(lmp, 'agglom_resume_file')}")
-        else:
-            self.commands("""
-                region          box block 0 ${agglom_L} 0 ${agglom_L} 0 ${agglom_L}
-                create_box      1 box""")
-        self.commands(f"""
-            fix             agglom all property/atom i_agg d2_off 3 i2_bond {r.opts.max_bonds} i_nxt
-            fix             agglom_body all property/atom d2_body 12
-            fix             agglom_axes all property/atom d2_axes 12
-            fix             agglom_frame all property/atom d2_frame 14""")
+        if not self.r.failed:
+            self.dump_every = int(self.v("agglom_dump_every"))
+            self.thermo_every = int(self.v("agglom_thermo"))
+            self.laststep = int(self.v("agglom_nsteps"))
+
+    def _scene(self):
         commands.create_scene(self.ptr)
-        if r.failed:
-            return
-        self.commands(f"""
-            pair_style      zero ${{agglom_cut}}
-            pair_coeff      * *
-            neighbor        ${{agglom_skin}} bin
-            neigh_modify    every 1 delay 0 check yes
-            timestep        ${{agglom_dt}}
-            compute         {PAIRS_COMPUTE} all property/local natom1 natom2
-            fix             {FIX_ID} all external pf/callback 1 1""")
-        lmp.set_fix_external_callback(FIX_ID, self.callback, None)
-        for name, _ in THERMO + [("done", None)]:
-            lmp.command(f"variable        {name} internal 0")
-        self.commands("""
-            thermo_style    custom step v_T v_Qa v_Qb v_Nagg v_KE v_impacts
-            thermo_modify   norm no
-            thermo          ${agglom_thermo}
-            fix             agglom_stop all halt 1 v_done > 0.5 error continue""")
-        self.dump_every = int(self.v("agglom_dump_every"))
-        self.thermo_every = int(self.v("agglom_thermo"))
-        self.laststep = int(self.v("agglom_nsteps"))
-        if self.dump_every > 0:
-            cols = dump_columns_text().replace("x y z", f"d2_{XN}[1] d2_{XN}[2] d2_{XN}[3]")
-            self.commands(f"""
-                fix             agglom_dumpx all property/atom d2_{XN} 3
-                dump agglom_dump all custom ${{agglom_dump_every}} ${{agglom_dump_file}} {cols}
-                dump_modify agglom_dump sort id append ${{agglom_dump_append}}
-                dump_modify agglom_dump colname d2_{XN}[1] x colname d2_{XN}[2] y colname d2_{XN}[3] z""")
-        if self.v("agglom_restart_every") > 0:
-            lmp.command("restart ${agglom_restart_every} ${agglom_restart_file}.*")
+
+    def _callback(self):
+        self.lmp.set_fix_external_callback(FIX_ID, self.callback, None)
+
+    def _fix(self):
         self.fix = fix.AgglomFix(self.ptr)
         try:
             self.fix.init()  # prints the ERROR line of a failure
         except AgglomError as exc:
-            r.failed = str(exc)
-            return
-        lmp.command("run             ${agglom_nsteps} upto")
+            self.r.failed = str(exc)
+
+    def _finish(self):
         commands.finish(self.ptr)
 
     def callback(self, caller, step, nlocal, tag, x, f):

@@ -16,7 +16,7 @@ from ..engine.contacts import NearPairs
 from ..engine.exchange import apply_image_changes, fly
 from ..engine.flight import totals
 from ..engine.state import ADHESIONS
-from ..impact import material_of
+from ..material import material_of
 from . import output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
@@ -89,7 +89,7 @@ def init_run(lmp, r):
     t = r.tables
     opts = r.opts
     r.dt = lmp.extract_global("dt")
-    r.params = kparams.pack_params(material_of(opts, r.scene), opts.stress_factor,
+    r.params = kparams.pack_params(material_of(opts), opts.stress_factor,
                                    opts.bonds_tested, opts.readings, r.dt)
     r.comm = comm_of(lmp)
     r.rank = lmp.extract_setting("world_rank")

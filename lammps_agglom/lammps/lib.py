@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ctypes
 
+from .wiring import END_LABEL  # the label that ends the input files
+
 
 class AgglomError(RuntimeError):
     """A user-facing error: printed as one ERROR line, then LAMMPS stops every rank."""
@@ -51,9 +53,6 @@ def read_vars(lmp, names):
         if raw is not None:
             out[name] = raw
     return out
-
-
-END_LABEL = "agglom_end"  # the label that ends inputs/agglom.in and chain_impact.in
 
 
 def fail_setup(lmp, message, run=None):

@@ -3,7 +3,7 @@
 `Resolver` picks, once per run, which kernel resolves a step's touching pairs: the default
 path (engine/step.py contact_step), the same kernels with the §9 readings' options
 (step.reading_contact_step), the different algorithm of `contacts prestep`
-(engine/prestep.py) or the per-impact energy check (engine/checks.py). The layer sees only `Resolver.step` and `Resolver.warm_up`.
+(engine/prestep.py) or the per-impact energy check (engine/energy_check.py). The layer sees only `Resolver.step` and `Resolver.warm_up`.
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ class Resolver:
         t = r.tables
         ws = self.ws  # a docs/model.md section 9 reading: its workspace (None: literal)
         if ws is None and r.opts.check_energy:
-            from ..engine.checks import resolve_checked
+            from ..engine.energy_check import resolve_checked
             m = touching(t, pairs, r.buf) if len(pairs) else 0
             code, nimp, P, ke, mt = 0, 0, None, None, None
             if m:

@@ -1,4 +1,4 @@
-"""Tests of the dump post-processing (lammps_agglom.analysis, analysis/cluster_stats.py).
+"""Tests of the dump post-processing (lammps_agglom.analysis, lammps-agglom stats).
 
 Synthetic dumps in the engine's format: `id i_agg x y z vx vy vz radius ix iy iz`, wrapped
 positions plus image flags, periodic box.
@@ -17,20 +17,19 @@ import numpy as np
 import pytest
 
 from lammps_agglom.analysis import (
-    AggregateAnalysis, DumpError, NotRunError, aggregate_geometry, contact_pairs,
+    AggregateAnalysis, DumpError, NotRunError, aggregate_geometry, cluster_stats, contact_pairs,
     ensemble_dimension, mass_radius_dimension, scan_dump, stats_from_dump,
 )
 from lammps_agglom.stats import aggregate_stats
 
 from helpers import DUMP_BOX, DUMP_COLS as COLS, DUMP_RADIUS, HISTORY_HEADER, META, ROOT as REPO
-from helpers import Scene, chain_centres, fcc_ball, frame_text, known_scene, load_script, write
+from helpers import Scene, chain_centres, fcc_ball, frame_text, known_scene, write
 
 A = DUMP_RADIUS  # sphere radius, m
 D = 2 * A        # touching distance of equal spheres
 L = DUMP_BOX     # box side, m
 
 CLI = REPO / "analysis" / "cluster_stats.py"
-cluster_stats = load_script("cluster_stats")
 
 
 def chain(n, start, axis=0, spacing=0.999 * D):

@@ -1,4 +1,4 @@
-"""analysis/render.py: pictures of the aggregates (OVITO, Tachyon renderer, Pillow for GIFs).
+"""lammps-agglom render (analysis/render.py): pictures of the aggregates (OVITO, Tachyon renderer, Pillow for GIFs).
 
 The colour logic is tested on its own; the pictures are rendered from a short aggregating run
 (Q_h = 6 forms aggregates of tens of spheres by T = 2) and checked by their pixels: the image
@@ -17,10 +17,9 @@ import pytest
 
 from helpers import ROOT, run_lmp
 
+from lammps_agglom.analysis import render
+
 RENDER = ROOT / "analysis" / "render.py"
-spec = importlib.util.spec_from_file_location("render", RENDER)
-render = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(render)
 
 HAVE_OVITO = importlib.util.find_spec("ovito") is not None
 needs_ovito = pytest.mark.skipif(not HAVE_OVITO, reason="ovito not installed: run scripts/setup.sh")

@@ -2,24 +2,20 @@
 bench/baseline.in, and bench/late.in with its three runs (the engine to step S, the engine's
 late window, plain LAMMPS from the state the engine left). No time is measured."""
 import json
-import os
 import re
 import subprocess
 
 import pytest
 
 from helpers import ROOT
+from lammps_agglom import launch
 
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 
 
 def run_bench_input(tmp_path, name, **variables):
-    cmd = ["lmp", "-in", str(ROOT / "bench" / name), "-log", "log.lammps",
-           "-var", "agglom_root", str(ROOT)]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300, env=ENV)
+    cmd = launch.lmp(ROOT / "bench" / name, variables, extra=("-var", "agglom_root", ROOT))
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=launch.env())
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-1000:]
     return re.findall(r"Loop time of [0-9.eE+-]+ on \d+ procs for (\d+) steps", proc.stdout)
 

@@ -15,9 +15,10 @@ from lammps_agglom.engine.flight import advance, totals
 from lammps_agglom.engine import prestep
 from lammps_agglom.engine.step import resolve_contacts
 from lammps_agglom.engine.tables import empty_workspace
-from lammps_agglom.impact import Material, material_of
+from lammps_agglom.impact import Material
+from lammps_agglom.material import material_of
 from lammps_agglom.options import OptionError, RunOptions
-from lammps_agglom.scene import Scene, generate, scene_of
+from lammps_agglom.scene import Scene, generate
 
 R = 7.255663357195624e-05  # m, the paper scene's radius
 RHO = 6000.0
@@ -284,14 +285,14 @@ def test_each_reading_conserves_and_never_gains_energy(readings):
 def test_vars_reach_the_parameter_vector():
     o = RunOptions(restructure="step", stress_dt="step", stress_area="one",
                    contacts="prestep", tol_e=1e-4, restitution="fixed-point")
-    p = params.pack_params(material_of(o, scene_of(o)), o.stress_factor, o.bonds_tested,
+    p = params.pack_params(material_of(o), o.stress_factor, o.bonds_tested,
                            o.readings, 2e-7)
     assert [p[params.RESTRUCTURE_WHEN], p[params.STRESS_DT], p[params.STRESS_AREA],
             p[params.CONTACTS]] == [1.0, 1.0, 1.0, 1.0]
     assert p[params.TOL_E] == 1e-4 and p[params.SIM_DT] == 2e-7 and p[params.MODE] == 1.0
     assert not params.literal_reading(p)
     o = RunOptions()
-    p = params.pack_params(material_of(o, scene_of(o)), o.stress_factor, o.bonds_tested,
+    p = params.pack_params(material_of(o), o.stress_factor, o.bonds_tested,
                            o.readings, 2e-7)
     assert params.literal_reading(p) and p[params.TOL_E] == 0.1
 
@@ -301,36 +302,3 @@ def test_vars_reach_the_parameter_vector():
 def test_bad_reading_value_names_the_variable(name, value):
     with pytest.raises(OptionError, match=f"-var {name} .* is invalid"):
         RunOptions(**{name: value})
-
-
-@pytest.mark.lammps
-def test_reading_run_in_lammps_conserves_and_reports(lmp_run):
-    _, s = lmp_run("agglom.in", dict(Ns=200, L=2e-3 * 0.2 ** (1 / 3), Tmax=5, Qh=2,
-                                     contacts="prestep", stress_area="one"))
-    assert s["readings"]["contacts"] == "prestep" and s["readings"]["stress_area"] == "one"
-    assert s["impacts"] > 100 and s["adhesions"] > 0
-    assert s["momentum_drift"] <= 1e-13 and s["angular_momentum_drift"] <= 1e-13
-    proc, s = lmp_run("agglom.in", dict(Ns=200, contacts="jacobi", summary="bad.json"), check=False)
-    assert proc.returncode != 0 and s is None
-    assert "ERROR: -var contacts 'jacobi' is invalid" in proc.stdout
-
-
-@pytest.mark.lammps
-@pytest.mark.mpi
-def test_reading_run_does_not_depend_on_rank_count(tmp_path):
-    """The readings path replicates the same events on every rank too: np 1 and np 2 give the
-    same history, bit for bit."""
-    from helpers import run_lmp
-    runs = []
-    for np_ in (1, 2):
-        d = tmp_path / f"np{np_}"
-        d.mkdir()
-        _, s = run_lmp(d, "agglom.in", dict(Ns=300, Qh=4, Tmax=6, contacts="prestep",
-                                            stress_dt="step", stress_factor=20), np=np_)
-        runs.append((s, (d / "history.csv").read_text()))
-    (s1, h1), (s2, h2) = runs
-    assert s1["adhesions"] > 50 and s1["bonds_broken"] > 0 and s2["ranks"] == 2
-    assert h1 == h2
-    for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "Q_a", "Q_b", "ke_ratio",
-              "prestep_fallbacks"):
-        assert s1[k] == s2[k], k

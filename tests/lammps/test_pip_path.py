@@ -1,10 +1,12 @@
-"""The pip-only path (issue 14): `lammps-agglom run` on the PyPI `lammps` wheel (22 Jul 2025,
-no PYTHON package, so the engine is called back through fix external) gives the results that
-Debian's `lmp -in inputs/agglom.in` (29 Sep 2021, fix python/move) recorded.
+"""The pip-only path: `lammps-agglom run` on the PyPI `lammps` wheel (22 Jul 2025, no PYTHON
+package, so the engine is called back through fix external) gives the results that Debian's
+`lmp -in inputs/agglom.in` (29 Sep 2021, fix python/move) recorded.
 
 These tests run only in a venv made with pip alone (scripts/test-pip.sh makes one and runs
-them); anywhere else they are skipped, with the reason. The last test runs the same command in
-scripts/setup.sh's venv, where it runs inputs/agglom.in through fix python/move."""
+them with --run-pip); anywhere else they are skipped, with the reason. The last test runs the
+same command in scripts/setup.sh's venv, where it runs inputs/agglom.in through fix
+python/move. Which LAMMPS this is, is asked once, when the first of these tests runs."""
+import functools
 import hashlib
 import json
 import os
@@ -15,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from helpers import assert_recorded_summary
+from lammps_agglom import launch
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
@@ -27,6 +30,7 @@ PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); 
          "print(int('PYTHON' in l.installed_packages), l.version())")
 
 
+@functools.lru_cache(maxsize=None)
 def _probe():
     """("pip" | "python" | None, why not the pip path). Asked in a child process: a LAMMPS
     instance here would initialise MPI in pytest's own process."""
@@ -45,12 +49,22 @@ def _probe():
     return "pip", ""
 
 
-KIND, WHY = _probe()
+@pytest.fixture
+def pip_path():
+    kind, why = _probe()
+    if kind != "pip":
+        pytest.skip(why)
+
+
+@pytest.fixture
+def python_path():
+    if _probe()[0] != "python":
+        pytest.skip("needs a LAMMPS with the PYTHON package (scripts/setup.sh's venv)")
 
 
 def PIP(test):
     """A test of the pip-only path: marked `pip`, skipped elsewhere with the reason."""
-    return pytest.mark.pip(pytest.mark.skipif(KIND != "pip", reason=WHY)(test))
+    return pytest.mark.pip(pytest.mark.usefixtures("pip_path")(test))
 
 
 def run(workdir, args, np=1, check=True):
@@ -159,16 +173,10 @@ def test_python_callback_is_refused_without_the_python_package(tmp_path):
 
 @pytest.mark.lammps
 @pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
-@pytest.mark.skipif(KIND != "python", reason="needs a LAMMPS with the PYTHON package "
-                    "(scripts/setup.sh's venv)")
-def test_cli_runs_agglom_in_where_python_exists(tmp_path, np_):
+def test_cli_runs_agglom_in_where_python_exists(tmp_path, np_, python_path):
     """The other path of the same command: inputs/agglom.in in-process (fix python/move)."""
-    cmd = [str(BIN / "lammps-agglom"), "run", *API]
-    if np_ > 1:
-        cmd = ["mpirun", "-np", str(np_), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMP_NUM_THREADS="1", OMPI_ALLOW_RUN_AS_ROOT="1",
-               OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    cmd = launch.mpirun([BIN / "lammps-agglom", "run", *API], np_)
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=600,
-                          env=env, stdin=subprocess.DEVNULL)
+                          env=launch.env(), stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert_same_as_recorded(tmp_path, "api")

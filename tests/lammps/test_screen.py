@@ -11,6 +11,7 @@ import subprocess
 import pytest
 
 from helpers import INPUTS, run_lmp
+from lammps_agglom import launch
 
 pytestmark = pytest.mark.lammps
 VARS = dict(Ns=200, Tmax=0.5, thermo_every=10, dump_every=20)
@@ -20,15 +21,10 @@ PROGRESS = re.compile(rf"agglom: progress step \d+ of \d+ \({NUM} %\), wall {NUM
 
 
 def _lmp_to_file(workdir, variables, np_, env):
-    cmd = ["lmp", "-in", str(INPUTS / "agglom.in"), "-log", "log.lammps"]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    if np_ > 1:
-        cmd = ["mpirun", "-np", str(np_), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1", **env)
+    cmd = launch.lmp(INPUTS / "agglom.in", variables, np_)
     with open(workdir / "screen.txt", "w") as fh:
-        proc = subprocess.run(cmd, cwd=workdir, stdout=fh, stderr=subprocess.STDOUT, env=env,
+        proc = subprocess.run(cmd, cwd=workdir, stdout=fh, stderr=subprocess.STDOUT,
+                              env=launch.env(**env),
                               timeout=120)
     assert proc.returncode == 0, (workdir / "screen.txt").read_text()[-3000:]
     return (workdir / "screen.txt").read_text().splitlines()

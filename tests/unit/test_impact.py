@@ -35,15 +35,15 @@ def test_material_defaults_are_the_papers():
     ("H", -1.0, "Material.H = -1.0 is invalid: must be > 0"),
     ("H", 0.0, "Material.H = 0.0 is invalid"),
     ("H", math.nan, "Material.H = nan is invalid"),
-    ("A_o", -0.1, "Material.A_o = -0.1 is invalid: must satisfy 0 <= A_o < A_f"),
-    ("A_o", 0.6, "Material.A_o = 0.6 is invalid"),
-    ("A_f", 0.0, "Material.A_f = 0.0 is invalid: must be > 0"),
+    ("A_o", -0.1, "Material.A_o = -0.1 is invalid: must be >= 0"),
+    ("A_o", 0.6, "Material.A_o = 0.6 is invalid: must satisfy 0 <= A_o < A_f = 0.6"),
+    ("A_f", 0.0, "Material.A_f = 0.0 is invalid: must be in (0, 1]"),
     ("zeta", 0.0, "Material.zeta = 0.0 is invalid: must be > 0"),
     ("mu", -0.3, "Material.mu = -0.3 is invalid: must be >= 0"),
     ("sigma_u", -1.0, "Material.sigma_u = -1.0 is invalid: must be >= 0 (Pa)"),
     ("rho", -6000.0, "Material.rho = -6000.0 is invalid: must be > 0"),
-    ("tol_e", 0.0, "Material.tol_e = 0.0 is invalid: must be > 0"),
-    ("restitution", "newton", "Material.restitution = 'newton' is invalid: must be one of"),
+    ("tol_e", 0.0, "Material.tol_e = 0.0 is invalid: must be in (0, 1)"),
+    ("restitution", "newton", "Material.restitution = 'newton' is invalid: must be exact or fixed-point"),
     ("friction_cap", "yes", "Material.friction_cap = 'yes' is invalid"),
     ("fixed_point_relaxation", 1.5, "Material.fixed_point_relaxation = 1.5 is invalid"),
     ("fixed_point_max_iter", 0, "Material.fixed_point_max_iter = 0 is invalid"),
@@ -61,7 +61,7 @@ def test_material_rejects_non_physical_values(field, value, fragment):
 
 
 def test_material_error_message_style_exact():
-    with pytest.raises(ValueError, match=r"^Material\.H = -1\.0 is invalid: must be > 0 and finite \(Pa\)$"):
+    with pytest.raises(ValueError, match=r"^Material\.H = -1\.0 is invalid: must be > 0 \(Pa\)$"):
         Material(H=-1.0)
     with pytest.raises(ValueError, match="A_f"):
         Material(A_o=0.5, A_f=0.4)

@@ -72,6 +72,31 @@ def test_scene_and_material_defaults_are_the_options_defaults():
     assert mat.sigma_u == specs()["Qh"].default * mat.H
 
 
+def test_material_and_scene_are_checked_by_the_options_rules():
+    """One validation: a value its -var refuses, Material and Scene refuse, with the -var's
+    rule; Ao < Af is one rule for all three."""
+    from lammps_agglom.material import OPTION_OF, Material
+    from lammps_agglom.scene import Scene
+    bad = {"H": 0.0, "Ao": -0.1, "Af": 1.5, "zeta": -1.0, "mu": math.inf, "rho": 0.0,
+           "tol_e": 1.0, "restitution": "newton"}
+    for field, option in OPTION_OF.items():
+        spec = specs()[option]
+        with pytest.raises(OptionError, match=re.escape(spec.must(bad[option]))):
+            RunOptions(**{option: bad[option]})
+        with pytest.raises(ValueError) as exc:
+            Material(**{field: bad[option]})
+        assert str(exc.value) == f"Material.{field} = {bad[option]!r} is invalid: " \
+            f"{spec.must(bad[option])}"
+    with pytest.raises(ValueError, match=r"must satisfy 0 <= A_o < A_f = 0.5$"):
+        Material(A_o=0.7, A_f=0.5)
+    with pytest.raises(OptionError, match=r"^-var Ao 0.7 is invalid: it must satisfy 0 <= Ao < "
+                       r"Af = 0.5$") as exc:
+        RunOptions(Ao=0.7, Af=0.5)
+    with pytest.raises(OptionError) as again:
+        Scene(A_o=0.7, A_f=0.5).validate()
+    assert str(again.value) == str(exc.value)
+
+
 def test_every_option_has_a_doc_and_a_valid_default_of_its_type():
     opts = RunOptions()
     for name, spec in specs().items():

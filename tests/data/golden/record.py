@@ -7,17 +7,16 @@ summaries and thermo blocks must be identical, and np 1's are written here.
 Not a test: it writes the reference the tests compare with.
 """
 import json
-import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
+from lammps_agglom import launch
+
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 NOT_RESULTS = {"wall_seconds", "ranks"}
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 
 
 def scenes():
@@ -34,10 +33,8 @@ def thermo_block(log):
 
 def run(args, np_):
     with tempfile.TemporaryDirectory() as d:
-        cmd = ["lmp", "-in", str(ROOT / "inputs/agglom.in"), "-log", "log.lammps", *args]
-        if np_ > 1:
-            cmd = ["mpirun", "-np", str(np_), "--oversubscribe"] + cmd
-        proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=ENV)
+        cmd = launch.lmp(ROOT / "inputs/agglom.in", np=np_, extra=args)
+        proc = subprocess.run(cmd, cwd=d, capture_output=True, text=True, env=launch.env())
         if proc.returncode:
             sys.exit(f"{' '.join(cmd)} failed:\n{proc.stdout[-2000:]}")
         summary = json.loads(Path(d, "summary.json").read_text())

@@ -1,4 +1,4 @@
-"""analysis/sweep.py: the points of Figures 3 and 4, reading names, and which runs count as
+"""bench/sweep.py: the points of Figures 3 and 4, reading names, and which runs count as
 finished (the runner's resume logic). No LAMMPS run here."""
 import json
 
@@ -6,7 +6,7 @@ import pytest
 
 from helpers import load_script
 
-sweep = load_script("sweep")
+sweep = load_script("sweep", folder="bench")
 
 
 def test_points_are_the_papers():

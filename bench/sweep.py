@@ -21,16 +21,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from lammps_agglom import launch
+
 ROOT = Path(__file__).resolve().parents[1]
 INPUT = ROOT / "inputs" / "agglom.in"
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 
 FIGURES = {
     "3": [dict(Qo=q, Qh=0.5) for q in (1, 2, 3, 4, 5, 6, 8)],
@@ -112,12 +111,7 @@ def finished(d, variables=None):
 
 
 def command(variables, nranks):
-    cmd = ["lmp", "-in", str(INPUT), "-log", "log.lammps", "-screen", "none"]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    if nranks > 1:
-        cmd = ["mpirun", "-np", str(nranks), "--oversubscribe"] + cmd
-    return cmd
+    return launch.lmp(INPUT, variables, nranks, extra=("-screen", "none"))
 
 
 def cmd_run(args):
@@ -138,7 +132,7 @@ def cmd_run(args):
             for f in ("summary.json", "history.csv"):
                 (d / f).unlink(missing_ok=True)  # a half-finished run starts again
             (d / "vars.json").write_text(json.dumps(v, indent=1))
-            running.append((d, subprocess.Popen(command(v, args.np), cwd=d, env=ENV,
+            running.append((d, subprocess.Popen(command(v, args.np), cwd=d, env=launch.env(),
                                                 stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)))
         time.sleep(0.2)
         for item in list(running):

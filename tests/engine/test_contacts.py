@@ -1,0 +1,50 @@
+"""The near-pair list (contacts.NearPairs) on a busy scene, without LAMMPS: it sees every
+contact that the full candidate list sees, in the same order."""
+import numpy as np
+
+from lammps_agglom.engine import state as kstate
+from lammps_agglom.engine.contacts import NearPairs, minimum_image, touching
+from lammps_agglom.engine.flight import advance
+from lammps_agglom.engine.step import resolve_contacts
+
+from helpers import busy_tables
+
+
+def test_near_pairs_see_every_contact_while_the_bound_holds():
+    """contacts.NearPairs as the LAMMPS layer drives it: advance's bound on the distance a sphere
+    moved is never below the true largest move, and touching on the pairs NearPairs gives
+    finds exactly the pairs, in the same order, that touching on all candidates finds; through
+    impacts, merges and splits, with the list made again whenever the summed bound demands."""
+    t, p, cand, dt = busy_tables()
+    n = len(t.rad)
+    near = NearPairs(0.2 * t.rad.max())
+    near.new_candidates(len(cand))
+    buf = np.zeros_like(cand)
+    ref = np.zeros_like(cand)
+    builds, reused, sizes, d, sh = 0, 0, [], np.empty(3), np.empty(3, dtype=np.int64)
+    for step in range(300):
+        before = t.pos.copy()
+        moved = advance(t, dt)
+        true_move = 0.0
+        for s in range(n):
+            d[:] = t.pos[s] - before[s]
+            minimum_image(d, t.box, sh)
+            true_move = max(true_move, float(np.linalg.norm(d)))
+        assert moved >= true_move * (1 - 1e-12)
+        near.moved(moved)
+        had = near.n
+        pairs = near.pairs(t, cand)
+        if near.n >= 0:
+            builds += near.drift == 0.0
+            reused += near.drift > 0.0 and had >= 0
+            sizes.append(near.n)
+        m = touching(t, pairs, buf)
+        m_ref = touching(t, cand, ref)
+        assert m == m_ref and np.array_equal(buf[:m], ref[:m]), step
+        if m:
+            code, _, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.int64),
+                                          np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
+            assert code == 0
+    assert t.count[kstate.ADHESIONS] > 0 and t.count[kstate.BONDS_BROKEN] > 0
+    # the list was made many times, used in between, and much smaller than the candidates
+    assert reused > builds > 1 and max(sizes) < len(cand) // 4
