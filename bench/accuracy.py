@@ -1,4 +1,4 @@
-"""Accuracy against cost of every accuracy knob (issue 5, deliverable 4).
+"""Accuracy against cost of every accuracy knob: the time step, the restitution solver, the skin.
 
     python bench/accuracy.py impact [--impacts 300]            # (i) two-aggregate impacts
     python bench/accuracy.py scene  [--seeds 4] [--Tmax 20]    # (ii) the paper's scene

@@ -7,7 +7,7 @@ here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 source "${AGGLOM_VENV:-$here/.venv}/bin/activate"
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMP_NUM_THREADS=1
 cd "$here"
-S="python analysis/sweep.py"
+S="python bench/sweep.py"
 READINGS="bonds-all restructure-step stress-dt-step area-one contacts-prestep paper-solver
           paper-solver-factor-0.5 paper-solver-factor-0.25 factor-1 factor-0.5
           factor-0.25 factor-0.22 factor-0.2 factor-0.1 dtstep-factor-4 dtstep-factor-8

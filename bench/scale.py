@@ -12,7 +12,7 @@ stress_factor 0.22). An aggregating scene runs --agg-steps steps from the start,
 baseline for the same steps in the same invocation, alternating, each figure the fastest of
 --agg-rep runs (serial). Its box is the literal scene's (Q_v = 0.2 at the paper's radius)
 unless --box N:L gives another side L (m) for N spheres; the default --box 30000:2.88e-3 is
-the scene issue 15 measured (smaller spheres, the same dimensionless scene). --rows adds the
+the 3·10⁴ scene of docs/engine.md (smaller spheres, the same dimensionless scene). --rows adds the
 rows of earlier --json files to the table and the plot (e.g. the literal scene's, whose scale
 run takes hours at 10^6) without measuring them again.
 

@@ -1,9 +1,9 @@
 """Resumable sweeps of the paper's Figures 3 and 4 (docs/model.md section 8), and their plots.
 
-    python analysis/sweep.py run   --figure 3 4 --seeds 3 [--reading literal] [--np 1] [--jobs 2]
-    python analysis/sweep.py plot  --figure 3 4 [--reading literal] [--png-dir docs/img]
-    python analysis/sweep.py table --figure 3 4 [--reading literal | --reading-list A B ...]
-    python analysis/sweep.py summary --figure 3 4 --reading-list A B ...   # Q_b / Q_a grid
+    python bench/sweep.py run   --figure 3 4 --seeds 3 [--reading literal] [--np 1] [--jobs 2]
+    python bench/sweep.py plot  --figure 3 4 [--reading literal] [--png-dir docs/img]
+    python bench/sweep.py table --figure 3 4 [--reading literal | --reading-list A B ...]
+    python bench/sweep.py summary --figure 3 4 --reading-list A B ...   # Q_b / Q_a grid
 
 Figure 3: Q_h = 0.5, Q_o in {1, 2, 3, 4, 5, 6, 8}. Figure 4: Q_o = 4, Q_h in {1, 0.75, 0.5,
 0.35, 0.25}. N_s = 1000, seeds 1..S (one seed = one packing, shared by every point, as in the

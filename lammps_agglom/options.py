@@ -1,8 +1,10 @@
 """Every option of a run, once: its -var name, default, type, valid range, unit and doc.
 
 `RunOptions` is the only place these facts live. inputs/agglom.in's `index` lines,
-inputs/README.md's table, `scene.Scene`'s and `impact.Material`'s defaults are checked against
-it (tests/unit/test_options.py) or derived from it. The LAMMPS layer reads the -vars as text and
+inputs/README.md's table and `lammps-agglom run --help` (`readme_table`, `help_text`) are
+checked against it (tests/unit/test_options.py) or made from it; `scene.Scene` and
+`material.Material` take their defaults from it and are checked by its rules (Scene.validate
+is RunOptions'; Material applies the Specs and `ao_below_af` to its fields). The LAMMPS layer reads the -vars as text and
 hands them to `RunOptions.from_vars`; the Python API (`lammps_agglom.Simulation`) passes its
 keywords to `RunOptions.of`. Either way a bad value raises `OptionError` with one line:
 
@@ -14,8 +16,9 @@ Validation runs in three layers, each a loop over data rather than code per opti
   3. options together (`CROSS_CHECKS`): e.g. Ao < Af.
 Unknown names (`RunOptions.of(..., strict=True)`) are refused with the closest known name.
 
-This module imports nothing from the package but engine/params.py's table of the §9 reading
-choices, so that the kernels' index of each choice and the accepted -var values are one list.
+Imports: engine/params.py's table of the §9 reading choices (so that the kernels' index of each
+choice and the accepted -var values are one list; params.py loads numpy only) and formats.py's
+columns; chain.py inside `scene_values`. Nothing here loads numba or LAMMPS.
 """
 from __future__ import annotations
 

@@ -6,7 +6,7 @@
 #    tests/lammps/test_pip_path.py (same history and summary as Debian's lmp, np 1 and 2) and
 #    the pure tests that need no lmp;
 # 2. from that pytest, tests/install/test_install.py: `pip install` (not -e) into a venv that
-#    sees Debian's LAMMPS and mpi4py, used from outside the checkout (about 5 minutes more).
+#    sees Debian's LAMMPS and mpi4py, used from outside the checkout (about a minute more).
 # Extra arguments go to pytest.
 #   AGGLOM_PIP_VENV  where the venv goes (default .pipvenv; it is made anew each time)
 #   PYTHON           the Python to make it from (default python3; 3.10 or newer)

@@ -1,5 +1,5 @@
 """lammps_agglom.engine.state.tables_from_atoms: the tables rebuilt from the per-atom arrays
-the glue writes (restart, read_data), bit for bit, and corrupt member lists refused. No
+the LAMMPS layer writes (restart, read_data), bit for bit, and corrupt member lists refused. No
 LAMMPS."""
 import numpy as np
 import pytest
@@ -27,7 +27,7 @@ def _scrambled_tables():
 
 
 def _per_atom(t, perm):
-    """What the glue writes to the per-atom arrays (write_atoms + i_nxt), in atom order perm."""
+    """What the LAMMPS layer writes to the per-atom arrays (write_atoms + i_nxt), in atom order perm."""
     n, K = len(t.rad), t.bonds.shape[1]
     tag = (perm + 1).astype(np.int64)
     v, om, off = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))

@@ -1,6 +1,6 @@
-"""Today's outputs, byte for byte: every scene of tests/data/golden/scenes.txt, recorded at
-commit e5e69a8 (before the redesigns of issues 8, 11 and 15), must give the same history
-(byte-identical), the same thermo values and the same summary at np 1 and np 2.
+"""The recorded outputs, byte for byte: every scene of tests/data/golden/scenes.txt, recorded at
+commit e5e69a8 (tests/data/golden/README.md), must give the same history (byte-identical), the
+same thermo values and the same summary at np 1 and np 2.
 
 New summary keys and new keys in the summary's `scene` block are allowed; every recorded
 key must keep its value. wall_seconds and ranks are not results."""

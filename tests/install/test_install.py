@@ -5,8 +5,8 @@ pictures. From a folder outside the checkout, `Simulation(Ns=300, steps=200).run
 `lammps-agglom run`, `stats` and `render` work, with Debian's mpi4py and lammps the ones
 imported: pip added neither a second mpi4py nor MPICH.
 
-Marked `pip` (a fresh venv and pip install, 3 to 6 minutes with the first compilation of the
-kernels): scripts/test-pip.sh runs it (--run-pip). The numba cache and pip's go to a temporary
+Marked `pip` (a fresh venv, a pip install and the kernels compiled anew: 34 s on the
+development machine, more where pip downloads): scripts/test-pip.sh runs it (--run-pip). The numba cache and pip's go to a temporary
 folder, so that nothing of this venv stays in ~/.cache."""
 import json
 import os

@@ -1,4 +1,4 @@
-"""The bad-input catalogue (issue 6, docs/reliability.md): every case stops within seconds
+"""The bad-input catalogue (docs/reliability.md section 3): every case stops within seconds
 (the timeout guards hangs) with a non-zero exit and exactly one ERROR line naming the problem
 and the fix, no Python traceback, serial and under mpirun -np 2, and leaves the files already
 in the folder as they were."""

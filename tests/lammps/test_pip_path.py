@@ -180,3 +180,15 @@ def test_cli_runs_agglom_in_where_python_exists(tmp_path, np_, python_path):
                           env=launch.env(), stdin=subprocess.DEVNULL)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert_same_as_recorded(tmp_path, "api")
+
+
+def test_collecting_these_tests_starts_no_lammps():
+    """Which LAMMPS this is, is asked only when a test needs it: importing this module (what
+    pytest's collection does) starts no LAMMPS process."""
+    code = ("import importlib.util, sys; sys.path.insert(0, sys.argv[2]); "
+            "spec = importlib.util.spec_from_file_location('pip_path', sys.argv[1]); "
+            "mod = importlib.util.module_from_spec(spec); spec.loader.exec_module(mod); "
+            "print(mod._probe.cache_info().currsize)")
+    proc = subprocess.run([sys.executable, "-c", code, __file__, str(ROOT / "tests")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.stdout.strip() == "0", proc.stdout + proc.stderr

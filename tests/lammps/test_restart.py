@@ -1,4 +1,4 @@
-"""Restart without loss (issue 6): -var restart_every / -var resume, the kill test and the
+"""Restart without loss (docs/reliability.md): -var restart_every / -var resume, the kill test and the
 write_data / read_data round trip (the per-atom rebuild of the tables, tables_from_atoms, is
 tested without LAMMPS in tests/engine/test_state.py)."""
 import csv

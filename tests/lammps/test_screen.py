@@ -1,4 +1,4 @@
-"""The screen of a run (issue 13 item 11, issue 14 section 3): with stdout a file, every
+"""The screen of a run (inputs/README.md, "The screen"): with stdout a file, every
 thermo row parses and each line of ours is whole; progress lines sit beside the thermo rows
 and change neither them nor the history; the run ends with its readable summary; the summary
 and the dump sidecar record every option of the run. And failures outside the time loop:
@@ -113,8 +113,8 @@ def test_init_failure_in_process_raises_and_the_next_run_runs(tmp_path, monkeypa
 
 @pytest.mark.mpi
 def test_max_bonds_1_runs_to_the_engines_own_limit(tmp_path):
-    """The one-column bond array reaches the engine (issue 13 item 3: a numba typing error
-    before); Ns 200 makes a sphere need a second bond at step 1, which the engine refuses
+    """The one-column bond array reaches the engine (it once failed with a numba typing
+    error); Ns 200 makes a sphere need a second bond at step 1, which the engine refuses
     with its one ERROR line."""
     proc, _ = run_lmp(tmp_path, "agglom.in", dict(Ns=200, Tmax=0.5, max_bonds=1), np=2,
                       timeout=60, check=False)

@@ -1,7 +1,8 @@
-"""Numerical stress runs (issue 6, docs/reliability.md): extreme scenes through the whole
+"""Numerical stress runs (docs/reliability.md section 4): extreme scenes through the whole
 engine in LAMMPS, each asserting conservation (momentum and angular-momentum drift <= 1e-10
 relative), an energy that never rises at any impact (-var check_energy 1 checks every
-impact's bodies before and after, engine/checks.py, tested in tests/engine/test_checks.py), and
+impact's bodies before and after, engine/energy_check.py, tested in
+tests/engine/test_energy_check.py), and
 no NaN. The slow ones (a) and (i) run with ./scripts/test.sh --run-slow."""
 import math
 

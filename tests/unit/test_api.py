@@ -47,3 +47,12 @@ def test_importing_loads_neither_numba_nor_lammps(module):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def test_the_production_path_does_not_import_the_reference_physics():
+    code = ("import sys, lammps_agglom.lammps, lammps_agglom.scene, lammps_agglom.cli; "
+            "print([m for m in ('lammps_agglom.impact', 'lammps_agglom.aggregates') "
+            "if m in sys.modules])")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
