@@ -39,14 +39,14 @@ def test_version_is_the_packages(capsys):
     assert lammps_agglom.__version__.count(".") == 2
 
 
-@pytest.mark.parametrize("module", ["lammps_agglom", "lammps_agglom.analysis",
-                                    "lammps_agglom.analysis.cluster_stats", "lammps_agglom.cli"])
-def test_importing_loads_neither_numba_nor_lammps(module):
-    code = (f"import sys, {module}; "
+def test_importing_loads_neither_numba_nor_lammps():
+    modules = ("lammps_agglom", "lammps_agglom.analysis", "lammps_agglom.analysis.cluster_stats",
+               "lammps_agglom.analysis.render", "lammps_agglom.cli")
+    code = (f"import sys, {', '.join(modules)}; "
             "print(sorted(m for m in ('numba', 'lammps', 'mpi4py') if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
-    assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+    assert proc.stdout.strip() == "[]", (modules, proc.stdout + proc.stderr)
 
 
 def test_the_production_path_does_not_import_the_reference_physics():
@@ -56,3 +56,14 @@ def test_the_production_path_does_not_import_the_reference_physics():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=300)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def test_run_help_lists_every_var_with_its_default_and_range(capsys):
+    from lammps_agglom import cli
+    from lammps_agglom.options import _fmt_default, specs
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name, spec in specs().items():
+        assert f"-var {name} (default {_fmt_default(spec.default)}" in text, name
+        assert spec.must() in text and " ".join(spec.doc.split()) in text, name
