@@ -18,7 +18,7 @@ from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
 from ..engine.state import ADHESIONS
 from ..engine.tables import AUDIT_ON
-from ..impact import material_of
+from ..material import material_of
 from . import output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
@@ -91,7 +91,7 @@ def init_run(lmp, r):
     t = r.tables
     opts = r.opts
     r.dt = lmp.extract_global("dt")
-    r.params = kparams.pack_params(material_of(opts, r.scene), opts.stress_factor,
+    r.params = kparams.pack_params(material_of(opts), opts.stress_factor,
                                    opts.bonds_tested, opts.readings, r.dt)
     r.comm = comm_of(lmp)
     r.rank = lmp.extract_setting("world_rank")

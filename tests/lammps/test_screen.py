@@ -1,4 +1,4 @@
-"""The screen of a run (issue 13 item 11, issue 14 section 3): with stdout a file, every
+"""The screen of a run (inputs/README.md, "The screen"): with stdout a file, every
 thermo row parses and each line of ours is whole; progress lines sit beside the thermo rows
 and change neither them nor the history; the run ends with its readable summary; the summary
 and the dump sidecar record every option of the run. And failures outside the time loop:
@@ -11,6 +11,7 @@ import subprocess
 import pytest
 
 from helpers import INPUTS, run_lmp
+from lammps_agglom import launch
 
 pytestmark = pytest.mark.lammps
 VARS = dict(Ns=200, Tmax=0.5, thermo_every=10, dump_every=20)
@@ -20,15 +21,10 @@ PROGRESS = re.compile(rf"agglom: progress step \d+ of \d+ \({NUM} %\), wall {NUM
 
 
 def _lmp_to_file(workdir, variables, np_, env):
-    cmd = ["lmp", "-in", str(INPUTS / "agglom.in"), "-log", "log.lammps"]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    if np_ > 1:
-        cmd = ["mpirun", "-np", str(np_), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1", **env)
+    cmd = launch.lmp(INPUTS / "agglom.in", variables, np_)
     with open(workdir / "screen.txt", "w") as fh:
-        proc = subprocess.run(cmd, cwd=workdir, stdout=fh, stderr=subprocess.STDOUT, env=env,
+        proc = subprocess.run(cmd, cwd=workdir, stdout=fh, stderr=subprocess.STDOUT,
+                              env=launch.env(**env),
                               timeout=120)
     assert proc.returncode == 0, (workdir / "screen.txt").read_text()[-3000:]
     return (workdir / "screen.txt").read_text().splitlines()
@@ -117,8 +113,8 @@ def test_init_failure_in_process_raises_and_the_next_run_runs(tmp_path, monkeypa
 
 @pytest.mark.mpi
 def test_max_bonds_1_runs_to_the_engines_own_limit(tmp_path):
-    """The one-column bond array reaches the engine (issue 13 item 3: a numba typing error
-    before); Ns 200 makes a sphere need a second bond at step 1, which the engine refuses
+    """The one-column bond array reaches the engine (it once failed with a numba typing
+    error); Ns 200 makes a sphere need a second bond at step 1, which the engine refuses
     with its one ERROR line."""
     proc, _ = run_lmp(tmp_path, "agglom.in", dict(Ns=200, Tmax=0.5, max_bonds=1), np=2,
                       timeout=60, check=False)

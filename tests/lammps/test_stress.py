@@ -1,8 +1,9 @@
-"""Numerical stress runs (docs/reliability.md): extreme scenes through the whole engine in
-LAMMPS, each asserting conservation (momentum and angular-momentum drift <= 1e-13 relative,
-through every impact, merge and split), an energy that never rises at any impact (-var
-check_energy 1 checks every impact's bodies before and after, engine/checks.py, tested in
-tests/engine/test_checks.py), and no NaN. The slow ones (a) and (i) run with ./scripts/test.sh --run-slow."""
+"""Numerical stress runs (docs/reliability.md section 4): extreme scenes through the whole
+engine in LAMMPS, each asserting conservation (momentum and angular-momentum drift <= 1e-13
+relative, through every impact, merge and split), an energy that never rises at any impact
+(-var check_energy 1 checks every impact's bodies before and after, engine/energy_check.py,
+tested in tests/engine/test_energy_check.py), and no NaN. The slow ones (a) and (i) run with
+./scripts/test.sh --run-slow."""
 import math
 
 import numpy as np
