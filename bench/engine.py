@@ -20,22 +20,19 @@ import subprocess
 import sys
 from pathlib import Path
 
+from lammps_agglom import launch
+
 ROOT = Path(__file__).resolve().parents[1]
-ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-           OMP_NUM_THREADS="1")
 
 
 def loop_time(inp, nranks, variables, cwd, with_memory=False, run=0, root=None):
     """Run lmp once; returns (loop seconds, steps, summary or None[, peak RSS in bytes of the
     largest process: rank or mpirun, from wait4]) of the run-th `run` command of the input
     (-1: its last; a tuple of indices gives a tuple of seconds and of steps). root: another
-    checkout whose package the run imports (PYTHONPATH), e.g. to time an earlier engine."""
-    cmd = ["lmp", "-in", str(inp), "-log", "log.lammps", "-var", "agglom_root", str(root or ROOT)]
-    for k, v in variables.items():
-        cmd += ["-var", k, str(v)]
-    if nranks > 1:
-        cmd = ["mpirun", "-np", str(nranks), "--oversubscribe"] + cmd
-    env = dict(ENV, PYTHONPATH=str(root)) if root else ENV
+    checkout whose package and inputs the run uses (PYTHONPATH), e.g. to time an earlier
+    engine in the same invocation."""
+    cmd = launch.lmp(inp, variables, nranks, extra=("-var", "agglom_root", root or ROOT))
+    env = launch.env(PYTHONPATH=str(root)) if root else launch.env()
     with open(Path(cwd, "stdout.txt"), "w") as out_fh:
         proc = subprocess.Popen(cmd, cwd=cwd, stdout=out_fh, stderr=subprocess.STDOUT, env=env)
         _, status, usage = os.wait4(proc.pid, 0)

@@ -7,10 +7,9 @@ from ..engine import state as kstate
 from ..engine.contacts import candidate_pairs
 from ..engine.exchange import write_atoms
 from .lib import AgglomError, comm_of
+from .wiring import AXES_COLUMNS, BODY_COLUMNS, FRAME_COLUMNS, PAIRS_COMPUTE, per_atom_fixes
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
-PAIRS_COMPUTE = "agglom_pairs"   # compute property/local natom1 natom2 (the neighbor list)
-FRAME_COLUMNS = 14               # d2_frame: a body's reference frame P (9) and c (3), reach, bond_ratio
 
 
 def atom_views(lmp):
@@ -37,8 +36,8 @@ def atom_arrays(lmp, nlocal, max_bonds):
     # the record (kstate.BODY_FIELDS = 38) in three parts: X V W L (d2_body), Q Ib (d2_axes),
     # P c reach bond_ratio (d2_frame), so that write_data lines stay under the 256 characters
     # read_data of LAMMPS 2021 accepts
-    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, 12)
-    arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, 12)
+    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, BODY_COLUMNS)
+    arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, AXES_COLUMNS)
     arr["frame"] = npy.extract_atom("d2_frame", LAMMPS_DOUBLE_2D, nlocal, FRAME_COLUMNS)
     arr["nxt"] = npy.extract_atom("i_nxt")
     if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "frame", "nxt")):
@@ -62,10 +61,9 @@ def _int_columns(lmp, name, nlocal, ncols):
 
 
 def fix_hint(max_bonds):
-    return (f"define 'fix agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt', "
-            "'fix agglom_body all property/atom d2_body 12', 'fix agglom_axes all "
-            "property/atom d2_axes 12' and 'fix agglom_frame all property/atom d2_frame 14' "
-            "before agglom_scene, as inputs/agglom.in does")
+    fixes = [f"'{' '.join(line.split())}'" for line in per_atom_fixes(max_bonds).splitlines()]
+    return (f"define {', '.join(fixes[:-1])} and {fixes[-1]} before agglom_scene, as "
+            "inputs/agglom.in does")
 
 
 def check_input(lmp, max_bonds):
@@ -84,9 +82,9 @@ def write_back(t, arr, nlocal):
     body = np.empty((nlocal, kstate.BODY_FIELDS))
     write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
                 arr["off"], arr["bonds"], body)
-    arr["body"][:nlocal] = body[:, :12]
-    arr["axes"][:nlocal] = body[:, 12:24]
-    arr["frame"][:nlocal] = body[:, 24:]
+    arr["body"][:nlocal] = body[:, :BODY_COLUMNS]
+    arr["axes"][:nlocal] = body[:, BODY_COLUMNS:BODY_COLUMNS + AXES_COLUMNS]
+    arr["frame"][:nlocal] = body[:, BODY_COLUMNS + AXES_COLUMNS:]
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
