@@ -236,7 +236,22 @@ def _check_args(args):
         raise Usage(f"--size {args.size[0]} {args.size[1]}: at least 16 pixels each way")
     if args.fps <= 0 or args.every < 1:
         raise Usage(f"--fps {args.fps} --every {args.every}: fps > 0 and every >= 1")
+    _check_output(args.output)
     return anim
+
+
+def _check_output(path):
+    """-o must be writable before any frame is rendered (an animation takes a minute)."""
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise Usage(f"-o {path}: it is a folder; give a file name, e.g. -o "
+                    f"{os.path.join(path, 'aggregates.png')}")
+    if not os.path.isdir(folder):
+        raise Usage(f"-o {path}: its folder {folder} does not exist; create it or give -o in "
+                    "an existing folder")
+    if not os.access(folder, os.W_OK):
+        raise Usage(f"-o {path}: its folder {folder} is not writable; give -o in a writable "
+                    "folder")
 
 
 def _agg_ids(data):
@@ -248,6 +263,9 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         anim = _check_args(args)
+        if os.path.isdir(args.dump):
+            return _fail(f"{args.dump} is a folder, not a dump file; give the dump itself, e.g. "
+                         f"{os.path.join(args.dump, 'dump.agglom')}", 1)
         if not os.path.isfile(args.dump):
             return _fail(f"{args.dump}: no such file", 1)
         scan = scan_dump(args.dump)

@@ -2,7 +2,8 @@
 
 Public API (docs/api.md): `Simulation` runs inputs/agglom.in in this process and returns its
 summary; `RunOptions` holds and checks every option (-var); `OptionError` and
-`SimulationError` are what they raise.
+`SimulationError` are what they raise, `SimulationInterrupted` (a KeyboardInterrupt) what a
+run stopped by SIGINT or SIGTERM raises.
 """
 import hashlib as _hashlib
 import os as _os
@@ -24,7 +25,9 @@ def _cache_dir():
 if "NUMBA_CACHE_DIR" not in _os.environ:
     _os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
 
-from .api import Simulation, SimulationError  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+from .api import (Simulation, SimulationError,  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+                  SimulationInterrupted)
 from .options import OptionError, RunOptions  # noqa: E402
 
-__all__ = ["Simulation", "SimulationError", "RunOptions", "OptionError"]
+__all__ = ["Simulation", "SimulationError", "SimulationInterrupted", "RunOptions",
+           "OptionError"]

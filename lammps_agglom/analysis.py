@@ -867,8 +867,9 @@ class AggregateAnalysis(_AnalysisBase):
                 else "contacts"
         if self.unwrap == "images" and not (all(k in data for k in ("ix", "iy", "iz"))
                                             or "xu" in data):
-            raise DumpError(self.dump_path, "unwrap='images' needs ix iy iz (or xu yu zu) "
-                            "columns; add them to the dump or use unwrap='contacts'")
+            raise DumpError(self.dump_path, "unwrapping by images needs ix iy iz (or xu yu zu) "
+                            "columns; add them to the dump, or unwrap by contacts "
+                            "(cluster_stats.py --unwrap contacts; unwrap='contacts' in Python)")
         if self.unwrap == "contacts":
             self.contacts = True
         if self.radius is None and "radius" not in data:

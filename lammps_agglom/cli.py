@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-CALLBACKS = ("auto", "python", "external")  # lammps/backend.py CHOICES
+from .options import CALLBACKS
 
 
 def parse(argv):
@@ -44,18 +44,28 @@ def main(argv=None):
     args = parse(sys.argv[1:] if argv is None else argv)
     from .lammps.external import preload_mpi
     preload_mpi()  # before mpi4py and lammps load (the PyPI wheel's MPICH)
-    from .api import Simulation, SimulationError
-    from .options import OptionError
+    from .api import Simulation, SimulationError, SimulationInterrupted
+    from .options import OptionError, repeated_message
     try:
-        sim = Simulation(callback=args.callback, **dict(args.var))
+        values = {}
+        for name, value in args.var:
+            values.setdefault(name, []).append(value)
+        again = next((n for n, v in values.items() if len(v) > 1), None)
+        if again is not None:
+            raise OptionError(repeated_message(again, values[again]))
+        sim = Simulation(callback=args.callback, **{n: v[0] for n, v in values.items()})
     except OptionError as exc:
         if _rank() == 0:
             print(f"ERROR: {exc}", flush=True)
         return 1
     try:
         sim.run()
-    except SimulationError:
-        return 1  # LAMMPS's rank 0 has printed the ERROR line
+    except SimulationInterrupted as exc:
+        return exc.status  # its line is printed, its files written
+    except SimulationError as exc:
+        if exc.before_lammps and _rank() == 0:
+            print(f"ERROR: {exc}", flush=True)
+        return 1  # else LAMMPS's rank 0 has printed the ERROR line
     return 0
 
 

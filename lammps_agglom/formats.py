@@ -13,6 +13,7 @@ HISTORY_COLUMNS = ("step", "T", "Q_a", "Q_b", "ke_ratio", "aggregates", "impacts
                    "adhesions", "rebounds", "bonds_broken")
 
 RESTART_FILE = "restart.agglom"  # restart files restart.agglom.<step>, sidecars <file>.json
+RESTART_PART = ".part"           # LAMMPS writes restart.agglom.<step>.part, renamed when whole
 SIDECAR_FORMAT = "lammps-agglom restart sidecar 2"  # 2: dump_every recorded
 RESTARTS_KEPT = 2                # committed restarts a run keeps (older ones it wrote go)
 

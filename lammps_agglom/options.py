@@ -22,6 +22,7 @@ from __future__ import annotations
 import difflib
 import functools
 import math
+import numbers
 from dataclasses import dataclass, field, fields
 from typing import Callable, Optional, Tuple
 
@@ -29,6 +30,9 @@ from .engine.params import READING_CHOICES
 from .formats import DUMP_COLUMNS, HISTORY_COLUMNS
 
 INT, FLOAT, CHOICE, TEXT = "int", "float", "choice", "text"
+# How LAMMPS calls the engine back (lammps/backend.py): Simulation's and the command line's
+# `callback`, not a -var of the input.
+CALLBACKS = ("auto", "python", "external")
 QV_MAX = 0.35  # random sequential addition jams near 0.38; beyond 0.35 it is impractically slow
 # Characters a file -var cannot hold: LAMMPS's variable and dump commands split words at
 # blanks, strip quotes, expand $ and cut at #, & continues a line, and in a dump or restart
@@ -96,11 +100,12 @@ class Spec:
                 not any(c in FILE_NAME_BAD for c in value)
         if self.kind == CHOICE:
             return isinstance(value, str) and (not self.choices or value in self.choices)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or math.isnan(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
             return False
-        if math.isinf(value) and not (self.kind == FLOAT and self.inf_ok):
+        if isinstance(value, float) and (math.isnan(value) or (
+                math.isinf(value) and not (self.kind == FLOAT and self.inf_ok))):
             return False
-        if self.kind == INT and value != int(value):
+        if self.kind == INT and not isinstance(value, int):
             return False
         if self.choices:
             return value in self.choices
@@ -260,13 +265,12 @@ class RunOptions:
                     group="chain")
 
     def __post_init__(self):
-        # numbers are checked as the floats LAMMPS's -var text gives, so that a message
-        # reads the same from the input file and from the API; then stored as their type
+        # numbers are checked as their option's type (an integral float is an INT option's
+        # int, an int a FLOAT option's float), so that a message reads the same from the input
+        # file and from the API and an integer keeps every digit (a seed beyond 2^53)
         for spec in specs().values():
-            setattr(self, spec.name, _as_float(getattr(self, spec.name)))
+            setattr(self, spec.name, as_kind(spec, getattr(self, spec.name)))
         self.validate()
-        for spec in specs().values():
-            setattr(self, spec.name, _coerce(spec, getattr(self, spec.name)))
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -352,23 +356,34 @@ def default(name):
     return specs()[name].default
 
 
-def _as_float(value):
-    if isinstance(value, int) and not isinstance(value, bool):
+def as_kind(spec, value):
+    """A number as its option's type where that loses nothing: an INT option's integral
+    float becomes an int (1e7 -> 10000000), a FLOAT option's int a float. Anything else
+    (1.5 for an INT, inf, text) stays as it is, for Spec.check to refuse."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return value
+    if isinstance(value, numbers.Integral):
+        value = int(value)  # numpy integers too
+    elif not isinstance(value, float):
+        value = float(value)
+    if spec.kind == INT:
+        return int(value) if isinstance(value, float) and value.is_integer() else value
+    if spec.kind == FLOAT and isinstance(value, int):
         return float(value)
     return value
 
 
-def _coerce(spec, value):
-    """A validated number as its option's type: INT options become int."""
-    if spec.kind == INT and isinstance(value, float):
-        return int(value)
-    return value
-
-
 def _parse(spec, text):
+    """A -var's text as a value: an integer literal of an INT option exactly (int(), not
+    through a float, which keeps 53 bits), any other number as a float."""
     text = str(text).strip()
     if spec.kind in (CHOICE, TEXT):
         return text
+    if spec.kind == INT:
+        try:
+            return int(text)
+        except ValueError:
+            pass
     try:
         return float(text)
     except ValueError:
@@ -378,6 +393,23 @@ def _parse(spec, text):
 
 def _text(v):
     return v if isinstance(v, str) else repr(v)
+
+
+def check_callback(callback):
+    """Simulation's and the command line's callback choice (lammps/backend.py)."""
+    if callback not in CALLBACKS:
+        raise OptionError(f"callback {callback!r} is invalid: it must be "
+                          f"{', '.join(CALLBACKS[:-1])} or {CALLBACKS[-1]} (how LAMMPS calls the "
+                          "engine back: python = fix python/move, external = fix external, "
+                          "auto = python where LAMMPS has its PYTHON package)")
+
+
+def repeated_message(name, values):
+    """A -var given more than once (lmp keeps the first value, argparse the last)."""
+    shown = " and ".join(repr(v) if not v or " " in v else v for v in values)
+    times = "twice" if len(values) == 2 else f"{len(values)} times"
+    return (f"-var {name} is given {times} ({shown}): LAMMPS would take the first "
+            f"value and lammps-agglom run the last; give each -var once")
 
 
 def unknown_message(name):

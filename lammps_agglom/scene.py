@@ -12,7 +12,7 @@ import numpy as np
 
 from .engine.jit import kernel
 
-from .options import QV_MAX, OptionError
+from .options import QV_MAX, OptionError, as_kind
 from .options import default as _default
 from .options import specs as _specs
 
@@ -44,8 +44,7 @@ class Scene:
     def validate(self):
         for spec in _specs().values():
             if spec.scene_field:
-                value = getattr(self, spec.scene_field)
-                spec.check(float(value) if isinstance(value, (int, np.integer)) else value)
+                spec.check(as_kind(spec, getattr(self, spec.scene_field)))
         if not self.A_o < self.A_f:
             raise SceneError(f"-var Ao {self.A_o!r} is invalid: it must satisfy "
                              f"0 <= Ao < Af = {self.A_f!r}")
@@ -62,8 +61,9 @@ class Scene:
         return self
 
     def derive(self):
-        """r, V'_min, V_o, dt, d_o (paper section 6)."""
+        """r, V'_min, V_o, dt, d_o (paper section 6), checked to be representable."""
         self.validate()
+        self._check_scales()
         v_min_wall = math.sqrt(3 * self.zeta * self.H * self.A_f / (2 * self.rho))
         # equal volume fraction: mean of r^3 sets the radius scale for polydisperse scenes
         r = (3 * self.Q_v * self.L ** 3 / (4 * math.pi * self.N_s)) ** (1 / 3)
@@ -78,11 +78,108 @@ class Scene:
                     f"{r * self.radius_ratio ** (2 / 3):.3g} m must be below L/9 = "
                     f"{self.L / 9:.3g} m, i.e. radius_ratio <= "
                     f"{(self.L / (9 * r)) ** 1.5:.3g} here; lower radius_ratio, or raise L or Ns")
-            raise SceneError(f"-var L {self.L} is too small for {self.N_s} spheres: the box must"
-                             " be wider than 9 sphere radii; raise Ns or L")
+            raise SceneError(self._box_too_narrow())
         self.derived = dict(r=r, V_o=V_o, v_min_wall=v_min_wall, d_o=d_o, dt=dt,
                             T_per_step=dt * V_o / d_o, sigma_u=self.Q_h * self.H)
         return self.derived
+
+    def _box_too_narrow(self):
+        """The box is narrower than 9 radii: L/r = (4 pi Ns / (3 Qv))^(1/3) depends on Ns and
+        Qv alone (L scales r with it), so the fix is more spheres or a lower fraction."""
+        ratio = (4 * math.pi * self.N_s / (3 * self.Q_v)) ** (1 / 3)
+        per = 9 ** 3 * 3 / (4 * math.pi)  # Ns / Qv at L/r = 9
+        n_min = max(2, math.ceil(per * self.Q_v))
+        while (4 * math.pi * n_min / (3 * self.Q_v)) ** (1 / 3) < 9:
+            n_min += 1
+        return (f"-var Ns {self.N_s} is too few for -var Qv {self.Q_v!r}: the box must be wider "
+                f"than 9 sphere radii, and L/r = (4 pi Ns / (3 Qv))^(1/3) = {ratio:.3g} here "
+                f"whatever L is; give -var Ns {n_min} or more, or -var Qv "
+                f"{_down(self.N_s / per)} or less")
+
+    def _check_scales(self):
+        """Every scale the run computes with lies in SCALE_RANGE, or the one line naming the
+        quantity and the option that most likely put it there (SceneError). Before derive
+        divides by any of them: an underflow to 0 would be a ZeroDivisionError there."""
+        ratio, rho, n = self.radius_ratio, self.rho, self.N_s
+        size, speed = ("L", "Ns", "Qv", "radius_ratio"), ("Qo", "H", "zeta", "Af", "rho")
+
+        def r(k):  # the mean-cube radius; the bounds of the smallest and the largest (k -1, 1)
+            return (3 * self.Q_v * self.L ** 3 / (4 * math.pi * n)) ** (1 / 3) * \
+                (1 / ratio if k < 0 else ratio ** (2 / 3) if k > 0 else 1.0)
+
+        def v():
+            return self.Q_o * math.sqrt(3 * self.zeta * self.H * self.A_f / (2 * rho))
+
+        def m(k):
+            return rho * 4 / 3 * math.pi * r(k) ** 3
+
+        scales = [
+            ("the box side L", "m", lambda k: self.L, ("L",)),
+            ("the sphere radius r", "m", r, size),
+            ("the spacing d_o = L / (Ns Qv)^(1/3)", "m",
+             lambda k: self.L / (n * self.Q_v) ** (1 / 3), size),
+            ("the speed V_o = Qo V'_min", "m/s", lambda k: v(), speed),
+            ("the time step dt = dt_factor r / V_o", "s",
+             lambda k: self.dt_factor * r(0) / v(), ("dt_factor",) + size + speed),
+            ("a sphere's mass", "kg", m, ("rho",) + size),
+            ("a sphere's moment of inertia 0.4 m r^2", "kg m^2",
+             lambda k: 0.4 * m(k) * r(k) ** 2, ("rho",) + size),
+            ("a sphere's kinetic energy 0.5 m V_o^2", "J",
+             lambda k: 0.5 * m(k) * v() ** 2, ("rho",) + size + speed),
+            ("the total kinetic energy 0.5 Ns m V_o^2", "J",
+             lambda k: 0.5 * n * m(k) * v() ** 2, ("Ns", "rho") + size + speed),
+            ("a sphere's angular momentum scale m r V_o", "kg m^2/s",
+             lambda k: m(k) * r(k) * v(), ("rho",) + size + speed)]
+        lo, hi = SCALE_RANGE
+        for what, unit, value_of, deps in scales:
+            for k in (-1, 1):
+                try:
+                    q = value_of(k)
+                except (OverflowError, ZeroDivisionError):
+                    q = math.inf
+                if lo <= q <= hi:
+                    continue
+                name, value, dflt = likely_option(self, deps)
+                raise SceneError(
+                    f"-var {name} {value!r} is too extreme: it makes {what} = {q:.3g} {unit}, "
+                    f"outside {lo:g} to {hi:g} (SI units), the range in which the run's "
+                    f"products of scales stay finite in double precision; give -var {name} "
+                    f"nearer its default {_fmt_default(dflt)}")
+
+
+# The range every derived scale of a run must lie in (SI units): a double then carries the
+# products of up to three of them (a mass times a speed squared, a moment of inertia times an
+# angular velocity squared) without overflow or underflow. Physical scenes lie far inside it
+# (r ~ 1e-4 m, m ~ 1e-8 kg, I ~ 1e-17 kg m^2).
+SCALE_RANGE = (1e-100, 1e100)
+
+
+def likely_option(scene, names):
+    """(-var name, value, default) of the option among `names` furthest from its default
+    (decades, by the Scene field each sets); the first name if none was changed."""
+    best, far = None, -1.0
+    for name in names:
+        spec = _specs()[name]
+        value = getattr(scene, spec.scene_field)
+        try:
+            d = abs(math.log10(abs(value) / abs(spec.default))) if value != spec.default else 0.0
+        except (ValueError, ZeroDivisionError, OverflowError):
+            d = math.inf
+        if d > far:
+            best, far = (name, value, spec.default), d
+    return best
+
+
+def _fmt_default(v):
+    return f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _down(x):
+    """x rounded down to 3 significant digits (a bound that is still inside)."""
+    if x <= 0:
+        return 0.0
+    m = 10.0 ** (math.floor(math.log10(x)) - 2)
+    return float(f"{math.floor(x / m) * m:.3g}")
 
 
 def radii(scene: Scene, rng):
@@ -95,24 +192,35 @@ def radii(scene: Scene, rng):
     return a
 
 
+# The packing grid has at most GRID_CELLS_PER_SPHERE cells a sphere: its memory follows N_s,
+# not the box volume (a dilute scene, -var Qv 1e-5, would otherwise ask for a grid of
+# (L / 2 a_max)^3 cells, 10^8 at N_s = 1000). A coarser grid gives the same packing: a cell
+# is never narrower than 2 a_max, so the 27 cells around a point hold every sphere that can
+# touch it, and the overlap test is exact whatever the cells.
+GRID_CELLS_PER_SPHERE = 4
+
+
+def grid_cells(n, L, rmax):
+    """Cells per side of the packing grid of n spheres of largest radius rmax in a box L."""
+    return max(1, min(int(L / (2.0 * rmax)), int((GRID_CELLS_PER_SPHERE * n) ** (1 / 3))))
+
+
 @kernel
-def _pack(rad, L, seed_u, max_tries):
-    """Random sequential addition in a periodic cube with a cell grid; largest first.
-    Returns (positions, number placed)."""
+def _pack(rad, L, ncell, seed_u, max_tries):
+    """Random sequential addition in a periodic cube with a cell grid (ncell per side, cells
+    of side >= 2 a_max, each a linked list of its spheres); largest first. Returns
+    (positions, number placed)."""
     n = rad.shape[0]
-    rmax = rad.max()
-    ncell = max(1, int(L / (2.0 * rmax)))
     h = L / ncell
-    cap = 64
-    cells = -np.ones((ncell, ncell, ncell, cap), dtype=np.int64)
-    fill = np.zeros((ncell, ncell, ncell), dtype=np.int64)
+    head = np.full((ncell, ncell, ncell), -1, dtype=np.int64)
+    nxt = np.full(n, -1, dtype=np.int64)
     pos = np.zeros((n, 3))
+    ci = np.empty(3, dtype=np.int64)
     np.random.seed(seed_u)
     for i in range(n):
         placed = False
         for _ in range(max_tries):
             p = np.random.random(3) * L
-            ci = np.empty(3, dtype=np.int64)
             for r in range(3):
                 ci[r] = min(int(p[r] / h), ncell - 1)
             ok = True
@@ -122,8 +230,8 @@ def _pack(rad, L, seed_u, max_tries):
                         cx = (ci[0] + dx) % ncell
                         cy = (ci[1] + dy) % ncell
                         cz = (ci[2] + dz) % ncell
-                        for k in range(fill[cx, cy, cz]):
-                            j = cells[cx, cy, cz, k]
+                        j = head[cx, cy, cz]
+                        while j >= 0:
                             d2 = 0.0
                             for r in range(3):
                                 d = p[r] - pos[j, r]
@@ -132,6 +240,7 @@ def _pack(rad, L, seed_u, max_tries):
                             if d2 < (rad[i] + rad[j]) ** 2:
                                 ok = False
                                 break
+                            j = nxt[j]
                         if not ok:
                             break
                     if not ok:
@@ -139,11 +248,9 @@ def _pack(rad, L, seed_u, max_tries):
                 if not ok:
                     break
             if ok:
-                if fill[ci[0], ci[1], ci[2]] >= cap:
-                    continue
                 pos[i] = p
-                cells[ci[0], ci[1], ci[2], fill[ci[0], ci[1], ci[2]]] = i
-                fill[ci[0], ci[1], ci[2]] += 1
+                nxt[i] = head[ci[0], ci[1], ci[2]]
+                head[ci[0], ci[1], ci[2]] = i
                 placed = True
                 break
         if not placed:
@@ -232,7 +339,8 @@ def pack(scene: Scene, rad, rng, max_tries=20000, max_sweeps=20000):
     """Non-overlapping random positions (m) in [0, L)^3, reproducible by seed: random
     sequential addition, finished by overlap relaxation where RSA stalls (Q_v above ~0.3)."""
     order = np.argsort(-rad, kind="stable")
-    pos, placed = _pack(rad[order], scene.L, int(rng.integers(2 ** 31 - 1)), max_tries)
+    ncell = grid_cells(len(rad), scene.L, float(rad.max()))
+    pos, placed = _pack(rad[order], scene.L, ncell, int(rng.integers(2 ** 31 - 1)), max_tries)
     if placed < len(rad) and not _relax(pos, rad[order], scene.L, placed,
                                         int(rng.integers(2 ** 31 - 1)), max_sweeps):
         raise SceneError(f"-var Qv {scene.Q_v} could not be packed: random packing placed only "

@@ -4,6 +4,11 @@
 # AGGLOM_NP=2 runs it under mpirun with that many ranks.
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+ranks="${AGGLOM_NP:-1}"
+if ! [[ "$ranks" =~ ^[1-9][0-9]*$ ]]; then  # before any set-up: a typo must not run serially
+  echo "ERROR: AGGLOM_NP=$ranks is invalid: it must be an integer >= 1 (the MPI ranks of the run); e.g. AGGLOM_NP=2 ./scripts/run.sh" >&2
+  exit 2
+fi
 "$here/scripts/setup.sh"
 source "${AGGLOM_VENV:-$here/.venv}/bin/activate"
 export OMPI_ALLOW_RUN_AS_ROOT=1 OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 OMP_NUM_THREADS=1
@@ -42,7 +47,7 @@ if [ "$resume" = 0 ]; then
     echo "run.sh: moved the earlier run's outputs (${found[*]}) to $out/$dest/"
   fi
 fi
-if [ "${AGGLOM_NP:-1}" -gt 1 ]; then
-  exec mpirun -np "$AGGLOM_NP" --oversubscribe lmp -in "$here/inputs/agglom.in" "$@"
+if [ "$ranks" -gt 1 ]; then
+  exec mpirun -np "$ranks" --oversubscribe lmp -in "$here/inputs/agglom.in" "$@"
 fi
 exec lmp -in "$here/inputs/agglom.in" "$@"

@@ -25,22 +25,74 @@ ROUNDOFF = 1e-12  # an impact's relative energy change that would count as a ris
 # Running LAMMPS
 # --------------------------------------------------------------------------------------------
 
-def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
-    """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None)."""
+LMP_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMP_NUM_THREADS="1")
+
+
+def lmp_command(input_name, variables=None, np=1):
+    """lmp -in inputs/<input_name> -var ... (under mpirun -np np when np > 1)."""
     cmd = ["lmp", "-in", str(INPUTS / input_name), "-log", "log.lammps"]
-    for k, v in (variables or {}).items():
+    pairs = (variables or {}).items() if isinstance(variables, dict) or not variables else variables
+    for k, v in pairs:
         cmd += ["-var", k, str(v)]
     if np > 1:
         cmd = ["mpirun", "-np", str(np), "--oversubscribe"] + cmd
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1")
+    return cmd
+
+
+def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
+    """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None).
+    variables: a dict, or (name, value) pairs (a name may repeat)."""
+    cmd = lmp_command(input_name, variables, np)
+    env = LMP_ENV
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout,
                           env=env)
     if check and proc.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
-    summary = Path(workdir, (variables or {}).get("summary", "summary.json"))
-    return proc, (json.loads(summary.read_text()) if summary.exists() else None)
+    summary = Path(workdir, dict(variables or {}).get("summary", "summary.json"))
+    try:
+        return proc, json.loads(summary.read_text())
+    except (OSError, ValueError):  # none, or not a summary (a refused -var summary log.lammps)
+        return proc, None
+
+
+def signal_mid_run(cmd, workdir, sig, rows=10, timeout=300, env=None, target=None):
+    """Start `cmd` in workdir, send `sig` once its history.csv has `rows` rows (the run is
+    in its time loop), to the process itself or, target=k, to its k-th child (an MPI rank);
+    wait for it. Returns (return code, screen text)."""
+    import time
+    screen = Path(workdir) / "screen.txt"
+    with open(screen, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=workdir, stdout=out, stderr=subprocess.STDOUT,
+                                env=env or LMP_ENV, stdin=subprocess.DEVNULL)
+        history = Path(workdir) / "history.csv"
+        deadline = time.time() + timeout
+        while not (history.exists() and history.read_text().count("\n") > rows):
+            assert proc.poll() is None, "the run ended before it could be signalled: " + \
+                screen.read_text()[-2000:]
+            assert time.time() < deadline, "the run did not start in time"
+            time.sleep(0.02)
+        os.kill(proc.pid if target is None else child_pids(proc.pid)[target], sig)
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise AssertionError("the signalled run hangs: " + screen.read_text()[-2000:])
+    return rc, screen.read_text()
+
+
+def child_pids(pid):
+    """The children of process pid, in pid order (from /proc)."""
+    kids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            kids.append(int(stat.parent.name))
+    return sorted(kids)
 
 
 # --------------------------------------------------------------------------------------------
@@ -200,6 +252,35 @@ def assert_recorded_summary(got, want, not_results=("wall_seconds", "ranks")):
                 assert got["scene"][k] == v, ("scene", k, got["scene"][k], v)
         else:
             assert got[key] == value, (key, got[key], value)
+
+
+DOC = ROOT / "docs" / "reliability.md"
+
+
+def doc_catalogue(doc=DOC):
+    """{case: message} of every row `| case | ... | exit | `ERROR: ...` |` of the bad-input
+    catalogues of docs/reliability.md; the tests hold the messages and check it shows them."""
+    import re
+    out = {}
+    for line in Path(doc).read_text().splitlines():
+        m = re.match(r"\| (\w+) \| .* \| \d \| `(ERROR: .*)` \|$", line)
+        if m:
+            out[m.group(1)] = m.group(2)
+    return out
+
+
+def matches(line, message):
+    """`line` is `message`, where each `…` of message stands for any text (the machine's)."""
+    pieces = message.split("…")
+    if len(pieces) == 1:
+        return line == message
+    pos = 0
+    for k, piece in enumerate(pieces):
+        at = line.find(piece, pos)
+        if at < 0 or (k == 0 and at != 0):
+            return False
+        pos = at + len(piece)
+    return pieces[-1] == "" or line.endswith(pieces[-1])
 
 
 def one_error_line(proc):

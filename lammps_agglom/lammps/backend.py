@@ -12,10 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ..options import CALLBACKS
+
 INPUTS = Path(__file__).resolve().parents[2] / "inputs"
 PYTHON = "python"      # fix python/move + fix python/invoke (LAMMPS with the PYTHON package)
 EXTERNAL = "external"  # fix external pf/callback (lammps/external.py; LAMMPS 7Feb2024 or later)
-CHOICES = ("auto", PYTHON, EXTERNAL)
+CHOICES = CALLBACKS  # auto, PYTHON, EXTERNAL
 
 
 def choose(lmp, callback="auto"):

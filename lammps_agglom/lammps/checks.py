@@ -10,33 +10,43 @@ import os
 import re
 
 from ..formats import RESTART_FILE
-from ..options import specs, unknown_message
+from ..options import repeated_message, specs, unknown_message
 
 # -vars of the layer itself: Simulation's marker and the bench inputs' root folder
 LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
 
-# Memory of one sphere, bytes, in every rank's process: the engine's replicated tables
-# (engine/state.py: rigid state 24 doubles, per-atom tables, member lists, bonds of
-# max_bonds slots), LAMMPS's per-atom storage (x, v, omega, radius, rmass, image, the three
-# fix property/atom arrays, neighbor bins and list), the packing's grid and the candidate
-# and contact work arrays. Measured with /usr/bin/time's maximum resident size of
-# `lmp -in inputs/agglom.in -var steps 2` (serial, max_bonds 12, 2026-12-16): 407.7 MB at
-# Ns 20000 and 483.4 MB at Ns 120000, i.e. 757 bytes a sphere over 392 MB (Python, numba,
-# LAMMPS). The constants round that up: 600 + 16 * max_bonds bytes a sphere over 400 MB.
-SPHERE_BYTES = 600
-BOND_BYTES = 16
-BASE_BYTES = 400e6
+# Memory, bytes, measured as the largest resident size of each rank (/usr/bin/time, and
+# ru_maxrss at every stage of the set-up) of `lmp -in inputs/agglom.in -var steps 4
+# -var restart_every 2 -var dump_every 2` at Ns 3e5, 1e6 and 2e6, serial and np 2, max_bonds 12
+# (2026-12-16): serial 2.56 GB at 1e6, 3.38 GB at 2e6 without restarts; np 2 1.73 GB a rank at
+# 1e6. A rank holds its base (Python, numba, LAMMPS: 205 MB measured at Ns 200, 420 MB in
+# the first run on a machine, which compiles the kernels) and the engine's
+# replicated tables of every sphere (state, candidate pairs, gather buffers: about 550 bytes
+# a sphere with 12 bond slots), and its share of LAMMPS's per-atom storage (x, v, omega,
+# the four fix property/atom arrays, neighbor bins and lists, the create_atoms chunk, the
+# restart buffer, which every run needs since an interrupt writes one: about 1.7 kB an
+# atom). The constants round these up by 10 to 20 %.
+BASE_BYTES = 450e6     # a rank
+SPHERE_BYTES = 450     # a sphere, in every rank (replicated tables)
+BOND_BYTES = 16        # a bond slot of a sphere, in every rank
+ATOM_BYTES = 1900      # an atom of LAMMPS's storage, shared out over the ranks
+
+
+def command_line(argv=None):
+    """This process's command line (/proc/self/cmdline: LAMMPS embeds Python, whose sys.argv
+    is not lmp's), or argv; [] where it cannot be read."""
+    if argv is not None:
+        return list(argv)
+    try:
+        with open("/proc/self/cmdline", "rb") as fh:
+            return [a.decode(errors="replace") for a in fh.read().split(b"\0") if a]
+    except OSError:
+        return []
 
 
 def command_line_vars(argv=None):
-    """(names given with -var / -v, the -in file or None) of this process's command line
-    (/proc/self/cmdline: LAMMPS embeds Python, whose sys.argv is not lmp's)."""
-    if argv is None:
-        try:
-            with open("/proc/self/cmdline", "rb") as fh:
-                argv = [a.decode(errors="replace") for a in fh.read().split(b"\0") if a]
-        except OSError:
-            return [], None
+    """(names given with -var / -v, the -in file or None) of the command line."""
+    argv = command_line(argv)
     names, infile = [], None
     for i, a in enumerate(argv[:-1]):
         if a in ("-var", "-v"):
@@ -44,6 +54,28 @@ def command_line_vars(argv=None):
         elif a in ("-in", "-i"):
             infile = argv[i + 1]
     return names, infile
+
+
+def command_line_log(argv=None):
+    """The log file LAMMPS writes (-log / -l FILE, default log.lammps), or None (-log none)."""
+    argv = command_line(argv)
+    log = "log.lammps"
+    for i, a in enumerate(argv[:-1]):
+        if a in ("-log", "-l"):
+            log = argv[i + 1]
+    return None if log == "none" else log
+
+
+def repeated_var(argv=None):
+    """A -var given more than once: lmp takes the first value, lammps-agglom run took the
+    last; neither is what the other reading expects, so both refuse it."""
+    argv = command_line(argv)
+    seen = {}
+    for i, a in enumerate(argv[:-1]):
+        if a in ("-var", "-v"):
+            seen.setdefault(argv[i + 1], []).append(argv[i + 2] if i + 2 < len(argv) else "")
+    return next((repeated_message(name, values) for name, values in seen.items()
+                 if len(values) > 1), None)
 
 
 def input_own_names(path):
@@ -88,7 +120,7 @@ def output_paths(opts):
     return out
 
 
-def _writable(path, probe_tag):
+def writable(path, probe_tag):
     """None if `path` can be written without changing anything now, else the reason. An
     existing file is opened for appending (nothing written); for a new one a probe file is
     created beside it and removed (a per-rank name: ranks may share the folder)."""
@@ -118,14 +150,14 @@ def unwritable_output(opts, rank=0):
     tag = f"{os.getpid()}-{rank}"
     for name, path in output_paths(opts):
         if name == "restart_every":
-            why = _writable(os.path.join(".", f".{RESTART_FILE}"), tag)
+            why = writable(os.path.join(".", f".{RESTART_FILE}"), tag)
             if why:
                 return (f"-var restart_every {opts.restart_every}: restart files "
                         f"{RESTART_FILE}.<step> go to the current folder {os.getcwd()}, and "
                         f"{why.replace('its folder . ', 'it ')}; run in a writable folder or "
                         "give -var restart_every 0")
             continue
-        why = _writable(path, tag)
+        why = writable(path, tag)
         if why:
             value = getattr(opts, name)
             example = os.path.basename(value) or value
@@ -134,6 +166,72 @@ def unwritable_output(opts, rank=0):
             return (f"-var {name} {value} cannot be written: {path}: {why}; give a file in a "
                     f"writable folder (e.g. -var {name} {example})")
     return None
+
+
+def output_files(opts, log_file):
+    """[(what, -var name or None, path)] of every file the run writes: its outputs, the log,
+    and the restart files (always: an interrupt writes one, docs/reliability.md)."""
+    out = [(f"-var history {opts.history}", "history", opts.history),
+           (f"-var summary {opts.summary}", "summary", opts.summary)]
+    if opts.dump_every:
+        out += [(f"-var dump_file {opts.dump_file}", "dump_file", opts.dump_file),
+                (f"the dump's scene file {opts.dump_file}.json (-var dump_file "
+                 f"{opts.dump_file})", "dump_file", opts.dump_file + ".json")]
+    if log_file:
+        out.append((f"LAMMPS's log file {log_file} (-log {log_file})", None, log_file))
+    return out
+
+
+def restart_glob():
+    """The restart files of a run in this folder, as one name (lock entries compare it)."""
+    return os.path.join(os.path.realpath("."), f"{RESTART_FILE}.*")
+
+
+def colliding_outputs(opts, log_file):
+    """Two outputs that are one file (history, summary, dump, its .json, the log), or an
+    output named like the restart files: one would overwrite the other."""
+    files = output_files(opts, log_file)
+    here = os.path.realpath(".")
+    for k, (what, name, path) in enumerate(files):
+        real = os.path.realpath(path)
+        if name and os.path.dirname(real) == here and \
+                os.path.basename(real).startswith(RESTART_FILE + "."):
+            return (f"{what} is named like the restart files {RESTART_FILE}.<step> (and their "
+                    ".json and .part) that a run writes in this folder with -var restart_every "
+                    f"and at an interrupt; give another name, e.g. -var {name} "
+                    f"{_free_name(name, files)}")
+        for what2, name2, path2 in files[:k]:
+            if real == os.path.realpath(path2) or _same_file(path, path2):
+                fix = _fix_of(opts, name2, name)
+                return (f"{what2} and {what} are the same file {path}: one would overwrite "
+                        f"the other; give each output its own file, e.g. -var {fix} "
+                        f"{_free_name(fix, files)}")
+    return None
+
+
+def _same_file(a, b):
+    try:
+        return os.path.samefile(a, b)  # hard links, and paths through other links
+    except OSError:
+        return False
+
+
+def _fix_of(opts, first, second):
+    """The -var to rename: the one of the two that was changed from its default (the log
+    has no -var); the second where both were."""
+    names = [n for n in (first, second) if n]
+    changed = [n for n in names if getattr(opts, n) != specs()[n].default]
+    return (changed or names)[-1]
+
+
+def _free_name(name, files):
+    """A name for -var `name` that no other output has: its default, or run2_<default>."""
+    taken = {os.path.realpath(p) for _, _, p in files}
+    for candidate in (specs()[name].default, "run2_" + specs()[name].default):
+        if os.path.realpath(candidate) not in taken and not (
+                name == "dump_file" and os.path.realpath(candidate + ".json") in taken):
+            return candidate
+    return "run2_" + specs()[name].default
 
 
 def mem_available():
@@ -148,26 +246,47 @@ def mem_available():
     return None
 
 
-def memory_needed(n, max_bonds, ranks_here=1):
-    """Estimated bytes for n spheres on one node holding ranks_here ranks (each rank holds
-    the replicated tables)."""
-    return ranks_here * (BASE_BYTES + n * (SPHERE_BYTES + BOND_BYTES * max_bonds))
+def memory_needed(n, max_bonds, ranks_here=1, ranks=None):
+    """Estimated bytes of n spheres on a node that holds ranks_here of the run's `ranks`
+    ranks (default: all of them): each rank's base and replicated tables, and the node's
+    share of LAMMPS's per-atom storage."""
+    ranks = ranks_here if ranks is None else ranks
+    return ranks_here * (BASE_BYTES + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
+        n * ATOM_BYTES * ranks_here / ranks
 
 
-def too_much_memory(opts, n, ranks_here=1, available=None):
-    """The message when n spheres need more memory than this machine has available."""
+def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None):
+    """The message when n spheres need more memory than this node has available."""
+    ranks = ranks_here if ranks is None else ranks
     available = mem_available() if available is None else available
-    need = memory_needed(n, opts.max_bonds, ranks_here)
+    need = memory_needed(n, opts.max_bonds, ranks_here, ranks)
     if available is None or need <= available:
         return None
     name, value = ("N", opts.N) if opts.scene == "chain" else ("Ns", opts.Ns)
-    per = (SPHERE_BYTES + BOND_BYTES * opts.max_bonds) / 1e3
-    fit = max(2, int((available / ranks_here - BASE_BYTES) /
-                     (SPHERE_BYTES + BOND_BYTES * opts.max_bonds)))
-    return (f"-var {name} {value} needs about {need / 1e9:.3g} GB of memory ({n} spheres x "
-            f"{per:.3g} kB x {ranks_here} rank(s) on this node, plus {BASE_BYTES / 1e6:.0f} MB "
-            f"a rank) and this machine has {available / 1e9:.3g} GB available (MemAvailable); "
-            f"give at most about {fit} spheres here, or run on a machine with more memory")
+    per = SPHERE_BYTES + BOND_BYTES * opts.max_bonds
+    fit = max(0, int((available - ranks_here * BASE_BYTES) /
+                     (ranks_here * per + ATOM_BYTES * ranks_here / ranks)))
+    return (f"-var {name} {value} needs about {need / 1e9:.3g} GB of memory on this node "
+            f"({ranks_here} of the run's {ranks} rank(s) here, each {BASE_BYTES / 1e6:.0f} MB "
+            f"and {per / 1e3:.3g} kB a sphere, and {ATOM_BYTES / 1e3:.3g} kB an atom shared "
+            f"out over the ranks) and this machine has {available / 1e9:.3g} GB available "
+            f"(MemAvailable); give at most about {fit} spheres here, fewer ranks on this node, "
+            "or a machine with more memory")
+
+
+def resume_from_newer_lammps(opts, version):
+    """A restart written by a newer LAMMPS than this one (`version`, YYYYMMDD), which this
+    one cannot read (the pip path's LAMMPS 2025 against Debian's 2021): LAMMPS would stop in
+    read_restart with an error of its own, which in-process ends the interpreter."""
+    from .restart import lammps_version_of
+    import datetime
+    got = lammps_version_of(opts.resume)
+    if got is None or got[0] <= version:
+        return None
+    here = datetime.datetime.strptime(str(version), "%Y%m%d")
+    return (f"-var resume {opts.resume} was written by LAMMPS {got[1]}, newer than this "
+            f"LAMMPS ({here.day} {here:%b %Y}), which cannot read its restart files; resume it with the "
+            "LAMMPS that wrote it (`lammps-agglom run` in the pip path's venv, for instance)")
 
 
 def resume_past_limit(opts, side, nsteps):

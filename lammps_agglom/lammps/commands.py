@@ -3,16 +3,19 @@ run begun, agglom_* variables), agglom_scene (atoms created or restored) and agg
 (per-atom state back, summary)."""
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 
 from ..chain import chain_scene
 from ..engine import state as kstate
-from ..formats import RESTART_FILE, dump_columns_text
+from ..formats import RESTART_FILE, RESTART_PART, dump_columns_text
 from ..options import OptionError, RunOptions, specs
 from ..scene import generate, scene_of
-from . import checks, output, restart
+from . import checks, lock, output, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, sync_atoms
+from .fix import error_text
 from .lib import (AgglomError, comm_of, fail_setup, lmp_of, rank, read_vars, say,
                   string_variable)
 
@@ -33,21 +36,28 @@ def setup(ptr):
     err = None
     try:
         if not api:
-            err = checks.unknown_vars(own_vars_text=string_variable(lmp, "agglom_own_vars"))
+            err = (checks.repeated_var() or
+                   checks.unknown_vars(own_vars_text=string_variable(lmp, "agglom_own_vars")))
         if err is None:
             if r is None:
                 opts = RunOptions.from_vars(read_vars(lmp, specs()))
                 r = runs.Run(opts, scene_of(opts))
+                r.log_file = checks.command_line_log()
             err = _run_checks(lmp, r)
     except (OptionError, ValueError, OverflowError) as exc:
         err = str(exc)
+    except Exception as exc:  # a bug: still one line, on every rank
+        err = error_text(exc)
     # every rank checked (the file system or memory of a node may differ): all stop together
     err = _agreed(lmp, err)
+    if err is None:
+        err = _agreed(lmp, _take_lock(lmp, r))
     if err is not None:
         fail_setup(lmp, err, r)
         return
     runs.begin(r)
     r.install_hook()
+    r.install_signals()
     opts, scene, d = r.opts, r.scene, r.scene.derived
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", r.cut),
                         ("agglom_skin", opts.contact_skin * r.rmax), ("agglom_nsteps", r.nsteps),
@@ -59,6 +69,7 @@ def setup(ptr):
     lmp.command(f'variable agglom_dump_columns string "{dump_columns_text()}"')
     lmp.command(f"variable agglom_restart_every equal {opts.restart_every}")
     lmp.command(f"variable agglom_restart_file string {RESTART_FILE}")
+    lmp.command(f"variable agglom_restart_part string {RESTART_PART}")
     lmp.command(f"variable agglom_resume equal {0 if r.resume is None else 1}")
     lmp.command(f"variable agglom_resume_file string {opts.resume}")
     lmp.command(f"variable agglom_dump_append string {'no' if r.resume is None else 'yes'}")
@@ -68,14 +79,20 @@ def setup(ptr):
 
 
 def _run_checks(lmp, r):
-    """The checks before the box exists (lammps/checks.py): memory, output paths, resume."""
+    """The checks before the box exists (lammps/checks.py): memory, output paths, outputs
+    that are one file, resume."""
     opts = r.opts
-    err = checks.too_much_memory(opts, r.scene.N_s, _ranks_on_node(lmp))
+    here, ranks = _ranks_on_node(lmp)
+    r.memory_estimate = checks.memory_needed(r.scene.N_s, opts.max_bonds, here, ranks)
+    err = checks.too_much_memory(opts, r.scene.N_s, here, ranks)
     if err is None:
         err = checks.unwritable_output(opts, rank(lmp))
+    if err is None:
+        err = checks.colliding_outputs(opts, r.log_file)
     if err is None and opts.resume != "none":
         r.resume = restart.read_sidecar(opts.resume, restart.scene_id(r))
-        err = (checks.resume_past_limit(opts, r.resume, r.nsteps)
+        err = (checks.resume_from_newer_lammps(opts, lmp.version())
+               or checks.resume_past_limit(opts, r.resume, r.nsteps)
                or checks.resume_dump_every(opts, r.resume))
     return err
 
@@ -89,14 +106,29 @@ def _agreed(lmp, err):
     return err
 
 
+def _take_lock(lmp, r):
+    """Rank 0: the run lock of every file the run writes (lammps/lock.py); the message if
+    another live run holds one."""
+    if rank(lmp) != 0:
+        return None
+    files = [p for _, _, p in checks.output_files(r.opts, r.log_file)] + [checks.restart_glob()]
+    r.lock, err = lock.acquire(files, " ".join(checks.command_line()))
+    return err
+
+
 def _ranks_on_node(lmp):
-    if lmp.extract_setting("world_size") == 1:
-        return 1
+    """(ranks on this node, ranks of the run)."""
+    ranks = lmp.extract_setting("world_size")
+    if ranks == 1:
+        return 1, 1
     try:
         from mpi4py import MPI
-        return comm_of(lmp).Split_type(MPI.COMM_TYPE_SHARED).Get_size()
+        node = comm_of(lmp).Split_type(MPI.COMM_TYPE_SHARED)
+        here = node.Get_size()
+        node.Free()
+        return here, ranks
     except Exception:  # no mpi4py or no shared-memory split: assume every rank here
-        return lmp.extract_setting("world_size")
+        return ranks, ranks
 
 
 def create_scene(ptr):
@@ -126,8 +158,7 @@ def create_scene(ptr):
         fail_setup(lmp, str(exc), r)
         return
     n = scene.N_s
-    lmp.create_atoms(n, list(range(1, n + 1)), [1] * n, pos.ravel().tolist(),
-                     vel.ravel().tolist())
+    _create_atoms(lmp, pos, vel)
     if lmp.get_natoms() != n:
         fail_setup(lmp, f"created {lmp.get_natoms()} of {n} atoms: box and scene disagree", r)
         return
@@ -148,28 +179,100 @@ def create_scene(ptr):
     output.write_meta(r)
 
 
+CREATE_CHUNK = 100_000  # atoms per create_atoms call (its Python lists: about 250 bytes an atom)
+
+
+def _create_atoms(lmp, pos, vel):
+    """The scene's atoms, tags 1..n in order, in chunks: LAMMPS's create_atoms takes Python
+    lists, which for all n atoms at once would be the largest allocation of the set-up (on
+    every rank). Appending chunk after chunk gives the same atoms in the same order."""
+    n = len(pos)
+    for a in range(0, n, CREATE_CHUNK):
+        b = min(n, a + CREATE_CHUNK)
+        lmp.create_atoms(b - a, list(range(a + 1, b + 1)), [1] * (b - a),
+                         pos[a:b].ravel().tolist(), vel[a:b].ravel().tolist())
+
+
 def finish(ptr):
-    """`python agglom_finish invoke` after the run: per-atom state back, summary JSON."""
+    """`python agglom_finish invoke` after the run: per-atom state back, summary JSON; after
+    an interrupt also the restart of the last step. The collective steps come first, then
+    rank 0's writes; their errors (a full disk) are agreed over the ranks, so that all end
+    with the one ERROR line."""
     lmp = lmp_of(ptr)
     r = runs.current()
     if r.failed:
         # the ERROR line is printed; what was written (history rows, dump frames) stays
+        _release_lock(r)
         if r.api:
             return
         lmp.command("quit 1")
         return
     sync_atoms(lmp, r)
-    step = lmp.extract_global("ntimestep")
-    output.history_row(r, step)
+    step = r.stop_step = lmp.extract_global("ntimestep")
+    err = None
+    if r.interrupted:
+        err = _interrupt_restart(lmp, r, step)
+        r.restart_file = f"{RESTART_FILE}.{step}"
     every = r.opts.dump_every
-    if every and step % every:
-        # a run stopped by the energy test: its final state still ends the dump
+    if every and step % every and not r.interrupted:
+        # a run stopped by the energy test: its final state still ends the dump (not an
+        # interrupted one: its resumed run goes on to the dump's next period)
         lmp.command(f"write_dump all custom {r.opts.dump_file} {dump_columns_text()} "
                     "modify sort id append yes")
-    if r.rank == 0:
-        restart.commit_restart(r)
-        r.summary = output.summary(r, step)
-        output.write_summary(r, r.summary)
+    r.memory_peak = _node_peak(lmp, r)
+    if r.rank == 0 and err is None:
+        try:
+            restart.commit_restart(r)
+            output.history_row(r, step)
+            r.summary = output.summary(r, step)
+            output.write_summary(r, r.summary)
+        except Exception as exc:
+            err = error_text(exc)
+    err = _agreed(lmp, err)
+    if err is not None:
+        if r.rank == 0:
+            say(f"ERROR: {err}")
+        r.failed = err
+    _release_lock(r)
+    if r.api:
+        return
+    if r.failed:
+        lmp.command("quit 1")
+    elif r.interrupted:
+        lmp.command(f"quit {128 + signal.Signals[r.interrupted].value}")
     # the run stays live: an input may run on after agglom_finish (bench/late.in); the next
     # agglom_setup, or Simulation.run(), ends it
 
+
+def _interrupt_restart(lmp, r, step):
+    """Every rank: the restart of an interrupted run at its last step. LAMMPS wrote it at
+    this step's end when that was a restart step (r.pending holds its sidecar); otherwise it
+    is written now like the periodic ones (to .part, committed by rank 0 in finish). Its
+    sidecar's history ends before the final row finish appends, so that a resumed history
+    is the uninterrupted one. Returns rank 0's error of the snapshot, or None."""
+    err = None
+    if r.pending is None or r.pending["step"] != step:
+        if r.rank == 0:
+            try:
+                r.pending = restart.snapshot(r, step)
+            except Exception as exc:
+                err = error_text(exc)
+        lmp.command(f"write_restart {RESTART_FILE}.{step}{RESTART_PART}")
+    return err
+
+
+def _node_peak(lmp, r):
+    """Every rank: the sum of the largest resident sizes of the ranks on rank 0's node."""
+    import resource
+    import socket
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    if r.nranks == 1:
+        return peak
+    got = comm_of(lmp).allgather((socket.gethostname(), peak))
+    return sum(p for host, p in got if host == got[0][0])
+
+
+def _release_lock(r):
+    if r.lock is not None:
+        r.lock.release()
+        r.lock = None

@@ -35,10 +35,15 @@ import sys
 from ..formats import dump_columns_text
 from . import commands, fix
 from .atoms import PAIRS_COMPUTE
-from .lib import AgglomError, string_variable
+from .lib import AgglomError, rank, say, string_variable
 
 FIX_ID = "agglom_move"     # fix external pf/callback: contacts at n, then flight to n+1
 XN = "agglom_xn"           # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
+# LAMMPS warns when no fix integrates the atoms in time; here fix external's callback does,
+# so the warning that follows this line is expected (no fix can silence it alone).
+EXPECTED_WARNING = ("agglom: fix external's callback moves the atoms (the engine's free "
+                    "flight): LAMMPS's warning \"No fixes with time integration, atoms won't "
+                    "move\" below is expected")
 THERMO = [("T", fix.v_T), ("Qa", fix.v_Qa), ("Qb", fix.v_Qb), ("Nagg", fix.v_aggregates),
           ("KE", fix.v_ke_ratio), ("impacts", fix.v_impacts)]  # variable, thermo function
 
@@ -139,13 +144,15 @@ class ExternalRun:
                 dump_modify agglom_dump sort id append ${{agglom_dump_append}}
                 dump_modify agglom_dump colname d2_{XN}[1] x colname d2_{XN}[2] y colname d2_{XN}[3] z""")
         if self.v("agglom_restart_every") > 0:
-            lmp.command("restart ${agglom_restart_every} ${agglom_restart_file}.*")
+            lmp.command("restart ${agglom_restart_every} ${agglom_restart_file}.*${agglom_restart_part}")
         self.fix = fix.AgglomFix(self.ptr)
         try:
             self.fix.init()  # prints the ERROR line of a failure
         except AgglomError as exc:
             r.failed = str(exc)
             return
+        if rank(lmp) == 0:
+            say(EXPECTED_WARNING)
         lmp.command("run             ${agglom_nsteps} upto")
         commands.finish(self.ptr)
 

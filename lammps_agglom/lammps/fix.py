@@ -20,7 +20,7 @@ from ..impact import material_of
 from . import output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
-from .lib import AgglomError, comm_of, lmp_of, rank, say
+from .lib import AgglomError, comm_of, lmp_of, os_error_text, rank, say
 from .resolve import Resolver
 
 NEAR_MARGIN = 0.2  # near-pair margin, largest radii (contacts.NearPairs; docs/engine.md)
@@ -70,6 +70,7 @@ class AgglomFix:
             if r.atoms is None:
                 r.atoms = atom_views(self.lmp)
             r.near.moved(fly(r.tables, r.dt, *r.atoms))
+            check_positions(r, self.lmp)
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -125,18 +126,68 @@ def init_run(lmp, r):
 def error_text(exc):
     if isinstance(exc, AgglomError):
         return str(exc)
+    if isinstance(exc, OSError) and exc.errno is not None:
+        return os_error_text(exc, exc.filename)
     return f"internal error {type(exc).__name__}: {exc}"  # a bug: still one line, every rank
 
 
 def fault_point(where, r, lmp):
     """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises
     on that rank at that step, so that tests can check that a Python exception on one rank
-    ends every rank cleanly."""
+    ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
+    ranks: the tables are replicated) before the flight, for the non-finite checks."""
     spec = os.environ.get("AGGLOM_FAULT")
     if spec:
         w, rk, step = spec.split(":")
-        if w == where and int(rk) == r.rank and int(step) == lmp.extract_global("ntimestep"):
+        if int(step) != lmp.extract_global("ntimestep"):
+            return
+        if w == "nan" and where == "move":
+            r.tables.V[r.tables.agg[0]] = np.nan
+        elif w == where and int(rk) == r.rank:
             raise RuntimeError(f"fault injected by AGGLOM_FAULT={spec}")
+
+
+# --------------------------------------------------------------------------- non-finite
+# The likely option of each quantity that went non-finite (scene.likely_option picks the
+# one furthest from its default among these).
+NONFINITE_CAUSES = {
+    "the positions": ("dt_factor", "Qo", "L", "Ns", "Qv", "radius_ratio"),
+    "the kinetic energy": ("Qo", "rho", "H", "zeta", "Af", "mu", "L", "Ns", "Qv", "radius_ratio"),
+    "the momentum": ("Qo", "rho", "H", "zeta", "Af", "mu", "L", "Ns", "Qv", "radius_ratio"),
+}
+
+
+def nonfinite_error(r, what, value, step):
+    """The one line of a run whose `what` went non-finite at `step`."""
+    from ..scene import likely_option
+    name, v, default = likely_option(r.scene, NONFINITE_CAUSES[what])
+    cause = (f"the likely option is -var {name} {v!r} (default {default!r})" if v != default
+             else "every likely option is at its default, so this is a bug of lammps-agglom: "
+             "please report it with the command line")
+    return AgglomError(f"{what} went non-finite ({value}) at step {step}: the run cannot go "
+                       f"on; {cause}; its files hold the steps before")
+
+
+def check_positions(r, lmp):
+    """After the flight: LAMMPS's x of the local atoms must be finite. A NaN there would end
+    LAMMPS at its next neighbor build ("Non-numeric atom coords", an MPI abort), so the
+    coordinates are zeroed and the error handed to post_force, which stops the run."""
+    x, nlocal = r.atoms[0], r.atoms[3]
+    total = float(np.sum(x[:nlocal]))  # a sum: NaN and inf carry through it, cheaply
+    if np.isfinite(total):
+        return
+    bad = ~np.isfinite(x[:nlocal])
+    x[:nlocal][bad] = 0.0
+    raise nonfinite_error(r, "the positions", "nan" if np.isnan(total) else total,
+                          lmp.extract_global("ntimestep"))
+
+
+def check_totals(r, P, ke, step):
+    """After a step with impacts: the kinetic energy and momentum must be finite."""
+    if not np.isfinite(ke):
+        raise nonfinite_error(r, "the kinetic energy", ke, step)
+    if not np.all(np.isfinite(P)):
+        raise nonfinite_error(r, "the momentum", [float(p) for p in P], step)
 
 
 def post_force(ptr, vflag=0):
@@ -159,14 +210,26 @@ def post_force(ptr, vflag=0):
             _post_force(lmp, r)
         except Exception as exc:
             err = error_text(exc)
-    if r.nranks > 1:
-        errs = r.comm.allgather(err)
-        err = next((e for e in errs if e), None)
+    err = agree(r, err)
     if err:
         if r.rank == 0:
             say(f"ERROR: {err}")
         r.failed = err
         r.failed_seen = True
+
+
+def agree(r, err):
+    """The step's error and stop signal, agreed over the ranks in the one allgather a step
+    has: the first rank's error, and the first signal any rank received (r.interrupted, so
+    that v_done and fix halt stop every rank at the end of this same step)."""
+    sig = r.signal
+    if r.nranks > 1:
+        got = r.comm.allgather((err, sig))
+        err = next((e for e, _ in got if e), None)
+        sig = next((s for _, s in got if s), None)
+    if sig is not None and r.interrupted is None:
+        r.interrupted = sig
+    return err
 
 
 def _post_force(lmp, r):
@@ -185,6 +248,7 @@ def _post_force(lmp, r):
     step = lmp.extract_global("ntimestep")
     nimp, P, ke, mt = r.resolver.step(pairs)
     if nimp:
+        check_totals(r, P, ke, step)
         # only a merge re-images spheres: look for image changes after adhesions only (the
         # scan of every sphere's change costs 24 us at 10^4)
         if t.count[ADHESIONS] != r.adhesions_seen and t.imgdelta.any():
@@ -244,6 +308,6 @@ def v_impacts():
 
 def v_done():
     r = runs.current()
-    if r.failed:
+    if r.failed or r.interrupted:
         return 1.0
     return 1.0 if r.ke0 and r.ke <= r.scene.Q_k * r.ke0 else 0.0

@@ -2,11 +2,41 @@
 and the one way a failure outside the time loop ends the input."""
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import errno
 
 
 class AgglomError(RuntimeError):
     """A user-facing error: printed as one ERROR line, then LAMMPS stops every rank."""
+
+
+# What a failed write of a file means, for the errors a user can act on; others give the
+# system's own text.
+_OS_REASONS = {errno.ENOSPC: "the disk is full (No space left on device)",
+               errno.EDQUOT: "the disk quota is exceeded (Disk quota exceeded)",
+               errno.EROFS: "the file system is read-only",
+               errno.EACCES: "permission denied"}
+
+
+def os_error_text(exc, path, what=None):
+    """One line for an OSError on `path` (what: the -var that names it, if any): the file,
+    what the error means, and what to do."""
+    reason = _OS_REASONS.get(exc.errno, exc.strerror or str(exc))
+    named = f"{path} ({what})" if what else str(path)
+    fix = ("free space on that disk or write to another" if exc.errno in
+           (errno.ENOSPC, errno.EDQUOT) else "write to another folder")
+    return (f"cannot write {named}: {reason}; {fix}: the files written so far are kept, and "
+            "a run that wrote restarts continues from its last one (-var resume)")
+
+
+@contextlib.contextmanager
+def writing(path, what=None):
+    """Our writes of the run's files: an OSError becomes the AgglomError naming the file."""
+    try:
+        yield
+    except OSError as exc:
+        raise AgglomError(os_error_text(exc, path, what)) from None
 
 
 def lmp_of(ptr):
@@ -61,6 +91,9 @@ def fail_setup(lmp, message, run=None):
     on every rank. `lmp -in`: quit 1. In-process (Simulation): the rest of the input is
     skipped (jump to its end label) and Simulation.run() raises, since quit would end the
     caller's process."""
+    if run is not None and run.lock is not None:
+        run.lock.release()
+        run.lock = None
     # the screen gets the exact line from rank 0; the log a copy through LAMMPS's print,
     # which would expand $ (and, in 2025, refuses an odd number of '): through a string variable
     if rank(lmp) == 0:
@@ -92,7 +125,12 @@ def say(text):
     """Print whole lines beside LAMMPS's own screen output. LAMMPS writes through C stdio,
     which buffers when stdout is a file or a pipe, while Python writes through its own
     buffer: without care a line of ours lands inside a thermo row. So C's buffers are
-    flushed first (fflush(NULL)), then our line goes out whole and flushed."""
+    flushed first (fflush(NULL)), then our line goes out whole and flushed. Nothing in a run
+    of Simulation(screen=False)."""
+    from .run import current
+    r = current()
+    if r is not None and r.quiet:
+        return
     if _LIBC is not None:
         _LIBC.fflush(None)
     import sys

@@ -14,7 +14,7 @@ from ..engine.state import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_VISITED, R
 from ..formats import HISTORY_COLUMNS
 from ..options import specs
 from ..stats import aggregate_fractions, aggregate_stats
-from .lib import say
+from .lib import say, writing
 
 PROGRESS_ENV = "AGGLOM_PROGRESS_SECONDS"  # wall seconds between progress lines (default 10)
 PROGRESS_SECONDS = 10.0
@@ -41,7 +41,7 @@ def observables(run, step):
 def start_history(run):
     """Rank 0: history.csv with its header (a new run; a resume rewrites it instead)."""
     if run.rank == 0:
-        with open(run.opts.history, "w") as fh:
+        with writing(run.opts.history, "-var history"), open(run.opts.history, "w") as fh:
             fh.write(",".join(HISTORY_COLUMNS) + "\n")
 
 
@@ -53,7 +53,7 @@ def history_row(run, step):
         return
     run.last_hist = step
     run.max_size = max(run.max_size, int(run.tables.size.max()))
-    with open(run.opts.history, "a") as fh:
+    with writing(run.opts.history, "-var history"), open(run.opts.history, "a") as fh:
         # float(): numpy 2 writes repr(np.float64(x)) as "np.float64(x)"
         fh.write(",".join(repr(float(o[k])) if isinstance(o[k], float) else str(o[k])
                           for k in HISTORY_COLUMNS) + "\n")
@@ -83,7 +83,8 @@ def write_meta(run):
                 Q_o=scene.Q_o, Q_h=scene.Q_h, Q_v=scene.Q_v, mu=scene.mu, seed=scene.seed,
                 dump_every=opts.dump_every)
     meta.update({k: v for k, v in scene_record(run).items() if k not in meta})
-    with open(opts.dump_file + ".json", "w") as fh:
+    with writing(opts.dump_file + ".json", "-var dump_file"), \
+            open(opts.dump_file + ".json", "w") as fh:
         json.dump(meta, fh, indent=1)
 
 
@@ -125,14 +126,33 @@ def summary(run, step):
     if opts.check_energy:
         out.update(energy_checked_impacts=int(run.energy[0]), energy_rises=int(run.energy[1]),
                    max_energy_change=float(run.energy[2]))
+    out.update(stop_record(run))
     return out
 
 
 def write_summary(run, out):
-    with open(run.opts.summary, "w") as fh:
-        json.dump(out, fh, indent=1)
-    for line in end_lines(run, out):
+    """The summary JSON, written whole (a temporary file, then renamed: a second signal or a
+    full disk never leaves half a summary), then the screen's end lines."""
+    from .restart import atomic_write
+    with writing(run.opts.summary, "-var summary"):
+        atomic_write(run.opts.summary, json.dumps(out, indent=1))
+    for line in (interrupted_lines(run, out) if run.interrupted else end_lines(run, out)):
         say(line)
+
+
+def stop_record(run):
+    """The summary keys of how the run ended: `interrupted` (the signal, or None) and
+    `memory` (this node's estimate, checks.memory_needed, and the sum of the largest resident
+    sizes its ranks reached: lammps/commands.py gathers them)."""
+    return dict(interrupted=run.interrupted,
+                memory=dict(estimate_bytes=run.memory_estimate, peak_bytes=run.memory_peak))
+
+
+def interrupted_lines(run, out):
+    """The one line of an interrupted run."""
+    return [f"agglom: {run.interrupted}: interrupted at step {run.stop_step} "
+            f"(T = {out['T']:.6g}); resume with -var resume {run.restart_file} and the same "
+            "-vars"]
 
 
 def _shown(x):

@@ -2,6 +2,7 @@
 CRC-32), its validation on -var resume, pruning of old restarts, dump truncation."""
 from __future__ import annotations
 
+import errno
 import json
 import os
 import time
@@ -9,10 +10,10 @@ import zlib
 
 import numpy as np
 
-from ..formats import RESTART_FILE, RESTARTS_KEPT, SIDECAR_FORMAT
+from ..formats import RESTART_FILE, RESTART_PART, RESTARTS_KEPT, SIDECAR_FORMAT
 from ..options import specs
 from ..scene import SceneError
-from .lib import AgglomError, rank
+from .lib import AgglomError, os_error_text, rank, say, writing
 
 
 def scene_id(run):
@@ -24,7 +25,8 @@ def scene_id(run):
             continue
         v = (getattr(run.scene, spec.scene_field) if spec.scene_field
              else getattr(run.opts, spec.name))
-        out[spec.name] = v if isinstance(v, str) else float(v)
+        # ints as ints (a seed keeps every digit); a format-2 sidecar's 12345.0 equals 12345
+        out[spec.name] = v if isinstance(v, (str, int)) else float(v)
     return out
 
 
@@ -62,6 +64,28 @@ def crc(path):
             if not chunk:
                 return value
             value = zlib.crc32(chunk, value)
+
+
+RESTART_MAGIC = b"LammpS RestartT\0"  # a LAMMPS restart file's first 16 bytes
+
+
+def lammps_version_of(path):
+    """(the LAMMPS version that wrote restart file `path` as YYYYMMDD, its text), from the
+    file's header (magic, endian and format-revision ints, then the version string); None
+    when the header is not that."""
+    import datetime
+    import struct
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(96)
+        if not head.startswith(RESTART_MAGIC):
+            return None
+        _, _, flag, n = struct.unpack_from("<4i", head, len(RESTART_MAGIC))
+        at = len(RESTART_MAGIC) + 16
+        text = head[at:at + n].rstrip(b"\0").decode()
+        return int(datetime.datetime.strptime(text, "%d %b %Y").strftime("%Y%m%d")), text
+    except (OSError, ValueError, struct.error, UnicodeDecodeError):
+        return None
 
 
 def read_sidecar(path, here):
@@ -124,16 +148,26 @@ def snapshot(run, step):
 
 
 def commit_restart(run):
-    """Rank 0, once LAMMPS has closed restart.agglom.<step>: write its sidecar (atomically),
-    with the file's size and CRC, so that only complete restart files are ever resumed."""
+    """Rank 0, once LAMMPS has closed restart.agglom.<step>.part: rename it to
+    restart.agglom.<step> (a kill while LAMMPS writes leaves only a .part, never resumed),
+    then write its sidecar (atomically) with the file's size and CRC, so that only complete
+    restart files are ever resumed. Returns the restart's name, or None."""
     side, run.pending = run.pending, None
     if side is None:
-        return
+        return None
     path = f"{RESTART_FILE}.{side['step']}"
-    if not os.path.isfile(path):
-        return
-    side.update(file=path, bytes=os.path.getsize(path), crc32=crc(path))
-    atomic_write(path + ".json", json.dumps(side, indent=1))
+    part = path + RESTART_PART
+    if not os.path.isfile(part):
+        return None
+    if disk_full(part):
+        # LAMMPS does not check its writes: on a full disk the file may be cut short
+        os.remove(part)
+        raise AgglomError(os_error_text(OSError(errno.ENOSPC, "full"), path,
+                                        "-var restart_every"))
+    with writing(path, "-var restart_every"):
+        os.replace(part, path)
+        side.update(file=path, bytes=os.path.getsize(path), crc32=crc(path))
+        atomic_write(path + ".json", json.dumps(side, indent=1))
     kept = run.committed
     kept.append(path)
     while len(kept) > RESTARTS_KEPT:
@@ -141,30 +175,92 @@ def commit_restart(run):
         for f in (old + ".json", old):  # sidecar first: a restart without one is never used
             if os.path.exists(f):
                 os.remove(f)
+    return path
+
+
+def disk_full(path):
+    """No block left on the file system of `path` (for this user: root may use the
+    reserved ones)."""
+    try:
+        st = os.statvfs(os.path.dirname(os.path.abspath(path)))
+    except OSError:
+        return False
+    return (st.f_bfree if os.geteuid() == 0 else st.f_bavail) == 0
 
 
 def truncate_dump(path, step, every):
-    """Drop the frames a killed run wrote after the restart `step` (and the frame at `step`
-    when the resumed run writes it again), so that the dump continues without duplicates."""
+    """Keep the dump's complete frames up to the restart `step` (but the frame at `step`,
+    which the resumed run writes again) and cut the rest: frames a killed run wrote after
+    the restart, and a frame torn by a kill or a full disk, which would glue the frames
+    appended after it to a broken one (the analysis stops at a tear). Returns the line that
+    says what was cut, or None."""
     if not os.path.isfile(path):
-        return
+        return None
     last = step - 1 if step % every == 0 else step
-    with open(path, "rb+") as fh:
-        pos = 0
-        cut = None
-        expect = False
-        for line in fh:
-            if expect:
-                if int(line) > last:
-                    cut = frame
+    kept, cut, torn, after = None, None, None, 0
+    with open(path, "rb") as fh:
+        while True:
+            start = fh.tell()
+            frame = _frame(fh)
+            if frame is None:  # the end of the file
+                break
+            fstep, whole = frame
+            if fstep is not None and fstep > last:  # from the restart step on: the resumed
+                cut = start if cut is None else cut  # run writes these again
+                after += 1
+                if not whole:
                     break
-                expect = False
-            if line.startswith(b"ITEM: TIMESTEP"):
-                frame = pos
-                expect = True
-            pos += len(line)
-        if cut is not None:
-            fh.truncate(cut)
+            elif not whole:
+                cut, torn = start, ("?" if fstep is None else fstep)
+                break
+            else:
+                kept = fstep
+    if cut is None:
+        return None
+    with open(path, "rb+") as fh:
+        fh.truncate(cut)
+    removed = ([f"a torn frame (step {torn})"] if torn is not None else []) + \
+        ([f"{after} frame(s) of steps after {last}"] if after else [])
+    head = f"after its frame of step {kept}" if kept is not None else "to no frame"
+    return (f"agglom: resume: {path} cut {head}, its last complete frame up to the restart "
+            f"step {step} (removed {' and '.join(removed)}); the resumed run appends from "
+            f"step {step}")
+
+
+def _frame(fh):
+    """(step or None, whole) of the dump frame at fh's position, or None at the end. A frame
+    is whole when its header, its box and its NUMBER OF ATOMS rows, each of as many columns
+    as its ATOMS line names, are all there, each line ending with a newline."""
+    line = fh.readline()
+    if not line:
+        return None
+    if line != b"ITEM: TIMESTEP\n":
+        return None, False
+    step = _int_line(fh.readline())
+    if step is None or fh.readline() != b"ITEM: NUMBER OF ATOMS\n":
+        return step, False
+    n = _int_line(fh.readline())
+    if n is None or not fh.readline().startswith(b"ITEM: BOX BOUNDS"):
+        return step, False
+    for _ in range(3):
+        if not fh.readline().endswith(b"\n"):
+            return step, False
+    head = fh.readline()
+    if not head.startswith(b"ITEM: ATOMS") or not head.endswith(b"\n"):
+        return step, False
+    ncols = len(head.split()) - 2
+    for _ in range(n):
+        row = fh.readline()
+        if not row.endswith(b"\n") or len(row.split()) != ncols:
+            return step, False
+    return step, True
+
+
+def _int_line(line):
+    try:
+        return int(line) if line.endswith(b"\n") else None
+    except ValueError:
+        return None
 
 
 def resume(lmp, run):
@@ -194,6 +290,10 @@ def resume(lmp, run):
     if side["last_hist"] is not None:
         run.last_hist = side["last_hist"]
     if rank(lmp) == 0:
-        atomic_write(opts.history, side["history"])
+        with writing(opts.history, "-var history"):
+            atomic_write(opts.history, side["history"])
         if opts.dump_every:
-            truncate_dump(opts.dump_file, side["step"], opts.dump_every)
+            with writing(opts.dump_file, "-var dump_file"):
+                line = truncate_dump(opts.dump_file, side["step"], opts.dump_every)
+            if line:
+                say(line)

@@ -4,11 +4,13 @@ LAMMPS calls plain functions (`python ... invoke`, python-style variables) and c
 the fix itself, so they find the run through `current()`: the only module-global state of
 lammps_agglom. `setup()` (lammps/commands.py) or `Simulation.run()` begins a run, the fix
 owns it from its construction on, and `finish()` ends it; a second run in the same process
-begins a new one.
+begins a new one. The signal handler of SIGINT and SIGTERM (`_on_signal`) finds the run
+through the same handle: Python calls a handler with the signal alone.
 """
 from __future__ import annotations
 
 import math
+import signal
 import sys
 
 _current = None  # the live Run of this process, or None
@@ -57,6 +59,16 @@ class Run:
         self.progress_start = None   # (wall, step) where the progress estimate starts
         self.summary = None          # the summary dict, once agglom_finish wrote it (rank 0)
         self._prev_hook = None
+        self.quiet = False           # Simulation(screen=False): no lines of ours on stdout
+        self.log_file = "log.lammps" # LAMMPS's log (-log), an output like the others
+        self.lock = None             # lammps/lock.py RunLock of this run's files (rank 0)
+        self.signal = None           # the first SIGINT / SIGTERM this process received
+        self.interrupted = None      # the signal all ranks agreed to stop at (post_force)
+        self.restart_file = None     # the restart an interrupted run wrote at its last step
+        self.stop_step = None        # the step the run ended at (agglom_finish)
+        self.memory_estimate = None  # checks.memory_needed for this node (bytes)
+        self.memory_peak = None      # the sum of this node's ranks' largest resident sizes
+        self._prev_signals = None
 
     # The excepthook is replaced only while a run is live: LAMMPS prints a Python error of a
     # callback through sys.excepthook, and an AgglomError is already one ERROR line.
@@ -71,6 +83,41 @@ class Run:
             self._prev_hook = None
 
 
+    # SIGINT and SIGTERM stop the run at the end of the current step (lammps/fix.py
+    # post_force agrees on it over the ranks; lammps/commands.py finish_interrupted writes
+    # the restart, history row and summary). Installed while a run is live, in the main
+    # thread only (Python's rule); the caller's handlers come back at its end.
+    def install_signals(self):
+        if self._prev_signals is not None:
+            return
+        try:
+            self._prev_signals = {s: signal.signal(s, _on_signal) for s in STOP_SIGNALS}
+        except ValueError:  # not the main thread: signals stay the caller's
+            self._prev_signals = None
+
+    def restore_signals(self):
+        if self._prev_signals is not None:
+            for s, handler in self._prev_signals.items():
+                signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+            self._prev_signals = None
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _on_signal(signum, frame):
+    """The first signal is noted for post_force; the default action is put back, so that a
+    second one ends the process at once, by the kernel, even inside LAMMPS's C code."""
+    r = _current
+    for s in STOP_SIGNALS:
+        signal.signal(s, signal.SIG_DFL)
+    if r is None:  # no run live (between runs): act as the signal would have
+        signal.raise_signal(signum)
+        return
+    if r.signal is None:
+        r.signal = signal.Signals(signum).name
+
+
 def _quiet_hook(exc_type, exc, tb):
     from .lib import AgglomError
     if isinstance(exc, AgglomError):
@@ -83,6 +130,7 @@ def begin(run):
     global _current
     if _current is not None and _current is not run:
         _current.restore_hook()
+        _current.restore_signals()
     _current = run
     return run
 
@@ -95,5 +143,9 @@ def end(run):
     """The run is over: hook restored, handle cleared (if it is still the live one)."""
     global _current
     run.restore_hook()
+    run.restore_signals()
+    if run.lock is not None:
+        run.lock.release()
+        run.lock = None
     if _current is run:
         _current = None

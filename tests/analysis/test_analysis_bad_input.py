@@ -86,6 +86,11 @@ CASES = {
                       "property name enclosed in double quotes: line 1 column 2 (char 1)); delete "
                       "it (T is then NaN unless --time-per-step is given) or restore the run's "
                       "own"),
+    "unwrap_images_without_flags": (["noimg.dump", "--unwrap", "images"], 1,
+                                    "ERROR: noimg.dump: unwrapping by images needs ix iy iz (or "
+                                    "xu yu zu) columns; add them to the dump, or unwrap by "
+                                    "contacts (cluster_stats.py --unwrap contacts; "
+                                    "unwrap='contacts' in Python)"),
     "json_of_another_run": (["stale.dump"], 1,
                             "ERROR: stale.dump: stale.dump.json is from another run: N_s is 1000 "
                             "there and the dump has 18 atoms; delete it or restore the dump's own"),
@@ -111,6 +116,8 @@ def template(tmp_path_factory):
     write(d / "badjson.dump", *frames)
     (d / "badjson.dump.json").write_text("{oops")
     write(d / "stale.dump", *frames, meta={**META, "N_s": 1000})
+    write(d / "noimg.dump", *[s.text(step, cols="id i_agg x y z vx vy vz radius")
+                              for step in (0, 10)], meta=META)
     good = [(0, 0.0, QA, QB), (10, 0.5, QA, QB), (20, 1.0, QA, QB)]
     _history(d / "history.csv", good)
     _history(d / "other" / "history.csv", good)

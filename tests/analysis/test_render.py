@@ -138,6 +138,21 @@ def test_bad_usage_is_one_line_exit_2(aggregating_dump, tmp_path, args, words):
     assert words in _one_error_line(proc)
 
 
+@pytest.mark.lammps
+def test_paths_are_checked_before_any_frame_is_rendered(aggregating_dump, tmp_path):
+    """An output in a missing folder is refused at once (it was a PIL traceback after every
+    frame had been rendered), and a folder given as the dump is called a folder."""
+    proc = _run([aggregating_dump, "--all", "-o", "/nonexistent/dir/x.gif"])
+    assert proc.returncode == 2
+    assert _one_error_line(proc) == ("ERROR: -o /nonexistent/dir/x.gif: its folder "
+                                     "/nonexistent/dir does not exist; create it or give -o in "
+                                     "an existing folder")
+    proc = _run([tmp_path, "-o", tmp_path / "x.png"])
+    assert proc.returncode == 1
+    assert _one_error_line(proc) == (f"ERROR: {tmp_path} is a folder, not a dump file; give "
+                                     f"the dump itself, e.g. {tmp_path / 'dump.agglom'}")
+
+
 # ---------------------------------------------------------------------------------------------
 # Pictures
 # ---------------------------------------------------------------------------------------------

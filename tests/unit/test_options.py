@@ -4,6 +4,7 @@ value is refused with one line naming the -var, the value and the valid range.""
 import math
 import re
 
+import numpy as np
 import pytest
 
 from lammps_agglom import formats
@@ -93,7 +94,7 @@ def test_dump_columns_are_defined_once():
 @pytest.mark.parametrize("values,message", [
     # range
     (dict(Qv=0.5), "-var Qv 0.5 is invalid: it must be in (0, 0.35]: random packing"),
-    (dict(Ns=1), "-var Ns 1.0 is invalid: it must be an integer >= 2"),
+    (dict(Ns=1), "-var Ns 1 is invalid: it must be an integer >= 2"),
     (dict(contact_skin=5), "-var contact_skin 5.0 is invalid: it must be in (0, 4]"),
     # int against float
     (dict(max_bonds=1.5), "-var max_bonds 1.5 is invalid: it must be an integer in [1, 64]"),
@@ -105,7 +106,7 @@ def test_dump_columns_are_defined_once():
     (dict(Qh=math.nan), "-var Qh nan is invalid: it must be >= 0"),
     # choices
     (dict(restitution="closed"), "-var restitution 'closed' is invalid: it must be exact or fixed-point"),
-    (dict(friction_cap=2), "-var friction_cap 2.0 is invalid: it must be 0 or 1"),
+    (dict(friction_cap=2), "-var friction_cap 2 is invalid: it must be 0 or 1"),
     # several options together
     (dict(Ao=0.7, Af=0.5), "-var Ao 0.7 is invalid: it must satisfy 0 <= Ao < Af = 0.5"),
     (dict(check_energy=1, contacts="prestep"), "-var check_energy 1 checks the literal"),
@@ -126,6 +127,33 @@ def test_qh_may_be_infinite_and_numbers_keep_their_type():
     o = RunOptions.of(Qh=math.inf, Ns=400.0, Qo=5)
     assert o.Qh == math.inf and o.Ns == 400 and isinstance(o.Ns, int)
     assert o.Qo == 5.0 and isinstance(o.Qo, float)
+
+
+def test_integer_options_are_parsed_as_integers():
+    """A seed beyond 2^53 keeps its last digit (float text would round it to ...992), and
+    integer options read and print as integers; 1e7 is still an integer."""
+    o = RunOptions.from_vars({"seed": "9007199254740993", "Ns": "1e7", "dump_every": "20"})
+    assert o.seed == 9007199254740993 and isinstance(o.seed, int)
+    assert o.Ns == 10 ** 7 and isinstance(o.Ns, int)
+    assert o.as_vars()["seed"] == "9007199254740993" and o.as_vars()["dump_every"] == "20"
+    assert RunOptions.of(seed=9007199254740993).seed == 9007199254740993
+    assert RunOptions.of(Ns=np.int64(400)).Ns == 400 and isinstance(RunOptions.of(Ns=np.int64(400)).Ns, int)
+    with pytest.raises(OptionError, match=r"^-var seed 1.5 is invalid: it must be an integer >= 0"):
+        RunOptions.from_vars({"seed": "1.5"})
+    from lammps_agglom.scene import Scene
+    assert Scene(seed=9007199254740993).validate().seed == 9007199254740993
+
+
+def test_a_repeated_var_and_a_bad_callback_are_refused():
+    from lammps_agglom.lammps.checks import repeated_var
+    from lammps_agglom.options import check_callback, repeated_message
+    assert repeated_var(["lmp", "-var", "Qo", "5", "-v", "Qo", "6"]) == repeated_message(
+        "Qo", ["5", "6"]) == ("-var Qo is given twice (5 and 6): LAMMPS would take the first "
+                              "value and lammps-agglom run the last; give each -var once")
+    assert repeated_var(["lmp", "-var", "Qo", "5", "-var", "Ns", "6"]) is None
+    with pytest.raises(OptionError, match=r"^callback 'foo' is invalid: it must be auto, "
+                                          r"python or external"):
+        check_callback("foo")
 
 
 def test_lammps_texts_and_keywords_give_the_same_options():
