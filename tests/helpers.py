@@ -25,8 +25,11 @@ ROUNDOFF = 1e-12  # an impact's relative energy change that would count as a ris
 # Running LAMMPS
 # --------------------------------------------------------------------------------------------
 
-LMP_ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMP_NUM_THREADS="1")
+def lmp_env(**extra):
+    """This process's environment (as it is now) with what OpenMPI as root and one OpenMP
+    thread need, plus `extra`."""
+    return dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+                OMP_NUM_THREADS="1", **extra)
 
 
 def lmp_command(input_name, variables=None, np=1):
@@ -44,16 +47,17 @@ def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
     """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None).
     variables: a dict, or (name, value) pairs (a name may repeat)."""
     cmd = lmp_command(input_name, variables, np)
-    env = LMP_ENV
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=timeout,
-                          env=env)
+                          env=lmp_env())
     if check and proc.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} failed ({proc.returncode}):\n"
                              f"{proc.stdout[-3000:]}\n{proc.stderr[-2000:]}")
     summary = Path(workdir, dict(variables or {}).get("summary", "summary.json"))
+    if not summary.is_file():  # none, or a device (-var summary /dev/full reads without end)
+        return proc, None
     try:
         return proc, json.loads(summary.read_text())
-    except (OSError, ValueError):  # none, or not a summary (a refused -var summary log.lammps)
+    except ValueError:  # not a summary (a refused -var summary log.lammps)
         return proc, None
 
 
@@ -65,7 +69,7 @@ def signal_mid_run(cmd, workdir, sig, rows=10, timeout=300, env=None, target=Non
     screen = Path(workdir) / "screen.txt"
     with open(screen, "w") as out:
         proc = subprocess.Popen(cmd, cwd=workdir, stdout=out, stderr=subprocess.STDOUT,
-                                env=env or LMP_ENV, stdin=subprocess.DEVNULL)
+                                env=env or lmp_env(), stdin=subprocess.DEVNULL)
         history = Path(workdir) / "history.csv"
         deadline = time.time() + timeout
         while not (history.exists() and history.read_text().count("\n") > rows):

@@ -169,8 +169,8 @@ def unwritable_output(opts, rank=0):
 
 
 def output_files(opts, log_file):
-    """[(what, -var name or None, path)] of every file the run writes: its outputs, the log,
-    and the restart files (always: an interrupt writes one, docs/reliability.md)."""
+    """[(what, -var name or None, path)] of every file the run writes: its outputs and the
+    log. Devices (-var history /dev/null) are no one's file: left out, they may be shared."""
     out = [(f"-var history {opts.history}", "history", opts.history),
            (f"-var summary {opts.summary}", "summary", opts.summary)]
     if opts.dump_every:
@@ -179,11 +179,12 @@ def output_files(opts, log_file):
                  f"{opts.dump_file})", "dump_file", opts.dump_file + ".json")]
     if log_file:
         out.append((f"LAMMPS's log file {log_file} (-log {log_file})", None, log_file))
-    return out
+    return [o for o in out if not os.path.exists(o[2]) or os.path.isfile(o[2])]
 
 
 def restart_glob():
-    """The restart files of a run in this folder, as one name (lock entries compare it)."""
+    """The restart files of a run in this folder (always written: an interrupt writes one,
+    docs/reliability.md), as one name (lock entries compare it)."""
     return os.path.join(os.path.realpath("."), f"{RESTART_FILE}.*")
 
 

@@ -151,9 +151,9 @@ def fault_point(where, r, lmp):
 # The likely option of each quantity that went non-finite (scene.likely_option picks the
 # one furthest from its default among these).
 NONFINITE_CAUSES = {
-    "the positions": ("dt_factor", "Qo", "L", "Ns", "Qv", "radius_ratio"),
-    "the kinetic energy": ("Qo", "rho", "H", "zeta", "Af", "mu", "L", "Ns", "Qv", "radius_ratio"),
-    "the momentum": ("Qo", "rho", "H", "zeta", "Af", "mu", "L", "Ns", "Qv", "radius_ratio"),
+    "the positions": ("dt_factor", "Qo"),
+    "the kinetic energy": ("Qo", "rho", "H", "zeta", "Af", "mu", "radius_ratio"),
+    "the momentum": ("Qo", "rho", "H", "zeta", "Af", "mu", "radius_ratio"),
 }
 
 
@@ -161,7 +161,7 @@ def nonfinite_error(r, what, value, step):
     """The one line of a run whose `what` went non-finite at `step`."""
     from ..scene import likely_option
     name, v, default = likely_option(r.scene, NONFINITE_CAUSES[what])
-    cause = (f"the likely option is -var {name} {v!r} (default {default!r})" if v != default
+    cause = (f"the likely option is -var {name} {v:g} (default {default:g})" if v != default
              else "every likely option is at its default, so this is a bug of lammps-agglom: "
              "please report it with the command line")
     return AgglomError(f"{what} went non-finite ({value}) at step {step}: the run cannot go "
@@ -204,6 +204,12 @@ def post_force(ptr, vflag=0):
         r.failed_seen = True
         return
     err, r.pending_error = r.pending_error, None
+    try:
+        # the step's collective before the agreement comes first, on every rank, also on one
+        # that failed already: a rank that skipped it would leave the others waiting in it
+        refresh_candidates(lmp, r)
+    except Exception as exc:
+        err = err or error_text(exc)
     if err is None:
         try:
             fault_point("post_force", r, lmp)
@@ -232,18 +238,22 @@ def agree(r, err):
     return err
 
 
-def _post_force(lmp, r):
-    t = r.tables
-    opts = r.opts
-    if r.pending is not None and r.rank == 0:
-        restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
-    # LAMMPS's neighbor list holds every pair within 2 a_max + skin as of its last build and
-    # is rebuilt before any sphere has moved skin/2: read it again after each build
+def refresh_candidates(lmp, r):
+    """LAMMPS's neighbor list holds every pair within 2 a_max + skin as of its last build and
+    is rebuilt before any sphere has moved skin/2: read it again after each build (an
+    allgather over the ranks)."""
     nbuild = lmp.get_thermo("nbuild")
     if r.cand is None or nbuild != r.nbuild:
         rebuild_candidates(lmp, r)
         r.nbuild = nbuild
         r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
+
+
+def _post_force(lmp, r):
+    t = r.tables
+    opts = r.opts
+    if r.pending is not None and r.rank == 0:
+        restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     pairs = r.near.pairs(t, r.cand)
     step = lmp.extract_global("ntimestep")
     nimp, P, ke, mt = r.resolver.step(pairs)

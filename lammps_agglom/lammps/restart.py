@@ -122,12 +122,24 @@ def read_sidecar(path, here):
 
 
 def atomic_write(path, text):
+    """`text` into `path` whole: a temporary file beside it, then renamed over it. A path that
+    is not a regular file (-var summary /dev/null) is written in place: a rename would
+    replace the device itself."""
+    if os.path.exists(path) and not os.path.isfile(path):
+        with open(path, "w") as fh:
+            fh.write(text)
+        return
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):  # a full disk: no half-written file stays
+            os.remove(tmp)
+        raise
 
 
 def snapshot(run, step):
@@ -167,7 +179,12 @@ def commit_restart(run):
     with writing(path, "-var restart_every"):
         os.replace(part, path)
         side.update(file=path, bytes=os.path.getsize(path), crc32=crc(path))
-        atomic_write(path + ".json", json.dumps(side, indent=1))
+    try:
+        with writing(path + ".json", "-var restart_every"):
+            atomic_write(path + ".json", json.dumps(side, indent=1))
+    except AgglomError:
+        os.remove(path)  # never resumed without its sidecar: its space back to a full disk
+        raise
     kept = run.committed
     kept.append(path)
     while len(kept) > RESTARTS_KEPT:

@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 BIN = Path(sys.prefix) / "bin"
 API = ["-var", "Qo", "5", "-var", "Ns", "400", "-var", "seed", "11", "-var", "steps", "2000"]
-NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds"}  # time, layout, a perf counter
+NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory"}  # time, layout, a perf counter, the machine
 
 PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); import lammps; "
          "l = lammps.lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite']); "

@@ -18,7 +18,7 @@ from helpers import INPUTS, run_lmp
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
-UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks"}  # not results
+UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks", "memory"}  # not results
 
 
 def read_rows(path):

@@ -13,7 +13,7 @@ from helpers import ROOT, assert_recorded_summary, run_lmp
 
 GOLDEN = ROOT / "tests" / "data" / "golden"
 API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
-NOT_RESULTS = {"wall_seconds", "ranks"}
+NOT_RESULTS = {"wall_seconds", "ranks", "memory"}
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
            OMP_NUM_THREADS="1")
 
@@ -89,9 +89,16 @@ def test_options_are_checked_before_lammps_starts():
     from lammps_agglom import OptionError, Simulation
     with pytest.raises(OptionError, match=r"^-var Qoo is unknown.*did you mean -var Qo\?"):
         Simulation(Qoo=9)
-    with pytest.raises(OptionError, match=r"^-var Ns 1.0 is invalid: it must be an integer >= 2"):
+    with pytest.raises(OptionError, match=r"^-var Ns 1 is invalid: it must be an integer >= 2"):
         Simulation(Ns=1)
     assert Simulation(Qo=5, Ns=400).cmdargs()[-2:] == ["b", "0.0"]
+    # the callback is checked at once too (it was accepted until run())
+    with pytest.raises(OptionError, match=r"^callback 'foo' is invalid: it must be auto, "
+                                          r"python or external"):
+        Simulation(callback="foo")
+    assert "-screen" not in Simulation().cmdargs()
+    assert Simulation(screen=False).cmdargs()[:6] == ["-log", "log.lammps", "-var", "agglom_api",
+                                                      "1", "-screen"]
 
 
 def test_importing_the_package_leaves_the_excepthook_alone():
@@ -103,5 +110,6 @@ def test_importing_the_package_leaves_the_excepthook_alone():
 
 def test_public_api_is_named():
     import lammps_agglom
-    assert set(lammps_agglom.__all__) == {"Simulation", "SimulationError", "RunOptions",
-                                          "OptionError"}
+    assert set(lammps_agglom.__all__) == {"Simulation", "SimulationError", "SimulationInterrupted",
+                                          "RunOptions", "OptionError"}
+    assert issubclass(lammps_agglom.SimulationInterrupted, KeyboardInterrupt)
