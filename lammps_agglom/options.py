@@ -182,7 +182,8 @@ class RunOptions:
     dt_factor: float = _opt(0.05, FLOAT, "Δt = dt_factor · r / V_o (the paper's 1/20)", lo=0,
                             hi=0.5, lo_open=True, note="(dt = dt_factor r / V_o)", scene_field="dt_factor",
                             defines_scene=True, group="scene")
-    Qk: float = _opt(1e-4, FLOAT, "stop when the centre-of-mass-frame KE ≤ Qk · KE₀ (`fix halt`)",
+    Qk: float = _opt(1e-4, FLOAT, "stop when the centre-of-mass-frame KE ≤ Qk · KE₀ (`fix halt`); "
+                     "a stopping rule like Tmax, which a resume may change",
                      lo=0, hi=1, lo_open=True, hi_open=True, scene_field="Q_k", group="scene")
     summary: str = _opt("summary.json", TEXT, "JSON run summary written at the end",
                         group="output")

@@ -17,19 +17,19 @@ LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
 
 # Memory, bytes, measured as the largest resident size of each rank (/usr/bin/time, and
 # ru_maxrss at every stage of the set-up) of `lmp -in inputs/agglom.in -var steps 4
-# -var restart_every 2 -var dump_every 2` at Ns 3e5, 1e6 and 2e6, serial and np 2, max_bonds 12
-# (2026-12-16): serial 2.56 GB at 1e6, 3.38 GB at 2e6 without restarts; np 2 1.73 GB a rank at
-# 1e6. A rank holds its base (Python, numba, LAMMPS: 205 MB measured at Ns 200, 420 MB in
-# the first run on a machine, which compiles the kernels) and the engine's
-# replicated tables of every sphere (state, candidate pairs, gather buffers: about 550 bytes
-# a sphere with 12 bond slots), and its share of LAMMPS's per-atom storage (x, v, omega,
-# the four fix property/atom arrays, neighbor bins and lists, the create_atoms chunk, the
-# restart buffer, which every run needs since an interrupt writes one: about 1.7 kB an
-# atom). The constants round these up by 10 to 20 %.
+# -var restart_every 2 -var dump_every 2`, max_bonds 12 (2026-12-16, the engine of records):
+# serial 2.83 GB at Ns 1e6; np 2 1.96 GB a rank. A rank holds its base (Python, numba,
+# LAMMPS: 205 MB measured at Ns 200, 420 MB in the first run on a machine, which compiles
+# the kernels) and the engine's replicated tables of every sphere (records, member lists,
+# bonds, candidate pairs, gather buffers: about 890 bytes a sphere with 12 bond slots), and
+# its share of LAMMPS's per-atom storage (x, v, omega, the four fix property/atom arrays,
+# neighbor bins and lists, the create_atoms chunk, the restart buffer, which every run needs
+# since an interrupt writes one: about 1.74 kB an atom). The constants round these up by
+# 15 to 25 %.
 BASE_BYTES = 450e6     # a rank
-SPHERE_BYTES = 450     # a sphere, in every rank (replicated tables)
+SPHERE_BYTES = 850     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 16        # a bond slot of a sphere, in every rank
-ATOM_BYTES = 1900      # an atom of LAMMPS's storage, shared out over the ranks
+ATOM_BYTES = 2100      # an atom of LAMMPS's storage, shared out over the ranks
 
 
 def command_line(argv=None):
@@ -287,7 +287,7 @@ def resume_from_newer_lammps(opts, version):
     here = datetime.datetime.strptime(str(version), "%Y%m%d")
     return (f"-var resume {opts.resume} was written by LAMMPS {got[1]}, newer than this "
             f"LAMMPS ({here.day} {here:%b %Y}), which cannot read its restart files; resume it with the "
-            "LAMMPS that wrote it (`lammps-agglom run` in the pip path's venv, for instance)")
+            "LAMMPS that wrote it (lammps-agglom run in the pip path's venv, for instance)")
 
 
 def resume_past_limit(opts, side, nsteps):

@@ -8,13 +8,14 @@ scripts/setup.sh's venv, where it runs inputs/agglom.in through fix python/move.
 import hashlib
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from helpers import assert_recorded_summary
+from helpers import assert_recorded_summary, signal_mid_run
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
@@ -136,16 +137,54 @@ def test_resume_continues_bit_for_bit(tmp_path):
         {k: v for k, v in b.items() if k not in NOT_RESULTS}
 
 
+INTERRUPTED = ["-var", "Ns", "3000", "-var", "Tmax", "200", "-var", "Qk", "1e-12", "-var",
+               "restart_every", "500"]  # docs/reliability.md's interrupt scene
+
+
+@PIP
+@pytest.mark.parametrize("np_", [1, 2])
+def test_interrupted_run_resumes_to_the_uninterrupted_history(tmp_path, np_):
+    """Ctrl-C (SIGINT; MPICH's mpiexec passes it on to the ranks) stops the run at the end of
+    a step, writes its restart there and exits 130; resumed, it gives the uninterrupted run's
+    history byte for byte. It was: a KeyboardInterrupt inside the fix external callback,
+    ignored, the run went on and exited 0 with other results."""
+    whole, part = tmp_path / "whole", tmp_path / "part"
+    whole.mkdir()
+    part.mkdir()
+    run(whole, INTERRUPTED)
+    cmd = [str(BIN / "lammps-agglom"), "run", *INTERRUPTED]
+    if np_ > 1:
+        cmd = [str(BIN / "mpiexec"), "-n", str(np_)] + cmd
+    rc, screen = signal_mid_run(cmd, part, signal.SIGINT, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert rc == 130, screen[-3000:]
+    lines = [l for l in screen.splitlines() if "interrupted at step" in l]
+    assert len(lines) == 1 and "Traceback" not in screen and "Exception ignored" not in screen
+    restart = lines[0].split("-var resume ")[1].split()[0]
+    # LAMMPS's warning about time integration is expected here, and said so just before it
+    at = screen.splitlines().index("WARNING: No fixes with time integration, atoms won't move")
+    assert screen.splitlines()[at - 1].startswith("agglom: fix external's callback moves the atoms")
+    run(part, INTERRUPTED + ["-var", "resume", restart], np=np_)
+    assert (part / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()
+    a, b = (json.loads((d / "summary.json").read_text()) for d in (whole, part))
+    assert {k: v for k, v in a.items() if k not in NOT_RESULTS} == \
+        {k: v for k, v in b.items() if k not in NOT_RESULTS}
+
+
 @PIP
 @pytest.mark.parametrize("np_", [1, 2])
 def test_bad_var_stops_with_one_error_line(tmp_path, np_):
-    """As with lmp: one ERROR line (LAMMPS 2025's print refuses the ' of V'_min), status 1."""
-    proc = run(tmp_path, ["-var", "Qo", "-1"], np=np_, check=False)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode != 0
-    assert [line for line in out.splitlines() if line.startswith("ERROR")] == \
-        ["ERROR: -var Qo -1.0 is invalid: it must be > 0 (V_o = Qo * V'_min)"]
-    assert "Traceback" not in out
+    """As with lmp: one ERROR line (LAMMPS 2025's print refuses the ' of V'_min), status 1;
+    a repeated -var too (argparse took the last value, lmp takes the first)."""
+    for args, message in ((["-var", "Qo", "-1"],
+                           "ERROR: -var Qo -1.0 is invalid: it must be > 0 (V_o = Qo * V'_min)"),
+                          (["-var", "Qo", "5", "-var", "Qo", "6"],
+                           "ERROR: -var Qo is given twice (5 and 6): LAMMPS would take the first "
+                           "value and lammps-agglom run the last; give each -var once")):
+        proc = run(tmp_path, args, np=np_, check=False)
+        out = proc.stdout + proc.stderr
+        assert proc.returncode != 0
+        assert [line for line in out.splitlines() if line.startswith("ERROR")] == [message]
+        assert "Traceback" not in out
 
 
 @PIP

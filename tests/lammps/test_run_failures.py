@@ -11,13 +11,25 @@ import sys
 import numpy as np
 import pytest
 
-from helpers import lmp_env, lmp_command, one_error_line, run_lmp
+from helpers import doc_catalogue, lmp_command, lmp_env, matches, one_error_line, run_lmp
 
 pytestmark = pytest.mark.lammps
 SMALL = dict(Ns=200, Tmax=0.5)
 DISK_FULL = ("the disk is full (No space left on device); free space on that disk or write to "
              "another: the files written so far are kept, and a run that wrote restarts "
              "continues from its last one (-var resume)")
+_NAN = ("went non-finite (nan) at step 5: the run cannot go on; the likely option is -var Qo 8 "
+        "(default 4); its files hold the steps before")
+# case: the ERROR line (docs/reliability.md section 3, "During the run", shows each)
+MESSAGES = {
+    "nonfinite_positions": f"ERROR: the positions {_NAN}",
+    "nonfinite_kinetic_energy": f"ERROR: the kinetic energy {_NAN}",
+    "disk_full_history": f"ERROR: cannot write /dev/full (-var history): {DISK_FULL}",
+    "disk_full_summary": f"ERROR: cannot write /dev/full (-var summary): {DISK_FULL}",
+    "disk_fills": f"ERROR: cannot write restart.agglom.… (-var restart_every): {DISK_FULL}",
+    "read_only_folder": "ERROR: the run folder … cannot hold LAMMPS's log log.lammps: it is not "
+                        "writable (…); run in a writable folder (workdir=)",
+}
 
 
 @pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
@@ -30,10 +42,8 @@ def test_a_state_gone_non_finite_stops_the_run_with_one_line(tmp_path, np_):
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60, env=env)
     line, out = one_error_line(proc)
     assert proc.returncode == 1
-    quantity = "the positions" if np_ == 1 else "the kinetic energy"  # rank 0's finding
-    assert line == (f"ERROR: {quantity} went non-finite (nan) at step 5: the run cannot go "
-                    "on; the likely option is -var Qo 8 (default 4); its files hold the steps "
-                    "before")
+    # rank 0's finding: its own atoms' positions serially, the energy at np 2
+    assert line == MESSAGES["nonfinite_positions" if np_ == 1 else "nonfinite_kinetic_energy"]
     assert "Non-numeric" not in out
     steps = [int(r.split(",")[0]) for r in (tmp_path / "history.csv").read_text().splitlines()[1:]]
     assert steps == [0, 1, 2, 3, 4]
@@ -48,7 +58,7 @@ def test_a_full_disk_names_the_file(tmp_path, option, np_):
     proc, _ = run_lmp(tmp_path, "agglom.in", dict(SMALL, **{option: "/dev/full"}), np=np_,
                       timeout=60, check=False)
     line, _ = one_error_line(proc)
-    assert line == f"ERROR: cannot write /dev/full (-var {option}): {DISK_FULL}"
+    assert line == MESSAGES[f"disk_full_{option}"]
     assert stat.S_ISCHR(os.stat("/dev/full").st_mode)  # written in place, never replaced
     if option == "summary":
         rows = (tmp_path / "history.csv").read_text().splitlines()
@@ -73,8 +83,7 @@ def test_a_disk_that_fills_during_the_run(tmp_path):
         proc, _ = run_lmp(disk, "agglom.in", dict(Ns=200, Tmax=5, restart_every=50),
                           timeout=120, check=False)
         line, _ = one_error_line(proc)
-        assert line.startswith("ERROR: cannot write restart.agglom.") and \
-            line.endswith(f": {DISK_FULL}"), line
+        assert matches(line, MESSAGES["disk_fills"]), line
         names = sorted(p.name for p in disk.iterdir())
         assert not [n for n in names if ".tmp" in n or n.endswith(".part")], names
         sides = [n for n in names if n.endswith(".json")]
@@ -135,7 +144,7 @@ def test_the_command_line_refuses_a_read_only_folder(tmp_path):
                           cwd=ro, capture_output=True, text=True, timeout=300, env=lmp_env())
     line, _ = one_error_line(proc)
     assert proc.returncode == 1
-    assert line.startswith("ERROR: the run folder ") and "cannot hold LAMMPS's log" in line
+    assert matches(line, MESSAGES["read_only_folder"]), line
 
 
 def test_a_dump_torn_before_the_restart_is_cut_on_resume(tmp_path):
@@ -158,3 +167,9 @@ def test_a_dump_torn_before_the_restart_is_cut_on_resume(tmp_path):
     assert [f[0] for f in frames] == want
     assert s["impacts"] == ref["impacts"]
     assert all(np.array_equal(f[1]["id"], np.arange(1, 201)) for f in frames)
+
+
+def test_the_catalogue_shows_every_case():
+    shown = doc_catalogue()
+    for case, message in MESSAGES.items():
+        assert shown.get(case) == message, f"docs/reliability.md's row of {case}:\n{message}"

@@ -21,7 +21,7 @@ _OPEN = "give a file in a writable folder"
 _LOCKED = ("wait for it to end, or give this run files of its own (another folder, or other "
            "-var history, summary, dump_file and -log)")
 _SAME = "one would overwrite the other; give each output its own file, e.g."
-_MEMORY = ("of the run's 2 rank(s) here, each 450 MB and 0.642 kB a sphere, and 1.9 kB an atom "
+_MEMORY = ("of the run's 2 rank(s) here, each 450 MB and 1.04 kB a sphere, and 2.1 kB an atom "
            "shared out over the ranks) and this machine has … GB available (MemAvailable); give "
            "at most about … spheres here, fewer ranks on this node, or a machine with more "
            "memory")
@@ -100,12 +100,12 @@ CASES = {
         f"expected str; {_SIDECAR}"),
     "sidecar_old_format": ("agglom.in", dict(resume=RESTART),
         f"ERROR: -var resume {RESTART}: sidecar {RESTART}.json has format 'lammps-agglom "
-        "restart sidecar 1', and this version reads 'lammps-agglom restart sidecar 2'; "
+        "restart sidecar 1', and this version reads 'lammps-agglom restart sidecar 3'; "
         f"{_SIDECAR}"),
     "resume_newer_lammps": ("agglom.in", dict(resume=RESTART),
         f"ERROR: -var resume {RESTART} was written by LAMMPS 22 Jul 2025, newer than this "
         "LAMMPS (29 Sep 2021), which cannot read its restart files; resume it with the LAMMPS "
-        "that wrote it (`lammps-agglom run` in the pip path's venv, for instance)"),
+        "that wrote it (lammps-agglom run in the pip path's venv, for instance)"),
     "resume_past_Tmax": ("agglom.in", dict(resume=RESTART, Tmax=0.1),
         f"ERROR: -var resume {RESTART} is at step 20, already at or past this run's limit of 10 "
         "steps (-var Tmax 0.1, -var steps 100000000): nothing would run and the summary and "
@@ -230,7 +230,7 @@ def test_memory_estimate_refuses_what_does_not_fit():
     """Every rank on the node counts: its base and replicated tables, and the node's share of
     LAMMPS's per-atom storage. The issue's case, Ns 1e7 at np 2, was estimated 16.6 GB and
     passed on a machine with 20 GB free, then the kernel killed a rank at 12.3 GB; now the
-    estimate is 32.7 GB and the largest Ns that fits is named."""
+    estimate is 42.7 GB and the largest Ns that fits is named."""
     from lammps_agglom.lammps import checks
     from lammps_agglom.options import RunOptions
     opts = RunOptions.of(Ns=10 ** 7)
@@ -238,7 +238,7 @@ def test_memory_estimate_refuses_what_does_not_fit():
         2 * (checks.BASE_BYTES + 10 ** 7 * (checks.SPHERE_BYTES + 12 * checks.BOND_BYTES)) + \
         10 ** 7 * checks.ATOM_BYTES
     msg = checks.too_much_memory(opts, 10 ** 7, ranks_here=2, ranks=2, available=20e9)
-    assert msg.startswith("-var Ns 10000000 needs about 32.7 GB of memory on this node (2 of "
+    assert msg.startswith("-var Ns 10000000 needs about 42.7 GB of memory on this node (2 of "
                           "the run's 2 rank(s) here"), msg
     fit = int(msg.split("give at most about ")[1].split()[0])
     assert checks.memory_needed(fit, 12, 2, 2) <= 20e9 < checks.memory_needed(fit + 1, 12, 2, 2)
