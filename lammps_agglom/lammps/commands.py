@@ -112,7 +112,10 @@ def _take_lock(lmp, r):
     if rank(lmp) != 0:
         return None
     files = [p for _, _, p in checks.output_files(r.opts, r.log_file)] + [checks.restart_glob()]
-    r.lock, err = lock.acquire(files, " ".join(checks.command_line()))
+    try:
+        r.lock, err = lock.acquire(files, " ".join(checks.command_line()))
+    except Exception as exc:  # a bug: still one line, on every rank
+        return error_text(exc)
     return err
 
 

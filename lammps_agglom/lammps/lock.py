@@ -115,15 +115,18 @@ def acquire(files, command):
               since=time.strftime("%Y-%m-%d %H:%M:%S"), files=files)
     taken = []
     for folder in folders:
-        with _Locked(folder) as lk:
-            live = [e for e in lk.entries() if _alive(e, host)]
-            other = next((e for e in live if set(e.get("files", ())) & set(files)), None)
-            if other is not None:
-                lk.write(live)
-                RunLock(taken, me).release()
-                return None, _held_message(other, files, host, lk.path)
-            lk.write(live + [me])
-            taken.append(folder)
+        try:
+            with _Locked(folder) as lk:
+                live = [e for e in lk.entries() if _alive(e, host)]
+                other = next((e for e in live if set(e.get("files", ())) & set(files)), None)
+                if other is not None:
+                    lk.write(live)
+                    RunLock(taken, me).release()
+                    return None, _held_message(other, files, host, lk.path)
+                lk.write(live + [me])
+                taken.append(folder)
+        except OSError:
+            continue  # a folder where no new file can be made (existing outputs only): unlocked
     return RunLock(taken, me), None
 
 

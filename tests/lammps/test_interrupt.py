@@ -17,7 +17,7 @@ import pytest
 from helpers import lmp_env, lmp_command, run_lmp, signal_mid_run
 
 pytestmark = pytest.mark.lammps
-# the scene (its Tmax halved): 18854 steps, long enough to be interrupted in its loop
+# 18854 steps, long enough (a few seconds) to be interrupted in its loop
 SCENE = dict(Ns=3000, Tmax=200, Qk=1e-12, restart_every=500, dump_every=1000)
 NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "interrupted"}
 

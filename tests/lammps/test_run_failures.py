@@ -148,7 +148,7 @@ def test_the_command_line_refuses_a_read_only_folder(tmp_path):
 
 
 def test_a_dump_torn_before_the_restart_is_cut_on_resume(tmp_path):
-    """The issue's case: a dump cut (head -c) in the middle of its frame of step 400, the run
+    """A dump cut (head -c) in the middle of its frame of step 400, the run
     resumed from restart.agglom.600. The dump is cut after its last whole frame (380) and
     said so in one line; the resumed frames follow, and the analysis reads all of them."""
     from lammps_agglom.analysis import dump_frames

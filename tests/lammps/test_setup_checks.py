@@ -228,9 +228,9 @@ def test_catalogued_messages_of_the_library_checks():
 
 def test_memory_estimate_refuses_what_does_not_fit():
     """Every rank on the node counts: its base and replicated tables, and the node's share of
-    LAMMPS's per-atom storage. The issue's case, Ns 1e7 at np 2, was estimated 16.6 GB and
-    passed on a machine with 20 GB free, then the kernel killed a rank at 12.3 GB; now the
-    estimate is 42.7 GB and the largest Ns that fits is named."""
+    LAMMPS's per-atom storage. Ns 1e7 at np 2 was estimated 16.6 GB, passed on a machine with
+    20 GB free, and the kernel killed a rank at 12.3 GB; now the estimate is 42.7 GB and the
+    largest Ns that fits is named."""
     from lammps_agglom.lammps import checks
     from lammps_agglom.options import RunOptions
     opts = RunOptions.of(Ns=10 ** 7)

@@ -156,6 +156,17 @@ def test_a_repeated_var_and_a_bad_callback_are_refused():
         check_callback("foo")
 
 
+def test_qk_is_a_run_control_that_a_resume_may_change():
+    """Qk is recorded with the scene (as Tmax is) but, like Tmax, is a stopping rule: a resume
+    may lower it, and its doc (inputs/README.md's table) says so."""
+    from lammps_agglom.lammps.restart import scene_id
+    import types
+    spec = specs()["Qk"]
+    assert not spec.defines_scene and "a resume may change" in spec.doc
+    o = RunOptions.of(Qk=1e-6)
+    assert "Qk" not in scene_id(types.SimpleNamespace(opts=o, scene=scene_of(o)))
+
+
 def test_lammps_texts_and_keywords_give_the_same_options():
     texts = {"Qo": "5", "Ns": "400", "seed": "11", "steps": "2000", "contacts": "prestep"}
     assert RunOptions.from_vars(texts) == RunOptions.of(Qo=5, Ns=400, seed=11, steps=2000,
