@@ -97,7 +97,7 @@ class Simulation:
             try:
                 how = backend.choose(lmp, self.callback)
             except RuntimeError as exc:
-                if lmp.extract_setting("world_rank") == 0:
+                if lmp.extract_setting("world_rank") == 0 and self.screen:
                     print(f"ERROR: {exc}", flush=True)
                 r.failed = str(exc)
                 how = None

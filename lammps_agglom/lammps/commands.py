@@ -75,7 +75,7 @@ def setup(ptr):
     lmp.command(f"variable agglom_dump_append string {'no' if r.resume is None else 'yes'}")
     if rank(lmp) == 0:
         say(f"agglom: Ns={scene.N_s} r={d['r']:.6g} m V_o={d['V_o']:.6g} m/s dt={d['dt']:.6g} s "
-            f"d_o={d['d_o']:.6g} m, {r.nsteps} steps at most (T <= {opts.Tmax})")
+            f"d_o={d['d_o']:.6g} m, {r.nsteps} steps at most (T <= {opts.Tmax})", r)
 
 
 def _run_checks(lmp, r):
@@ -234,7 +234,7 @@ def finish(ptr):
     err = _agreed(lmp, err)
     if err is not None:
         if r.rank == 0:
-            say(f"ERROR: {err}")
+            say(f"ERROR: {err}", r)
         r.failed = err
     _release_lock(r)
     if r.api:

@@ -152,7 +152,7 @@ class ExternalRun:
             r.failed = str(exc)
             return
         if rank(lmp) == 0:
-            say(EXPECTED_WARNING)
+            say(EXPECTED_WARNING, r)
         lmp.command("run             ${agglom_nsteps} upto")
         commands.finish(self.ptr)
 

@@ -59,7 +59,7 @@ class AgglomFix:
         if r is None:
             raise AgglomError(err)
         if rank(self.lmp) == 0 and not r.failed:
-            say(f"ERROR: {err}")
+            say(f"ERROR: {err}", r)
         r.failed = r.failed or err
         r.failed_seen = False
 
@@ -222,7 +222,7 @@ def post_force(ptr, vflag=0):
     err = agree(r, err)
     if err:
         if r.rank == 0:
-            say(f"ERROR: {err}")
+            say(f"ERROR: {err}", r)
         r.failed = err
         r.failed_seen = True
 

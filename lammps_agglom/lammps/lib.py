@@ -97,7 +97,7 @@ def fail_setup(lmp, message, run=None):
     # the screen gets the exact line from rank 0; the log a copy through LAMMPS's print,
     # which would expand $ (and, in 2025, refuses an odd number of '): through a string variable
     if rank(lmp) == 0:
-        say(f"ERROR: {message}")
+        say(f"ERROR: {message}", run)
     text = message.replace('"', "'").replace("$", "(dollar)")
     lmp.command("variable agglom_error string none")
     setter = getattr(lmp, "set_string_variable", None) or lmp.set_variable  # 2025 | 2021
@@ -121,15 +121,13 @@ def _libc():
 _LIBC = _libc()
 
 
-def say(text):
+def say(text, run=None):
     """Print whole lines beside LAMMPS's own screen output. LAMMPS writes through C stdio,
     which buffers when stdout is a file or a pipe, while Python writes through its own
     buffer: without care a line of ours lands inside a thermo row. So C's buffers are
-    flushed first (fflush(NULL)), then our line goes out whole and flushed. Nothing in a run
-    of Simulation(screen=False)."""
-    from .run import current
-    r = current()
-    if r is not None and r.quiet:
+    flushed first (fflush(NULL)), then our line goes out whole and flushed. Nothing for a
+    `run` of Simulation(screen=False)."""
+    if run is not None and run.quiet:
         return
     if _LIBC is not None:
         _LIBC.fflush(None)

@@ -145,7 +145,7 @@ def write_summary(run, out):
     with writing(run.opts.summary, "-var summary"):
         atomic_write(run.opts.summary, json.dumps(out, indent=1))
     for line in (interrupted_lines(run, out) if run.interrupted else end_lines(run, out)):
-        say(line)
+        say(line, run)
 
 
 def stop_record(run):
@@ -228,4 +228,4 @@ def progress(run, step, now=None):
     elapsed = now - run.wall0 if run.wall0 is not None else now - t0
     left = (now - t0) / (step - s0) * max(0, run.nsteps - step)
     say(f"agglom: progress step {step} of {run.nsteps} ({100 * step / run.nsteps:.1f} %), "
-        f"wall {elapsed:.1f} s elapsed, about {left:.1f} s left")
+        f"wall {elapsed:.1f} s elapsed, about {left:.1f} s left", run)

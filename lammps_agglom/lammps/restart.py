@@ -313,4 +313,4 @@ def resume(lmp, run):
             with writing(opts.dump_file, "-var dump_file"):
                 line = truncate_dump(opts.dump_file, side["step"], opts.dump_every)
             if line:
-                say(line)
+                say(line, run)
