@@ -149,6 +149,6 @@ print("not reached", flush=True)
 
 def test_a_second_signal_ends_the_process_at_once(tmp_path):
     proc = subprocess.run([sys.executable, "-c", SECOND], capture_output=True, text=True,
-                          timeout=120, env=lmp_env, cwd=tmp_path)
+                          timeout=120, env=lmp_env(), cwd=tmp_path)
     assert proc.stdout.splitlines() == ["SIGINT True"], proc.stdout + proc.stderr
     assert proc.returncode == -signal.SIGINT

@@ -37,7 +37,7 @@ def test_a_state_gone_non_finite_stops_the_run_with_one_line(tmp_path, np_):
     """AGGLOM_FAULT=nan makes a speed NaN at step 5: the run stops there, before LAMMPS sees
     a NaN coordinate (its "Non-numeric atom coords" would abort every rank), names the
     quantity and the likely option, and keeps the history of steps 0 to 4."""
-    env = dict(lmp_env, AGGLOM_FAULT="nan:0:5")
+    env = lmp_env(AGGLOM_FAULT="nan:0:5")
     cmd = lmp_command("agglom.in", dict(SMALL, Qo=8, thermo_every=1), np_)
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60, env=env)
     line, out = one_error_line(proc)

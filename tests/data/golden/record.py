@@ -15,7 +15,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
-NOT_RESULTS = {"wall_seconds", "ranks"}
+NOT_RESULTS = {"wall_seconds", "ranks", "memory"}  # memory: the machine's, not a result
 ENV = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
            OMP_NUM_THREADS="1")
 
