@@ -30,6 +30,11 @@ BASE_BYTES = 450e6     # a rank
 SPHERE_BYTES = 850     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 16        # a bond slot of a sphere, in every rank
 ATOM_BYTES = 2100      # an atom of LAMMPS's storage, shared out over the ranks
+# LAMMPS's neighbor bins and atom-sort bins, an int each (bins of half the neighbor cutoff
+# over the box): 1.5 GB measured for the 1.9e8 bins of Ns 1000 at -var Qv 1e-5 (7.9 bytes a
+# bin). Its atom sort refuses more than MAX_BINS.
+BIN_BYTES = 10
+MAX_BINS = 2 ** 31 - 1
 
 
 def command_line(argv=None):
@@ -247,32 +252,73 @@ def mem_available():
     return None
 
 
-def memory_needed(n, max_bonds, ranks_here=1, ranks=None):
+def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0):
     """Estimated bytes of n spheres on a node that holds ranks_here of the run's `ranks`
     ranks (default: all of them): each rank's base and replicated tables, and the node's
-    share of LAMMPS's per-atom storage."""
+    share of LAMMPS's per-atom storage and of its `bins` neighbor and sort bins."""
     ranks = ranks_here if ranks is None else ranks
     return ranks_here * (BASE_BYTES + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
-        n * ATOM_BYTES * ranks_here / ranks
+        (n * ATOM_BYTES + bins * BIN_BYTES) * ranks_here / ranks
 
 
-def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None):
+def lammps_bins(run):
+    """LAMMPS's neighbor bins of the box (and as many atom-sort bins): its default bin is half
+    the neighbor cutoff, 2 a_max + skin, so a dilute box (-var Qv 1e-5) holds many. Their
+    number grows as Ns / Qv. The chain scene's box is its own (inputs/chain_impact.in): 0."""
+    if run.opts.scene == "chain":
+        return 0.0
+    half = 0.5 * (run.cut + run.opts.contact_skin * run.rmax)
+    return (run.scene.L / half) ** 3
+
+
+def too_dilute(run):
+    """A box of more bins than LAMMPS counts (its "Too many atom sorting bins")."""
+    bins = lammps_bins(run)
+    if bins <= MAX_BINS:
+        return None
+    opts = run.opts
+    qv = opts.Qv * bins / MAX_BINS * 1.01
+    fewer = int(opts.Ns * MAX_BINS / bins)
+    fix = (f"give at most about {fewer} spheres at this Qv" if qv > specs()["Qv"].hi else
+           f"give -var Qv {qv:.2g} or more" + (f", or at most about {fewer} spheres"
+                                                 if fewer >= 2 else ""))
+    return (f"-var Qv {opts.Qv:g} with -var Ns {opts.Ns} makes a box of {bins:.3g} neighbor bins "
+            f"(half the cutoff; their number grows as Ns / Qv), over LAMMPS's limit of "
+            f"{MAX_BINS}; {fix}")
+
+
+def too_big(run, ranks_here, ranks):
+    """The memory, or the bins a dilute box needs beyond LAMMPS's limit: the bins first where
+    they are most of the memory (the fix is Qv), else the memory first (the fix is Ns)."""
+    bins = lammps_bins(run)
+    need = memory_needed(run.scene.N_s, run.opts.max_bonds, ranks_here, ranks, bins)
+    first = too_dilute(run) if bins * BIN_BYTES * ranks_here / ranks > 0.5 * need else None
+    return first or too_much_memory(run.opts, run.scene.N_s, ranks_here, ranks,
+                                    bins=bins) or too_dilute(run)
+
+
+def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None, bins=0):
     """The message when n spheres need more memory than this node has available."""
     ranks = ranks_here if ranks is None else ranks
     available = mem_available() if available is None else available
-    need = memory_needed(n, opts.max_bonds, ranks_here, ranks)
+    need = memory_needed(n, opts.max_bonds, ranks_here, ranks, bins)
     if available is None or need <= available:
         return None
     name, value = ("N", opts.N) if opts.scene == "chain" else ("Ns", opts.Ns)
     per = SPHERE_BYTES + BOND_BYTES * opts.max_bonds
+    share = ATOM_BYTES + BIN_BYTES * bins / n  # bins grow with Ns at a given Qv
     fit = max(0, int((available - ranks_here * BASE_BYTES) /
-                     (ranks_here * per + ATOM_BYTES * ranks_here / ranks)))
+                     (ranks_here * per + share * ranks_here / ranks)))
+    binned = bins * BIN_BYTES * ranks_here / ranks
+    in_bins = (f", and {binned / 1e9:.3g} GB for LAMMPS's {bins:.3g} neighbor and sort bins of "
+               f"the box at -var Qv {opts.Qv:g}") if binned > 0.1 * need else ""
+    dilute = ", a larger -var Qv" if binned > 0.5 * need else ""
     return (f"-var {name} {value} needs about {need / 1e9:.3g} GB of memory on this node "
             f"({ranks_here} of the run's {ranks} rank(s) here, each {BASE_BYTES / 1e6:.0f} MB "
             f"and {per / 1e3:.3g} kB a sphere, and {ATOM_BYTES / 1e3:.3g} kB an atom shared "
-            f"out over the ranks) and this machine has {available / 1e9:.3g} GB available "
-            f"(MemAvailable); give at most about {fit} spheres here, fewer ranks on this node, "
-            "or a machine with more memory")
+            f"out over the ranks{in_bins}) and this machine has {available / 1e9:.3g} GB "
+            f"available (MemAvailable); give at most about {fit} spheres here{dilute}, fewer "
+            "ranks on this node, or a machine with more memory")
 
 
 def resume_from_newer_lammps(opts, version):

@@ -83,8 +83,9 @@ def _run_checks(lmp, r):
     that are one file, resume."""
     opts = r.opts
     here, ranks = _ranks_on_node(lmp)
-    r.memory_estimate = checks.memory_needed(r.scene.N_s, opts.max_bonds, here, ranks)
-    err = checks.too_much_memory(opts, r.scene.N_s, here, ranks)
+    r.memory_estimate = checks.memory_needed(r.scene.N_s, opts.max_bonds, here, ranks,
+                                             checks.lammps_bins(r))
+    err = checks.too_big(r, here, ranks)
     if err is None:
         err = checks.unwritable_output(opts, rank(lmp))
     if err is None:

@@ -153,7 +153,8 @@ def stop_record(run):
     `memory` (this node's estimate, checks.memory_needed, and the sum of the largest resident
     sizes its ranks reached: lammps/commands.py gathers them)."""
     return dict(interrupted=run.interrupted,
-                memory=dict(estimate_bytes=run.memory_estimate, peak_bytes=run.memory_peak))
+                memory=dict(estimate_bytes=None if run.memory_estimate is None else
+                            int(run.memory_estimate), peak_bytes=run.memory_peak))
 
 
 def interrupted_lines(run, out):

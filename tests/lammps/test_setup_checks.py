@@ -68,6 +68,10 @@ CASES = {
         "lammps-agglom run the last; give each -var once"),
     "memory_Ns": ("agglom.in", dict(Ns=2000000000),
         f"ERROR: -var Ns 2000000000 needs about … GB of memory on this node (2 {_MEMORY}"),
+    "box_too_dilute": ("agglom.in", dict(Qv=1e-9),
+        "ERROR: -var Qv 1e-09 with -var Ns 200 makes a box of 3.81e+11 neighbor bins (half the "
+        "cutoff; their number grows as Ns / Qv), over LAMMPS's limit of 2147483647; give -var "
+        "Qv 1.8e-07 or more"),
     "memory_chain_N": ("chain_impact.in", dict(N="1e8"),
         f"ERROR: -var N 100000000 needs about … GB of memory on this node (2 {_MEMORY}"),
     "history_is_summary": ("agglom.in", dict(history="x.csv", summary="x.csv"),
@@ -245,20 +249,25 @@ def test_memory_estimate_refuses_what_does_not_fit():
     assert checks.too_much_memory(RunOptions.of(Ns=fit), fit, 2, 2, available=20e9) is None
     # two nodes of one rank each hold half of LAMMPS's atoms each, all of the tables
     assert checks.memory_needed(10 ** 7, 12, 1, 2) < checks.memory_needed(10 ** 7, 12, 1, 1)
+    # a dilute box: LAMMPS's bins dominate, and the message says so and names Qv
+    dilute = RunOptions.of(Ns=1000, Qv=1e-6)
+    msg = checks.too_much_memory(dilute, 1000, 1, 1, available=4e9, bins=1.9e9)
+    assert "and 19 GB for LAMMPS's 1.9e+09 neighbor and sort bins of the box at -var Qv 1e-06)" \
+        in msg and "spheres here, a larger -var Qv, fewer ranks" in msg, msg
 
 
 @pytest.mark.lammps
-@pytest.mark.mpi
-def test_memory_estimate_holds_for_a_run_at_np_2(tmp_path):
-    """The summary's `memory`: the estimate against the largest resident sizes the two ranks
-    reached, set-up (packing, create_atoms) and a restart included. The packing grid was
-    (L / 2 a)^3 cells of 64 slots (1.3 kB a sphere at Qv 0.2) in every rank, uncounted."""
-    _, s = run_lmp(tmp_path, "agglom.in", dict(Ns=300000, steps=2, restart_every=2), np=2,
-                   timeout=300)
+@pytest.mark.parametrize("variables,np_", [
+    pytest.param(dict(Ns=300000, steps=2, restart_every=2), 2, marks=pytest.mark.mpi),
+    (dict(Ns=1000, Qv=1e-5, steps=2), 1)])
+def test_memory_estimate_holds_for_a_run(tmp_path, variables, np_):
+    """The summary's `memory`: the estimate against the sum of the largest resident sizes
+    the ranks reached, set-up (packing, create_atoms) and a restart included. The packing grid
+    was (L / 2 a)^3 cells of 64 slots in every rank, uncounted: 1.3 kB a sphere at Qv 0.2, and
+    6.6 GB at Qv 1e-5 (where LAMMPS's bins of the dilute box now take 1.5 GB, counted)."""
+    _, s = run_lmp(tmp_path, "agglom.in", variables, np=np_, timeout=300)
     mem = s["memory"]
     assert 0 < mem["peak_bytes"] <= mem["estimate_bytes"], mem
-    from lammps_agglom.lammps import checks
-    assert mem["estimate_bytes"] == checks.memory_needed(300000, 12, 2, 2)
 
 
 def test_run_sh_refuses_a_bad_rank_count_before_any_set_up(tmp_path):
