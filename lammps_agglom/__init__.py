@@ -2,7 +2,8 @@
 
 Public API (docs/api.md): `Simulation` runs inputs/agglom.in in this process and returns its
 summary; `RunOptions` holds and checks every option (-var); `OptionError` and
-`SimulationError` are what they raise; `__version__`.
+`SimulationError` are what they raise, `SimulationInterrupted` (a KeyboardInterrupt) what a
+run stopped by SIGINT or SIGTERM raises; `__version__`.
 
 Modules, from the top down (each imports only the ones below it):
     cli.py, api.py     `lammps-agglom run | stats | render`; `Simulation`
@@ -42,7 +43,9 @@ def _cache_dir():
 if "NUMBA_CACHE_DIR" not in _os.environ:
     _os.environ["NUMBA_CACHE_DIR"] = _cache_dir()
 
-from .api import Simulation, SimulationError  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+from .api import (Simulation, SimulationError,  # noqa: E402  (after NUMBA_CACHE_DIR is set)
+                  SimulationInterrupted)
 from .options import OptionError, RunOptions  # noqa: E402
 
-__all__ = ["Simulation", "SimulationError", "RunOptions", "OptionError"]
+__all__ = ["Simulation", "SimulationError", "SimulationInterrupted", "RunOptions",
+           "OptionError"]

@@ -26,8 +26,10 @@ def mpirun(cmd, np=1):
 
 
 def lmp(input_file, variables=None, np=1, log="log.lammps", extra=()):
-    """The command line `lmp -in INPUT -log LOG EXTRA... -var NAME VALUE ...` on `np` ranks."""
+    """The command line `lmp -in INPUT -log LOG EXTRA... -var NAME VALUE ...` on `np` ranks.
+    variables: a dict, or (name, value) pairs (a name may repeat, as on a command line)."""
     cmd = ["lmp", "-in", str(input_file), "-log", log, *extra]
-    for name, value in (variables or {}).items():
+    pairs = variables.items() if isinstance(variables, dict) else (variables or ())
+    for name, value in pairs:
         cmd += ["-var", name, str(value)]
     return mpirun(cmd, np)

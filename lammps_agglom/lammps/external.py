@@ -34,11 +34,16 @@ import sys
 
 from . import commands, fix, wiring
 from .backend import EXTERNAL
-from .lib import AgglomError
+from .lib import AgglomError, rank, say
 
 FIX_ID = wiring.MOVE_FIX   # fix external pf/callback: contacts at n, then flight to n+1
 XN = wiring.XN             # d2 per-atom copy of x(n) on dump steps (the dump's x y z)
 THERMO = [(name, getattr(fix, func)) for name, func in wiring.THERMO]  # variable, function
+# LAMMPS warns when no fix integrates the atoms in time; here fix external's callback does,
+# so the warning that follows this line is expected (no fix can silence it alone).
+EXPECTED_WARNING = ("agglom: fix external's callback moves the atoms (the engine's free "
+                    "flight): LAMMPS's warning \"No fixes with time integration, atoms won't "
+                    "move\" below is expected")
 
 
 def preload_mpi():
@@ -112,6 +117,9 @@ class ExternalRun:
             self.fix.init()  # prints the ERROR line of a failure
         except AgglomError as exc:
             self.r.failed = str(exc)
+            return
+        if rank(self.lmp) == 0:
+            say(EXPECTED_WARNING, self.r)
 
     def _finish(self):
         commands.finish(self.ptr)

@@ -180,8 +180,11 @@ def commands(scene="volume", backend=PYTHON):
                     f"colname d2_{XN}[{k}] {c}" for k, c in ((1, "x"), (2, "y"), (3, "z")))]
     yield from block(If("${agglom_dump_every} > 0", dump), "")
     if volume:
-        yield from block(If("${agglom_restart_every} > 0",
-                            ["restart ${agglom_restart_every} ${agglom_restart_file}.*"]))
+        yield from block("# restart files go to restart.agglom.<step>.part and are renamed once "
+                         "LAMMPS has closed them",
+                         If("${agglom_restart_every} > 0",
+                            ["restart ${agglom_restart_every} ${agglom_restart_file}.*"
+                             "${agglom_restart_part}"]))
     if not py:
         yield Hook("fix")
     yield from block("run             ${agglom_nsteps}" + (" upto" if volume else ""), "")

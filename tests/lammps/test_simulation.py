@@ -13,7 +13,7 @@ from lammps_agglom import launch
 
 GOLDEN = ROOT / "tests" / "data" / "golden"
 API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
-NOT_RESULTS = {"wall_seconds", "ranks"}
+NOT_RESULTS = {"wall_seconds", "ranks", "memory"}  # memory: the machine's
 
 # Runs in a fresh interpreter (LAMMPS's PYTHON package executes the input's Python in
 # __main__): the API scene, a run that fails in set-up (resume of a missing file), one that

@@ -16,7 +16,7 @@ from lammps_agglom import launch
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
-NOT_RESULTS = {"wall_seconds", "ranks"}
+NOT_RESULTS = {"wall_seconds", "ranks", "memory"}  # memory: the machine's, not a result
 
 
 def scenes():
