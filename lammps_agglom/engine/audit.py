@@ -23,6 +23,7 @@ event.
 import numpy as np
 
 from .exchange import decode_image
+from .flight import frame_of
 from .jit import kernel
 from .records import _sym_eig3, lab_inertia, mq_add, mq_value, sphere_mq, edge_ratio, extent_bound
 from .tables import (AUDIT_EXTENT, AUDIT_FAILURES, AUDIT_I, AUDIT_IB, AUDIT_L, AUDIT_P,
@@ -113,6 +114,7 @@ def audit_slot(t, a):
         t.audit[AUDIT_FAILURES] += fails
         return fails
     # the members from the frame, the rebuilt centre of mass and the true extent
+    frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
     cs = np.empty((n, 3))
     X = np.zeros(3)
     dpos = 0.0

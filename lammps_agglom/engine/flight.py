@@ -17,11 +17,30 @@ def place_sphere(t, a, s):
 
 
 @inline
+def place_sphere_plain(t, a, s):
+    """place_sphere for a body whose frame is plain (Tables.plain: G = Q, h = X to the last
+    bit): c = X + Q off, without reading G and h. Returns the squared distance it moved, m^2."""
+    moved = 0.0
+    for r in range(3):
+        c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
+                         + t.Q[a, r, 2] * t.off[s, 2])
+        moved += (c - t.pos[s, r]) ** 2
+        t.pos[s, r] = c
+    return moved
+
+
+@inline
 def update_frame(t, a):
     """The body's affine map from its reference frame to the lab, from its record: G = Q P and
-    h = X - G c. For a frame that is the principal frame at the centre of mass (P = 1, c = 0:
-    a body built from its members) G = Q and h = X to the last bit, so that its members are
-    placed at X + Q off exactly as without a separate frame."""
+    h = X - G c; for a plain frame (Tables.plain: the principal frame at the centre of mass,
+    whose P = 1 and c = 0 are not written) G = Q and h = X, which the general form gives to
+    the last bit."""
+    if t.plain[a]:
+        for r in range(3):
+            for k in range(3):
+                t.G[a, r, k] = t.Q[a, r, k]
+            t.h[a, r] = t.X[a, r]
+        return
     for r in range(3):
         for k in range(3):
             t.G[a, r, k] = t.Q[a, r, 0] * t.P[a, 0, k] + t.Q[a, r, 1] * t.P[a, 1, k] \
@@ -29,6 +48,19 @@ def update_frame(t, a):
     for r in range(3):
         t.h[a, r] = t.X[a, r] - (t.G[a, r, 0] * t.c[a, 0] + t.G[a, r, 1] * t.c[a, 1]
                                  + t.G[a, r, 2] * t.c[a, 2])
+
+
+@inline
+def frame_of(t, a):
+    """Make every part of slot a's frame current before code reads it as a whole (P, c, G, h):
+    a plain frame gets its P = 1 and c = 0 written (it stays plain), then G and h."""
+    if t.plain[a]:
+        for r in range(3):
+            for k in range(3):
+                t.P[a, r, k] = 0.0
+            t.P[a, r, r] = 1.0
+            t.c[a, r] = 0.0
+    update_frame(t, a)
 
 
 @inline
@@ -115,12 +147,13 @@ def advance(t, dt):
 
 @kernel
 def _rotate_bodies(t, dt):
-    """The rotation half of advance, each body's frame updated (G, h: one affine map per body)
-    and its members placed; returns the largest distance a member moved in this placement (m),
-    measured, not bounded. The members are placed in sphere order, not by walking each body's
-    member list: each centre is h + G off on its own, so the order changes no bit, and the
-    sweep through the sphere arrays is cache-friendly (measured 232 against 317 us a step on
-    a 3e4-sphere aggregating state). No body, no pass."""
+    """The rotation half of advance, each body's frame updated (G, h: one affine map per body;
+    none for a plain frame, whose map is Q and X themselves) and its members placed; returns
+    the largest distance a member moved in this placement (m), measured, not bounded. The
+    members are placed in sphere order, not by walking each body's member list: each centre
+    is h + G off on its own, so the order changes no bit, and the sweep through the sphere
+    arrays is cache-friendly (measured 232 against 317 us a step on a 3e4-sphere aggregating
+    state). No body, no pass."""
     Lb = np.empty(3)
     nbodies = 0
     for a in range(t.size.shape[0]):
@@ -136,7 +169,8 @@ def _rotate_bodies(t, dt):
             _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
             _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
-        update_frame(t, a)
+        if not t.plain[a]:
+            update_frame(t, a)
     worst = 0.0
     if nbodies == 0:
         return worst
@@ -144,7 +178,10 @@ def _rotate_bodies(t, dt):
         a = t.agg[s]
         if t.size[a] < 2:
             continue
-        moved = place_sphere(t, a, s)
+        if t.plain[a]:
+            moved = place_sphere_plain(t, a, s)
+        else:
+            moved = place_sphere(t, a, s)
         if moved > worst:
             worst = moved
     return np.sqrt(worst)

@@ -28,15 +28,7 @@ from .step import (_resolve_contacts, apply_rebound, approaches, contact_geometr
                    contact_scratch, end_step, inverse_inertia, record_bond)
 from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
                      REBOUNDS, as_ref)
-from .topology import merge, record_touch
-
-
-@kernel
-def _find(parent, a):
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
+from .topology import _find, merge, record_touch
 
 
 @kernel

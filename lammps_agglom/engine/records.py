@@ -28,7 +28,7 @@ _TWO64 = 18446744073709551616.0  # 2^64
 @inline
 def sphere_mq(t, s):
     """The mass of sphere s as an exact integer of t.mass_unit[0]: (low, high) 64-bit words."""
-    x = t.mass[s] / t.mass_unit[0]  # exact: the unit is a power of 2 below every mass's last bit
+    x = t.mass[s] * t.mass_unit[1]  # exact: 2^-E, the unit a power of 2 below every last bit
     if x < _TWO64:
         return np.uint64(x), np.uint64(0)
     hi = np.floor(x / _TWO64)
@@ -180,20 +180,17 @@ def extent_bound(t, a):
     mass (the frame's rotation is exact up to round-off, which the radius in reach outweighs)."""
     if t.size[a] == 1:
         return t.rad[t.head[a]]
+    if t.plain[a]:
+        return t.reach[a]  # c = 0
     return t.reach[a] + np.sqrt(t.c[a, 0] ** 2 + t.c[a, 1] ** 2 + t.c[a, 2] ** 2)
 
 
 @inline
 def set_free_frame(t, a):
     """The frame of a body built from its members (and of a free sphere): the principal frame
-    at the centre of mass, P = 1, c = 0, so G = Q and h = X."""
-    for r in range(3):
-        for k in range(3):
-            t.P[a, r, k] = 0.0
-            t.G[a, r, k] = t.Q[a, r, k]
-        t.P[a, r, r] = 1.0
-        t.c[a, r] = 0.0
-        t.h[a, r] = t.X[a, r]
+    at the centre of mass, P = 1, c = 0, so G = Q and h = X: Tables.plain, nothing else written
+    (flight.update_frame and flight.frame_of fill the rest where it is read)."""
+    t.plain[a] = True
 
 
 @kernel

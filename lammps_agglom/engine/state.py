@@ -102,9 +102,12 @@ def body_record(t, slots):
     """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0
     where a body has no bond: inf does not survive every reader) for the given slots."""
     ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
+    plain = t.plain[slots]
+    P = np.where(plain[:, None, None], np.eye(3), t.P[slots])  # a plain frame: P = 1, c = 0
+    c = np.where(plain[:, None], 0.0, t.c[slots])
     return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
-                           t.Q[slots].reshape(-1, 9), t.Ib[slots], t.P[slots].reshape(-1, 9),
-                           t.c[slots], t.reach[slots, None], ratio[:, None]], axis=1)
+                           t.Q[slots].reshape(-1, 9), t.Ib[slots], P.reshape(-1, 9),
+                           c, t.reach[slots, None], ratio[:, None]], axis=1)
 
 
 def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None,
@@ -173,7 +176,12 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     single = slots[counts == 1]
     t.P[single] = np.eye(3)
     t.c[single] = 0.0
-    for a in slots[counts > 1]:
+    # plain: the frame is exactly the principal frame at the centre of mass (P = 1, c = 0)
+    t.plain[:] = True
+    bodies = slots[counts > 1]
+    t.plain[bodies] = np.all(t.P[bodies] == np.eye(3), axis=(1, 2)) & np.all(t.c[bodies] == 0.0,
+                                                                           axis=1)
+    for a in bodies:
         update_frame(t, a)
     place_all(t)  # positions exactly as free flight computes them
     free_records(t)

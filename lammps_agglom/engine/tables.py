@@ -73,6 +73,10 @@ Tables = namedtuple("Tables", [
     "c",        # (N,3) centre of mass in the reference frame, m
     "G",        # (N,3,3) derived, Q @ P: lab = G @ reference (kept current by flight, merges)
     "h",        # (N,3) derived, X - G c: where the reference origin is, m (bodies only)
+    "plain",    # (N,) bool: the frame is the principal frame at the centre of mass (a body
+                # built from its members): P = 1, c = 0, G = Q and h = X, none of them kept
+                # up to date (flight places its members from Q and X; flight.frame_of writes
+                # them where they are read)
     "reach",    # (N,) upper bound of |off| + radius over the members, m: the extent about X
                 # is at most reach + |c| (docs/model.md section 10)
     "bond_ratio",  # (N,) lower bound of the min over the aggregate's bonds (s, b) of
@@ -81,7 +85,8 @@ Tables = namedtuple("Tables", [
     "count",    # (NCOUNT,) int64 event counters
     "dL_img",   # (3,) angular momentum moved by re-imaging a body by a box vector
     "box",      # (3,) periodic box lengths, m
-    "mass_unit",  # (1,) 2^E, kg: every sphere mass is an integer multiple of it (exact sums)
+    "mass_unit",  # (2,) 2^E, kg, and 2^-E: every sphere mass is an integer multiple of 2^E
+                  # (exact sums)
     "audit",    # (NAUDIT,) the bookkeeping audit's switch and results (AUDIT_*)
     "scratch",  # (N,) int64 work array, kept at -1 between uses
     "search",   # (N,2) int64 work array of splits: visited list, queue links (any content)
@@ -108,7 +113,7 @@ def as_ref(t):
     updates each way (about 0.4 us a call for 24, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
                      t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
-                     t.Ib, t.P, t.c, t.G, t.h, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
+                     t.Ib, t.P, t.c, t.G, t.h, t.plain, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
                      t.mass_unit, t.audit, t.scratch, t.search)
 
 
@@ -137,10 +142,11 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         tail=np.arange(n, dtype=np.int64), Mq=np.zeros((n, 2), dtype=np.uint64),
         M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
         L=np.zeros((n, 3)), Q=eye.copy(), Ib=np.zeros((n, 3)), P=eye.copy(),
-        c=np.zeros((n, 3)), G=eye, h=np.zeros((n, 3)), reach=np.zeros(n),
+        c=np.zeros((n, 3)), G=eye, h=np.zeros((n, 3)), plain=np.ones(n, dtype=np.bool_),
+        reach=np.zeros(n),
         bond_ratio=np.full(n, np.inf), count=np.zeros(NCOUNT, dtype=np.int64),
         dL_img=np.zeros(3), box=np.asarray(box, dtype=np.float64).copy(),
-        mass_unit=np.array([float(mass_unit)]), audit=audit,
+        mass_unit=np.array([float(mass_unit), 1.0 / float(mass_unit)]), audit=audit,
         scratch=np.full(n, -1, dtype=np.int64), search=np.zeros((n, 2), dtype=np.int64))
 
 

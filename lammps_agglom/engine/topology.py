@@ -18,7 +18,7 @@ import numpy as np
 
 from . import params as P_
 from .audit import audit_slot
-from .flight import omega_from_L, update_frame
+from .flight import frame_of, omega_from_L, update_frame
 from .jit import inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
@@ -32,6 +32,7 @@ BOUND_REL = 1e-9
 BOUND_ABS = 16.0 * np.finfo(np.float64).eps
 
 WORK_OWN = 96  # doubles of scratch merge and split use themselves
+SPLIT_SMALL = 32  # bodies of at most this many spheres split by labelling them all
 WORK_TOPOLOGY = WORK_OWN + WORK_RECORD  # merge / restructure / split: their own, then fresh_record's
 
 
@@ -150,6 +151,31 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
         q = (r + 2) % 3
         L3[r] = (t.L[A, r] + t.L[B, r] + M1 * (d1[p] * t.V[A, q] - d1[q] * t.V[A, p])
                  + M2 * (d2[p] * t.V[B, q] - d2[q] * t.V[B, p]))
+    n_other = nB if other == B else nA
+    if nA == 1 and nB == 1:
+        # two free spheres: neither has a frame to keep, so the dimer's record is built from
+        # its two spheres in tag order, in its principal frame (records.fresh_record); its
+        # centre of mass and velocity are X3 and V3 to the last bit
+        insert_bond(t, i, j)
+        insert_bond(t, j, i)
+        pair = t.search[0:2, 1]  # split's work array, free here
+        pair[0] = min(i, j)
+        pair[1] = max(i, j)
+        zero = wk[18:21]
+        for r in range(3):
+            zero[r] = 0.0
+        fresh_record(t, keep, pair, 2, V3, zero, X3, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+        for r in range(3):
+            t.L[keep, r] = L3[r]
+        omega_from_L(t, keep)
+        t.size[other] = 0
+        t.head[other] = -1
+        t.tail[other] = -1
+        t.count[MEMBERS_TOUCHED] += n_other
+        t.count[SMALLER_PARTS] += n_other
+        if t.audit[AUDIT_ON] != 0.0:
+            audit_slot(t, keep)
+        return keep
     # the inertia about X3 from the two lab tensors (parallel-axis theorem), then its axes
     I3 = wk[18:27].reshape((3, 3))
     Ik = wk[27:36].reshape((3, 3))
@@ -164,6 +190,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     vec = wk[39:48].reshape((3, 3))
     _sym_eig3(I3, wk[48:57].reshape((3, 3)), wk[57:66].reshape((3, 3)), w, vec)
     # the larger body's frame is kept: G = Q P of keep (current), its origin h = X - G c
+    frame_of(t, keep)  # current: flight updates a plain frame's G and h not at all
     hK = wk[66:69]
     for r in range(3):
         hK[r] = t.X[keep, r] - (t.G[keep, r, 0] * t.c[keep, 0] + t.G[keep, r, 1] * t.c[keep, 1]
@@ -212,9 +239,9 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     t.size[other] = 0
     t.head[other] = -1
     t.tail[other] = -1
+    t.plain[keep] = False
     omega_from_L(t, keep)
     update_frame(t, keep)
-    n_other = nB if other == B else nA
     t.count[MEMBERS_TOUCHED] += n_other
     t.count[SMALLER_PARTS] += n_other
     if t.audit[AUDIT_ON] != 0.0:
@@ -333,7 +360,9 @@ def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i,
         t.count[RESTRUCTURE_SCANS] += 1
         t.count[MEMBERS_VISITED] += size_b[o]
         if marked.shape[0] == 0:
-            marked = np.empty(size_b[0] + size_b[1], dtype=np.int64)
+            # the marked spheres, then room for the bonds they can lose (one allocation)
+            marked = np.empty((size_b[0] + size_b[1]) * (1 + 2 * t.bonds.shape[1]),
+                              dtype=np.int64)
         before = nmarked
         s = head_b[o]
         while s != stop:
@@ -362,7 +391,8 @@ def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i,
         marked_in[o] = nmarked > before
     if nmarked == 0:
         return 0
-    brk = np.empty((nmarked * t.bonds.shape[1], 2), dtype=np.int64)
+    room = size_b[0] + size_b[1]
+    brk = marked[room:room + 2 * nmarked * t.bonds.shape[1]].reshape((-1, 2))
     nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
                             no_newb, 0, broken, brk)
     # bonds join members of one aggregate only, so a slot none of whose members broke a bond
@@ -508,6 +538,8 @@ def clear_touched(ws):
 
 @inline
 def _find(parent, g):
+    """The root of g in the union-find forest parent (paths halved on the way): split's
+    searches here, the clusters of bodies of contacts prestep."""
     while parent[g] != g:
         parent[g] = parent[parent[g]]
         g = parent[g]
@@ -539,18 +571,22 @@ def split(t, a, brk, nbrk, wk):
     every other part takes its smallest tag (the part that stays finds it by walking its
     members, as likely as the id's sphere is to leave).
     wk: WORK_TOPOLOGY doubles of scratch."""
-    seeds = np.empty(2 * nbrk, dtype=np.int64)
-    ns = 0
     kbr = 0  # bonds of slot a that broke: a cut can add one part at most
     for q in range(nbrk):
         if t.agg[brk[q, 0]] == a:
             kbr += 1
+    if kbr == 0:
+        return 1
+    if t.size[a] <= SPLIT_SMALL:
+        return _split_small(t, a, wk)
+    seeds = np.empty(2 * kbr, dtype=np.int64)
+    ns = 0
+    for q in range(nbrk):
+        if t.agg[brk[q, 0]] == a:
             for e in range(2):
                 seeds[ns] = brk[q, e]
                 ns += 1
-    if ns == 0:
-        return 1
-    seeds = np.sort(seeds[:ns])
+    seeds = np.sort(seeds)
     k = 0
     for q in range(ns):
         if q == 0 or seeds[q] != seeds[k - 1]:
@@ -560,10 +596,15 @@ def split(t, a, brk, nbrk, wk):
     label = t.scratch  # -1 everywhere on entry and on exit
     vis = t.search[:, 0]
     link = t.search[:, 1]
-    parent = np.arange(ns)
-    qh = np.empty(ns, dtype=np.int64)
-    qt = np.empty(ns, dtype=np.int64)
-    cnt = np.ones(ns, dtype=np.int64)
+    iw = np.empty(5 * ns, dtype=np.int64)  # one allocation for the searches' bookkeeping
+    parent = iw[0:ns]
+    qh = iw[ns:2 * ns]
+    qt = iw[2 * ns:3 * ns]
+    cnt = iw[3 * ns:4 * ns]
+    part_of = iw[4 * ns:5 * ns]
+    for g in range(ns):
+        parent[g] = g
+        cnt[g] = 1
     done = np.zeros(ns, dtype=np.bool_)
     nv = 0
     for g in range(ns):
@@ -648,7 +689,8 @@ def split(t, a, brk, nbrk, wk):
             if parent[g] == g and (stay < 0 or cnt[g] > cnt[stay]):
                 stay = g
     nparts = 0
-    part_of = np.full(ns, -1, dtype=np.int64)
+    for g in range(ns):
+        part_of[g] = -1
     for g in range(ns):
         if parent[g] == g and g != stay:
             part_of[g] = nparts
@@ -677,6 +719,7 @@ def split(t, a, brk, nbrk, wk):
     for q in range(nv):
         label[vis[q]] = -1
     # a's record before any slot is written: a part may take the slot a
+    frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
     old = wk[0:48]
     Mold = t.M[a]
     lo_old = t.Mq[a, 0]
@@ -826,6 +869,7 @@ def split(t, a, brk, nbrk, wk):
                                         + old[24 + k] * dS[2])
         t.reach[sS] = reach_old
         t.bond_ratio[sS] = ratio_old
+        t.plain[sS] = False
         omega_from_L(t, sS)
         update_frame(t, sS)
     t.count[SPLITS] += nparts
@@ -835,3 +879,76 @@ def split(t, a, brk, nbrk, wk):
         for part in range(nparts):
             audit_slot(t, slots[part])
     return nparts + 1
+
+
+@kernel
+def _split_small(t, a, wk):
+    """split of a body of at most SPLIT_SMALL spheres: its members labelled by component
+    (depth-first from each member in increasing tag order), and every piece's record from its
+    members in tag order (records.fresh_record: a new frame, the body's rigid motion), the
+    piece that stays included: for a body this small the search's bookkeeping would cost more
+    than the body. Ids as split gives them: the piece holding the sphere a keeps the id, every
+    other piece takes its smallest tag. No allocation (the dimers of the literal scene split
+    at every other impact)."""
+    n = t.size[a]
+    label = t.scratch  # -1 everywhere on entry and on exit
+    mem = t.search[:, 0]
+    stk = t.search[:, 1]
+    s = t.head[a]
+    for q in range(n):
+        mem[q] = s
+        s = t.nxt[s]
+    for q in range(1, n):  # increasing tag order (insertion sort: n is small)
+        v = mem[q]
+        k = q - 1
+        while k >= 0 and mem[k] > v:
+            mem[k + 1] = mem[k]
+            k -= 1
+        mem[k + 1] = v
+    ncomp = 0
+    for q in range(n):
+        s0 = mem[q]
+        if label[s0] >= 0:
+            continue
+        label[s0] = ncomp
+        stk[0] = s0
+        top = 1
+        while top > 0:
+            top -= 1
+            s = stk[top]
+            for k in range(t.nbond[s]):
+                b = t.bonds[s, k]
+                if label[b] < 0:
+                    label[b] = ncomp
+                    stk[top] = b
+                    top += 1
+        ncomp += 1
+    t.count[MEMBERS_TOUCHED] += n
+    if ncomp > 1:
+        old = wk[0:9]
+        for r in range(3):
+            old[r] = t.V[a, r]
+            old[3 + r] = t.W[a, r]
+            old[6 + r] = t.X[a, r]
+        largest = 0
+        for c in range(ncomp):
+            nc = 0
+            slot = -1
+            for q in range(n):
+                if label[mem[q]] == c:
+                    stk[nc] = mem[q]
+                    nc += 1
+                    if mem[q] == a:
+                        slot = a
+            if slot < 0:
+                slot = stk[0]  # its smallest tag
+            largest = max(largest, nc)
+            fresh_record(t, slot, stk[0:nc], nc, old[0:3], old[3:6], old[6:9],
+                         wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+            if t.audit[AUDIT_ON] != 0.0:
+                audit_slot(t, slot)
+        t.count[SPLITS] += ncomp - 1
+        t.count[SMALLER_PARTS] += n - largest
+    for q in range(n):
+        label[mem[q]] = -1
+    return ncomp
