@@ -945,10 +945,14 @@ def _split_small(t, a, wk):
             largest = max(largest, nc)
             fresh_record(t, slot, stk[0:nc], nc, old[0:3], old[3:6], old[6:9],
                          wk[WORK_OWN:WORK_OWN + WORK_RECORD])
-            if t.audit[AUDIT_ON] != 0.0:
-                audit_slot(t, slot)
         t.count[SPLITS] += ncomp - 1
         t.count[SMALLER_PARTS] += n - largest
     for q in range(n):
         label[mem[q]] = -1
+    if ncomp > 1 and t.audit[AUDIT_ON] != 0.0:
+        # after the labels are cleared: the audit's own search uses them
+        for q in range(n):
+            a2 = t.agg[mem[q]]
+            if t.head[a2] == mem[q]:
+                audit_slot(t, a2)
     return ncomp

@@ -123,6 +123,7 @@ def init_run(lmp, r):
     r.buf = np.zeros((0, 2), dtype=np.int64)
     npy = lmp.numpy
     r.resolver.warm_up(npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"))
+    r.freeze_heap()  # no full garbage collection of the set-up's objects in the time loop
 
 
 def error_text(exc):

@@ -8,6 +8,7 @@ begins a new one.
 """
 from __future__ import annotations
 
+import gc
 import math
 import sys
 
@@ -57,6 +58,7 @@ class Run:
         self.progress_start = None   # (wall, step) where the progress estimate starts
         self.summary = None          # the summary dict, once agglom_finish wrote it (rank 0)
         self._prev_hook = None
+        self._frozen = False         # the heap is frozen for the garbage collector (below)
 
     # The excepthook is replaced only while a run is live: LAMMPS prints a Python error of a
     # callback through sys.excepthook, and an AgglomError is already one ERROR line.
@@ -69,6 +71,24 @@ class Run:
         if self._prev_hook is not None:
             sys.excepthook = self._prev_hook
             self._prev_hook = None
+        self.thaw_heap()
+
+    # Python's cyclic garbage collector walks every tracked object at a full collection: with
+    # numba and LAMMPS's module loaded that is about 1.1e5 objects, and in the time loop a full
+    # collection took about 15 ms (measured at 10^4 spheres, two in 300 steps: 100 us a step on
+    # average, as much as the engine's whole merge and split work). What is alive once a run is
+    # set up lives as long as the run, so it is frozen (gc.freeze: left out of collections)
+    # for the time loop, and thawed when the run ends (the caller's process, for Simulation).
+    def freeze_heap(self):
+        if not self._frozen:
+            gc.collect()
+            gc.freeze()
+            self._frozen = True
+
+    def thaw_heap(self):
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
 
 
 def _quiet_hook(exc_type, exc, tb):
