@@ -9,6 +9,7 @@ through the same handle: Python calls a handler with the signal alone.
 """
 from __future__ import annotations
 
+import gc
 import math
 import signal
 import sys
@@ -69,6 +70,7 @@ class Run:
         self.memory_estimate = None  # checks.memory_needed for this node (bytes)
         self.memory_peak = None      # the sum of this node's ranks' largest resident sizes
         self._prev_signals = None
+        self._frozen = False         # the heap is frozen for the garbage collector (below)
 
     # The excepthook is replaced only while a run is live: LAMMPS prints a Python error of a
     # callback through sys.excepthook, and an AgglomError is already one ERROR line.
@@ -81,6 +83,24 @@ class Run:
         if self._prev_hook is not None:
             sys.excepthook = self._prev_hook
             self._prev_hook = None
+        self.thaw_heap()
+
+    # Python's cyclic garbage collector walks every tracked object at a full collection: with
+    # numba and LAMMPS's module loaded that is about 1.1e5 objects, and in the time loop a full
+    # collection took about 15 ms (measured at 10^4 spheres, two in 300 steps: 100 us a step on
+    # average, as much as the engine's whole merge and split work). What is alive once a run is
+    # set up lives as long as the run, so it is frozen (gc.freeze: left out of collections)
+    # for the time loop, and thawed when the run ends (the caller's process, for Simulation).
+    def freeze_heap(self):
+        if not self._frozen:
+            gc.collect()
+            gc.freeze()
+            self._frozen = True
+
+    def thaw_heap(self):
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
 
 
     # SIGINT and SIGTERM stop the run at the end of the current step (lammps/fix.py
