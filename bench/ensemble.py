@@ -12,6 +12,10 @@ per seed: to T = 10 and to the default end (Tmax 50 or the Q_k stop); the first 
 is the state of the second at T = 10, since neither trajectory depends on the history's row
 spacing. It keeps Q_a, Q_b, the largest aggregate and the impacts of both summaries.
 
+Two ensembles recorded with the same seeds start from the same scenes and part only as their
+round-off grows, so their means are correlated and Welch's t is lenient there; with other seeds
+(--first-seed) the two are independent samples, as Welch's t assumes.
+
 `compare` prints, per scene, time and quantity, the two means, their seed-to-seed standard
 deviations and Welch's t = (m1 - m2) / sqrt(s1^2/n1 + s2^2/n2). It exits 1 when any |t|
 exceeds --t-max (default 3.5: over the 24 comparisons of the default scenes, the chance that

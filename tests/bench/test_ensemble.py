@@ -1,8 +1,11 @@
 """The physics as an ensemble (bench/ensemble.py): the engine's means over 16 seeds of Q_a, Q_b,
 the largest aggregate and the impacts, at T = 10 and at the end, for -var Qh 6, -var
-stress_factor 0.22 and the literal scene at N_s = 3000, against the ensemble recorded before
-merges and splits were rebuilt from records (bench/results/ensemble-e06a882.json): Welch's t
-within the seed-to-seed scatter. The comparison itself is checked to see a change of physics."""
+stress_factor 0.22 and the literal scene at N_s = 3000, against the ensembles recorded before
+merges and splits were rebuilt from records: Welch's t within the seed-to-seed scatter. Against
+the same seeds (bench/results/ensemble-e06a882.json) the two ensembles start from the same
+scenes and part only as round-off grows, so that comparison is lenient; against 16 other seeds
+(ensemble-e06a882-seeds101.json) they are independent samples, as Welch's t assumes. The
+comparison itself is checked to see a change of physics."""
 import json
 
 import pytest
@@ -11,6 +14,7 @@ from helpers import ROOT, load_script
 
 ensemble = load_script("ensemble", "bench_ensemble", folder="bench")
 BEFORE = ROOT / "bench" / "results" / "ensemble-e06a882.json"
+OTHER_SEEDS = ROOT / "bench" / "results" / "ensemble-e06a882-seeds101.json"
 
 
 def test_the_comparison_sees_a_change_of_physics_and_passes_the_same_one():
@@ -43,7 +47,8 @@ def test_welch_t():
 def test_the_engine_has_the_recorded_physics(tmp_path):
     after = tmp_path / "ensemble.json"
     ensemble.main(["record", "--json", str(after)])
-    rows, ok = ensemble.compare(json.loads(BEFORE.read_text()),
-                                json.loads(after.read_text()), 3.5)
-    assert len(rows) == 24
-    assert ok, [r for r in rows if abs(r[-1]) > 3.5]
+    for before in (BEFORE, OTHER_SEEDS):
+        rows, ok = ensemble.compare(json.loads(before.read_text()),
+                                    json.loads(after.read_text()), 3.5)
+        assert len(rows) == 24
+        assert ok, (before.name, [r for r in rows if abs(r[-1]) > 3.5])

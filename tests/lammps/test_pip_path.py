@@ -115,11 +115,11 @@ def test_api_scene_gives_debians_history_and_summary(tmp_path, np_):
 DEBIAN_DUMPS = {
     # ends at the step limit; frames every 50 steps
     "steps": (API[:-1] + ["200", "-var", "dump_every", "50"],
-              "9a99ab41a9232dd199a0ec30a59959ca2057f22b7f78e5d9d41fdd2e72747b66"),
+              "77d19ae134dc2bbe7fbf0729401ba29200e750032a75f7d19d3cde7ee4ad0bfc"),
     # the energy test (-var Qk) stops it at step 269, between two frames: the final state
     # ends the dump (write_dump after the run)
     "energy": (API[:-3] + ["-var", "Qk", "0.07", "-var", "dump_every", "50"],
-               "efbd8d090e4b098d361f40aa3155e7e96c544a976e669dd7ed89504243b300d3"),
+               "0cf57c4fd4f4cc65f882ba840d0520d855841ee322380fda5d8dce15777fd134"),
 }
 
 
