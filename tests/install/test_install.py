@@ -26,7 +26,7 @@ pytestmark = pytest.mark.pip
 SYSTEM_PY = "/usr/bin/python3"   # Debian's, with python3-lammps and python3-mpi4py
 SYSTEM_SITE = "/usr/lib/python3/dist-packages"
 SCENE = dict(Ns=300, steps=200)
-NOT_RESULTS = {"wall_seconds"}
+NOT_RESULTS = {"wall_seconds", "memory"}  # memory: the machine's, not a result
 # what a checkout holds besides the package's sources: not copied into the folder pip builds
 NOT_SOURCES = shutil.ignore_patterns(".git", ".venv", ".pipvenv", "build", "runs", "*.egg-info",
                                      "__pycache__", ".pytest_cache")
