@@ -208,7 +208,7 @@ def disk_full(path):
 def truncate_dump(path, step, every):
     """Keep the dump's complete frames up to the restart `step` (but the frame at `step`,
     which the resumed run writes again) and cut the rest: frames a killed run wrote after
-    the restart, and a frame torn by a kill or a full disk, which would glue the frames
+    the restart, and a frame torn by a kill or a full disk, which would join the frames
     appended after it to a broken one (the analysis stops at a tear). Returns the line that
     says what was cut, or None."""
     if not os.path.isfile(path):
