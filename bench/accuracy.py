@@ -74,12 +74,12 @@ def _impact_kernel():
     from lammps_agglom.engine.step import resolve_contacts
 
     @njit
-    def run(t, cand, buf, p, dt, nsteps, owner, broken, log):
+    def run(t, cand, buf, p, dt, nsteps, broken, log):
         for _ in range(nsteps):
             advance(t, dt)
             m = touching(t, cand, buf)
             if m:
-                code, nimp, nlog = resolve_contacts(t, buf, m, p, owner, broken, log, 0)
+                code, nimp, nlog = resolve_contacts(t, buf, m, p, broken, log, 0)
                 if code != 0:
                     return code
         return 0
@@ -174,8 +174,8 @@ def cmd_impact(args):
             dt = cfg["dt_factor"] * a / u
             nsteps = int(np.ceil((back + 3 * a / u) / dt))
             dt = (back + 3 * a / u) / nsteps  # every setting ends at the same time
-            args_ = (t, cand, buf, p, dt, nsteps, np.zeros(n, dtype=np.int64),
-                     np.zeros(n, dtype=np.bool_), np.zeros((1, 6)))
+            args_ = (t, cand, buf, p, dt, nsteps, np.zeros(n, dtype=np.bool_),
+                     np.zeros((1, 6)))
             if not wall:
                 run(*args_)  # compile outside the timing
                 t = type(t0)(*[x.copy() for x in t0])

@@ -46,10 +46,10 @@ def bench(label, pairs, material, n_ref):
     p = params.pack_params(material)
     t, contacts = build(pairs, 5e-3)
     n = len(t.rad)
-    args = (np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
+    args = (np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
     warm, wc = build(pairs[:2], 5e-3)
-    resolve_contacts(warm, wc, len(wc), p, np.zeros(len(warm.rad), dtype=np.int64),
-                     np.zeros(len(warm.rad), dtype=np.bool_), np.zeros((1, 6)), 0)
+    resolve_contacts(warm, wc, len(wc), p, np.zeros(len(warm.rad), dtype=np.bool_),
+                     np.zeros((1, 6)), 0)
     t0 = time.perf_counter()
     code, nimp, _ = resolve_contacts(t, contacts, len(contacts), p, *args)
     dt = time.perf_counter() - t0

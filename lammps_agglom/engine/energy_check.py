@@ -35,8 +35,7 @@ def members_energy(t, members, n, mark):
 
 
 @kernel
-def resolve_checked(t, contacts, ncontacts, p, owner, broken, log, members, mark, en,
-                    roundoff):
+def resolve_checked(t, contacts, ncontacts, p, broken, log, members, mark, en, roundoff):
     """step.resolve_contacts one contact at a time (the same operations in the same order,
     hence the same results), with the kinetic energy of the bodies each impact touches
     before and after it. en: [impacts checked, rises above roundoff (relative), largest
@@ -49,7 +48,7 @@ def resolve_checked(t, contacts, ncontacts, p, owner, broken, log, members, mark
             continue
         n = pair_members(t, A, B, members)
         before = members_energy(t, members, n, mark)
-        code, k, _ = resolve_contacts(t, contacts[q:q + 1], 1, p, owner, broken, log, 0)
+        code, k, _ = resolve_contacts(t, contacts[q:q + 1], 1, p, broken, log, 0)
         nimp += k
         if code != 0:
             return code, nimp

@@ -38,7 +38,7 @@ def _body_ke(t, a):
 
 
 @kernel
-def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
+def _prestep(t, contacts, ncontacts, p, broken, ws):
     """Steps 1-4 of the module docstring over contacts[:ncontacts]; the spheres the impacts
     touch and the bonds they make are recorded in ws. Returns (code, impacts, fallbacks)."""
     m = ncontacts
@@ -165,8 +165,7 @@ def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
                 nq += 1
         per_step = p.copy()
         per_step[P_.RESTRUCTURE_WHEN] = 1.0
-        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, owner, broken, np.empty((1, 6)),
-                                        0, ws)
+        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, broken, np.empty((1, 6)), 0, ws)
         nimp += k2
         if code != OK:
             return code, nimp, nfall
@@ -194,14 +193,14 @@ def _prestep(t, contacts, ncontacts, p, owner, broken, ws):
 
 
 @kernel
-def resolve_contacts(t, contacts, ncontacts, p, owner, broken, ws):
-    """contacts[:ncontacts] resolved as the module docstring says; owner, broken: scratch as
-    for step.resolve_contacts, ws: a tables.Workspace. Returns (error code, impacts,
+def resolve_contacts(t, contacts, ncontacts, p, broken, ws):
+    """contacts[:ncontacts] resolved as the module docstring says; broken: scratch as for
+    step.resolve_contacts, ws: a tables.Workspace. Returns (error code, impacts,
     fallbacks)."""
     tr = as_ref(t)
     ws.n[0] = 0
     ws.n[1] = 0
-    code, nimp, nfall = _prestep(tr, contacts, ncontacts, p, owner, broken, ws)
+    code, nimp, nfall = _prestep(tr, contacts, ncontacts, p, broken, ws)
     per_step = p.copy()
     per_step[P_.RESTRUCTURE_WHEN] = 1.0
     end_step(tr, ws, per_step, broken, code)
@@ -209,7 +208,7 @@ def resolve_contacts(t, contacts, ncontacts, p, owner, broken, ws):
 
 
 @kernel
-def contact_step(t, cand, out, p, owner, broken, ws):
+def contact_step(t, cand, out, p, broken, ws):
     """step.contact_step for contacts prestep: the touching pairs among the candidates (into
     out), resolved by resolve_contacts. Returns (code, impacts, touching pairs, total
     momentum (3,), kinetic energy, total mass, fallbacks); momentum and energy only after
@@ -218,7 +217,7 @@ def contact_step(t, cand, out, p, owner, broken, ws):
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
     if m == 0:
         return OK, 0, 0, zero, 0.0, 0.0, 0
-    code, nimp, nfall = resolve_contacts(t, out, m, p, owner, broken, ws)
+    code, nimp, nfall = resolve_contacts(t, out, m, p, broken, ws)
     if code != OK or nimp == 0:
         return code, nimp, m, zero, 0.0, 0.0, nfall
     P, ke, mt = kinetic_totals(t)

@@ -137,17 +137,17 @@ def impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2, wk_impact):
 
 
 @kernel
-def resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, ws=None):
+def resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws=None):
     """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts. With
     p[RESTRUCTURE_WHEN] (and a Workspace ws) the step's restructuring follows the loop."""
     tr = as_ref(t)
     if ws is None:
-        return _resolve_contacts(tr, contacts, ncontacts, p, owner, broken, log, nlog_max, ws)
+        return _resolve_contacts(tr, contacts, ncontacts, p, broken, log, nlog_max, ws)
     else:
         ws.n[0] = 0
         ws.n[1] = 0
-        code, nimp, nlog = _resolve_contacts(tr, contacts, ncontacts, p, owner, broken, log,
-                                             nlog_max, ws)
+        code, nimp, nlog = _resolve_contacts(tr, contacts, ncontacts, p, broken, log, nlog_max,
+                                             ws)
         end_step(tr, ws, p, broken, code)
         return code, nimp, nlog
 
@@ -163,15 +163,15 @@ def end_step(t, ws, p, broken, code):
 
 
 @kernel
-def _resolve_contacts(t, contacts, ncontacts, p, owner, broken, log, nlog_max, ws):
+def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
-    broken (bool, N) is a scratch array; owner (int64, N) is kept for the callers' signature
-    but not used (restructure walks each pre-impact body's part of the member lists). log receives one row per impact
-    (i, j, status, e, duration, mu_used) while fewer than nlog_max rows; returns
-    (error code, number of impacts, number of rows logged). With a Workspace ws and
-    p[RESTRUCTURE_WHEN] the impacts are not followed by restructuring: the spheres they touch
-    and the bonds they make are recorded in ws for topology.restructure_step."""
+    broken (bool, N) is restructuring's scratch: the spheres found over strength, False on
+    entry and on exit. log receives one row per impact (i, j, status, e, duration, mu_used)
+    while fewer than nlog_max rows; returns (error code, number of impacts, number of rows
+    logged). With a Workspace ws and p[RESTRUCTURE_WHEN] the impacts are not followed by
+    restructuring: the spheres they touch and the bonds they make are recorded in ws for
+    topology.restructure_step."""
     Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs = \
         contact_scratch()
     Vb = np.empty((2, 3))
@@ -284,28 +284,28 @@ def record_bond(ws, i, j):
 
 
 @kernel
-def contact_step(t, cand, out, p, owner, broken, log, nlog_max):
+def contact_step(t, cand, out, p, broken, log, nlog_max):
     """A step's contact work in one compiled call (each call from Python costs ~10-30 us):
     the touching pairs among the candidates (into out), resolved by resolve_contacts.
     Returns (code, impacts, touching pairs, total momentum (3,), kinetic energy, total
     mass); the last three only after an impact. The literal rules: no workspace."""
-    return _contact_step(t, cand, out, p, owner, broken, log, nlog_max, None)
+    return _contact_step(t, cand, out, p, broken, log, nlog_max, None)
 
 
 @kernel
-def reading_contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws):
+def reading_contact_step(t, cand, out, p, broken, log, nlog_max, ws):
     """contact_step under the section 9 readings of p (module docstring; not contacts
     prestep, which is prestep.contact_step), with the scratch of the Workspace ws."""
-    return _contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws)
+    return _contact_step(t, cand, out, p, broken, log, nlog_max, ws)
 
 
 @kernel
-def _contact_step(t, cand, out, p, owner, broken, log, nlog_max, ws):
+def _contact_step(t, cand, out, p, broken, log, nlog_max, ws):
     zero = np.zeros(3)
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
     if m == 0:
         return OK, 0, 0, zero, 0.0, 0.0
-    code, nimp, nlog = resolve_contacts(t, out, m, p, owner, broken, log, nlog_max, ws)
+    code, nimp, nlog = resolve_contacts(t, out, m, p, broken, log, nlog_max, ws)
     if code != OK or nimp == 0:
         return code, nimp, m, zero, 0.0, 0.0
     P, ke, mt = kinetic_totals(t)

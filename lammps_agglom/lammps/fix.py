@@ -98,8 +98,7 @@ def init_run(lmp, r):
     r.rank = lmp.extract_setting("world_rank")
     r.nranks = lmp.extract_setting("world_size")
     n = len(t.rad)
-    if r.owner is None:
-        r.owner = np.zeros(n, dtype=np.int64)
+    if r.broken is None:
         r.broken = np.zeros(n, dtype=np.bool_)
         r.log = np.zeros((1, 6))
     if r.energy is None:

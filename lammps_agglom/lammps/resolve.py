@@ -47,23 +47,23 @@ class Resolver:
             m = touching(t, pairs, r.buf) if len(pairs) else 0
             code, nimp, P, ke, mt = 0, 0, None, None, None
             if m:
-                code, nimp = resolve_checked(t, r.buf, m, r.params, r.owner, r.broken, r.log,
+                code, nimp = resolve_checked(t, r.buf, m, r.params, r.broken, r.log,
                                              self.members, self.mark, r.energy,
                                              ENERGY_ROUNDOFF)
             if nimp:
                 P, ke, mt = kinetic_totals(t)
         elif ws is None:
-            code, nimp, m, P, ke, mt = contact_step(t, pairs, r.buf, r.params, r.owner,
-                                                    r.broken, r.log, 0)
+            code, nimp, m, P, ke, mt = contact_step(t, pairs, r.buf, r.params, r.broken,
+                                                    r.log, 0)
         elif self.prestep:
             from ..engine.prestep import contact_step as prestep_contact_step
             code, nimp, m, P, ke, mt, nfall = prestep_contact_step(
-                t, pairs, r.buf, r.params, r.owner, r.broken, ws)
+                t, pairs, r.buf, r.params, r.broken, ws)
             r.fallbacks += nfall
         else:
             from ..engine.step import reading_contact_step
             code, nimp, m, P, ke, mt = reading_contact_step(
-                t, pairs, r.buf, r.params, r.owner, r.broken, r.log, 0, ws)
+                t, pairs, r.buf, r.params, r.broken, r.log, 0, ws)
         if code == ERR_BONDS_FULL:
             raise AgglomError(f"a sphere reached -var max_bonds {r.opts.max_bonds} bonds; "
                               "raise -var max_bonds (polydisperse scenes need more)")
@@ -83,6 +83,6 @@ class Resolver:
             apply_image_changes(d, tag, image, 0)
         none = np.zeros((0, 2), dtype=np.int64)
         contact_step(d, none, none.copy(), r.params,
-                     np.zeros(2, dtype=np.int64), np.zeros(2, dtype=np.bool_), r.log, 0)
+                     np.zeros(2, dtype=np.bool_), r.log, 0)
         near_pairs(d, none, 0.0, none.copy())
         candidate_pairs(np.array([[1.0, 2.0]]), 2)

@@ -40,7 +40,7 @@ class Run:
         self.dt = d["dt"]
         self.params = self.comm = self.resolver = None
         self.rank, self.nranks = 0, 1
-        self.owner = self.broken = self.log = None
+        self.broken = self.log = None
         self.energy = None           # check_energy: impacts checked, rises, largest change
         self.wall_prev = 0.0         # wall seconds of the runs this one resumes
         self.wall0 = None

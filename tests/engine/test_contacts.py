@@ -42,8 +42,8 @@ def test_near_pairs_see_every_contact_while_the_bound_holds():
         m_ref = touching(t, cand, ref)
         assert m == m_ref and np.array_equal(buf[:m], ref[:m]), step
         if m:
-            code, _, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.int64),
-                                          np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
+            code, _, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.bool_),
+                                          np.zeros((1, 6)), 0)
             assert code == 0
     assert t.count[kstate.ADHESIONS] > 0 and t.count[kstate.BONDS_BROKEN] > 0
     # the list was made many times, used in between, and much smaller than the candidates

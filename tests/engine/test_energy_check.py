@@ -28,12 +28,11 @@ def test_checked_resolution_equals_the_engine_and_sees_every_impact():
         m = touching(t, cand, buf)
         assert touching(u, cand, buf.copy()) == m
         if m:
-            code, k, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.int64),
-                                          np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
-            code2, k2 = resolve_checked(u, buf, m, p, np.zeros(n, dtype=np.int64),
-                                        np.zeros(n, dtype=np.bool_), np.zeros((1, 6)),
-                                        np.empty(n, dtype=np.int64), np.zeros(n, dtype=np.bool_),
-                                        en, ROUNDOFF)
+            code, k, _ = resolve_contacts(t, buf, m, p, np.zeros(n, dtype=np.bool_),
+                                          np.zeros((1, 6)), 0)
+            code2, k2 = resolve_checked(u, buf, m, p, np.zeros(n, dtype=np.bool_),
+                                        np.zeros((1, 6)), np.empty(n, dtype=np.int64),
+                                        np.zeros(n, dtype=np.bool_), en, ROUNDOFF)
             assert (code, k) == (code2, k2)
             nimp += k
     assert nimp > 50 and en[0] == nimp and t.count[kstate.ADHESIONS] > 0

@@ -24,8 +24,8 @@ def run_kernel(t, i, j, material, **opts):
     n = len(t.rad)
     contacts = np.array([[min(i, j), max(i, j)]], dtype=np.int64)
     log = np.zeros((1, 6))
-    code, nimp, nlog = resolve_contacts(t, contacts, 1, p, np.zeros(n, dtype=np.int64),
-                                        np.zeros(n, dtype=np.bool_), log, 1)
+    code, nimp, nlog = resolve_contacts(t, contacts, 1, p, np.zeros(n, dtype=np.bool_), log,
+                                        1)
     assert code == 0
     return nimp, log[0]
 

@@ -28,13 +28,13 @@ def packed(readings=None, sigma_u=200e6, dt=1e-7, mu=0.3, **opts):
     return params.pack_params(Material(sigma_u=sigma_u, mu=mu), readings=readings, dt=dt, **opts)
 
 
-def resolve_reading(t, c, m, p, ws, owner, broken):
+def resolve_reading(t, c, m, p, ws, broken):
     """contacts[:m] under the readings of p, dispatched as the LAMMPS layer does: contacts prestep
     to engine.prestep, every other reading to step.resolve_contacts with the workspace.
     Returns (code, impacts, fallbacks)."""
     if p[params.CONTACTS] != 0.0:
-        return prestep.resolve_contacts(t, c, m, p, owner, broken, ws)
-    code, nimp, _ = resolve_contacts(t, c, m, p, owner, broken, np.zeros((1, 6)), 0, ws)
+        return prestep.resolve_contacts(t, c, m, p, broken, ws)
+    code, nimp, _ = resolve_contacts(t, c, m, p, broken, np.zeros((1, 6)), 0, ws)
     return code, nimp, 0
 
 
@@ -43,8 +43,7 @@ def resolve(t, contacts, p, ws=None):
     ws = ws or empty_workspace(len(t.rad))
     n = len(t.rad)
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
-    code, nimp, nfall = resolve_reading(t, c, len(c), p, ws, np.zeros(n, dtype=np.int64),
-                                        np.zeros(n, dtype=np.bool_))
+    code, nimp, nfall = resolve_reading(t, c, len(c), p, ws, np.zeros(n, dtype=np.bool_))
     assert code == 0
     # scratch arrays are handed back clean
     assert not ws.touched.any() and np.all(ws.slot_mark == -1) and np.all(np.isinf(ws.dur))
@@ -55,8 +54,8 @@ def resolve(t, contacts, p, ws=None):
 def resolve_default(t, contacts, p):
     n = len(t.rad)
     c = np.asarray(contacts, dtype=np.int64).reshape(-1, 2)
-    code, nimp, _ = resolve_contacts(t, c, len(c), p, np.zeros(n, dtype=np.int64),
-                                     np.zeros(n, dtype=np.bool_), np.zeros((1, 6)), 0)
+    code, nimp, _ = resolve_contacts(t, c, len(c), p, np.zeros(n, dtype=np.bool_),
+                                     np.zeros((1, 6)), 0)
     assert code == 0
     return nimp
 
@@ -231,7 +230,7 @@ def run_scene(p, nsteps, use_default=False, seed=3):
     ws = empty_workspace(len(t.rad))
     worst = -np.inf
     n = len(t.rad)
-    owner, broken, log = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.bool_), np.zeros((1, 6))
+    broken, log = np.zeros(n, dtype=np.bool_), np.zeros((1, 6))
     P0, L0, _, _, ps = totals(t)
     for _ in range(nsteps):
         advance(t, dt)
@@ -240,9 +239,9 @@ def run_scene(p, nsteps, use_default=False, seed=3):
             continue
         ke_a = totals(t)[2]
         if use_default:
-            code, _, _ = resolve_contacts(t, buf, m, p, owner, broken, log, 0)
+            code, _, _ = resolve_contacts(t, buf, m, p, broken, log, 0)
         else:
-            code, _, _ = resolve_reading(t, buf, m, p, ws, owner, broken)
+            code, _, _ = resolve_reading(t, buf, m, p, ws, broken)
         assert code == 0
         worst = max(worst, (totals(t)[2] - ke_a) / ke_a)
     P1, L1, _, _, _ = totals(t)

@@ -24,8 +24,7 @@ def _copy(t):
 def _resolve(t, pair, p):
     n = len(t.rad)
     log = np.zeros((1, 6))
-    code, nimp, _ = resolve_contacts(t, pair, 1, p, np.zeros(n, dtype=np.int64),
-                                     np.zeros(n, dtype=np.bool_), log, 1)
+    code, nimp, _ = resolve_contacts(t, pair, 1, p, np.zeros(n, dtype=np.bool_), log, 1)
     assert code == 0
     return nimp, log[0]
 
