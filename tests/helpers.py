@@ -139,9 +139,10 @@ def chain_aggregate(N, first_id, x0, v, mat, radius=A):
                                   [v, 0, 0])
 
 
-def busy_tables():
-    """Engine tables of a dense, sticky, breakable scene (300 spheres, every pair a candidate),
-    its packed parameters, the candidate pairs and the time step: (t, p, cand, dt)."""
+def busy_tables(max_bonds=12):
+    """Engine tables of a dense, sticky, breakable scene (300 spheres, every pair a candidate,
+    max_bonds bond slots a sphere), its packed parameters, the candidate pairs and the time
+    step: (t, p, cand, dt)."""
     from lammps_agglom.engine import params, state
     from lammps_agglom.engine.contacts import candidate_pairs
     from lammps_agglom.material import material_of
@@ -150,7 +151,8 @@ def busy_tables():
     opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=2.0)
     scene = scene_of(opts)
     pos, rad, vel = generate(scene)
-    t = state.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3, 12)
+    t = state.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3,
+                           max_bonds)
     n = len(rad)
     allpairs = np.array([(i, j) for i in range(n) for j in range(i + 1, n)], dtype=np.int64)
     return t, params.pack_params(material_of(opts)), candidate_pairs(allpairs + 1, n), \

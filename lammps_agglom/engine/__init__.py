@@ -18,6 +18,9 @@ Data flow of a step (one module each):
                  smaller part
     step.py      the sequential, rank-independent resolution of a step's contacts (section 6)
     prestep.py   the section 9 reading `contacts prestep` (its own loop, step.py's pieces)
+    entry.py     the one entry of a driver (the LAMMPS layer): a run's Work, the kernel of its
+                 steps chosen from the parameters, and one call per callback (fly, step,
+                 warm_up)
 Checks, off the normal path:
     audit.py         the bookkeeping audit (AGGLOM_AUDIT_RECORDS=1): records rebuilt from
                      their members and compared after every event

@@ -2,8 +2,8 @@
 
 A different algorithm from the sequential one of section 6 (step.py), and the only reading
 that is not an option of step.py's kernels (the others are: p[STRESS_DT], p[STRESS_AREA],
-p[RESTRUCTURE_WHEN]; step.py's docstring). With p[CONTACTS] = 1 the LAMMPS layer calls contact_step
-here instead of step.contact_step:
+p[RESTRUCTURE_WHEN]; step.py's docstring). With p[CONTACTS] = 1 the engine's entry (entry.py)
+calls contact_step here instead of step.contact_step:
 
   1. every touching pair's impact is solved from the states at the start of the step
      (nothing applied yet);

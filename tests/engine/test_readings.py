@@ -29,7 +29,7 @@ def packed(readings=None, sigma_u=200e6, dt=1e-7, mu=0.3, **opts):
 
 
 def resolve_reading(t, c, m, p, ws, broken):
-    """contacts[:m] under the readings of p, dispatched as the LAMMPS layer does: contacts prestep
+    """contacts[:m] under the readings of p, dispatched as engine/entry.py does: contacts prestep
     to engine.prestep, every other reading to step.resolve_contacts with the workspace.
     Returns (code, impacts, fallbacks)."""
     if p[params.CONTACTS] != 0.0:

@@ -1,0 +1,152 @@
+"""The one entry into the engine for the driver of a time loop (the LAMMPS layer): the work of
+a run and one call per LAMMPS callback, so that the driver moves arrays and picks no kernel.
+
+    Work        a run's scratch, made once from its tables, packed parameters and choices:
+                the kernel that resolves its steps (below), the touching-pair buffer,
+                restructuring's scratch, the Workspace of the section 9 readings, the energy
+                check's scratch and running totals
+    fly         initial_integrate: free flight and the local atoms' x (exchange.fly)
+    step        post_force: the step's touching pairs resolved by the run's kernel (StepResult)
+    warm_up     before a `run`: the kernels of the steps loaded from numba's cache
+with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
+given), apply_image_changes (exchange.py; image flags of the spheres a merge moved).
+
+The kernel of a run, chosen in Work from the parameters (params.py) and the energy check:
+    LITERAL   step.contact_step: docs/model.md section 6 as written (no workspace)
+    READING   step.reading_contact_step: the same loop with the options restructure step,
+              stress_dt step, stress_area one and a tables.Workspace
+    PRESTEP   prestep.contact_step: contacts prestep, its own algorithm (with the Workspace)
+    CHECKED   energy_check.resolve_checked: the literal rules one contact at a time, with each
+              impact's kinetic energy before and after (-var check_energy 1)
+A failure comes back as a code of tables.py (ERR_BONDS_FULL); what it means in terms of the
+options is the driver's to say.
+"""
+from typing import NamedTuple
+
+import numpy as np
+
+from . import params as P_
+from .contacts import NearPairs, candidate_pairs, near_pairs, touching
+from .energy_check import resolve_checked
+from .exchange import apply_image_changes, fly
+from .flight import kinetic_totals
+from .prestep import contact_step as prestep_contact_step
+from .step import contact_step, reading_contact_step
+from .tables import ERR_BONDS_FULL, OK, empty_tables, empty_workspace
+
+__all__ = ["Work", "StepResult", "step", "fly", "warm_up", "NearPairs", "apply_image_changes",
+           "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
+
+LITERAL, READING, PRESTEP, CHECKED = "literal", "reading", "prestep", "checked"
+ENERGY_ROUNDOFF = 1e-12  # relative KE rise of one impact that counts as a rise, not round-off
+
+
+def kernel_of(p, check_energy=False):
+    """The kernel that resolves the steps under the packed parameters p (module docstring).
+    The energy check replays the literal loop only: with a reading it would check another
+    algorithm than the one it claims to (options.py refuses the combination first)."""
+    if P_.literal_reading(p):
+        return CHECKED if check_energy else LITERAL
+    if check_energy:
+        raise ValueError("the energy check resolves the literal rules only, not a reading")
+    return PRESTEP if p[P_.CONTACTS] != 0.0 else READING
+
+
+class Work:
+    """The scratch of one run's contact steps, made once from its tables (only their size is
+    read) and packed parameters p, and kept between its `run` commands: the readings do not
+    change between them.
+
+    kind     the kernel of the run's steps (LITERAL, READING, PRESTEP or CHECKED)
+    buf      (M, 2) int64, the touching pairs of a step; reserve() gives it the candidates' rows
+    broken   (N,) bool, restructuring's scratch (False between steps)
+    log      (1, 6), the impact log of the kernels: no rows are written in a run (nlog_max 0)
+    ws       the tables.Workspace of READING and PRESTEP (O(N), clean between steps), or None
+    members, mark   (N,) int64 and bool: the energy check's scratch (CHECKED), or None
+    energy   (3,): impacts checked, rises above ENERGY_ROUNDOFF, largest relative change of
+             one impact's kinetic energy; `energy` continues the totals of a restart
+    """
+
+    __slots__ = ("kind", "buf", "broken", "log", "ws", "members", "mark", "energy")
+
+    def __init__(self, tables, p, check_energy=False, energy=None):
+        n = len(tables.rad)
+        self.kind = kernel_of(p, check_energy)
+        self.buf = np.zeros((0, 2), dtype=np.int64)
+        self.broken = np.zeros(n, dtype=np.bool_)
+        self.log = np.zeros((1, 6))
+        self.ws = empty_workspace(n) if self.kind in (READING, PRESTEP) else None
+        self.members = self.mark = None
+        if self.kind == CHECKED:
+            self.members = np.empty(n, dtype=np.int64)
+            self.mark = np.zeros(n, dtype=np.bool_)
+        self.energy = np.array([0.0, 0.0, -np.inf] if energy is None else energy,
+                               dtype=np.float64)
+
+    def reserve(self, npairs):
+        """Room in buf for the touching pairs among npairs candidates (after each new list)."""
+        if self.buf.shape[0] < npairs:
+            self.buf = np.zeros((npairs, 2), dtype=np.int64)
+
+
+class StepResult(NamedTuple):
+    """What one contact step tells its driver. P, ke and mass are the totals after the step's
+    impacts (flight.kinetic_totals), set only when impacts > 0 and code is OK (else zero)."""
+    code: int        # OK, or ERR_BONDS_FULL: a sphere had no bond slot left (tables.bonds)
+    impacts: int     # impacts resolved this step
+    P: np.ndarray    # (3,) total momentum, kg m/s
+    ke: float        # total kinetic energy, J
+    mass: float      # total mass, kg
+    fallbacks: int   # PRESTEP: clusters resolved sequentially instead (else 0)
+
+
+def step(tables, pairs, work, p):
+    """The contact step of post_force: the touching pairs among `pairs` (rows of tag - 1,
+    in (min, max) order; at most work.buf's rows) resolved in that order by the run's kernel,
+    under the packed parameters p. Returns a StepResult."""
+    kind = work.kind
+    if kind == LITERAL:
+        code, nimp, _, P, ke, mt = contact_step(tables, pairs, work.buf, p, work.broken,
+                                                work.log, 0)
+        return StepResult(code, nimp, P, ke, mt, 0)
+    if kind == READING:
+        code, nimp, _, P, ke, mt = reading_contact_step(tables, pairs, work.buf, p, work.broken,
+                                                        work.log, 0, work.ws)
+        return StepResult(code, nimp, P, ke, mt, 0)
+    if kind == PRESTEP:
+        code, nimp, _, P, ke, mt, nfall = prestep_contact_step(tables, pairs, work.buf, p,
+                                                               work.broken, work.ws)
+        return StepResult(code, nimp, P, ke, mt, nfall)
+    # CHECKED: a debug run; the touching pairs and the totals are separate calls here
+    m = touching(tables, pairs, work.buf) if len(pairs) else 0
+    code, nimp = OK, 0
+    if m:
+        code, nimp = resolve_checked(tables, work.buf, m, p, work.broken, work.log,
+                                     work.members, work.mark, work.energy, ENERGY_ROUNDOFF)
+    if nimp and code == OK:
+        P, ke, mt = kinetic_totals(tables)
+        return StepResult(code, nimp, P, ke, mt, 0)
+    return StepResult(code, nimp, np.zeros(3), 0.0, 0.0, 0)
+
+
+def warm_up(tables, work, p, x=None, tag=None, image=None):
+    """Call the run's per-step kernels once on a two-sphere dummy before the run: numba loads
+    their machine code from its cache at the first call (0.1-0.3 s together, measured), which
+    would otherwise land in the first step, inside LAMMPS's loop time. The run's tables and
+    work are not touched (the dummy has its own Work, of the same kind); x, tag, image:
+    LAMMPS's arrays, for the flight's and the image writer's variants (None: not loaded)."""
+    d = empty_tables(2, tables.bonds.shape[1], tables.box)
+    d.M[:], d.mass[:], d.rad[:], d.Ib[:] = 1.0, 1.0, 1e-9, 1.0
+    if x is not None and tag is not None and image is not None:
+        fly(d, 0.0, x, tag, image, 0)
+        apply_image_changes(d, tag, image, 0)
+    scratch = Work(d, p, work.kind == CHECKED)
+    none = np.zeros((0, 2), dtype=np.int64)
+    step(d, none, scratch, p)  # no pairs: loads the kernel and returns
+    if scratch.kind == CHECKED:  # step calls its kernels only once pairs touch
+        touching(d, none, scratch.buf)
+        resolve_checked(d, scratch.buf, 0, p, scratch.broken, scratch.log, scratch.members,
+                        scratch.mark, scratch.energy, ENERGY_ROUNDOFF)
+        kinetic_totals(d)
+    near_pairs(d, none, 0.0, none.copy())
+    candidate_pairs(np.array([[1.0, 2.0]]), 2)

@@ -1,0 +1,183 @@
+"""The one entry into the engine (lammps_agglom.engine.entry), without LAMMPS: Work picks the
+kernel from the packed parameters and the energy check, and entry.step is that kernel bit for
+bit (each kind's steps on a busy scene equal the kernel called directly on a copy of the same
+tables). The kinds' results differ where their algorithms do, so a dispatch to the wrong
+kernel fails here."""
+import copy
+
+import numpy as np
+import pytest
+
+from lammps_agglom.engine import entry, params, prestep, state
+from lammps_agglom.engine import step as kstep
+from lammps_agglom.engine.contacts import touching
+from lammps_agglom.engine.energy_check import resolve_checked
+from lammps_agglom.engine.flight import advance, kinetic_totals
+from lammps_agglom.engine.tables import empty_workspace
+
+from helpers import busy_tables
+
+NSTEPS = 40
+# kind -> (the reading it is run under, or None; -var check_energy)
+KINDS = {entry.LITERAL: (None, False), entry.READING: (("restructure", "step"), False),
+         entry.PRESTEP: (("contacts", "prestep"), False), entry.CHECKED: (None, True)}
+
+
+def with_reading(p, reading):
+    """p with one docs/model.md section 9 reading set, as pack_params stores it."""
+    p = p.copy()
+    if reading is not None:
+        name, value = reading
+        p[params.READING_INDEX[name]] = float(params.READING_CHOICES[name].index(value))
+    return p
+
+
+def copied(t):
+    return state.Tables(*[copy.deepcopy(a) for a in t])
+
+
+def direct(kind, t, cand, buf, p, n):
+    """A stepper that calls the kernel of `kind` itself, with scratch of its own: what the
+    LAMMPS layer did before engine/entry.py. Returns a function of the tables' step ->
+    (code, impacts, P, ke, mass, fallbacks), and the energy-check totals it keeps."""
+    broken, log = np.zeros(n, dtype=np.bool_), np.zeros((1, 6))
+    ws = empty_workspace(n)
+    en = np.array([0.0, 0.0, -np.inf])
+    members, mark = np.empty(n, dtype=np.int64), np.zeros(n, dtype=np.bool_)
+
+    def one():
+        if kind == entry.LITERAL:
+            code, nimp, _, P, ke, mt = kstep.contact_step(t, cand, buf, p, broken, log, 0)
+            return code, nimp, P, ke, mt, 0
+        if kind == entry.READING:
+            code, nimp, _, P, ke, mt = kstep.reading_contact_step(t, cand, buf, p, broken, log,
+                                                                  0, ws)
+            return code, nimp, P, ke, mt, 0
+        if kind == entry.PRESTEP:
+            code, nimp, _, P, ke, mt, nfall = prestep.contact_step(t, cand, buf, p, broken, ws)
+            return code, nimp, P, ke, mt, nfall
+        m = touching(t, cand, buf)
+        code, nimp = resolve_checked(t, buf, m, p, broken, log, members, mark, en, 1e-12)
+        if nimp:
+            return (code, nimp) + tuple(kinetic_totals(t)) + (0,)
+        return code, nimp, np.zeros(3), 0.0, 0.0, 0
+    return one, en
+
+
+def run_both(kind):
+    """NSTEPS busy steps through entry.step and through the kernel called directly, from one
+    state: (tables through entry, tables direct, the Work, impacts in all)."""
+    t, p0, cand, dt = busy_tables()
+    reading, check = KINDS[kind]
+    p = with_reading(p0, reading)
+    u = copied(t)
+    n = len(t.rad)
+    work = entry.Work(t, p, check)
+    work.reserve(len(cand))
+    assert work.kind == kind
+    one, en = direct(kind, u, cand, np.zeros((len(cand), 2), dtype=np.int64), p, n)
+    nimp = 0
+    for _ in range(NSTEPS):
+        advance(t, dt)
+        advance(u, dt)
+        got = entry.step(t, cand, work, p)
+        want = one()
+        assert got.code == want[0] == entry.OK
+        assert (got.impacts, got.fallbacks) == (want[1], want[5])
+        if got.impacts:
+            assert np.array_equal(got.P, want[2]) and (got.ke, got.mass) == want[3:5]
+        nimp += got.impacts
+    for f in state.Tables._fields:
+        assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+    if kind == entry.CHECKED:
+        assert np.array_equal(work.energy, en)
+    return t, work, nimp
+
+
+@pytest.fixture(scope="module")
+def runs():
+    return {kind: run_both(kind) for kind in KINDS}
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_step_is_the_kernel_its_work_picked(runs, kind):
+    t, work, nimp = runs[kind]
+    assert nimp > 50 and t.count[state.ADHESIONS] > 0
+    # only the energy check counts the impacts it checked
+    assert work.energy[0] == (nimp if kind == entry.CHECKED else 0)
+    assert (work.ws is not None) == (kind in (entry.READING, entry.PRESTEP))
+
+
+def test_the_kinds_are_different_kernels(runs):
+    """The busy scene tells the kernels apart: restructure step and contacts prestep end in
+    other states than the literal rules, which the energy check replays bit for bit."""
+    final = {kind: runs[kind][0] for kind in KINDS}
+
+    def same(a, b):
+        return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in state.Tables._fields)
+    assert same(final[entry.LITERAL], final[entry.CHECKED])
+    assert not same(final[entry.LITERAL], final[entry.READING])
+    assert not same(final[entry.LITERAL], final[entry.PRESTEP])
+    assert not same(final[entry.READING], final[entry.PRESTEP])
+
+
+def test_kernel_choice():
+    _, p, _, _ = busy_tables()
+    assert entry.kernel_of(p) == entry.LITERAL
+    assert entry.kernel_of(p, check_energy=True) == entry.CHECKED
+    for name in ("restructure", "stress_dt", "stress_area"):
+        assert entry.kernel_of(with_reading(p, (name, params.READING_CHOICES[name][1]))) \
+            == entry.READING
+    pre = with_reading(p, ("contacts", "prestep"))
+    assert entry.kernel_of(pre) == entry.PRESTEP
+    with pytest.raises(ValueError):
+        entry.kernel_of(pre, check_energy=True)
+
+
+def test_energy_totals_continue_from_a_restart():
+    t, p, _, _ = busy_tables()
+    work = entry.Work(t, p, True, energy=[3.0, 0.0, 1e-16])
+    assert work.energy.dtype == np.float64 and list(work.energy) == [3.0, 0.0, 1e-16]
+    assert list(entry.Work(t, p).energy) == [0.0, 0.0, -np.inf]
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_a_full_bond_list_is_the_code(kind):
+    """A sphere with no bond slot left: the step says ERR_BONDS_FULL (the layer's message)."""
+    t, p0, cand, dt = busy_tables(max_bonds=1)
+    reading, check = KINDS[kind]
+    p = with_reading(p0, reading)
+    work = entry.Work(t, p, check)
+    work.reserve(len(cand))
+    for _ in range(NSTEPS):
+        advance(t, dt)
+        res = entry.step(t, cand, work, p)
+        if res.code != entry.OK:
+            break
+    assert res.code == entry.ERR_BONDS_FULL
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_warm_up_leaves_the_run_alone(kind):
+    t, p0, cand, _ = busy_tables()
+    reading, check = KINDS[kind]
+    p = with_reading(p0, reading)
+    work = entry.Work(t, p, check)
+    u = copied(t)
+    before = {k: copy.deepcopy(getattr(work, k)) for k in entry.Work.__slots__}
+    n = len(t.rad)
+    x, tag = np.zeros((n, 3)), np.arange(1, n + 1, dtype=np.int32)
+    image = np.full(n, (512 << 20) | (512 << 10) | 512, dtype=np.int32)
+    entry.warm_up(t, work, p, x, tag, image)
+    entry.warm_up(t, work, p)
+    for f in state.Tables._fields:
+        assert np.array_equal(getattr(t, f), getattr(u, f)), f
+    for k, v in before.items():
+        now = getattr(work, k)
+        if k == "ws" and v is not None:
+            assert all(np.array_equal(a, b) for a, b in zip(now, v)), k
+        elif isinstance(v, np.ndarray):
+            assert np.array_equal(now, v), k
+        else:
+            assert now == v, k
+    assert not x.any()  # the dummy has no local atoms
