@@ -1,7 +1,8 @@
 """The LAMMPS layer: the one part of the package that talks to LAMMPS. It wires a run (the
 commands, the callback mechanism), checks what LAMMPS and the -vars give before the run,
 moves arrays between LAMMPS and the engine, and writes the outputs; the physics is the
-engine's (lammps_agglom.engine), which this layer calls and never imports LAMMPS into.
+engine's (lammps_agglom.engine), which this layer steps through its one entry (engine/entry.py:
+the kernel of each step is the engine's choice) and never imports LAMMPS into.
 
 Used from inputs/agglom.in (see inputs/README.md):
     python agglom_setup ...      commands.setup: read and validate -var values (RunOptions),
@@ -14,9 +15,8 @@ Used from inputs/agglom.in (see inputs/README.md):
 Modules (docs/api.md): commands.py (the three invoked commands), fix.py (the time loop's
 callbacks), run.py (the Run and its handle), lib.py (LAMMPS access, the failure path),
 checks.py (the checks before the box exists), atoms.py (per-atom arrays, candidates),
-resolve.py (the one engine dispatch), restart.py, output.py, backend.py (which callback
-mechanism), wiring.py (the commands of a run, for both mechanisms), external.py (the run
-through fix external).
+restart.py, output.py, backend.py (which callback mechanism), wiring.py (the commands of a
+run, for both mechanisms), external.py (the run through fix external), lock.py (the run lock).
 """
 from .commands import create_scene, finish, setup
 from .fix import (AgglomFix, post_force, v_aggregates, v_done, v_impacts, v_ke_ratio, v_Qa,

@@ -142,7 +142,6 @@ def rebuild_candidates(lmp, run):
         local = np.concatenate(run.comm.allgather(local))
     cand = candidate_pairs(local, len(run.tables.rad))
     run.cand = cand
-    if run.buf.shape[0] < len(cand):
-        run.buf = np.zeros((len(cand), 2), dtype=np.int64)
+    run.work.reserve(len(cand))
     run.near.new_candidates(len(cand))
     run.rebuilds += 1

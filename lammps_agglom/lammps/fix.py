@@ -11,9 +11,8 @@ import time
 
 import numpy as np
 
+from ..engine import entry
 from ..engine import params as kparams
-from ..engine.contacts import NearPairs
-from ..engine.exchange import apply_image_changes, fly
 from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
 from ..engine.state import ADHESIONS
@@ -23,7 +22,6 @@ from . import output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
 from .lib import AgglomError, comm_of, lmp_of, os_error_text, rank, say
-from .resolve import Resolver
 
 NEAR_MARGIN = 0.2  # near-pair margin, largest radii (contacts.NearPairs; docs/engine.md)
 
@@ -71,7 +69,7 @@ class AgglomFix:
             fault_point("move", r, self.lmp)
             if r.atoms is None:
                 r.atoms = atom_views(self.lmp)
-            r.near.moved(fly(r.tables, r.dt, *r.atoms))
+            r.near.moved(entry.fly(r.tables, r.dt, *r.atoms))
             check_positions(r, self.lmp)
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
@@ -83,8 +81,8 @@ class AgglomFix:
 
 
 def init_run(lmp, r):
-    """Before each `run` command: the kernels' parameters, communicator, work arrays; at
-    the first, the reference totals and history.csv."""
+    """Before each `run` command: the kernels' parameters, communicator, the near-pair list; at
+    the first, the engine's work (entry.Work), the reference totals and history.csv."""
     if r is None:
         raise AgglomError("agglom_setup was not run: use inputs/agglom.in as the template")
     if r.tables is None:
@@ -97,16 +95,13 @@ def init_run(lmp, r):
     r.comm = comm_of(lmp)
     r.rank = lmp.extract_setting("world_rank")
     r.nranks = lmp.extract_setting("world_size")
-    n = len(t.rad)
-    if r.broken is None:
-        r.broken = np.zeros(n, dtype=np.bool_)
-        r.log = np.zeros((1, 6))
-    if r.energy is None:
-        r.energy = np.array([0.0, 0.0, -np.inf])
-    if r.resolver is None:
-        r.resolver = Resolver(r)
+    if r.work is None:
+        # once: the kernel follows from the readings, options of the whole run; a resumed
+        # run's energy check goes on from its restart's totals
+        r.work = entry.Work(t, r.params, opts.check_energy,
+                            None if r.resume is None else r.resume["energy"])
     r.cand = None
-    r.near = NearPairs(NEAR_MARGIN * r.rmax)
+    r.near = entry.NearPairs(NEAR_MARGIN * r.rmax)
     r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
     r.adhesions_seen = t.count[ADHESIONS]
     t.audit[AUDIT_ON] = 1.0 if os.environ.get(AUDIT_ENV, "0") == "1" else 0.0
@@ -120,9 +115,9 @@ def init_run(lmp, r):
         r.hist_every = max(1, r.nsteps // 100)  # at least every 1 % of the run
         output.start_history(r)
         output.history_row(r, r.step0)
-    r.buf = np.zeros((0, 2), dtype=np.int64)
     npy = lmp.numpy
-    r.resolver.warm_up(npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"))
+    entry.warm_up(t, r.work, r.params, npy.extract_atom("x"), npy.extract_atom("id"),
+                  npy.extract_atom("image"))
     r.freeze_heap()  # no full garbage collection of the set-up's objects in the time loop
 
 
@@ -259,17 +254,21 @@ def _post_force(lmp, r):
         restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     pairs = r.near.pairs(t, r.cand)
     step = lmp.extract_global("ntimestep")
-    nimp, P, ke, mt = r.resolver.step(pairs)
-    if nimp:
-        check_totals(r, P, ke, step)
+    res = entry.step(t, pairs, r.work, r.params)
+    if res.code == entry.ERR_BONDS_FULL:
+        raise AgglomError(f"a sphere reached -var max_bonds {opts.max_bonds} bonds; "
+                          "raise -var max_bonds (polydisperse scenes need more)")
+    r.fallbacks += res.fallbacks
+    if res.impacts:
+        check_totals(r, res.P, res.ke, step)
         # only a merge re-images spheres: look for image changes after adhesions only (the
         # scan of every sphere's change costs 24 us at 10^4)
         if t.count[ADHESIONS] != r.adhesions_seen and t.imgdelta.any():
-            apply_image_changes(t, lmp.numpy.extract_atom("id"), lmp.numpy.extract_atom("image"),
-                                lmp.extract_global("nlocal"))
+            entry.apply_image_changes(t, lmp.numpy.extract_atom("id"),
+                                      lmp.numpy.extract_atom("image"), lmp.extract_global("nlocal"))
             t.imgdelta[:] = 0
         r.adhesions_seen = t.count[ADHESIONS]
-        r.ke = ke - 0.5 * np.dot(P, P) / mt
+        r.ke = res.ke - 0.5 * np.dot(res.P, res.P) / res.mass
     if t.audit[AUDIT_ON]:
         # the bookkeeping audit (engine/audit.py): every local atom's image flags against the
         # unwrapped centres, once the step's image changes have reached LAMMPS

@@ -132,8 +132,9 @@ def summary(run, step):
         # largest relative deviations from the records rebuilt from their members
         out["record_audit"] = {name: float(v) for name, v in zip(AUDIT_NAMES[1:], t.audit[1:])}
     if opts.check_energy:
-        out.update(energy_checked_impacts=int(run.energy[0]), energy_rises=int(run.energy[1]),
-                   max_energy_change=float(run.energy[2]))
+        en = run.work.energy  # the energy check's totals (engine/entry.py Work)
+        out.update(energy_checked_impacts=int(en[0]), energy_rises=int(en[1]),
+                   max_energy_change=float(en[2]))
     out.update(stop_record(run))
     return out
 

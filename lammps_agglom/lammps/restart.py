@@ -154,7 +154,7 @@ def snapshot(run, step):
                 pscale=float(run.pscale), lscale=float(run.lscale), ke=float(run.ke),
                 step0=int(run.step0), hist_every=int(run.hist_every),
                 last_hist=run.last_hist, rebuilds=int(run.rebuilds),
-                energy=[float(x) for x in run.energy],
+                energy=[float(x) for x in run.work.energy],
                 wall_seconds=run.wall_prev + time.time() - run.wall0, history=history,
                 dump_every=int(run.opts.dump_every))
 
@@ -302,7 +302,6 @@ def resume(lmp, run):
     run.ke0, run.mtot, run.pscale = side["ke0"], side["mtot"], side["pscale"]
     run.lscale, run.ke, run.step0 = side["lscale"], side["ke"], side["step0"]
     run.hist_every, run.rebuilds = side["hist_every"], side["rebuilds"]
-    run.energy = np.array(side["energy"])
     run.wall0, run.wall_prev = time.time(), side["wall_seconds"]
     if side["last_hist"] is not None:
         run.last_hist = side["last_hist"]

@@ -38,13 +38,12 @@ class Run:
         self.pending = None          # a restart sidecar waiting for LAMMPS to close its file
         self.committed = []          # restart files this run wrote and keeps
         self.dt = d["dt"]
-        self.params = self.comm = self.resolver = None
+        self.params = self.comm = None
+        self.work = None             # engine/entry.py Work: the kernel and scratch of the steps
         self.rank, self.nranks = 0, 1
-        self.broken = self.log = None
-        self.energy = None           # check_energy: impacts checked, rises, largest change
         self.wall_prev = 0.0         # wall seconds of the runs this one resumes
         self.wall0 = None
-        self.cand = self.near = self.atoms = self.buf = None
+        self.cand = self.near = self.atoms = None
         self.nbuild = None
         self.adhesions_seen = 0
         self.P0 = self.L0 = None     # totals at the start: momentum, angular momentum

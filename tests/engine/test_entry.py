@@ -3,7 +3,9 @@ kernel from the packed parameters and the energy check, and entry.step is that k
 bit (each kind's steps on a busy scene equal the kernel called directly on a copy of the same
 tables). The kinds' results differ where their algorithms do, so a dispatch to the wrong
 kernel fails here."""
+import ast
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -181,3 +183,20 @@ def test_warm_up_leaves_the_run_alone(kind):
         else:
             assert now == v, k
     assert not x.any()  # the dummy has no local atoms
+
+
+LAYER = Path(entry.__file__).resolve().parents[1] / "lammps"
+
+
+def test_the_lammps_layer_steps_through_the_entry_only():
+    """No module of lammps_agglom/lammps imports a contact kernel's module: the choice of
+    kernel is the engine's (entry.Work)."""
+    kernels = {"step", "prestep", "energy_check"}
+    for path in LAYER.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                mod = node.module.split(".")
+                if "engine" in mod:
+                    below = mod[mod.index("engine") + 1:]
+                    names = below or [a.name for a in node.names]
+                    assert not kernels & set(names), (path.name, node.module)

@@ -104,6 +104,24 @@ def test_resumed_run_equals_uninterrupted(uninterrupted, tmp_path, np_):
         assert np.abs(unwrap(x) - unwrap(y)).max() < 1e-8
 
 
+def test_resumed_energy_check_goes_on_from_its_restart(tmp_path):
+    """-var check_energy 1 across a restart: the resumed run's energy check continues the
+    totals of its sidecar (engine/entry.py Work), so that its summary is the uninterrupted
+    run's, every impact checked once."""
+    full, resumed = tmp_path / "full", tmp_path / "resumed"
+    full.mkdir()
+    resumed.mkdir()
+    scene = dict(SCENE, check_energy=1, restart_every=100)
+    _, ref = run_lmp(full, "agglom.in", scene)
+    k = (ref["steps"] // 100) * 100 - 100
+    side = json.loads((full / f"restart.agglom.{k}.json").read_text())
+    assert 0 < side["energy"][0] < ref["energy_checked_impacts"] == ref["impacts"]
+    for f in (f"restart.agglom.{k}", f"restart.agglom.{k}.json", "history.csv"):
+        shutil.copy(full / f, resumed / f)
+    _, s = run_lmp(resumed, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
+    assert_same_summary(ref, s)
+
+
 def unwrap(frame, L=2e-3):
     """Unwrapped positions (n, 3) [m] of a dump frame from x y z and the image flags."""
     return np.stack([frame[c] + frame["i" + c] * L for c in "xyz"], axis=1)
