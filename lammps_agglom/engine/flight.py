@@ -4,29 +4,30 @@ import numpy as np
 from .jit import inline, kernel
 
 @inline
-def place_sphere(t, a, s):
-    """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
-    h = X - G c, kept by update_frame). Returns the squared distance it moved, m^2."""
+def _place(t, origin, linear, a, s):
+    """Centre of sphere s of aggregate slot a as origin[a] + linear[a] off[s] (m), written to
+    pos; returns the squared distance it moved, m^2."""
     moved = 0.0
     for r in range(3):
-        c = t.h[a, r] + (t.G[a, r, 0] * t.off[s, 0] + t.G[a, r, 1] * t.off[s, 1]
-                         + t.G[a, r, 2] * t.off[s, 2])
+        c = origin[a, r] + (linear[a, r, 0] * t.off[s, 0] + linear[a, r, 1] * t.off[s, 1]
+                            + linear[a, r, 2] * t.off[s, 2])
         moved += (c - t.pos[s, r]) ** 2
         t.pos[s, r] = c
     return moved
 
 
 @inline
+def place_sphere(t, a, s):
+    """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
+    h = X - G c, kept by update_frame). Returns the squared distance it moved, m^2."""
+    return _place(t, t.h, t.G, a, s)
+
+
+@inline
 def place_sphere_plain(t, a, s):
     """place_sphere for a body whose frame is plain (Tables.plain: G = Q, h = X to the last
     bit): c = X + Q off, without reading G and h. Returns the squared distance it moved, m^2."""
-    moved = 0.0
-    for r in range(3):
-        c = t.X[a, r] + (t.Q[a, r, 0] * t.off[s, 0] + t.Q[a, r, 1] * t.off[s, 1]
-                         + t.Q[a, r, 2] * t.off[s, 2])
-        moved += (c - t.pos[s, r]) ** 2
-        t.pos[s, r] = c
-    return moved
+    return _place(t, t.X, t.Q, a, s)
 
 
 @inline
