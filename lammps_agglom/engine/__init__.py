@@ -21,6 +21,8 @@ Data flow of a step (one module each):
     entry.py     the one entry of a driver (the LAMMPS layer): a run's Work, the kernel of its
                  steps chosen from the parameters, and one call per callback (fly, step,
                  warm_up)
+    calls.py     the kernels entry.py calls every step, given the tables behind one reference
+                 (a call from Python unboxes a TablesRef in 1 us, a Tables in 8)
 Checks, off the normal path:
     audit.py         the bookkeeping audit (AGGLOM_AUDIT_RECORDS=1): records rebuilt from
                      their members and compared after every event

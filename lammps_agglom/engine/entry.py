@@ -5,11 +5,13 @@ a run and one call per LAMMPS callback, so that the driver moves arrays and pick
                 the kernel that resolves its steps (below), the touching-pair buffer,
                 restructuring's scratch, the Workspace of the section 9 readings, the energy
                 check's scratch and running totals
-    fly         initial_integrate: free flight and the local atoms' x (exchange.fly)
+    fly         initial_integrate: free flight and the local atoms' x (exchange.fly), and
+                whether every x written is finite
     step        post_force: the step's touching pairs resolved by the run's kernel (StepResult)
+    apply_image_changes   post_force, after adhesions: image flags of the spheres a merge moved
     warm_up     before a `run`: the kernels of the steps loaded from numba's cache
 with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
-given), apply_image_changes (exchange.py; image flags of the spheres a merge moved).
+given).
 
 The kernel of a run, chosen in Work from the parameters (params.py) and the energy check:
     LITERAL   step.contact_step: docs/model.md section 6 as written (no workspace)
@@ -19,20 +21,21 @@ The kernel of a run, chosen in Work from the parameters (params.py) and the ener
     CHECKED   energy_check.resolve_checked: the literal rules one contact at a time, with each
               impact's kinetic energy before and after (-var check_energy 1)
 A failure comes back as a code of tables.py (ERR_BONDS_FULL); what it means in terms of the
-options is the driver's to say.
+options is the driver's to say. The per-step calls hand the kernels the run's tables behind
+one reference (Work.ref, through engine/calls.py): unboxing the 35 arrays of a Tables costs
+about 8 us a call from Python, the reference 1 us.
 """
 from typing import NamedTuple
 
 import numpy as np
 
 from . import params as P_
+from .calls import (apply_image_changes_ref, contact_step_ref, fly_ref,
+                    prestep_contact_step_ref, reading_contact_step_ref)
 from .contacts import NearPairs, candidate_pairs, near_pairs, touching
 from .energy_check import resolve_checked
-from .exchange import apply_image_changes, fly
 from .flight import kinetic_totals
-from .prestep import contact_step as prestep_contact_step
-from .step import contact_step, reading_contact_step
-from .tables import ERR_BONDS_FULL, OK, empty_tables, empty_workspace
+from .tables import ERR_BONDS_FULL, OK, as_ref, empty_tables, empty_workspace
 
 __all__ = ["Work", "StepResult", "step", "fly", "warm_up", "NearPairs", "apply_image_changes",
            "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
@@ -53,10 +56,11 @@ def kernel_of(p, check_energy=False):
 
 
 class Work:
-    """The scratch of one run's contact steps, made once from its tables (only their size is
-    read) and packed parameters p, and kept between its `run` commands: the readings do not
-    change between them.
+    """The scratch of one run's steps, made once from its tables and packed parameters p, and
+    kept between its `run` commands: the readings do not change between them.
 
+    tables   the run's tables; ref: the same arrays behind one TablesRef, what the per-step
+             calls hand the kernels
     kind     the kernel of the run's steps (LITERAL, READING, PRESTEP or CHECKED)
     buf      (M, 2) int64, the touching pairs of a step; reserve() gives it the candidates' rows
     broken   (N,) bool, restructuring's scratch (False between steps)
@@ -67,10 +71,13 @@ class Work:
              one impact's kinetic energy; `energy` continues the totals of a restart
     """
 
-    __slots__ = ("kind", "buf", "broken", "log", "ws", "members", "mark", "energy")
+    __slots__ = ("tables", "ref", "kind", "buf", "broken", "log", "ws", "members", "mark",
+                 "energy")
 
     def __init__(self, tables, p, check_energy=False, energy=None):
         n = len(tables.rad)
+        self.tables = tables
+        self.ref = as_ref(tables)
         self.kind = kernel_of(p, check_energy)
         self.buf = np.zeros((0, 2), dtype=np.int64)
         self.broken = np.zeros(n, dtype=np.bool_)
@@ -103,19 +110,20 @@ class StepResult(NamedTuple):
 def step(tables, pairs, work, p):
     """The contact step of post_force: the touching pairs among `pairs` (rows of tag - 1,
     in (min, max) order; at most work.buf's rows) resolved in that order by the run's kernel,
-    under the packed parameters p. Returns a StepResult."""
+    under the packed parameters p. `tables` are work's (Work.tables). Returns a StepResult."""
     kind = work.kind
+    tr = _ref(tables, work)
     if kind == LITERAL:
-        code, nimp, _, P, ke, mt = contact_step(tables, pairs, work.buf, p, work.broken,
-                                                work.log, 0)
+        code, nimp, _, P, ke, mt = contact_step_ref(tr, pairs, work.buf, p, work.broken,
+                                                    work.log, 0)
         return StepResult(code, nimp, P, ke, mt, 0)
     if kind == READING:
-        code, nimp, _, P, ke, mt = reading_contact_step(tables, pairs, work.buf, p, work.broken,
-                                                        work.log, 0, work.ws)
+        code, nimp, _, P, ke, mt = reading_contact_step_ref(tr, pairs, work.buf, p,
+                                                            work.broken, work.log, 0, work.ws)
         return StepResult(code, nimp, P, ke, mt, 0)
     if kind == PRESTEP:
-        code, nimp, _, P, ke, mt, nfall = prestep_contact_step(tables, pairs, work.buf, p,
-                                                               work.broken, work.ws)
+        code, nimp, _, P, ke, mt, nfall = prestep_contact_step_ref(tr, pairs, work.buf, p,
+                                                                   work.broken, work.ws)
         return StepResult(code, nimp, P, ke, mt, nfall)
     # CHECKED: a debug run; the touching pairs and the totals are separate calls here
     m = touching(tables, pairs, work.buf) if len(pairs) else 0
@@ -129,6 +137,27 @@ def step(tables, pairs, work, p):
     return StepResult(code, nimp, np.zeros(3), 0.0, 0.0, 0)
 
 
+def _ref(tables, work):
+    """work's reference to `tables`: they must be the tables work was made from (a Work is
+    made once per run, from the run's tables)."""
+    if tables is not work.tables:
+        raise ValueError("entry: these tables are not the ones this Work was made from")
+    return work.ref
+
+
+def fly(tables, work, dt, x, tag, image, nlocal):
+    """initial_integrate: free flight over dt (s) and the local atoms' x written from the
+    unwrapped positions (LAMMPS's x, tag and image, nlocal of them). Returns (bound on the
+    distance any sphere moved, m; whether every x written is finite)."""
+    return fly_ref(_ref(tables, work), dt, x, tag, image, nlocal)
+
+
+def apply_image_changes(tables, work, tag, image, nlocal):
+    """After a step whose merges re-imaged spheres: their pending image-flag changes
+    (Tables.imgdelta) added to the local atoms' flags."""
+    apply_image_changes_ref(_ref(tables, work), tag, image, nlocal)
+
+
 def warm_up(tables, work, p, x=None, tag=None, image=None):
     """Call the run's per-step kernels once on a two-sphere dummy before the run: numba loads
     their machine code from its cache at the first call (0.1-0.3 s together, measured), which
@@ -137,10 +166,10 @@ def warm_up(tables, work, p, x=None, tag=None, image=None):
     LAMMPS's arrays, for the flight's and the image writer's variants (None: not loaded)."""
     d = empty_tables(2, tables.bonds.shape[1], tables.box)
     d.M[:], d.mass[:], d.rad[:], d.Ib[:] = 1.0, 1.0, 1e-9, 1.0
-    if x is not None and tag is not None and image is not None:
-        fly(d, 0.0, x, tag, image, 0)
-        apply_image_changes(d, tag, image, 0)
     scratch = Work(d, p, work.kind == CHECKED)
+    if x is not None and tag is not None and image is not None:
+        fly(d, scratch, 0.0, x, tag, image, 0)
+        apply_image_changes(d, scratch, tag, image, 0)
     none = np.zeros((0, 2), dtype=np.int64)
     step(d, none, scratch, p)  # no pairs: loads the kernel and returns
     if scratch.kind == CHECKED:  # step calls its kernels only once pairs touch

@@ -28,21 +28,32 @@ def encode_image(ix, iy, iz):
 @kernel
 def fly(t, dt, x, tag, image, nlocal):
     """Free flight over dt (s) and the local atoms' x written, in one compiled call. Returns
-    advance's bound on the distance any sphere moved (m)."""
+    advance's bound on the distance any sphere moved (m), and whether every x written is
+    finite (write_positions)."""
     moved = advance(t, dt)
-    write_positions(t, x, tag, image, nlocal)
-    return moved
+    return moved, write_positions(t, x, tag, image, nlocal)
 
 
 @kernel
 def write_positions(t, x, tag, image, nlocal):
-    """x of the local atoms from the unwrapped table positions: x = pos - image * box."""
+    """x of the local atoms from the unwrapped table positions: x = pos - image * box.
+    Returns whether every coordinate written is finite: a NaN would end LAMMPS at its next
+    neighbor build, so the driver checks this flag; x - x is 0 exactly for a finite x and NaN
+    otherwise, a test per atom without a dependency between atoms (a running sum of the
+    coordinates, or numpy's afterwards, cost 10-14 us a step at 10^4)."""
+    finite = True
     for k in range(nlocal):
         s = tag[k] - 1
         ix, iy, iz = decode_image(image[k])
-        x[k, 0] = t.pos[s, 0] - ix * t.box[0]
-        x[k, 1] = t.pos[s, 1] - iy * t.box[1]
-        x[k, 2] = t.pos[s, 2] - iz * t.box[2]
+        x0 = t.pos[s, 0] - ix * t.box[0]
+        x1 = t.pos[s, 1] - iy * t.box[1]
+        x2 = t.pos[s, 2] - iz * t.box[2]
+        x[k, 0] = x0
+        x[k, 1] = x1
+        x[k, 2] = x2
+        if not (x0 - x0 == 0.0 and x1 - x1 == 0.0 and x2 - x2 == 0.0):
+            finite = False
+    return finite
 
 
 @kernel

@@ -17,7 +17,7 @@ import numpy as np
 from numba import types
 from numba.experimental import structref
 
-from .jit import kernel
+from .jit import inline, kernel
 
 # Counters in Tables.count. RESTRUCTURE_SCANS / RESTRUCTURE_SKIPPED: pre-impact bodies whose
 # members docs/model.md section 5 tested / whose test the bound of docs/model.md section 10
@@ -100,21 +100,34 @@ class TablesRefType(types.StructRef):
 
 
 class TablesRef(structref.StructRefProxy):
-    """The same arrays as a Tables, behind one reference, for use inside the kernels only."""
+    """The same arrays as a Tables, behind one reference: what kernels hand their helpers,
+    and what the driver hands the kernels it calls every step (engine/calls.py)."""
 
 
-structref.define_constructor(TablesRef, TablesRefType, list(Tables._fields))
+# boxed too: a Python caller keeps one (entry.Work.ref) and passes it to compiled code
+structref.define_proxy(TablesRef, TablesRefType, list(Tables._fields))
 
 
 @kernel
 def as_ref(t):
     """Tables -> TablesRef over the same arrays (no copy). Kernels pass this on to their
-    helpers: handing a 34-array tuple to a compiled function costs 34 reference-count
+    helpers: handing a 35-array tuple to a compiled function costs 35 reference-count
     updates each way (about 0.4 us a call for 24, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
                      t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
                      t.Ib, t.P, t.c, t.G, t.h, t.plain, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
                      t.mass_unit, t.audit, t.scratch, t.search)
+
+
+@inline
+def tables_of(r):
+    """TablesRef -> Tables over the same arrays (no copy), inside compiled code: the inverse
+    of as_ref. A hot loop reads the tuple's arrays from registers; through the reference each
+    read reloads the array from the struct (free flight at 10^4 took 170 against 80 us)."""
+    return Tables(r.pos, r.rad, r.mass, r.agg, r.off, r.nxt, r.prv, r.bonds, r.nbond,
+                  r.imgdelta, r.size, r.head, r.tail, r.Mq, r.M, r.X, r.V, r.W, r.L, r.Q,
+                  r.Ib, r.P, r.c, r.G, r.h, r.plain, r.reach, r.bond_ratio, r.count, r.dL_img,
+                  r.box, r.mass_unit, r.audit, r.scratch, r.search)
 
 
 def mass_unit_of(masses):

@@ -69,8 +69,10 @@ class AgglomFix:
             fault_point("move", r, self.lmp)
             if r.atoms is None:
                 r.atoms = atom_views(self.lmp)
-            r.near.moved(entry.fly(r.tables, r.dt, *r.atoms))
-            check_positions(r, self.lmp)
+            moved, finite = entry.fly(r.tables, r.work, r.dt, *r.atoms)
+            r.near.moved(moved)
+            if not finite:
+                nonfinite_positions(r, self.lmp)
         except Exception as exc:
             # raising here would stop this rank alone (LAMMPS's error->all in fix python/move
             # waits for the others, which wait in post_force's gather): hand it to post_force
@@ -166,14 +168,12 @@ def nonfinite_error(r, what, value, step):
                        f"on; {cause}; its files hold the steps before")
 
 
-def check_positions(r, lmp):
-    """After the flight: LAMMPS's x of the local atoms must be finite. A NaN there would end
-    LAMMPS at its next neighbor build ("Non-numeric atom coords", an MPI abort), so the
+def nonfinite_positions(r, lmp):
+    """The flight wrote a non-finite x for a local atom (entry.fly's flag). A NaN there would
+    end LAMMPS at its next neighbor build ("Non-numeric atom coords", an MPI abort), so the
     coordinates are zeroed and the error handed to post_force, which stops the run."""
     x, nlocal = r.atoms[0], r.atoms[3]
-    total = float(np.sum(x[:nlocal]))  # a sum: NaN and inf carry through it, cheaply
-    if np.isfinite(total):
-        return
+    total = float(np.sum(x[:nlocal]))  # a sum: NaN and inf carry through it
     bad = ~np.isfinite(x[:nlocal])
     x[:nlocal][bad] = 0.0
     raise nonfinite_error(r, "the positions", "nan" if np.isnan(total) else total,
@@ -264,7 +264,7 @@ def _post_force(lmp, r):
         # only a merge re-images spheres: look for image changes after adhesions only (the
         # scan of every sphere's change costs 24 us at 10^4)
         if t.count[ADHESIONS] != r.adhesions_seen and t.imgdelta.any():
-            entry.apply_image_changes(t, lmp.numpy.extract_atom("id"),
+            entry.apply_image_changes(t, r.work, lmp.numpy.extract_atom("id"),
                                       lmp.numpy.extract_atom("image"), lmp.extract_global("nlocal"))
             t.imgdelta[:] = 0
         r.adhesions_seen = t.count[ADHESIONS]

@@ -166,7 +166,9 @@ def test_warm_up_leaves_the_run_alone(kind):
     p = with_reading(p0, reading)
     work = entry.Work(t, p, check)
     u = copied(t)
-    before = {k: copy.deepcopy(getattr(work, k)) for k in entry.Work.__slots__}
+    # the tables themselves (Work.tables, and Work.ref over the same arrays) are compared below
+    before = {k: copy.deepcopy(getattr(work, k)) for k in entry.Work.__slots__
+              if k not in ("tables", "ref")}
     n = len(t.rad)
     x, tag = np.zeros((n, 3)), np.arange(1, n + 1, dtype=np.int32)
     image = np.full(n, (512 << 20) | (512 << 10) | 512, dtype=np.int32)
@@ -174,6 +176,7 @@ def test_warm_up_leaves_the_run_alone(kind):
     entry.warm_up(t, work, p)
     for f in state.Tables._fields:
         assert np.array_equal(getattr(t, f), getattr(u, f)), f
+    assert work.tables is t
     for k, v in before.items():
         now = getattr(work, k)
         if k == "ws" and v is not None:
@@ -200,3 +203,25 @@ def test_the_lammps_layer_steps_through_the_entry_only():
                     below = mod[mod.index("engine") + 1:]
                     names = below or [a.name for a in node.names]
                     assert not kernels & set(names), (path.name, node.module)
+
+
+def test_fly_is_advance_and_x_and_flags_a_nonfinite_position():
+    """entry.fly through the run's reference: the same positions as advance on a copy, x =
+    pos - image * box, and its flag false once one sphere's velocity is NaN (the driver's
+    check of LAMMPS's x, fix.nonfinite_positions, rests on it)."""
+    t, p, _, _ = busy_tables()
+    u = copied(t)
+    work = entry.Work(t, p)
+    n = len(t.rad)
+    x, tag = np.zeros((n, 3)), np.arange(1, n + 1, dtype=np.int32)[::-1].copy()
+    image = np.full(n, (513 << 20) | (511 << 10) | 512, dtype=np.int32)  # (0, -1, +1) boxes
+    dt = 1e-8
+    moved, finite = entry.fly(t, work, dt, x, tag, image, n)
+    assert finite and moved == advance(u, dt)
+    assert np.array_equal(t.pos, u.pos)
+    assert np.array_equal(x, u.pos[tag - 1] - np.array([0, -1, 1]) * u.box)
+    t.V[t.agg[5]] = np.nan
+    moved, finite = entry.fly(t, work, dt, x, tag, image, n)
+    assert not finite
+    with pytest.raises(ValueError, match="not the ones"):
+        entry.fly(u, work, dt, x, tag, image, n)

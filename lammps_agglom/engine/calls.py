@@ -1,0 +1,44 @@
+"""The kernels the driver calls every step, given the tables behind one reference (TablesRef).
+
+A call from Python unboxes every argument: the 35 arrays of a Tables namedtuple cost about
+8 us a call (numba types and unboxes each field), a TablesRef about 1 us. Inside, each
+kernel here unpacks the reference into a Tables again (tables.tables_of) and calls the kernel
+of the same name with it, so that the hot loops read their arrays from registers: free flight
+through the reference itself took 170 against 80 us at 10^4 (measured). The arithmetic is
+the called kernel's, bit for bit; entry.py (Work.ref) is their one caller.
+"""
+from .exchange import apply_image_changes, fly
+from .jit import kernel
+from .prestep import contact_step as prestep_contact_step
+from .step import contact_step, reading_contact_step
+from .tables import tables_of
+
+
+@kernel
+def fly_ref(tr, dt, x, tag, image, nlocal):
+    """exchange.fly: (bound on the distance any sphere moved, m; every x written finite)."""
+    return fly(tables_of(tr), dt, x, tag, image, nlocal)
+
+
+@kernel
+def contact_step_ref(tr, cand, out, p, broken, log, nlog_max):
+    """step.contact_step: the literal rules."""
+    return contact_step(tables_of(tr), cand, out, p, broken, log, nlog_max)
+
+
+@kernel
+def reading_contact_step_ref(tr, cand, out, p, broken, log, nlog_max, ws):
+    """step.reading_contact_step: the section 9 readings but contacts prestep."""
+    return reading_contact_step(tables_of(tr), cand, out, p, broken, log, nlog_max, ws)
+
+
+@kernel
+def prestep_contact_step_ref(tr, cand, out, p, broken, ws):
+    """prestep.contact_step: contacts prestep."""
+    return prestep_contact_step(tables_of(tr), cand, out, p, broken, ws)
+
+
+@kernel
+def apply_image_changes_ref(tr, tag, image, nlocal):
+    """exchange.apply_image_changes: the pending image-flag changes added to the local atoms."""
+    apply_image_changes(tables_of(tr), tag, image, nlocal)
