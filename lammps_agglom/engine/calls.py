@@ -7,10 +7,12 @@ of the same name with it, so that the hot loops read their arrays from registers
 through the reference itself took 170 against 80 us at 10^4 (measured). The arithmetic is
 the called kernel's, bit for bit; entry.py (Work.ref) is their one caller.
 """
+from .contacts import touching
 from .exchange import apply_image_changes, fly
 from .jit import kernel
 from .prestep import contact_step as prestep_contact_step
-from .step import contact_step, reading_contact_step
+from .prestep import resolve_step as prestep_resolve_step
+from .step import contact_step, reading_contact_step, resolve_step
 from .tables import tables_of
 
 
@@ -36,6 +38,30 @@ def reading_contact_step_ref(tr, cand, out, p, broken, log, nlog_max, ws):
 def prestep_contact_step_ref(tr, cand, out, p, broken, ws):
     """prestep.contact_step: contacts prestep."""
     return prestep_contact_step(tables_of(tr), cand, out, p, broken, ws)
+
+
+@kernel
+def touching_ref(tr, cand, out):
+    """contacts.touching: the touching pairs of cand into out, in cand's order; their number."""
+    return touching(tables_of(tr), cand, out)
+
+
+@kernel
+def resolve_step_ref(tr, contacts, m, p, broken, log, nlog_max):
+    """step.resolve_step, the literal rules (no workspace)."""
+    return resolve_step(tables_of(tr), contacts, m, p, broken, log, nlog_max, None)
+
+
+@kernel
+def reading_resolve_step_ref(tr, contacts, m, p, broken, log, nlog_max, ws):
+    """step.resolve_step under the section 9 readings but contacts prestep."""
+    return resolve_step(tables_of(tr), contacts, m, p, broken, log, nlog_max, ws)
+
+
+@kernel
+def prestep_resolve_step_ref(tr, contacts, m, p, broken, ws):
+    """prestep.resolve_step: contacts prestep."""
+    return prestep_resolve_step(tables_of(tr), contacts, m, p, broken, ws)
 
 
 @kernel

@@ -1,12 +1,13 @@
 """Contacts of one step: candidate pairs from LAMMPS -> touching pairs of different bodies.
 
 The candidates are LAMMPS's own neighbor list (pair cutoff 2 a_max plus the neighbor skin,
-read with compute property/local natom1 natom2), gathered from all ranks, made unique and
-sorted by (min tag, max tag): the fixed, rank-independent order of docs/model.md section 6. They
-are read again after every rebuild of that list (thermo keyword nbuild); LAMMPS rebuilds it
-before any sphere has moved half the skin, so every pair within 2 a_max is in it. Distances
-are recomputed here from the replicated tables, so every rank takes the same decisions bit
-for bit.
+read with compute property/local natom1 natom2, which lists each pair of the box on one rank),
+each rank's part made unique and sorted by (min tag, max tag). They are read again after every
+rebuild of that list (thermo keyword nbuild); LAMMPS rebuilds it before any sphere has moved
+half the skin, so every pair within 2 a_max is in it. Each rank finds the touching pairs among
+its own candidates, from the replicated tables; merged (entry.merged_pairs) they are the
+touching pairs of all candidates in (min tag, max tag) order: the fixed, rank-independent
+order of docs/model.md section 6.
 """
 import numpy as np
 

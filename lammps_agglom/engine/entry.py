@@ -8,6 +8,9 @@ a run and one call per LAMMPS callback, so that the driver moves arrays and pick
     fly         initial_integrate: free flight and the local atoms' x (exchange.fly), and
                 whether every x written is finite
     step        post_force: the step's touching pairs resolved by the run's kernel (StepResult)
+    touching, merged_pairs, resolve   the same step in its parts, for ranks that each hold
+                their own candidates: each rank's touching pairs, the ranks' lists merged into
+                (min tag, max tag) order, and their resolution (step's result, bit for bit)
     apply_image_changes   post_force, after adhesions: image flags of the spheres a merge moved
     warm_up     before a `run`: the kernels of the steps loaded from numba's cache
 with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
@@ -31,13 +34,16 @@ import numpy as np
 
 from . import params as P_
 from .calls import (apply_image_changes_ref, contact_step_ref, fly_ref,
-                    prestep_contact_step_ref, reading_contact_step_ref)
-from .contacts import NearPairs, candidate_pairs, near_pairs, touching
+                    prestep_contact_step_ref, prestep_resolve_step_ref, reading_contact_step_ref,
+                    reading_resolve_step_ref, resolve_step_ref, touching_ref)
+from .contacts import NearPairs, candidate_pairs, near_pairs
+from .contacts import touching as touching_kernel
 from .energy_check import resolve_checked
 from .flight import kinetic_totals
 from .tables import ERR_BONDS_FULL, OK, as_ref, empty_tables, empty_workspace
 
-__all__ = ["Work", "StepResult", "step", "fly", "warm_up", "NearPairs", "apply_image_changes",
+__all__ = ["Work", "StepResult", "step", "touching", "merged_pairs", "resolve", "fly", "warm_up",
+           "NearPairs", "apply_image_changes",
            "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
 
 LITERAL, READING, PRESTEP, CHECKED = "literal", "reading", "prestep", "checked"
@@ -126,10 +132,57 @@ def step(tables, pairs, work, p):
                                                                    work.broken, work.ws)
         return StepResult(code, nimp, P, ke, mt, nfall)
     # CHECKED: a debug run; the touching pairs and the totals are separate calls here
-    m = touching(tables, pairs, work.buf) if len(pairs) else 0
+    return _checked(tables, work.buf, touching_kernel(tables, pairs, work.buf) if len(pairs)
+                    else 0, work, p)
+
+
+def touching(tables, work, pairs):
+    """This rank's touching pairs among its `pairs` (rows of tag - 1, in (min, max) order):
+    a view of work.buf, in the same order (valid until the next call)."""
+    m = touching_ref(_ref(tables, work), pairs, work.buf) if len(pairs) else 0
+    return work.buf[:m]
+
+
+def merged_pairs(parts, n):
+    """The touching pairs of all ranks (a list of (m_r, 2) int64 arrays, each in (min, max)
+    order) as one array in (min tag, max tag) order, each pair once: what touching gives on
+    the candidates of all ranks together. n: the number of spheres (pairs are keyed i n + j)."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return np.zeros((0, 2), dtype=np.int64)
+    if len(parts) == 1:
+        return parts[0]
+    key = np.unique(np.concatenate([p[:, 0] * n + p[:, 1] for p in parts]))
+    return np.stack([key // n, key % n], axis=1)
+
+
+def resolve(tables, contacts, work, p):
+    """The resolution of a step's touching pairs `contacts` ((m, 2), (min tag, max tag)
+    order: touching's, or merged_pairs' of all ranks) by the run's kernel. On the touching
+    pairs of the same candidates, the same StepResult as step, bit for bit."""
+    kind = work.kind
+    m = len(contacts)
+    if kind == CHECKED:
+        return _checked(tables, contacts, m, work, p)
+    tr = _ref(tables, work)
+    contacts = np.ascontiguousarray(contacts, dtype=np.int64)
+    if kind == LITERAL:
+        code, nimp, P, ke, mt = resolve_step_ref(tr, contacts, m, p, work.broken, work.log, 0)
+        return StepResult(code, nimp, P, ke, mt, 0)
+    if kind == READING:
+        code, nimp, P, ke, mt = reading_resolve_step_ref(tr, contacts, m, p, work.broken,
+                                                         work.log, 0, work.ws)
+        return StepResult(code, nimp, P, ke, mt, 0)
+    code, nimp, P, ke, mt, nfall = prestep_resolve_step_ref(tr, contacts, m, p, work.broken,
+                                                            work.ws)
+    return StepResult(code, nimp, P, ke, mt, nfall)
+
+
+def _checked(tables, contacts, m, work, p):
+    """CHECKED: the literal rules one contact at a time, each impact's energy checked."""
     code, nimp = OK, 0
     if m:
-        code, nimp = resolve_checked(tables, work.buf, m, p, work.broken, work.log,
+        code, nimp = resolve_checked(tables, contacts, m, p, work.broken, work.log,
                                      work.members, work.mark, work.energy, ENERGY_ROUNDOFF)
     if nimp and code == OK:
         P, ke, mt = kinetic_totals(tables)
@@ -172,8 +225,11 @@ def warm_up(tables, work, p, x=None, tag=None, image=None):
         apply_image_changes(d, scratch, tag, image, 0)
     none = np.zeros((0, 2), dtype=np.int64)
     step(d, none, scratch, p)  # no pairs: loads the kernel and returns
+    resolve(d, none, scratch, p)
+    scratch.reserve(1)
+    touching(d, scratch, np.zeros((1, 2), dtype=np.int64))  # a pair within one sphere: none
     if scratch.kind == CHECKED:  # step calls its kernels only once pairs touch
-        touching(d, none, scratch.buf)
+        touching_kernel(d, none, scratch.buf)
         resolve_checked(d, scratch.buf, 0, p, scratch.broken, scratch.log, scratch.members,
                         scratch.mark, scratch.energy, ENERGY_ROUNDOFF)
         kinetic_totals(d)

@@ -213,12 +213,20 @@ def contact_step(t, cand, out, p, broken, ws):
     out), resolved by resolve_contacts. Returns (code, impacts, touching pairs, total
     momentum (3,), kinetic energy, total mass, fallbacks); momentum and energy only after
     an impact."""
-    zero = np.zeros(3)
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
-    if m == 0:
-        return OK, 0, 0, zero, 0.0, 0.0, 0
-    code, nimp, nfall = resolve_contacts(t, out, m, p, broken, ws)
-    if code != OK or nimp == 0:
-        return code, nimp, m, zero, 0.0, 0.0, nfall
-    P, ke, mt = kinetic_totals(t)
+    code, nimp, P, ke, mt, nfall = resolve_step(t, out, m, p, broken, ws)
     return code, nimp, m, P, ke, mt, nfall
+
+
+@kernel
+def resolve_step(t, contacts, m, p, broken, ws):
+    """contact_step after its touching pairs are known (contacts[:m], in (min tag, max tag)
+    order): (code, impacts, total momentum (3,), kinetic energy, total mass, fallbacks)."""
+    zero = np.zeros(3)
+    if m == 0:
+        return OK, 0, zero, 0.0, 0.0, 0
+    code, nimp, nfall = resolve_contacts(t, contacts, m, p, broken, ws)
+    if code != OK or nimp == 0:
+        return code, nimp, zero, 0.0, 0.0, nfall
+    P, ke, mt = kinetic_totals(t)
+    return code, nimp, P, ke, mt, nfall

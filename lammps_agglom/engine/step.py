@@ -301,12 +301,22 @@ def reading_contact_step(t, cand, out, p, broken, log, nlog_max, ws):
 
 @kernel
 def _contact_step(t, cand, out, p, broken, log, nlog_max, ws):
-    zero = np.zeros(3)
     m = touching(t, cand, out) if cand.shape[0] > 0 else 0
-    if m == 0:
-        return OK, 0, 0, zero, 0.0, 0.0
-    code, nimp, nlog = resolve_contacts(t, out, m, p, broken, log, nlog_max, ws)
-    if code != OK or nimp == 0:
-        return code, nimp, m, zero, 0.0, 0.0
-    P, ke, mt = kinetic_totals(t)
+    code, nimp, P, ke, mt = resolve_step(t, out, m, p, broken, log, nlog_max, ws)
     return code, nimp, m, P, ke, mt
+
+
+@kernel
+def resolve_step(t, contacts, m, p, broken, log, nlog_max, ws=None):
+    """The part of a contact step after its touching pairs are known: contacts[:m] (touching
+    pairs in (min tag, max tag) order, e.g. gathered from the ranks) resolved by
+    resolve_contacts. Returns (code, impacts, total momentum (3,), kinetic energy, total
+    mass); the last three only after an impact."""
+    zero = np.zeros(3)
+    if m == 0:
+        return OK, 0, zero, 0.0, 0.0
+    code, nimp, nlog = resolve_contacts(t, contacts, m, p, broken, log, nlog_max, ws)
+    if code != OK or nimp == 0:
+        return code, nimp, zero, 0.0, 0.0
+    P, ke, mt = kinetic_totals(t)
+    return code, nimp, P, ke, mt

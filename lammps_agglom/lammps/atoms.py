@@ -131,15 +131,15 @@ def tables_from_lammps(lmp, max_bonds, box, data_file=False):
 
 
 def rebuild_candidates(lmp, run):
-    """Candidate pairs from LAMMPS's neighbor list (all ranks), after each of its rebuilds."""
+    """Candidate pairs from this rank's part of LAMMPS's neighbor list, after each of its
+    rebuilds. compute property/local lists each pair of the whole box on one rank only, so the
+    ranks' candidates together are the box's (fix.post_force merges their touching pairs)."""
     from lammps import LMP_SIZE_ROWS, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY
     nrows = lmp.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_SIZE_ROWS)
     if nrows:
         local = np.array(lmp.numpy.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY))
     else:
         local = np.zeros((0, 2))
-    if run.nranks > 1:
-        local = np.concatenate(run.comm.allgather(local))
     cand = candidate_pairs(local, len(run.tables.rad))
     run.cand = cand
     run.work.reserve(len(cand))

@@ -202,16 +202,30 @@ def post_force(ptr, vflag=0):
         r.failed_seen = True
         return
     err, r.pending_error = r.pending_error, None
+    contacts = None
     try:
-        # the step's collective before the agreement comes first, on every rank, also on one
-        # that failed already: a rank that skipped it would leave the others waiting in it
         refresh_candidates(lmp, r)
+        if r.nranks > 1 and err is None:
+            # this rank's touching pairs, from its own candidates (fault point first: a rank
+            # that fails here still joins the gather below)
+            fault_point("post_force", r, lmp)
+            contacts = entry.touching(r.tables, r.work, r.near.pairs(r.tables, r.cand))
     except Exception as exc:
         err = err or error_text(exc)
+    if r.nranks > 1:
+        # the step's collective before the agreement, on every rank, also on one that failed
+        # already (a rank that skipped it would leave the others waiting in it): every rank's
+        # touching pairs and errors; the pairs merged into (min tag, max tag) order are what
+        # the candidates of all ranks together would give, so every rank resolves the same
+        got = r.comm.allgather((err, None if contacts is None else np.array(contacts)))
+        err = next((e for e, _ in got if e), None)
+        if err is None:
+            contacts = entry.merged_pairs([c for _, c in got], len(r.tables.rad))
     if err is None:
         try:
-            fault_point("post_force", r, lmp)
-            _post_force(lmp, r)
+            if r.nranks == 1:
+                fault_point("post_force", r, lmp)
+            _post_force(lmp, r, contacts)
         except Exception as exc:
             err = error_text(exc)
     err = agree(r, err)
@@ -238,8 +252,8 @@ def agree(r, err):
 
 def refresh_candidates(lmp, r):
     """LAMMPS's neighbor list holds every pair within 2 a_max + skin as of its last build and
-    is rebuilt before any sphere has moved skin/2: read it again after each build (an
-    allgather over the ranks)."""
+    is rebuilt before any sphere has moved skin/2: read this rank's part of it again after
+    each build (nbuild is LAMMPS's global count, so every rank reads at the same steps)."""
     nbuild = lmp.get_thermo("nbuild")
     if r.cand is None or nbuild != r.nbuild:
         rebuild_candidates(lmp, r)
@@ -247,14 +261,18 @@ def refresh_candidates(lmp, r):
         r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
 
 
-def _post_force(lmp, r):
+def _post_force(lmp, r, contacts=None):
+    """The step's contacts resolved and its outputs; contacts: the touching pairs of all
+    ranks, merged (np > 1), or None: the candidates are this one rank's, all of them."""
     t = r.tables
     opts = r.opts
     if r.pending is not None and r.rank == 0:
         restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
-    pairs = r.near.pairs(t, r.cand)
     step = lmp.extract_global("ntimestep")
-    res = entry.step(t, pairs, r.work, r.params)
+    if contacts is None:
+        res = entry.step(t, r.near.pairs(t, r.cand), r.work, r.params)
+    else:
+        res = entry.resolve(t, contacts, r.work, r.params)
     if res.code == entry.ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {opts.max_bonds} bonds; "
                           "raise -var max_bonds (polydisperse scenes need more)")

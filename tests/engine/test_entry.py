@@ -225,3 +225,40 @@ def test_fly_is_advance_and_x_and_flags_a_nonfinite_position():
     assert not finite
     with pytest.raises(ValueError, match="not the ones"):
         entry.fly(u, work, dt, x, tag, image, n)
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+def test_touching_per_rank_merged_then_resolved_is_step(kind):
+    """What np > 1 does (fix.post_force): the candidates dealt to three "ranks" (disjoint,
+    each in order, one empty, one pair held twice as periodic images can make it), each
+    rank's touching pairs, merged_pairs of them, resolve: the same StepResult and the same
+    tables as entry.step on all candidates, bit for bit, over busy steps."""
+    t, p0, cand, dt = busy_tables()
+    reading, check = KINDS[kind]
+    p = with_reading(p0, reading)
+    u = copied(t)
+    n = len(t.rad)
+    w_all, w_part = entry.Work(t, p, check), entry.Work(u, p, check)
+    w_all.reserve(len(cand))
+    w_part.reserve(len(cand))
+    deal = np.random.default_rng(7).integers(0, 2, len(cand))  # rank 2 holds nothing
+    parts = [cand[deal == r] for r in range(3)]
+    parts[1] = np.concatenate([parts[1], parts[0][:1]])
+    parts[1] = parts[1][np.lexsort((parts[1][:, 1], parts[1][:, 0]))]
+    nimp = 0
+    for _ in range(NSTEPS):
+        advance(t, dt)
+        advance(u, dt)
+        want = entry.step(t, cand, w_all, p)
+        mine = [entry.touching(u, w_part, part).copy() for part in parts]
+        merged = entry.merged_pairs(mine, n)
+        assert merged.shape[0] == sum(len(m) for m in mine) - (
+            1 if len(mine[0]) and any((mine[1] == mine[0][0]).all(axis=1)) else 0)
+        got = entry.resolve(u, merged, w_part, p)
+        assert (got.code, got.impacts, got.fallbacks) == (want.code, want.impacts,
+                                                          want.fallbacks)
+        assert np.array_equal(got.P, want.P) and (got.ke, got.mass) == (want.ke, want.mass)
+        nimp += got.impacts
+    assert nimp > 50
+    for f in state.Tables._fields:
+        assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)

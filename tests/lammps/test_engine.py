@@ -135,13 +135,15 @@ def test_below_v_min_no_bond_can_form(lmp_run):
 
 @pytest.mark.mpi
 def test_results_do_not_depend_on_rank_count(tmp_path):
-    """np 1, 2 and 4 (oversubscribed): identical event counts and history, bit for bit, on a
-    scene where aggregates form across rank and periodic boundaries."""
+    """np 1, 2, 4 and 8 (oversubscribed): identical event counts and history, bit for bit,
+    on a scene where aggregates form across rank and periodic boundaries, and the largest
+    spans every rank of np 8 (LAMMPS's 2 x 2 x 2 grid: a member in each octant of the box):
+    its merges and the contacts that made it crossed every rank."""
     runs = []
-    for np_ in (1, 2, 4):
+    for np_ in (1, 2, 4, 8):
         d = tmp_path / f"np{np_}"
         d.mkdir()
-        _, s = run_lmp(d, "agglom.in", dict(Ns=400, Qh=4, Tmax=8, dump_every=200), np=np_)
+        _, s = run_lmp(d, "agglom.in", dict(Ns=400, Qh=6, Tmax=8, dump_every=200), np=np_)
         runs.append((s, (d / "history.csv").read_text(), dump_frames(d / "dump.agglom")[-1][1]))
     s1, h1, f1 = runs[0]
     assert s1["adhesions"] > 50
@@ -152,6 +154,12 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
         if sel.sum() > 1 and any(len(np.unique(f1[c][sel])) > 1 for c in ("ix", "iy", "iz")):
             straddle = True
     assert straddle
+    sizes = np.bincount(f1["i_agg"].astype(np.int64))
+    giant = f1["i_agg"] == np.argmax(sizes)
+    L = float(s1["scene"]["L"])
+    octant = sum((np.mod(f1[c][giant], L) >= 0.5 * L).astype(int) << k
+                 for k, c in enumerate(("x", "y", "z")))
+    assert len(np.unique(octant)) == 8, (sizes.max(), np.unique(octant))
     for s, h, f in runs[1:]:
         assert h == h1
         for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "aggregates", "Q_a", "Q_b",

@@ -42,8 +42,9 @@ def test_a_state_gone_non_finite_stops_the_run_with_one_line(tmp_path, np_):
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=60, env=env)
     line, out = one_error_line(proc)
     assert proc.returncode == 1
-    # rank 0's finding: its own atoms' positions serially, the energy at np 2
-    assert line == MESSAGES["nonfinite_positions" if np_ == 1 else "nonfinite_kinetic_energy"]
+    # the flight's finding, at any rank count: the rank that owns the sphere finds its
+    # position, and the ranks agree on it before they resolve the step's contacts
+    assert line == MESSAGES["nonfinite_positions"]
     assert "Non-numeric" not in out
     steps = [int(r.split(",")[0]) for r in (tmp_path / "history.csv").read_text().splitlines()[1:]]
     assert steps == [0, 1, 2, 3, 4]
