@@ -26,9 +26,11 @@ from .jit import inline, kernel
 # (the smaller part of a merge; at a split the spheres its search labelled and, where the part
 # that stays changes its id, its members); SMALLER_PARTS: the sum of the smaller parts' sizes
 # (a merge: the smaller body; a split: the parts that leave), so that their ratio says what a
-# merge or a split costs against the smaller side (docs/engine.md).
+# merge or a split costs against the smaller side (docs/engine.md). REIMAGED: spheres a merge
+# moved by a box vector (Tables.imgdelta written), so that the driver passes image changes to
+# LAMMPS after the steps that made some, without scanning imgdelta (O(N)) after every adhesion.
 IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, \
-    MEMBERS_VISITED, MEMBERS_TOUCHED, SMALLER_PARTS, NCOUNT = range(11)
+    MEMBERS_VISITED, MEMBERS_TOUCHED, SMALLER_PARTS, REIMAGED, NCOUNT = range(12)
 
 # Tables.audit: the bookkeeping audit (engine/audit.py; AGGLOM_AUDIT_RECORDS=1 in a run's
 # environment). AUDIT_ON: 1 = audit every record an event changes; AUDIT_RECORDS: records

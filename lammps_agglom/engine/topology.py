@@ -22,7 +22,7 @@ from .flight import frame_of, omega_from_L, update_frame
 from .jit import inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
-from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED,
+from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, REIMAGED,
                      RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS)
 
 # Round-off margins of the restructuring bound (docs/model.md section 10): a relative one on the bound
@@ -121,6 +121,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
                 t.pos[s, r] += sv[r]
                 t.imgdelta[s, r] += sign * shift[r]
             s = t.nxt[s]
+        t.count[REIMAGED] += t.size[other]
         Mo = t.M[other]
         # re-imaging changes sum X x MV by sv x M_o V_o: book it, it is not a physical change
         t.dL_img[0] += (sv[1] * t.V[other, 2] - sv[2] * t.V[other, 1]) * Mo

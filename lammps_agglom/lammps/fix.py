@@ -15,8 +15,7 @@ from ..engine import entry
 from ..engine import params as kparams
 from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
-from ..engine.state import ADHESIONS
-from ..engine.tables import AUDIT_ON
+from ..engine.tables import AUDIT_ON, REIMAGED
 from ..material import material_of
 from . import output, restart
 from . import run as runs
@@ -105,7 +104,7 @@ def init_run(lmp, r):
     r.cand = None
     r.near = entry.NearPairs(NEAR_MARGIN * r.rmax)
     r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
-    r.adhesions_seen = t.count[ADHESIONS]
+    r.reimaged_seen = t.count[REIMAGED]
     t.audit[AUDIT_ON] = 1.0 if os.environ.get(AUDIT_ENV, "0") == "1" else 0.0
     if r.P0 is None:
         P0, L0, ke0, mt, pscale = totals(t)
@@ -279,13 +278,13 @@ def _post_force(lmp, r, contacts=None):
     r.fallbacks += res.fallbacks
     if res.impacts:
         check_totals(r, res.P, res.ke, step)
-        # only a merge re-images spheres: look for image changes after adhesions only (the
-        # scan of every sphere's change costs 24 us at 10^4)
-        if t.count[ADHESIONS] != r.adhesions_seen and t.imgdelta.any():
+        # only a merge re-images spheres, and it counts them (REIMAGED): image changes are
+        # passed on after the steps that made some (clearing them is O(N))
+        if t.count[REIMAGED] != r.reimaged_seen:
             entry.apply_image_changes(t, r.work, lmp.numpy.extract_atom("id"),
                                       lmp.numpy.extract_atom("image"), lmp.extract_global("nlocal"))
             t.imgdelta[:] = 0
-        r.adhesions_seen = t.count[ADHESIONS]
+            r.reimaged_seen = t.count[REIMAGED]
         r.ke = res.ke - 0.5 * np.dot(res.P, res.P) / res.mass
     if t.audit[AUDIT_ON]:
         # the bookkeeping audit (engine/audit.py): every local atom's image flags against the

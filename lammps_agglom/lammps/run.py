@@ -45,7 +45,7 @@ class Run:
         self.wall0 = None
         self.cand = self.near = self.atoms = None
         self.nbuild = None
-        self.adhesions_seen = 0
+        self.reimaged_seen = 0       # tables.REIMAGED when image changes were last passed on
         self.P0 = self.L0 = None     # totals at the start: momentum, angular momentum
         self.ke0 = self.ke = self.mtot = self.pscale = self.lscale = None
         self.step0 = 0
