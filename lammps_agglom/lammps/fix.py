@@ -6,6 +6,7 @@ lammps/backend.py names that mechanism. The fix owns the live Run (lammps/run.py
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -135,7 +136,7 @@ def fault_point(where, r, lmp):
     on that rank at that step, so that tests can check that a Python exception on one rank
     ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
     ranks: the tables are replicated) before the flight, for the non-finite checks."""
-    spec = os.environ.get("AGGLOM_FAULT")
+    spec = r.fault  # Run reads AGGLOM_FAULT once
     if spec:
         w, rk, step = spec.split(":")
         if int(step) != lmp.extract_global("ntimestep"):
@@ -180,10 +181,11 @@ def nonfinite_positions(r, lmp):
 
 
 def check_totals(r, P, ke, step):
-    """After a step with impacts: the kinetic energy and momentum must be finite."""
-    if not np.isfinite(ke):
+    """After a step with impacts: the kinetic energy and momentum must be finite (math's
+    scalar tests: numpy's on a float and a 3-vector cost about 5 us a step)."""
+    if not math.isfinite(ke):
         raise nonfinite_error(r, "the kinetic energy", ke, step)
-    if not np.all(np.isfinite(P)):
+    if not (math.isfinite(P[0]) and math.isfinite(P[1]) and math.isfinite(P[2])):
         raise nonfinite_error(r, "the momentum", [float(p) for p in P], step)
 
 

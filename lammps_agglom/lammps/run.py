@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import signal
 import sys
 
@@ -35,6 +36,8 @@ class Run:
         self.failed = None           # the ERROR text once any rank failed
         self.failed_seen = False     # post_force has seen the failure (fix halt comes next)
         self.pending_error = None    # an error of initial_integrate, gathered in post_force
+        # the test hook's AGGLOM_FAULT (lammps/fix.py fault_point), read once, not each step
+        self.fault = os.environ.get("AGGLOM_FAULT")
         self.pending = None          # a restart sidecar waiting for LAMMPS to close its file
         self.committed = []          # restart files this run wrote and keeps
         self.dt = d["dt"]
