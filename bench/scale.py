@@ -4,7 +4,7 @@
                           [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
                           [--scenes literal qh6 sf022] [--agg-sizes 10000 30000 100000]
                           [--agg-steps 1500] [--agg-rep 3] [--box 30000:2.88e-3]
-                          [--rows FILE ...]
+                          [--rows FILE ...] [--other CHECKOUT] [--rep R] [--seed S]
 
 Two kinds of scene. The literal default scene (`literal`, below) and aggregating scenes, in
 which aggregates grow to thousands of spheres: `qh6` (-var Qh 6) and `sf022` (-var
@@ -22,8 +22,9 @@ skin and steps), the engine's first --steps steps (impacts densest), and for N_s
 a late window: the engine's steps --late .. --late + --steps against the baseline run for
 --steps steps from the state the engine reached there, both in one process (bench/late.in):
 the spheres have slowed down by then and LAMMPS reneighbors less often than at the start.
-Every time is
-the fastest of 3 runs for N_s <= 10^5 (one run at 10^6). Printed per
+Every time is the fastest of 3 runs for N_s <= 10^5 (one run at 10^6; --rep R: R runs).
+--other CHECKOUT runs that checkout's engine too (its inputs and package), alternating with
+this one's in the same invocation, for every scene. Printed per
 row: microseconds per step, the ratios engine/baseline, impacts per second in the early window,
 peak memory per sphere (largest process's peak RSS x ranks / N_s, from wait4), and the
 np 1 -> np 2 speed-up. Loop times come from the LAMMPS log, so start-up is excluded.
@@ -38,35 +39,54 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from engine import ROOT, loop_time  # noqa: E402
 
 
-def measure(n, nranks, steps, late, do_late):
+def measure(n, nranks, steps, late, do_late, other=None, rep=None):
+    """The literal scene at N_s = n on nranks ranks: baseline and engine, early (the first
+    `steps` steps) and, with do_late, the late window (bench/late.in), each figure the fastest
+    of `rep` alternating runs (default 3 up to 10^5, else 1). With `other` (the root of another
+    checkout) its engine runs too, alternating with the others: other_early_us, other_late_us."""
     L = 2e-3 * (n / 1000) ** (1 / 3)
     common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9)
     with tempfile.TemporaryDirectory() as d:
         loop_time(ROOT / "inputs/agglom.in", 1, dict(common, Ns=1000, L=2e-3, steps=5), d)  # warm cache
+        if other:
+            loop_time(Path(other) / "inputs/agglom.in", 1, dict(common, Ns=1000, L=2e-3, steps=5),
+                      d, root=other)
         # every figure is the fastest of `rep` runs, baseline and engine alternating: run-to-run
         # noise on this VM reached 1.7x for one run (a 10^4 baseline of 1016 against 581 us)
-        rep = 3 if n <= 100000 else 1
-        base, early = [], []
+        rep = rep or (3 if n <= 100000 else 1)
+        base, early, oth = [], [], []
         for _ in range(rep):
             base.append(loop_time(ROOT / "bench/baseline.in", nranks, dict(common, steps=steps), d, True))
             early.append(loop_time(ROOT / "inputs/agglom.in", nranks, dict(common, steps=steps), d, True))
+            if other:
+                oth.append(loop_time(Path(other) / "inputs/agglom.in", nranks,
+                                     dict(common, steps=steps), d, root=other))
         tb, sb = min(b[0] for b in base), base[0][1]
         te, se, s = min(e[0] for e in early), early[0][1], early[0][2]
         mb, me = max(b[3] for b in base), max(e[3] for e in early)
         row = dict(N_s=n, np=nranks, base_us=tb / sb * 1e6, early_us=te / se * 1e6,
                    impacts_early=s["impacts"], impacts_per_s=s["impacts"] / te,
                    mem_base_B_per_sphere=mb * nranks / n, mem_engine_B_per_sphere=me * nranks / n)
+        if other:
+            row.update(other=str(other), other_early_us=min(o[0] for o in oth) / se * 1e6)
         if do_late:
             # engine steps late .. late + steps, then the baseline for `steps` steps from the
             # engine's state there, in one process (bench/late.in); each the fastest of `rep`
-            tl = tbl = float("inf")
+            tl = tbl = tol = float("inf")
             for _ in range(rep):
                 (a, b), (na, nb), _ = loop_time(ROOT / "bench/late.in", nranks,
                                                 dict(common, steps=late, window=steps), d,
                                                 run=(1, 2))
                 tl, tbl = min(tl, a / na), min(tbl, b / nb)
+                if other:
+                    (a, _), (na, _), _ = loop_time(ROOT / "bench/late.in", nranks,
+                                                   dict(common, steps=late, window=steps), d,
+                                                   run=(1, 2), root=other)
+                    tol = min(tol, a / na)
             row["late_us"] = tl * 1e6
             row["base_late_us"] = tbl * 1e6
+            if other:
+                row["other_late_us"] = tol * 1e6
     row["early_ratio"] = row["early_us"] / row["base_us"]
     if "late_us" in row:
         row["late_ratio"] = row["late_us"] / row["base_late_us"]
@@ -174,8 +194,10 @@ def main(argv=None):
                     help="N:L pairs, box side L (m) of the aggregating scene at N spheres")
     ap.add_argument("--rows", nargs="*", default=[], help="earlier --json files to plot along")
     ap.add_argument("--seed", type=int, help="the aggregating scenes' -var seed (default: the input's)")
-    ap.add_argument("--other", help="root of another checkout whose engine runs the aggregating "
-                                    "scenes too, alternating, in the same invocation")
+    ap.add_argument("--other", help="root of another checkout whose engine runs too (every "
+                                    "scene), alternating, in the same invocation")
+    ap.add_argument("--rep", type=int, help="runs per figure of the literal scene (default 3 up "
+                                            "to 10^5, else 1)")
     args = ap.parse_args(argv)
     earlier = [r for f in args.rows for r in json.loads(Path(f).read_text())]
     boxes = {int(b.split(":")[0]): float(b.split(":")[1]) for b in args.box}
@@ -211,14 +233,18 @@ def main(argv=None):
     rows = []
     for n in args.sizes:
         for nranks in args.np:
-            r = measure(n, nranks, args.steps, args.late, n <= args.late_max)
+            r = measure(n, nranks, args.steps, args.late, n <= args.late_max, args.other,
+                        args.rep)
             rows.append(r)
             late = (f"{r['base_late_us']:>10.0f} {r['late_us']:>10.0f} " if "late_us" in r
                     else f"{'-':>10} {'-':>10} ")
             lr = f"{r['late_ratio']:>9.2f}" if "late_ratio" in r else f"{'-':>9}"
             print(f"{n:>8} {nranks:>3} {r['base_us']:>10.0f} {r['early_us']:>10.0f} {late}"
                   f"{r['early_ratio']:>10.2f} {lr} {r['impacts_per_s']:>10.3g} "
-                  f"{r['mem_base_B_per_sphere']:>13.0f} {r['mem_engine_B_per_sphere']:>12.0f}", flush=True)
+                  f"{r['mem_base_B_per_sphere']:>13.0f} {r['mem_engine_B_per_sphere']:>12.0f}"
+                  + (f"  other: early {r['other_early_us']:.0f} late "
+                     f"{r.get('other_late_us', float('nan')):.0f} us" if args.other else ""),
+                  flush=True)
     for n in args.sizes:
         one = [r for r in rows if r["N_s"] == n and r["np"] == 1]
         two = [r for r in rows if r["N_s"] == n and r["np"] == 2]

@@ -32,3 +32,16 @@ def test_late_input_runs_engine_then_plain_lammps_from_its_state(tmp_path):
     assert loops == ["30", "10", "10"]
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["steps"] == 40 and s["impacts"] > 0  # the engine ran both of its runs
+
+
+@pytest.mark.lammps
+def test_callbacks_bench_wraps_every_step_of_both_callbacks(tmp_path):
+    """bench/callbacks.py times the fix's two callbacks in-process: it must see each of the
+    run's steps once in each (a wrapper the input did not pick up would see none)."""
+    import sys
+    sys.path.insert(0, str(ROOT / "bench"))
+    import callbacks
+    got = callbacks.measure(ROOT, 200, 2 * callbacks.WINDOW, [("Tmax", "1e9")], tmp_path)
+    assert got["steps"] == 2 * callbacks.WINDOW and got["impacts"] > 0
+    assert all(got[k] > 0 for k in ("early_fly", "early_post_force", "late_fly",
+                                    "late_post_force"))
