@@ -168,6 +168,9 @@ def create_scene(ptr):
         return
     t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, [scene.L] * 3,
                             opts.max_bonds)
+    # the tables hold copies: the scene's own arrays (56 bytes a sphere) are not kept through
+    # new_atoms, the set-up's last and largest step
+    del pos, rad, vel
     if opts.scene == "chain":
         M = opts.M
         if M > 1:
@@ -183,18 +186,60 @@ def create_scene(ptr):
     output.write_meta(r)
 
 
-CREATE_CHUNK = 100_000  # atoms per create_atoms call (its Python lists: about 250 bytes an atom)
+CREATE_CHUNK = 100_000  # tags per create_atoms call: its ctypes copies, 56 bytes an atom
+FACE_MARGIN = 1e-6      # of the box side: atoms this near a sub-box face go to both ranks
 
 
 def _create_atoms(lmp, pos, vel):
-    """The scene's atoms, tags 1..n in order, in chunks: LAMMPS's create_atoms takes Python
-    lists, which for all n atoms at once would be the largest allocation of the set-up (on
-    every rank). Appending chunk after chunk gives the same atoms in the same order."""
+    """The scene's atoms, tags 1..n for rows 0..n-1, in the same order on every rank count.
+
+    Each rank hands LAMMPS only the atoms in (or within FACE_MARGIN of) its own sub-box, not
+    all n: LAMMPS's create_atoms keeps an atom on the one rank whose half-open sub-box holds
+    it after its periodic remap (Domain::ownatom), so an atom on a face that two ranks pass
+    is created once, and the margin makes sure the owner is among those that pass it (the
+    caller checks get_natoms() == n). The atoms go as numpy memory (memoryview), not as
+    Python lists of every atom (about 250 bytes an atom on every rank, the set-up's largest
+    allocation before). The chunks run over the same tag ranges on every rank, and every
+    rank calls create_atoms for each, also with no atoms of its own: the call is collective
+    (it sums natoms over the ranks). Within a chunk the atoms keep tag order, so LAMMPS's
+    local arrays are the same as when every rank passed all atoms."""
     n = len(pos)
+    mine = _near_subbox(lmp, pos)
+    ones = np.ones(CREATE_CHUNK, dtype=np.int32)
     for a in range(0, n, CREATE_CHUNK):
         b = min(n, a + CREATE_CHUNK)
-        lmp.create_atoms(b - a, list(range(a + 1, b + 1)), [1] * (b - a),
-                         pos[a:b].ravel().tolist(), vel[a:b].ravel().tolist())
+        rows = a + np.flatnonzero(mine[a:b])
+        k = len(rows)
+        if k == 0:
+            # n = 0 with non-empty data: LAMMPS 2021's wrapper reads an empty id list as
+            # "no ids" and would then make ids (tag_extend, collective) on this rank alone
+            lmp.create_atoms(0, [1], [1], [0.0] * 3, [0.0] * 3)
+            continue
+        tags = rows + 1  # int64, converted to tagint by the wrapper
+        lmp.create_atoms(k, memoryview(tags), memoryview(ones[:k]),
+                         memoryview(np.ascontiguousarray(pos[rows]).ravel()),
+                         memoryview(np.ascontiguousarray(vel[rows]).ravel()))
+
+
+def _near_subbox(lmp, pos):
+    """(n,) bool: the rows of pos (m) in this rank's sub-box widened by FACE_MARGIN of the box
+    side on every face, also through the periodic boundaries (an atom at the box's upper
+    face is remapped by LAMMPS to its lower one)."""
+    if lmp.extract_setting("world_size") == 1:
+        return np.ones(len(pos), dtype=bool)
+    lo, hi = np.asarray(lmp.extract_global("sublo")), np.asarray(lmp.extract_global("subhi"))
+    boxlo, boxhi = lmp.extract_box()[:2]
+    prd = np.asarray(boxhi) - np.asarray(boxlo)
+    m = FACE_MARGIN * prd
+    mine = np.ones(len(pos), dtype=bool)
+    for d in range(3):
+        x = pos[:, d]
+        near = np.zeros(len(pos), dtype=bool)
+        for shift in (0.0, -prd[d], prd[d]):
+            y = x + shift
+            near |= (y >= lo[d] - m[d]) & (y < hi[d] + m[d])
+        mine &= near
+    return mine
 
 
 def finish(ptr):
