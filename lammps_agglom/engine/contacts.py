@@ -59,6 +59,8 @@ def _unique_pairs(pairs, n):
                 out[k, 1] = row[x]
                 k += 1
                 last = row[x]
+    if k == m:  # LAMMPS lists each pair once (newton on): no copy of the whole list
+        return out
     return out[:k].copy()
 
 

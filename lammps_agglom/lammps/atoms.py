@@ -5,7 +5,7 @@ import numpy as np
 
 from ..engine import state as kstate
 from ..engine.contacts import candidate_pairs
-from ..engine.exchange import write_atoms
+from ..engine.exchange import IMG2BITS, IMGBITS, IMGMASK, IMGMAX, write_atoms
 from .lib import AgglomError, comm_of
 from .wiring import AXES_COLUMNS, BODY_COLUMNS, FRAME_COLUMNS, PAIRS_COMPUTE, per_atom_fixes
 
@@ -76,15 +76,24 @@ def check_input(lmp, max_bonds):
         raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: {fix_hint(max_bonds)}")
 
 
+WRITE_CHUNK = 1 << 15  # atoms per write_atoms call: a record buffer of 10 MB, not 304 bytes an atom
+
+
 def write_back(t, arr, nlocal):
-    """The tables' per-atom state into LAMMPS's arrays (dump, restart, end of run)."""
+    """The tables' per-atom state into LAMMPS's arrays (dump, restart, end of run). The
+    records go through a buffer of WRITE_CHUNK rows, reused chunk after chunk: one of all
+    nlocal rows was the largest allocation of the set-up and of every dump or restart step
+    (152 MB a rank at 10^6 spheres and np 2). Each atom's values do not depend on the chunks."""
     tag = arr["tag"][:nlocal]
-    body = np.empty((nlocal, kstate.BODY_FIELDS))
-    write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"],
-                arr["off"], arr["bonds"], body)
-    arr["body"][:nlocal] = body[:, :BODY_COLUMNS]
-    arr["axes"][:nlocal] = body[:, BODY_COLUMNS:BODY_COLUMNS + AXES_COLUMNS]
-    arr["frame"][:nlocal] = body[:, BODY_COLUMNS + AXES_COLUMNS:]
+    body = np.empty((min(nlocal, WRITE_CHUNK), kstate.BODY_FIELDS))
+    for a in range(0, nlocal, WRITE_CHUNK):
+        b = min(nlocal, a + WRITE_CHUNK)
+        rec = body[:b - a]
+        write_atoms(t, tag[a:b], b - a, arr["v"][a:b], arr["omega"][a:b], arr["agg"][a:b],
+                    arr["off"][a:b], arr["bonds"][a:b], rec)
+        arr["body"][a:b] = rec[:, :BODY_COLUMNS]
+        arr["axes"][a:b] = rec[:, BODY_COLUMNS:BODY_COLUMNS + AXES_COLUMNS]
+        arr["frame"][a:b] = rec[:, BODY_COLUMNS + AXES_COLUMNS:]
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
@@ -109,20 +118,20 @@ def tables_from_lammps(lmp, max_bonds, box, data_file=False):
     A restart (-var resume) continues bit for bit from d2_body. After read_data
     (data_file=True) the bodies are rebuilt from x, image, v and omega, to round-off, since
     write_data keeps the custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
-    from ..engine.exchange import decode_image
     nlocal = lmp.extract_global("nlocal")
     arr = atom_arrays(lmp, nlocal, max_bonds)
-    img = np.array([decode_image(i) for i in arr["image"][:nlocal]]).reshape(-1, 3)
-    arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
+    arr["unwrapped"] = arr["x"][:nlocal] + _image_flags(arr["image"][:nlocal]) * np.asarray(box)
     arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal],
                                   arr["frame"][:nlocal]], axis=1)
     keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
             "v", "omega")
-    local = [np.array(arr[k][:nlocal]) for k in keys]
-    if lmp.extract_setting("world_size") > 1:
-        parts = comm_of(lmp).allgather(local)
-        local = [np.concatenate([p[k] for p in parts]) for k in range(len(local))]
-    tag, rad, mass, agg, off, bonds, body, nxt, pos, vel, omega = local
+    # gathered one array at a time straight from LAMMPS's storage (Allgatherv): no pickled
+    # copies of every rank's arrays (about three times the gathered 530 bytes a sphere)
+    comm = comm_of(lmp) if lmp.extract_setting("world_size") > 1 else None
+    got = [np.ascontiguousarray(arr[k][:nlocal]) for k in keys]
+    if comm is not None:
+        got = [_gather_rows(comm, a) for a in got]
+    tag, rad, mass, agg, off, bonds, body, nxt, pos, vel, omega = got
     if data_file:
         return kstate.tables_from_atoms(tag, pos, rad, mass, agg, off, bonds, None, box,
                                         max_bonds, nxt=nxt, vel=vel, omega=omega)
@@ -131,17 +140,51 @@ def tables_from_lammps(lmp, max_bonds, box, data_file=False):
 
 
 def rebuild_candidates(lmp, run):
-    """Candidate pairs from LAMMPS's neighbor list (all ranks), after each of its rebuilds."""
+    """Candidate pairs from LAMMPS's neighbor list (all ranks), after each of its rebuilds.
+
+    Memory: the previous list is dropped first, and the ranks' rows are gathered straight
+    into one array (Allgatherv) from LAMMPS's own storage of the compute, so that one
+    rebuild holds the new list and the gathered rows (plus the sort's scratch), not also the
+    old list, a copy of the local rows and the pickled messages of every rank."""
     from lammps import LMP_SIZE_ROWS, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY
+    run.cand = None
     nrows = lmp.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_SIZE_ROWS)
     if nrows:
-        local = np.array(lmp.numpy.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY))
+        local = np.ascontiguousarray(
+            lmp.numpy.extract_compute(PAIRS_COMPUTE, LMP_STYLE_LOCAL, LMP_TYPE_ARRAY),
+            dtype=np.float64)
     else:
         local = np.zeros((0, 2))
     if run.nranks > 1:
-        local = np.concatenate(run.comm.allgather(local))
+        local = _gather_rows(run.comm, local)
     cand = candidate_pairs(local, len(run.tables.rad))
+    del local
     run.cand = cand
     run.work.reserve(len(cand))
     run.near.new_candidates(len(cand))
     run.rebuilds += 1
+
+
+def _gather_rows(comm, local):
+    """Every rank's rows of `local` (an (m_k, ...) array of one dtype, C order), in rank order,
+    as one array on every rank. Counted in rows (an MPI type of one row's bytes), so that
+    MPI's int counts hold 2^31 rows a rank, not 2^31 bytes."""
+    from mpi4py import MPI
+    row = local.dtype.itemsize * int(np.prod(local.shape[1:], dtype=np.int64))
+    counts = np.array(comm.allgather(len(local)), dtype=np.int64)
+    out = np.empty((int(counts.sum()),) + local.shape[1:], dtype=local.dtype)
+    displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rowtype = MPI.BYTE.Create_contiguous(row).Commit()
+    try:
+        comm.Allgatherv([local, len(local), rowtype], [out, counts, displs, rowtype])
+    finally:
+        rowtype.Free()
+    return out
+
+
+def _image_flags(image):
+    """(n, 3) int64 image flags ix, iy, iz of LAMMPS's encoded int32 flags (exchange.py's
+    decode_image, for a whole array at once)."""
+    img = np.asarray(image, dtype=np.int64)
+    return np.stack([(img & IMGMASK) - IMGMAX, ((img >> IMGBITS) & IMGMASK) - IMGMAX,
+                     (img >> IMG2BITS) - IMGMAX], axis=1)
