@@ -162,15 +162,16 @@ def create_scene(ptr):
         fail_setup(lmp, str(exc), r)
         return
     n = scene.N_s
-    _create_atoms(lmp, pos, vel)
+    # the tables first: they copy pos and vel exactly (t.pos, and t.V of the free spheres), so
+    # the scene's own arrays (56 bytes a sphere) are dropped before LAMMPS's atoms exist, and
+    # the set-up never holds both with the tables
+    t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, [scene.L] * 3,
+                            opts.max_bonds)
+    del pos, rad, vel
+    _create_atoms(lmp, t.pos, t.V)
     if lmp.get_natoms() != n:
         fail_setup(lmp, f"created {lmp.get_natoms()} of {n} atoms: box and scene disagree", r)
         return
-    t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, [scene.L] * 3,
-                            opts.max_bonds)
-    # the tables hold copies: the scene's own arrays (56 bytes a sphere) are not kept through
-    # new_atoms, the set-up's last and largest step
-    del pos, rad, vel
     if opts.scene == "chain":
         M = opts.M
         if M > 1:
