@@ -32,3 +32,17 @@ def test_late_input_runs_engine_then_plain_lammps_from_its_state(tmp_path):
     assert loops == ["30", "10", "10"]
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["steps"] == 40 and s["impacts"] > 0  # the engine ran both of its runs
+
+
+@pytest.mark.lammps
+@pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
+def test_setup_input_runs_the_set_up_alone_and_prints_each_ranks_peak(tmp_path, np_):
+    """bench/setup.in (bench/memory.py): the scene is made, no step is run, and rank 0 prints
+    one line with a peak per rank, the line bench/memory.py reads."""
+    cmd = launch.lmp(ROOT / "bench" / "setup.in", dict(Ns=200), np_)
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=launch.env())
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-1000:]
+    lines = re.findall(r"agglom-bench: set-up peaks ([0-9 ]+)", proc.stdout)
+    assert len(lines) == 1 and len(lines[0].split()) == np_
+    assert "Loop time" not in proc.stdout
