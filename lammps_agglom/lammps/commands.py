@@ -218,8 +218,7 @@ def _create_atoms(lmp, pos, vel):
             continue
         tags = rows + 1  # int64, converted to tagint by the wrapper
         lmp.create_atoms(k, memoryview(tags), memoryview(ones[:k]),
-                         memoryview(np.ascontiguousarray(pos[rows]).ravel()),
-                         memoryview(np.ascontiguousarray(vel[rows]).ravel()))
+                         memoryview(pos[rows].ravel()), memoryview(vel[rows].ravel()))
 
 
 def _near_subbox(lmp, pos):
