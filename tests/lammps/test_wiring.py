@@ -35,7 +35,7 @@ def test_bench_and_test_inputs_share_the_wiring_blocks():
         assert block in baseline, block
     assert wiring.per_atom_fixes() in (ROOT / "tests" / "inputs" / "read_data.in").read_text()
     assert wiring.per_atom_fixes("12") in (ROOT / "tests" / "inputs" / "user_atomic.in").read_text()
-    # the set-up alone: bench/memory.py's and tests/lammps/test_commands.py's inputs
+    # the set-up alone: bench/memory.py's and tests/lammps/test_create_scene.py's inputs
     for path in (ROOT / "bench" / "setup.in", ROOT / "tests" / "inputs" / "scene_dump.in"):
         text = path.read_text()
         for block in (wiring.BOX, "\n".join(wiring.NEW_BOX), wiring.per_atom_fixes()):
