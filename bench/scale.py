@@ -72,21 +72,24 @@ def measure(n, nranks, steps, late, do_late, other=None, rep=None):
         if do_late:
             # engine steps late .. late + steps, then the baseline for `steps` steps from the
             # engine's state there, in one process (bench/late.in); each the fastest of `rep`
-            tl = tbl = tol = float("inf")
+            tl = tbl = tol = tobl = float("inf")
             for _ in range(rep):
                 (a, b), (na, nb), _ = loop_time(ROOT / "bench/late.in", nranks,
                                                 dict(common, steps=late, window=steps), d,
                                                 run=(1, 2))
                 tl, tbl = min(tl, a / na), min(tbl, b / nb)
                 if other:
-                    (a, _), (na, _), _ = loop_time(ROOT / "bench/late.in", nranks,
-                                                   dict(common, steps=late, window=steps), d,
-                                                   run=(1, 2), root=other)
-                    tol = min(tol, a / na)
+                    (a, b), (na, nb), _ = loop_time(ROOT / "bench/late.in", nranks,
+                                                    dict(common, steps=late, window=steps), d,
+                                                    run=(1, 2), root=other)
+                    tol, tobl = min(tol, a / na), min(tobl, b / nb)
             row["late_us"] = tl * 1e6
             row["base_late_us"] = tbl * 1e6
             if other:
+                # the other engine's late state is its own (trajectories part at round-off
+                # once bonds form): plain LAMMPS from that state is its late baseline
                 row["other_late_us"] = tol * 1e6
+                row["other_base_late_us"] = tobl * 1e6
     row["early_ratio"] = row["early_us"] / row["base_us"]
     if "late_us" in row:
         row["late_ratio"] = row["late_us"] / row["base_late_us"]
@@ -243,7 +246,8 @@ def main(argv=None):
                   f"{r['early_ratio']:>10.2f} {lr} {r['impacts_per_s']:>10.3g} "
                   f"{r['mem_base_B_per_sphere']:>13.0f} {r['mem_engine_B_per_sphere']:>12.0f}"
                   + (f"  other: early {r['other_early_us']:.0f} late "
-                     f"{r.get('other_late_us', float('nan')):.0f} us" if args.other else ""),
+                     f"{r.get('other_late_us', float('nan')):.0f} (its base late "
+                     f"{r.get('other_base_late_us', float('nan')):.0f}) us" if args.other else ""),
                   flush=True)
     for n in args.sizes:
         one = [r for r in rows if r["N_s"] == n and r["np"] == 1]
