@@ -12,6 +12,7 @@ order of docs/model.md section 6.
 import numpy as np
 
 from .jit import inline, kernel
+from .tables import NEAR_PAIRS_LEFT_OUT
 
 def candidate_pairs(pairs, n):
     """(m, 2) tag pairs (any order, duplicates, 1-based floats from LAMMPS) -> sorted unique
@@ -132,7 +133,12 @@ class NearPairs:
     made (the sum of flight.advance's per-step bounds), so that the touching pairs found and
     their order are the same as from all candidates. When spheres are fast (early on) a list
     would last a step or two and cost more than it saves: then none is made and all
-    candidates are tested, judged from the last step's bound, the same on every rank."""
+    candidates are tested, judged from the last step's bound, the same on every rank.
+
+    The candidates it leaves out are counted (tables.SKIPS) in `left`, a Python int (one
+    addition a step, a fifth of the cost of an increment of a numpy counter), which
+    flush() moves into the tables' counter: the driver flushes before it reads or stores the
+    counters and before it drops the list."""
 
     def __init__(self, margin, min_life=3):
         self.margin = margin
@@ -142,6 +148,8 @@ class NearPairs:
         self.last = np.inf          # the last step's bound, m
         self.n = -1                 # pairs in the list, -1: no list
         self.rows = np.zeros((0, 2), dtype=np.int64)
+        self.gap = 0                # candidates the list leaves out (while n >= 0)
+        self.left = 0               # candidates left out since the last flush
 
     def new_candidates(self, ncand):
         """The candidates changed: the list is void."""
@@ -157,10 +165,18 @@ class NearPairs:
     def pairs(self, t, cand):
         """The pairs of cand to look for this step's contacts in."""
         if self.n >= 0 and self.drift < self.limit:
+            self.left += self.gap
             return self.rows[:self.n]
         if self.last * self.min_life > self.limit or len(cand) == 0:
             self.n = -1
             return cand
         self.n = near_pairs(t, cand, self.margin, self.rows)
         self.drift = 0.0
+        self.gap = len(cand) - self.n
+        self.left += self.gap
         return self.rows[:self.n]
+
+    def flush(self, t):
+        """Add the candidates left out since the last flush to t.count[NEAR_PAIRS_LEFT_OUT]."""
+        t.count[NEAR_PAIRS_LEFT_OUT] += self.left
+        self.left = 0

@@ -2,6 +2,7 @@
 import numpy as np
 
 from .jit import inline, kernel
+from .tables import FREE_SPHERE_ROTATIONS
 
 @inline
 def _place(t, origin, linear, a, s):
@@ -123,7 +124,8 @@ def advance(t, dt):
     """X += V dt for every aggregate; rigid bodies also rotate (torque-free, L fixed in the lab)
     by the symmetric splitting 1(dt/2) 2(dt/2) 3(dt) 2(dt/2) 1(dt/2) about the principal axes,
     each sub-rotation exact, so |L| and L are exact and the energy error stays bounded.
-    Free spheres need no orientation: their position is their centre of mass.
+    Free spheres need no orientation: their position is their centre of mass (the updates not
+    done are counted, tables.SKIPS).
     Returns a bound on the distance any sphere moved (m): the largest |V| dt, or the largest
     move of a body's member, measured (contacts.near_pairs relies on it)."""
     # two passes: the translation loop stays tight (5x faster, measured) when the rotation
@@ -154,13 +156,16 @@ def _rotate_bodies(t, dt):
     members are placed in sphere order, not by walking each body's member list: each centre
     is h + G off on its own, so the order changes no bit, and the sweep through the sphere
     arrays is cache-friendly (measured 232 against 317 us a step on a 3e4-sphere aggregating
-    state). No body, no pass."""
+    state). No body, no pass. Counts the free spheres, which are not rotated, as the
+    spheres outside the bodies (tables.SKIPS): no work in the translation loop."""
     Lb = np.empty(3)
     nbodies = 0
+    members = 0
     for a in range(t.size.shape[0]):
         if t.size[a] < 2:
             continue
         nbodies += 1
+        members += t.size[a]
         if t.L[a, 0] != 0.0 or t.L[a, 1] != 0.0 or t.L[a, 2] != 0.0:
             for k in range(3):
                 Lb[k] = t.Q[a, 0, k] * t.L[a, 0] + t.Q[a, 1, k] * t.L[a, 1] + t.Q[a, 2, k] * t.L[a, 2]
@@ -172,6 +177,7 @@ def _rotate_bodies(t, dt):
             omega_from_L(t, a)
         if not t.plain[a]:
             update_frame(t, a)
+    t.count[FREE_SPHERE_ROTATIONS] += t.agg.shape[0] - members
     worst = 0.0
     if nbodies == 0:
         return worst

@@ -133,15 +133,17 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     normal from sphere 1 to sphere 2, a_min the smaller radius. free_pair: both bodies are
     single spheres (K has no normal-tangential coupling, so the friction cap is closed form).
     Writes the impulse on body 1 into P_out (zero for adhesion) and returns
-    (status, e, duration, mu_used, k). wk: WORK_IMPACT doubles of scratch (the engine resolves
-    ~10^5 impacts a second: no allocation here).
+    (status, e, duration, mu_used, k, no_friction): no_friction is True when the friction
+    solve was skipped (mu = 0 or no slip direction: no tangential term, no cap; tables.SKIPS).
+    wk: WORK_IMPACT doubles of scratch (the engine resolves ~10^5 impacts a second: no
+    allocation here).
     """
     R1 = wk[0:3]
     R2 = wk[3:6]
     u = wk[6:9]
     un = contact_velocity(X1, V1, W1, X2, V2, W2, C, n, R1, R2, u)
     if un <= 0.0:
-        return NOT_APPROACHING, 1.0, 0.0, 0.0, 0.0
+        return NOT_APPROACHING, 1.0, 0.0, 0.0, 0.0, False
     K = wk[9:18].reshape((3, 3))
     collision_matrix(M1, Iinv1, R1, M2, Iinv2, R2, K, wk[18:27])
     t = wk[27:30]
@@ -152,7 +154,8 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     ut_mag = np.sqrt(ut_mag)
     u_mag = np.sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2])
     mu = p[P_.MU]
-    if mu > 0.0 and ut_mag > 1e-12 * u_mag:
+    no_friction = not (mu > 0.0 and ut_mag > 1e-12 * u_mag)
+    if not no_friction:
         for r in range(3):
             t[r] /= ut_mag
     else:
@@ -194,7 +197,7 @@ def solve_impact(M1, Iinv1, X1, V1, W1, M2, Iinv2, X2, V2, W2, C, n, a_min, free
     if e <= 0.0:
         for r in range(3):
             P_out[r] = 0.0
-        return ADHESION, 0.0, duration, mu, k
+        return ADHESION, 0.0, duration, mu, k, no_friction
     for r in range(3):
         P_out[r] = Pn * (n[r] + mu * t[r])
-    return REBOUND, e, duration, mu, k
+    return REBOUND, e, duration, mu, k, no_friction

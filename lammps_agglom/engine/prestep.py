@@ -26,8 +26,8 @@ from .flight import kinetic_totals
 from .jit import kernel
 from .step import (_resolve_contacts, apply_rebound, approaches, contact_geometry, impact_of,
                    contact_scratch, end_step, inverse_inertia, record_bond)
-from .tables import (ADHESIONS, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
-                     REBOUNDS, as_ref)
+from .tables import (ADHESIONS, ERR_BONDS_FULL, FRICTION_SKIPPED, IMPACTS, NOT_APPROACHING, OK,
+                     REBOUND, REBOUNDS, as_ref)
 from .topology import _find, merge, record_touch
 
 
@@ -50,6 +50,8 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
     X2q = np.zeros((m, 3))
     shq = np.zeros((m, 3), dtype=np.int64)
     durq = np.zeros(m)
+    # 1 where the impact's friction solve was skipped: counted where the impact is (tables.SKIPS)
+    nofq = np.zeros(m, dtype=np.int64)
     Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs = \
         contact_scratch()
     # 1. every impact from the pre-step states (nothing is applied yet)
@@ -63,12 +65,13 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
             continue
         if not approaches(t, A, B, C, n, X2, R1, R2, u):
             continue
-        st, e, duration, mu_used = impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2,
-                                             wk_impact)
+        st, e, duration, mu_used, no_friction = impact_of(t, i, j, A, B, C, n, X2, p, P,
+                                                          Iinv1, Iinv2, wk_impact)
         if st == NOT_APPROACHING:
             continue
         status[q] = st
         durq[q] = duration
+        nofq[q] = 1 if no_friction else 0
         for r in range(3):
             Pq[q, r] = P[r]
             Cq[q, r] = C[r]
@@ -109,6 +112,7 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
             inverse_inertia(t, B, Iinv2)
             t.count[IMPACTS] += 1
             t.count[REBOUNDS] += 1
+            t.count[FRICTION_SKIPPED] += nofq[q]
             nimp += 1
             apply_rebound(t, A, B, X2q[q], Cq[q], Pq[q], shq[q], Iinv1, Iinv2, R, tq)
     # 3. energy guard per cluster of bodies joined by rebounds
@@ -147,6 +151,7 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
                         t.dL_img[2] += R[0] * Pv[1] - R[1] * Pv[0]
                     t.count[IMPACTS] -= 1
                     t.count[REBOUNDS] -= 1
+                    t.count[FRICTION_SKIPPED] -= nofq[q]  # counted again where resolved
                     nimp -= 1
     for u in range(nslots):
         parent[slots_used[u]] = -1
@@ -179,6 +184,7 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
             nimp += 1
             t.count[IMPACTS] += 1
             t.count[ADHESIONS] += 1
+            t.count[FRICTION_SKIPPED] += nofq[q]
             if A == B:
                 continue  # already joined through an earlier merge this step
             for r in range(3):

@@ -8,8 +8,9 @@ import numpy as np
 
 from .flight import place_all, update_frame
 from .records import free_records, member_masses
-from .tables import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_TOUCHED,  # noqa: F401
-                     MEMBERS_VISITED, NCOUNT, REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED,
+from .tables import (ADHESIONS, BONDS_BROKEN, FREE_SPHERE_ROTATIONS,  # noqa: F401
+                     FRICTION_SKIPPED, IMPACTS, MEMBERS_TOUCHED, MEMBERS_VISITED, NCOUNT,
+                     NEAR_PAIRS_LEFT_OUT, REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED,
                      SMALLER_PARTS, SPLITS, Tables, TablesRef, as_ref, empty_tables,
                      mass_unit_of)
 from .topology import set_body_from_members

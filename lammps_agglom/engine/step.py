@@ -26,8 +26,8 @@ from .impacts import WORK_IMPACT, contact_velocity, solve_impact
 from .jit import inline, kernel
 from .audit import audit_slot
 from .records import extent_bound
-from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, IMPACTS, NOT_APPROACHING, OK, REBOUND,
-                     REBOUNDS, as_ref)
+from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, FRICTION_SKIPPED, IMPACTS,
+                     NOT_APPROACHING, OK, REBOUND, REBOUNDS, as_ref)
 from .topology import (WORK_TOPOLOGY, clear_touched, merge, record_touch, restructure,
                        restructure_step)
 
@@ -124,16 +124,16 @@ def impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2, wk_impact):
     """The impact of the touching, approaching spheres i (of slot A) and j (of B), from the
     current states and contact_geometry's C, n, X2: impacts.solve_impact, with the inverse
     inertias into Iinv1, Iinv2 and the impulse on A into P. Returns (status, e, duration,
-    mu_used). Two helpers rather than one with an early return: the loop's `continue` on a
+    mu_used, no_friction: the friction solve skipped, tables.SKIPS). Two helpers rather than one with an early return: the loop's `continue` on a
     separating pair is then a plain branch (the combined helper measured 12 % slower on the
     sphere-sphere hot path)."""
     inverse_inertia(t, A, Iinv1)
     inverse_inertia(t, B, Iinv2)
     free_pair = t.size[A] == 1 and t.size[B] == 1
-    status, e, duration, mu_used, k = solve_impact(
+    status, e, duration, mu_used, k, no_friction = solve_impact(
         t.M[A], Iinv1, t.X[A], t.V[A], t.W[A], t.M[B], Iinv2, X2, t.V[B], t.W[B],
         C, n, min(t.rad[i], t.rad[j]), free_pair, p, P, wk_impact)
-    return status, e, duration, mu_used
+    return status, e, duration, mu_used, no_friction
 
 
 @kernel
@@ -198,12 +198,14 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
             continue
         if not approaches(t, A, B, C, n, X2, R1, R2, u):
             continue
-        status, e, duration, mu_used = impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2,
-                                                 wk_impact)
+        status, e, duration, mu_used, no_friction = impact_of(t, i, j, A, B, C, n, X2, p, P,
+                                                              Iinv1, Iinv2, wk_impact)
         if status == NOT_APPROACHING:
             continue
         nimp += 1
         t.count[IMPACTS] += 1
+        if no_friction:
+            t.count[FRICTION_SKIPPED] += 1
         if nlog < nlog_max:
             log[nlog, 0] = i
             log[nlog, 1] = j

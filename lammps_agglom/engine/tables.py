@@ -29,8 +29,48 @@ from .jit import inline, kernel
 # merge or a split costs against the smaller side (docs/engine.md). REIMAGED: spheres a merge
 # moved by a box vector (Tables.imgdelta written), so that the driver passes image changes to
 # LAMMPS after the steps that made some, without scanning imgdelta (O(N)) after every adhesion.
+# FRICTION_SKIPPED, FREE_SPHERE_ROTATIONS, NEAR_PAIRS_LEFT_OUT: work skipped because the scene
+# does not need it (SKIPS below: what each counts, why the skip changes no result, its summary
+# key). New counters go before NCOUNT: a restart sidecar stores the array, and one from before
+# a counter was added leaves it at 0 (lammps/restart.py resume).
 IMPACTS, ADHESIONS, REBOUNDS, BONDS_BROKEN, SPLITS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, \
-    MEMBERS_VISITED, MEMBERS_TOUCHED, SMALLER_PARTS, REIMAGED, NCOUNT = range(12)
+    MEMBERS_VISITED, MEMBERS_TOUCHED, SMALLER_PARTS, REIMAGED, FRICTION_SKIPPED, \
+    FREE_SPHERE_ROTATIONS, NEAR_PAIRS_LEFT_OUT, NCOUNT = range(15)
+
+Skip = namedtuple("Skip", ["key", "counter", "skips", "why"])
+# The skips of the engine, each once: the summary's `skipped` block has one key per row
+# (lammps/output.py summary) and docs/engine.md's Skips table is skips_table() (tested).
+SKIPS = (
+    Skip("friction_solves", FRICTION_SKIPPED,
+         "impacts resolved without their friction solve (impacts.solve_impact): no slip "
+         "direction t, no friction cap (closed form or bisection), the law evaluated once along "
+         "n, because mu = 0 or the tangential relative velocity at the contact is at most "
+         "1e-12 times the relative speed",
+         "the model has no friction term there (docs/model.md section 4: no slip direction), "
+         "and the reference lammps_agglom.impact.resolve_impact takes the same branch; the "
+         "impulse is along n, as the full solve gives it at mu = 0"),
+    Skip("free_sphere_rotations", FREE_SPHERE_ROTATIONS,
+         "orientation updates free flight does not do: one per free sphere per step "
+         "(flight.advance moves a free sphere's centre only; its Q is not advanced)",
+         "the model gives a free sphere no orientation (docs/model.md section 2): its "
+         "position is its centre, which rotation does not move, its spin stays constant and "
+         "its inertia is isotropic (step.inverse_inertia takes 1/Ib whatever Q), so nothing "
+         "the engine computes reads a free sphere's Q"),
+    Skip("restructure_scans", RESTRUCTURE_SKIPPED,
+         "restructuring scans of pre-impact bodies the bound ruled out (docs/model.md "
+         "section 10; the summary's restructure_skipped; per-impact restructuring only: "
+         "restructure step and contacts prestep have no bound)",
+         "the bound shows that no member of the body can reach the breaking threshold, so "
+         "the scan would mark no sphere (docs/model.md section 10.5)"),
+    Skip("near_pairs", NEAR_PAIRS_LEFT_OUT,
+         "candidate pairs the near-pair filter left out of a step's touching test "
+         "(contacts.NearPairs), summed over steps; depends on when the lists are made, so "
+         "not on the results alone: a resumed run or one of several `run` commands counts "
+         "differently",
+         "a pair left out had a gap of at least the margin when the list was made, and no "
+         "sphere has moved 0.45 margin since: it cannot touch, so the touching pairs and "
+         "their order are those of all candidates"),
+)
 
 # Tables.audit: the bookkeeping audit (engine/audit.py; AGGLOM_AUDIT_RECORDS=1 in a run's
 # environment). AUDIT_ON: 1 = audit every record an event changes; AUDIT_RECORDS: records
