@@ -103,6 +103,8 @@ def init_run(lmp, r):
         r.work = entry.Work(t, r.params, opts.check_energy,
                             None if r.resume is None else r.resume["energy"])
     r.cand = None
+    if r.near is not None:  # the previous `run`'s list: its count into the tables first
+        r.near.flush(t)
     r.near = entry.NearPairs(NEAR_MARGIN * r.rmax)
     r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
     r.reimaged_seen = t.count[REIMAGED]

@@ -11,7 +11,7 @@ import numpy as np
 from ..engine.flight import totals
 from ..engine.state import (ADHESIONS, BONDS_BROKEN, IMPACTS, MEMBERS_TOUCHED, MEMBERS_VISITED,
                             REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS)
-from ..engine.tables import AUDIT_NAMES, AUDIT_ON
+from ..engine.tables import AUDIT_NAMES, AUDIT_ON, SKIPS
 from ..formats import HISTORY_COLUMNS
 from ..options import specs
 from ..stats import aggregate_fractions, aggregate_stats
@@ -98,6 +98,8 @@ def nonfinite(t):
 def summary(run, step):
     """The summary dict of the run at `step` (the keys of summary.json)."""
     opts, scene, t = run.opts, run.scene, run.tables
+    if run.near is not None:  # the near-pair list's count into t.count (contacts.NearPairs)
+        run.near.flush(t)
     P, Lt, ke, mt, _ = totals(t)
     o = observables(run, step)
     mom = float(np.linalg.norm(P - run.P0) / run.pscale) if run.pscale else 0.0
@@ -123,6 +125,8 @@ def summary(run, step):
                # docs/engine.md: what merges and splits cost against their smaller parts
                members_touched=int(t.count[MEMBERS_TOUCHED]),
                smaller_parts=int(t.count[SMALLER_PARTS]),
+               # work the scene did not need, one key per engine/tables.py SKIPS row
+               skipped={s.key: int(t.count[s.counter]) for s in SKIPS},
                scene=dict(Q_o=scene.Q_o, Q_h=scene.Q_h, N_s=scene.N_s,
                           Q_v=scene.Q_v, L=scene.L, mu=scene.mu,
                           seed=scene.seed, **scene.derived))
@@ -137,6 +141,18 @@ def summary(run, step):
                    max_energy_change=float(en[2]))
     out.update(stop_record(run))
     return out
+
+
+def skips_table():
+    """docs/engine.md's Skips table, from engine/tables.py SKIPS: each skip, what it skips,
+    why it changes no result, its key in the summary's `skipped` block (tests/lammps/
+    test_skips.py checks the docs hold it; its failure message prints the table to paste)."""
+    rows = ["| summary key (`skipped`) | what is skipped | why no result changes |",
+            "|---|---|---|"]
+    for s in SKIPS:
+        assert "|" not in s.skips + s.why, s.key  # a | would end the table's cell
+        rows.append(f"| `{s.key}` | {s.skips} | {s.why} |")
+    return "\n".join(rows)
 
 
 def write_summary(run, out):

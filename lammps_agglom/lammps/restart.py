@@ -145,6 +145,8 @@ def atomic_write(path, text):
 def snapshot(run, step):
     """The run state that is not per-atom, at the end of `step` (rank 0), for the sidecar."""
     t = run.tables
+    if run.near is not None:  # the near-pair count goes on from the restart
+        run.near.flush(t)
     with open(run.opts.history) as fh:
         history = fh.read()
     return dict(format=SIDECAR_FORMAT, step=int(step), natoms=int(len(t.rad)),
