@@ -263,6 +263,16 @@ def load_script(name, module_name=None, folder="analysis"):
     return mod
 
 
+def results_of(summary, not_results):
+    """The summary without the keys in not_results, at the top and in its `skipped` block
+    (whose near_pairs depends on the steps the near-pair lists were made at, which a resume
+    or another LAMMPS changes: docs/engine.md, Skips)."""
+    out = {k: v for k, v in summary.items() if k not in not_results}
+    if "skipped" in out:
+        out["skipped"] = {k: v for k, v in out["skipped"].items() if k not in not_results}
+    return out
+
+
 def assert_recorded_summary(got, want, not_results=("wall_seconds", "ranks")):
     """Every key of a recorded summary `want` has its value in `got` (but the keys in
     not_results); new keys are allowed, in the `scene` block too (tests/data/golden/README.md)."""

@@ -27,8 +27,9 @@ def test_whole_runs_are_identical_with_and_without_the_bound(lmp_run, monkeypatc
     (on, h_on), (off, h_off) = out[True], out[False]
     assert h_on == h_off
     counters = {"restructure_scans", "restructure_skipped", "members_visited"}
-    for key in set(on) - counters - {"wall_seconds", "memory"}:  # memory: the machine's
+    for key in set(on) - counters - {"wall_seconds", "memory", "skipped"}:  # memory: the machine's
         assert on[key] == off[key], key
+    assert on["skipped"] == dict(off["skipped"], restructure_scans=on["restructure_skipped"])
     assert off["restructure_skipped"] == 0
     assert on["restructure_skipped"] > 0
     assert on["members_visited"] < off["members_visited"]

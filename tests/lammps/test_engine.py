@@ -163,7 +163,7 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
     for s, h, f in runs[1:]:
         assert h == h1
         for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "aggregates", "Q_a", "Q_b",
-                  "ke_ratio"):
+                  "ke_ratio", "skipped"):
             assert s[k] == s1[k], k
         assert s["ranks"] > 1
         np.testing.assert_array_equal(f["i_agg"], f1["i_agg"])

@@ -14,12 +14,14 @@ import sys
 
 import pytest
 
-from helpers import lmp_env, lmp_command, run_lmp, signal_mid_run
+from helpers import lmp_env, lmp_command, results_of, run_lmp, signal_mid_run
 
 pytestmark = pytest.mark.lammps
 # 18854 steps, long enough (a few seconds) to be interrupted in its loop
 SCENE = dict(Ns=3000, Tmax=200, Qk=1e-12, restart_every=500, dump_every=1000)
-NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "interrupted"}
+# near_pairs (in `skipped`): made at other steps after a resume (docs/engine.md, Skips)
+NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "interrupted",
+               "near_pairs"}
 
 
 @pytest.fixture(scope="module")
@@ -67,8 +69,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_history(uninterrupted, tmp
     assert rows(tmp_path / "history.csv")[:-1] == want
     _, s = run_lmp(tmp_path, "agglom.in", dict(SCENE, resume=restart), np=np_)
     assert (tmp_path / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
-    assert {k: v for k, v in s.items() if k not in NOT_RESULTS} == \
-        {k: v for k, v in ref.items() if k not in NOT_RESULTS}
+    assert results_of(s, NOT_RESULTS) == results_of(ref, NOT_RESULTS)
     assert s["interrupted"] is None
     # the dump goes on without a duplicated or missing frame
     steps = [int(l) for l, prev in zip(rows(tmp_path / "dump.agglom")[1:],

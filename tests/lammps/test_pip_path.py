@@ -17,14 +17,16 @@ from pathlib import Path
 
 import pytest
 
-from helpers import assert_recorded_summary, signal_mid_run
+from helpers import assert_recorded_summary, results_of, signal_mid_run
 from lammps_agglom import launch
 
 ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = ROOT / "tests" / "data" / "golden"
 BIN = Path(sys.prefix) / "bin"
 API = ["-var", "Qo", "5", "-var", "Ns", "400", "-var", "seed", "11", "-var", "steps", "2000"]
-NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory"}  # time, layout, a perf counter, the machine
+# time, layout, a perf counter, the machine; near_pairs (in `skipped`): the near-pair lists are
+# made at other steps after a resume (docs/engine.md, Skips)
+NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "near_pairs"}
 
 PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); import lammps; "
          "l = lammps.lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite']); "
@@ -147,8 +149,7 @@ def test_resume_continues_bit_for_bit(tmp_path):
     assert (part / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()
     a, b = (json.loads((d / "summary.json").read_text()) for d in (whole, part))
     assert a["adhesions"] > 0 and a["bonds_broken"] > 0  # a scene with merges and splits
-    assert {k: v for k, v in a.items() if k not in NOT_RESULTS} == \
-        {k: v for k, v in b.items() if k not in NOT_RESULTS}
+    assert results_of(a, NOT_RESULTS) == results_of(b, NOT_RESULTS)
 
 
 INTERRUPTED = ["-var", "Ns", "3000", "-var", "Tmax", "200", "-var", "Qk", "1e-12", "-var",
@@ -180,8 +181,7 @@ def test_interrupted_run_resumes_to_the_uninterrupted_history(tmp_path, np_):
     run(part, INTERRUPTED + ["-var", "resume", restart], np=np_)
     assert (part / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()
     a, b = (json.loads((d / "summary.json").read_text()) for d in (whole, part))
-    assert {k: v for k, v in a.items() if k not in NOT_RESULTS} == \
-        {k: v for k, v in b.items() if k not in NOT_RESULTS}
+    assert results_of(a, NOT_RESULTS) == results_of(b, NOT_RESULTS)
 
 
 @PIP

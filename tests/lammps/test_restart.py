@@ -13,12 +13,15 @@ import numpy as np
 import pytest
 
 from lammps_agglom.analysis import dump_frames
+from lammps_agglom.engine.tables import NEAR_PAIRS_LEFT_OUT
 
 from helpers import INPUTS, run_lmp
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
-UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks", "memory"}  # not results
+# not results; near_pairs (in `skipped`): how many candidates the near-pair lists left out
+# depends on the steps the lists were made at, which a resume changes (docs/engine.md, Skips)
+UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks", "memory", "near_pairs"}
 
 
 def read_rows(path):
@@ -87,10 +90,15 @@ def test_resumed_run_equals_uninterrupted(uninterrupted, tmp_path, np_):
     _, s = run_lmp(tmp_path, "agglom.in", dict(SCENE, dump_every=50, restart_every=100,
                                                resume=f"restart.agglom.{k}"), np=np_)
     assert_same_summary(ref, s)
+    # the counters go on from the sidecar's, near_pairs too (not compared: UNCOMPARED)
+    at_k = json.loads((d / f"restart.agglom.{k}.json").read_text())["count"][NEAR_PAIRS_LEFT_OUT]
+    assert s["skipped"]["near_pairs"] > at_k > 0
     # the restart the resumed run writes carries the same run state as the reference's
     a, b = (json.loads((p / f"restart.agglom.{k + 100}.json").read_text()) for p in (d, tmp_path))
     for key in ("wall_seconds", "bytes", "crc32", "rebuilds"):
         a.pop(key), b.pop(key)
+    for side in (a, b):  # the one counter that is not a result (UNCOMPARED)
+        side["count"][NEAR_PAIRS_LEFT_OUT] = None
     assert a == b
     assert read_rows(tmp_path / "history.csv") == rows
     assert_history_continuous(rows, json.loads((d / f"restart.agglom.{k}.json").read_text())["hist_every"])
