@@ -138,7 +138,10 @@ class NearPairs:
     The candidates it leaves out are counted (tables.SKIPS) in `left`, a Python int (one
     addition a step, a fifth of the cost of an increment of a numpy counter), which
     flush() moves into the tables' counter: the driver flushes before it reads or stores the
-    counters and before it drops the list."""
+    counters and before it drops the list. With candidates per rank each rank's list leaves
+    out its own: the driver sends take() with the step's gather and adds every rank's to the
+    tables (gathered), so that the counter is the same on every rank and at any rank count
+    (the lists are made at the same steps on every rank: the bound and the rebuilds are)."""
 
     def __init__(self, margin, min_life=3):
         self.margin = margin
@@ -176,7 +179,16 @@ class NearPairs:
         self.left += self.gap
         return self.rows[:self.n]
 
+    def take(self):
+        """The candidates left out since the last take or flush (this rank's), now 0."""
+        left, self.left = self.left, 0
+        return left
+
     def flush(self, t):
         """Add the candidates left out since the last flush to t.count[NEAR_PAIRS_LEFT_OUT]."""
-        t.count[NEAR_PAIRS_LEFT_OUT] += self.left
-        self.left = 0
+        t.count[NEAR_PAIRS_LEFT_OUT] += self.take()
+
+    @staticmethod
+    def gathered(t, lefts):
+        """Add every rank's take() of a step (gathered) to t.count[NEAR_PAIRS_LEFT_OUT]."""
+        t.count[NEAR_PAIRS_LEFT_OUT] += sum(lefts)

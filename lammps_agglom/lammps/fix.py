@@ -220,10 +220,13 @@ def post_force(ptr, vflag=0):
         # already (a rank that skipped it would leave the others waiting in it): every rank's
         # touching pairs and errors; the pairs merged into (min tag, max tag) order are what
         # the candidates of all ranks together would give, so every rank resolves the same
-        got = r.comm.allgather((err, None if contacts is None else np.array(contacts)))
-        err = next((e for e, _ in got if e), None)
+        # and the candidates each rank's near-pair list left out, summed on every rank
+        got = r.comm.allgather((err, None if contacts is None else np.array(contacts),
+                                r.near.take()))
+        r.near.gathered(r.tables, [k for _, _, k in got])
+        err = next((e for e, _, _ in got if e), None)
         if err is None:
-            contacts = entry.merged_pairs([c for _, c in got], len(r.tables.rad))
+            contacts = entry.merged_pairs([c for _, c, _ in got], len(r.tables.rad))
     if err is None:
         try:
             if r.nranks == 1:
