@@ -219,8 +219,8 @@ def post_force(ptr, vflag=0):
         # the step's collective before the agreement, on every rank, also on one that failed
         # already (a rank that skipped it would leave the others waiting in it): every rank's
         # touching pairs and errors; the pairs merged into (min tag, max tag) order are what
-        # the candidates of all ranks together would give, so every rank resolves the same
-        # and the candidates each rank's near-pair list left out, summed on every rank
+        # the candidates of all ranks together would give, so every rank resolves the same;
+        # with them, the candidates each rank's near-pair list left out (summed on every rank)
         got = r.comm.allgather((err, None if contacts is None else np.array(contacts),
                                 r.near.take()))
         r.near.gathered(r.tables, [k for _, _, k in got])
