@@ -243,9 +243,10 @@ def post_force(ptr, vflag=0):
 
 
 def agree(r, err):
-    """The step's error and stop signal, agreed over the ranks in the one allgather a step
-    has: the first rank's error, and the first signal any rank received (r.interrupted, so
-    that v_done and fix halt stop every rank at the end of this same step)."""
+    """The step's error and stop signal, agreed over the ranks in the step's last allgather
+    (its first, in post_force, carries the touching pairs): the first rank's error, and the
+    first signal any rank received (r.interrupted, so that v_done and fix halt stop every
+    rank at the end of this same step)."""
     sig = r.signal
     if r.nranks > 1:
         got = r.comm.allgather((err, sig))
