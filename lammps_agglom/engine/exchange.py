@@ -20,6 +20,15 @@ def decode_image(img):
             (img >> IMG2BITS) - IMGMAX)
 
 
+@kernel
+def decode_images(image):
+    """(n, 3) int64 image flags ix, iy, iz of an array of LAMMPS's encoded flags."""
+    out = np.empty((image.shape[0], 3), dtype=np.int64)
+    for k in range(image.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = decode_image(image[k])
+    return out
+
+
 @inline
 def encode_image(ix, iy, iz):
     return ((iz + IMGMAX) << IMG2BITS) | ((iy + IMGMAX) << IMGBITS) | (ix + IMGMAX)

@@ -5,7 +5,7 @@ import numpy as np
 
 from ..engine import state as kstate
 from ..engine.contacts import candidate_pairs
-from ..engine.exchange import IMG2BITS, IMGBITS, IMGMASK, IMGMAX, write_atoms
+from ..engine.exchange import decode_images, write_atoms
 from .lib import AgglomError, comm_of
 from .wiring import AXES_COLUMNS, BODY_COLUMNS, FRAME_COLUMNS, PAIRS_COMPUTE, per_atom_fixes
 
@@ -120,7 +120,8 @@ def tables_from_lammps(lmp, max_bonds, box, data_file=False):
     write_data keeps the custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
     nlocal = lmp.extract_global("nlocal")
     arr = atom_arrays(lmp, nlocal, max_bonds)
-    arr["unwrapped"] = arr["x"][:nlocal] + _image_flags(arr["image"][:nlocal]) * np.asarray(box)
+    img = decode_images(np.ascontiguousarray(arr["image"][:nlocal]))
+    arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
     arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal],
                                   arr["frame"][:nlocal]], axis=1)
     keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
@@ -178,11 +179,3 @@ def _gather_rows(comm, local):
     finally:
         rowtype.Free()
     return out
-
-
-def _image_flags(image):
-    """(n, 3) int64 image flags ix, iy, iz of LAMMPS's encoded int32 flags (exchange.py's
-    decode_image, for a whole array at once)."""
-    img = np.asarray(image, dtype=np.int64)
-    return np.stack([(img & IMGMASK) - IMGMAX, ((img >> IMGBITS) & IMGMASK) - IMGMAX,
-                     (img >> IMG2BITS) - IMGMAX], axis=1)

@@ -208,11 +208,10 @@ def post_force(ptr, vflag=0):
     contacts = None
     try:
         refresh_candidates(lmp, r)
-        if r.nranks > 1 and err is None:
-            # this rank's touching pairs, from its own candidates (fault point first: a rank
-            # that fails here still joins the gather below)
-            fault_point("post_force", r, lmp)
-            contacts = entry.touching(r.tables, r.work, r.near.pairs(r.tables, r.cand))
+        if err is None:
+            fault_point("post_force", r, lmp)  # a rank that fails here still joins the gather
+            if r.nranks > 1:  # this rank's touching pairs, from its own candidates
+                contacts = entry.touching(r.tables, r.work, r.near.pairs(r.tables, r.cand))
     except Exception as exc:
         err = err or error_text(exc)
     if r.nranks > 1:
@@ -229,8 +228,6 @@ def post_force(ptr, vflag=0):
             contacts = entry.merged_pairs([c for _, c, _ in got], len(r.tables.rad))
     if err is None:
         try:
-            if r.nranks == 1:
-                fault_point("post_force", r, lmp)
             _post_force(lmp, r, contacts)
         except Exception as exc:
             err = error_text(exc)
