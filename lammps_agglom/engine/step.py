@@ -124,9 +124,9 @@ def impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2, wk_impact):
     """The impact of the touching, approaching spheres i (of slot A) and j (of B), from the
     current states and contact_geometry's C, n, X2: impacts.solve_impact, with the inverse
     inertias into Iinv1, Iinv2 and the impulse on A into P. Returns (status, e, duration,
-    mu_used, no_friction: the friction solve skipped, tables.SKIPS). Two helpers rather than one with an early return: the loop's `continue` on a
-    separating pair is then a plain branch (the combined helper measured 12 % slower on the
-    sphere-sphere hot path)."""
+    mu_used, no_friction: the friction solve skipped, tables.SKIPS). Two helpers rather than
+    one with an early return: the loop's `continue` on a separating pair is then a plain
+    branch (the combined helper measured 12 % slower on the sphere-sphere hot path)."""
     inverse_inertia(t, A, Iinv1)
     inverse_inertia(t, B, Iinv2)
     free_pair = t.size[A] == 1 and t.size[B] == 1
