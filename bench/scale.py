@@ -3,14 +3,14 @@
     python bench/scale.py [--sizes 1000 10000 100000 1000000] [--np 1 2] [--steps 300]
                           [--late 1500] [--late-max 100000] [--json FILE] [--plot FILE]
                           [--scenes literal qh6 sf022] [--agg-sizes 10000 30000 100000]
-                          [--agg-steps 1500] [--agg-rep 3] [--box 30000:2.88e-3]
+                          [--agg-steps 1500] [--agg-rep 3] [--agg-np 1] [--box 30000:2.88e-3]
                           [--rows FILE ...] [--other CHECKOUT] [--rep R] [--seed S]
 
 Two kinds of scene. The literal default scene (`literal`, below) and aggregating scenes, in
 which aggregates grow to thousands of spheres: `qh6` (-var Qh 6) and `sf022` (-var
 stress_factor 0.22). An aggregating scene runs --agg-steps steps from the start, against the
 baseline for the same steps in the same invocation, alternating, each figure the fastest of
---agg-rep runs (serial). Its box is the literal scene's (Q_v = 0.2 at the paper's radius)
+--agg-rep runs, on each rank count of --agg-np (default serial). Its box is the literal scene's (Q_v = 0.2 at the paper's radius)
 unless --box N:L gives another side L (m) for N spheres; the default --box 30000:2.88e-3 is
 the 3·10⁴ scene of docs/engine.md (smaller spheres, the same dimensionless scene). --rows adds the
 rows of earlier --json files to the table and the plot (e.g. the literal scene's, whose scale
@@ -99,9 +99,9 @@ def measure(n, nranks, steps, late, do_late, other=None, rep=None):
 AGGREGATING = {"qh6": dict(Qh=6), "sf022": dict(stress_factor=0.22)}
 
 
-def measure_aggregating(name, n, L, steps, rep, seed=None, other=None):
+def measure_aggregating(name, n, L, steps, rep, seed=None, other=None, nranks=1):
     """One aggregating scene at N_s = n, box side L: (row) with the fastest engine and baseline
-    loop times of `rep` alternating runs, serial, `steps` steps from the start. With `other`
+    loop times of `rep` alternating runs on nranks ranks, `steps` steps from the start. With `other`
     (the root of another checkout) its engine runs too, alternating with the others, in the
     same invocation: the same scene through that checkout's inputs/agglom.in and package."""
     common = dict(Ns=n, L=L, thermo_every=10 ** 9, Tmax=1e9, steps=steps)
@@ -114,13 +114,14 @@ def measure_aggregating(name, n, L, steps, rep, seed=None, other=None):
                       root=other)
         base, eng, oth = [], [], []
         for _ in range(rep):
-            base.append(loop_time(ROOT / "bench/baseline.in", 1, common, d))
-            eng.append(loop_time(ROOT / "inputs/agglom.in", 1, dict(common, **AGGREGATING[name]), d))
+            base.append(loop_time(ROOT / "bench/baseline.in", nranks, common, d))
+            eng.append(loop_time(ROOT / "inputs/agglom.in", nranks,
+                                 dict(common, **AGGREGATING[name]), d))
             if other:
-                oth.append(loop_time(Path(other) / "inputs/agglom.in", 1,
+                oth.append(loop_time(Path(other) / "inputs/agglom.in", nranks,
                                      dict(common, **AGGREGATING[name]), d, root=other))
     tb, te, s = min(b[0] for b in base), min(e[0] for e in eng), eng[0][2]
-    row = dict(scene=name, N_s=n, L=L, np=1, steps=steps, seed=seed, base_s=tb, engine_s=te,
+    row = dict(scene=name, N_s=n, L=L, np=nranks, steps=steps, seed=seed, base_s=tb, engine_s=te,
                base_us=tb / steps * 1e6, engine_us=te / steps * 1e6, ratio=te / tb,
                # the engine's own cost per sphere and step: what it adds to plain LAMMPS
                own_us_per_sphere_step=(te - tb) / (n * steps) * 1e6,
@@ -158,7 +159,8 @@ def plot(rows, path, agg_rows=()):
             ax.loglog(n_l, e_l, "C1" + style, marker="^", label=f"engine, late, np {nranks}")
     base_drawn = False
     for name, colour in (("qh6", "C3"), ("sf022", "C2")):
-        sel = sorted((r for r in agg_rows if r["scene"] == name), key=lambda r: r["N_s"])
+        sel = sorted((r for r in agg_rows if r["scene"] == name and r.get("np", 1) == 1),
+                     key=lambda r: r["N_s"])
         if sel:
             ns = [r["N_s"] for r in sel]
             label = " ".join(f"{k} {v}" for k, v in AGGREGATING[name].items())
@@ -193,6 +195,8 @@ def main(argv=None):
     ap.add_argument("--agg-sizes", type=int, nargs="*", default=[10000, 30000, 100000])
     ap.add_argument("--agg-steps", type=int, default=1500)
     ap.add_argument("--agg-rep", type=int, default=3)
+    ap.add_argument("--agg-np", type=int, nargs="+", default=[1],
+                    help="rank counts of the aggregating scenes")
     ap.add_argument("--box", nargs="*", default=["30000:2.88e-3"],
                     help="N:L pairs, box side L (m) of the aggregating scene at N spheres")
     ap.add_argument("--rows", nargs="*", default=[], help="earlier --json files to plot along")
@@ -206,15 +210,16 @@ def main(argv=None):
     boxes = {int(b.split(":")[0]): float(b.split(":")[1]) for b in args.box}
     agg_rows = []
     for name in (s for s in args.scenes if s != "literal"):
-        print(f"{'scene':>6} {'N_s':>8} {'L':>9} {'steps':>6} {'base s':>8} {'engine s':>9} "
+        print(f"{'scene':>6} {'N_s':>8} {'np':>3} {'L':>9} {'steps':>6} {'base s':>8} {'engine s':>9} "
               f"{'ratio':>6} {'own us':>7} {'impacts':>9} {'largest':>8} {'scans':>9} "
               f"{'skipped':>9} {'visited':>11} {'touched':>9} {'smaller':>9}"
               + (f" {'other s':>8} {'ratio':>6} {'own us':>7}" if args.other else ""), flush=True)
-        for n in args.agg_sizes:
+        for n, nranks in ((n, k) for n in args.agg_sizes for k in args.agg_np):
             L = boxes.get(n, 2e-3 * (n / 1000) ** (1 / 3))
-            r = measure_aggregating(name, n, L, args.agg_steps, args.agg_rep, args.seed, args.other)
+            r = measure_aggregating(name, n, L, args.agg_steps, args.agg_rep, args.seed, args.other,
+                                    nranks)
             agg_rows.append(r)
-            print(f"{name:>6} {n:>8} {L:>9.4g} {r['steps']:>6} {r['base_s']:>8.2f} "
+            print(f"{name:>6} {n:>8} {nranks:>3} {L:>9.4g} {r['steps']:>6} {r['base_s']:>8.2f} "
                   f"{r['engine_s']:>9.2f} {r['ratio']:>6.2f} {r['own_us_per_sphere_step']:>7.3f} "
                   f"{r['impacts']:>9} {r['largest'][0] if r['largest'] else 0:>8} "
                   f"{r.get('restructure_scans', '-'):>9} {r.get('restructure_skipped', '-'):>9} "
@@ -223,6 +228,13 @@ def main(argv=None):
                   + (f" {r['other_s']:>8.2f} {r['other_ratio']:>6.2f} "
                      f"{r['other_own_us_per_sphere_step']:>7.3f}" if args.other else ""),
                   flush=True)
+    for r2 in (r for r in agg_rows if r["np"] == 2):
+        r1 = next((r for r in agg_rows if r["np"] == 1 and r["scene"] == r2["scene"]
+                   and r["N_s"] == r2["N_s"]), None)
+        if r1:
+            print(f"np 1 -> 2 speed-up, {r2['scene']} at N_s = {r2['N_s']}: baseline "
+                  f"{r1['base_s'] / r2['base_s']:.2f}, engine {r1['engine_s'] / r2['engine_s']:.2f}"
+                  + (f", other {r1['other_s'] / r2['other_s']:.2f}" if args.other else ""))
     if "literal" not in args.scenes:
         if args.json:
             Path(args.json).write_text(json.dumps(agg_rows, indent=1))

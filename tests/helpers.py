@@ -139,16 +139,16 @@ def chain_aggregate(N, first_id, x0, v, mat, radius=A):
                                   [v, 0, 0])
 
 
-def busy_tables(max_bonds=12):
+def busy_tables(max_bonds=12, Qh=2.0):
     """Engine tables of a dense, sticky, breakable scene (300 spheres, every pair a candidate,
-    max_bonds bond slots a sphere), its packed parameters, the candidate pairs and the time
-    step: (t, p, cand, dt)."""
+    max_bonds bond slots a sphere; Qh 6: aggregates grow past dimers), its packed parameters,
+    the candidate pairs and the time step: (t, p, cand, dt)."""
     from lammps_agglom.engine import params, state
     from lammps_agglom.engine.contacts import candidate_pairs
     from lammps_agglom.material import material_of
     from lammps_agglom.options import RunOptions
     from lammps_agglom.scene import generate, scene_of
-    opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=2.0)
+    opts = RunOptions(Ns=300, Qv=0.3, Qo=10.0, Qh=Qh)
     scene = scene_of(opts)
     pos, rad, vel = generate(scene)
     t = state.free_spheres(pos, rad, vel, np.zeros_like(pos), scene.rho, [scene.L] * 3,

@@ -7,13 +7,17 @@ of the same name with it, so that the hot loops read their arrays from registers
 through the reference itself took 170 against 80 us at 10^4 (measured). The arithmetic is
 the called kernel's, bit for bit; entry.py (Work.ref) is their one caller.
 """
+import numpy as np
+
 from .contacts import touching
 from .exchange import apply_image_changes, fly
+from .flight import kinetic_totals
+from .islands import apply_shares, resolve_own
 from .jit import kernel
 from .prestep import contact_step as prestep_contact_step
 from .prestep import resolve_step as prestep_resolve_step
 from .step import contact_step, reading_contact_step, resolve_step
-from .tables import tables_of
+from .tables import OK, tables_of
 
 
 @kernel
@@ -68,3 +72,29 @@ def prestep_resolve_step_ref(tr, contacts, m, p, broken, ws):
 def apply_image_changes_ref(tr, tag, image, nlocal):
     """exchange.apply_image_changes: the pending image-flag changes added to the local atoms."""
     apply_image_changes(tables_of(tr), tag, image, nlocal)
+
+
+@kernel
+def resolve_own_ref(tr, contacts, m, nranks, rank, parent, label, p, broken, log):
+    """islands.resolve_own, the literal rules: (ints, floats, islands, largest island)."""
+    return resolve_own(tables_of(tr), contacts, m, nranks, rank, parent, label, p, broken, log,
+                       None)
+
+
+@kernel
+def reading_resolve_own_ref(tr, contacts, m, nranks, rank, parent, label, p, broken, log, ws):
+    """islands.resolve_own under the section 9 readings but contacts prestep."""
+    return resolve_own(tables_of(tr), contacts, m, nranks, rank, parent, label, p, broken, log,
+                       ws)
+
+
+@kernel
+def apply_shares_ref(tr, ints, floats, ioff, foff, rank):
+    """islands.apply_shares, then the totals as resolve_step gives them: (code, impacts,
+    momentum (3,), kinetic energy, mass), the last three only after an impact."""
+    t = tables_of(tr)
+    code, nimp = apply_shares(t, ints, floats, ioff, foff, rank)
+    if code != OK or nimp == 0:
+        return code, nimp, np.zeros(3), 0.0, 0.0
+    P, ke, mt = kinetic_totals(t)
+    return code, nimp, P, ke, mt

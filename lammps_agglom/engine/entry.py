@@ -11,6 +11,10 @@ a run and one call per LAMMPS callback, so that the driver moves arrays and pick
     touching, merged_pairs, resolve   the same step in its parts, for ranks that each hold
                 their own candidates: each rank's touching pairs, the ranks' lists merged into
                 (min tag, max tag) order, and their resolution (step's result, bit for bit)
+    divides, resolve_own, apply_shares   the resolution divided by contact islands
+                (islands.py): whether the run's kernel can be, each rank's islands resolved
+                (its Share), and every rank's Share written into every rank's tables (the
+                same StepResult as resolve, bit for bit, and the same tables)
     apply_image_changes   post_force, after adhesions: image flags of the spheres a merge moved
     warm_up     before a `run`: the kernels of the steps loaded from numba's cache
 with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
@@ -33,17 +37,19 @@ from typing import NamedTuple
 import numpy as np
 
 from . import params as P_
-from .calls import (apply_image_changes_ref, contact_step_ref, fly_ref,
+from .calls import (apply_image_changes_ref, apply_shares_ref, contact_step_ref, fly_ref,
                     prestep_contact_step_ref, prestep_resolve_step_ref, reading_contact_step_ref,
-                    reading_resolve_step_ref, resolve_step_ref, touching_ref)
+                    reading_resolve_own_ref, reading_resolve_step_ref, resolve_own_ref,
+                    resolve_step_ref, touching_ref)
 from .contacts import NearPairs, candidate_pairs, near_pairs
 from .contacts import touching as touching_kernel
 from .energy_check import resolve_checked
 from .flight import kinetic_totals
-from .tables import ERR_BONDS_FULL, OK, as_ref, empty_tables, empty_workspace
+from .tables import AUDIT_ON, ERR_BONDS_FULL, OK, as_ref, empty_tables, empty_workspace
 
-__all__ = ["Work", "StepResult", "step", "touching", "merged_pairs", "resolve", "fly", "warm_up",
-           "NearPairs", "apply_image_changes",
+__all__ = ["Work", "StepResult", "Share", "step", "touching", "merged_pairs", "resolve",
+           "divides", "resolve_own", "apply_shares", "fly", "warm_up", "NearPairs",
+           "apply_image_changes",
            "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
 
 LITERAL, READING, PRESTEP, CHECKED = "literal", "reading", "prestep", "checked"
@@ -78,7 +84,7 @@ class Work:
     """
 
     __slots__ = ("tables", "ref", "kind", "buf", "broken", "log", "ws", "members", "mark",
-                 "energy")
+                 "energy", "parent", "label")
 
     def __init__(self, tables, p, check_energy=False, energy=None):
         n = len(tables.rad)
@@ -95,6 +101,7 @@ class Work:
             self.mark = np.zeros(n, dtype=np.bool_)
         self.energy = np.array([0.0, 0.0, -np.inf] if energy is None else energy,
                                dtype=np.float64)
+        self.parent = self.label = None  # island_owners' scratch, made at its first use
 
     def reserve(self, npairs):
         """Room in buf for the touching pairs among npairs candidates (after each new list)."""
@@ -178,6 +185,57 @@ def resolve(tables, contacts, work, p):
     return StepResult(code, nimp, P, ke, mt, nfall)
 
 
+class Share(NamedTuple):
+    """What one rank's resolution of its islands gives every other rank (resolve_own): two
+    flat buffers (islands.pack_share: status, impacts, counter increments, the rows its
+    events wrote, its dL_img terms), and what every rank knows of the step's islands."""
+    ints: np.ndarray    # int64
+    floats: np.ndarray  # float64
+    islands: int        # islands of the step
+    largest: int        # contacts of the largest
+
+
+def divides(tables, work):
+    """Can the run's kernel resolve a step divided by islands (resolve_own)? The literal rules
+    and the readings but contacts prestep (whose clusters are its own order), not the energy
+    check (a debug run) and not under the bookkeeping audit (its running maxima are one
+    rank's)."""
+    return work.kind in (LITERAL, READING) and tables.audit[AUDIT_ON] == 0.0
+
+
+def resolve_own(tables, contacts, work, p, rank, nranks):
+    """This rank's islands among the step's touching pairs `contacts` (merged_pairs' of all
+    ranks, the same on every rank) resolved in their order by the run's kernel (divides must
+    hold). Returns its Share; this rank's tables hold its islands' results (apply_shares
+    completes them)."""
+    tr = _ref(tables, work)
+    contacts = np.ascontiguousarray(contacts, dtype=np.int64)
+    if work.parent is None:
+        n = len(tables.rad)
+        work.parent = np.full(n, -1, dtype=np.int64)
+        work.label = np.full(n, -1, dtype=np.int64)
+    if work.kind == LITERAL:
+        got = resolve_own_ref(tr, contacts, len(contacts), nranks, rank, work.parent,
+                              work.label, p, work.broken, work.log)
+    else:
+        got = reading_resolve_own_ref(tr, contacts, len(contacts), nranks, rank, work.parent,
+                                      work.label, p, work.broken, work.log, work.ws)
+    return Share(*got)
+
+
+def apply_shares(tables, work, shares, rank):
+    """Every other rank's Share (shares: all ranks', in rank order) written into this rank's
+    tables: their rows, their counts, and every term of Tables.dL_img added in the order of
+    the contacts. Returns the step's StepResult, resolve's bit for bit."""
+    tr = _ref(tables, work)
+    ioff = np.cumsum([0] + [len(s.ints) for s in shares])
+    foff = np.cumsum([0] + [len(s.floats) for s in shares])
+    code, nimp, P, ke, mt = apply_shares_ref(tr, np.concatenate([s.ints for s in shares]),
+                                             np.concatenate([s.floats for s in shares]),
+                                             ioff, foff, rank)
+    return StepResult(code, nimp, P, ke, mt, 0)
+
+
 def _checked(tables, contacts, m, work, p):
     """CHECKED: the literal rules one contact at a time, each impact's energy checked."""
     code, nimp = OK, 0
@@ -233,5 +291,7 @@ def warm_up(tables, work, p, x=None, tag=None, image=None):
         resolve_checked(d, scratch.buf, 0, p, scratch.broken, scratch.log, scratch.members,
                         scratch.mark, scratch.energy, ENERGY_ROUNDOFF)
         kinetic_totals(d)
+    if divides(d, scratch):  # np > 1 resolves by islands (islands.py): its kernels too
+        apply_shares(d, scratch, [resolve_own(d, none, scratch, p, 0, 1)], 0)
     near_pairs(d, none, 0.0, none.copy())
     candidate_pairs(np.array([[1.0, 2.0]]), 2)

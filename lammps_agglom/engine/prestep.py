@@ -170,7 +170,8 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
                 nq += 1
         per_step = p.copy()
         per_step[P_.RESTRUCTURE_WHEN] = 1.0
-        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, broken, np.empty((1, 6)), 0, ws)
+        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, broken, np.empty((1, 6)), 0, ws,
+                                        None)
         nimp += k2
         if code != OK:
             return code, nimp, nfall

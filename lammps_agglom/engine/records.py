@@ -19,6 +19,7 @@ from their members with them and compares.
 import numpy as np
 
 from .jit import inline, kernel
+from .tables import log_slot, log_sphere
 
 WORK_RECORD = 45  # doubles of scratch fresh_record needs
 
@@ -201,6 +202,7 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
     offsets, reach and bond_ratio exactly; rigid motion inherited from (Vref, Wref) about Xref:
     V = Vref + Wref x (X - Xref), W = Wref, L = I W. Sets size, agg and the member list in that
     order; positions are not moved. wk: WORK_RECORD doubles of scratch."""
+    log_slot(t, a)
     lo = np.uint64(0)
     hi = np.uint64(0)
     for q in range(n):
@@ -214,6 +216,7 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
     prev = -1
     for q in range(n):
         s = members[q]
+        log_sphere(t, s)
         t.agg[s] = a
         t.prv[s] = prev
         if prev >= 0:

@@ -27,7 +27,7 @@ from .jit import inline, kernel
 from .audit import audit_slot
 from .records import extent_bound
 from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, FRICTION_SKIPPED, IMPACTS,
-                     NOT_APPROACHING, OK, REBOUND, REBOUNDS, as_ref)
+                     NOT_APPROACHING, OK, REBOUND, REBOUNDS, as_ref, log_slot)
 from .topology import (WORK_TOPOLOGY, clear_touched, merge, record_touch, restructure,
                        restructure_step)
 
@@ -53,6 +53,8 @@ def inverse_inertia(t, a, out):
 def apply_rebound(t, A, B, X2, C, P, sh, Iinv1, Iinv2, R, tq):
     """Impulse P (N s) on body A at the contact point C, -P on body B seen at X2 (its image
     touching A); V, L and W updated (W = I^-1 L change, lab frame). R, tq: (3,) scratch."""
+    log_slot(t, A)
+    log_slot(t, B)
     for body in range(2):
         a = A if body == 0 else B
         sign = 1.0 if body == 0 else -1.0
@@ -137,17 +139,17 @@ def impact_of(t, i, j, A, B, C, n, X2, p, P, Iinv1, Iinv2, wk_impact):
 
 
 @kernel
-def resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws=None):
+def resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws=None, dlog=None):
     """Resolve contacts[:ncontacts] of the tables t in order: see _resolve_contacts. With
     p[RESTRUCTURE_WHEN] (and a Workspace ws) the step's restructuring follows the loop."""
     tr = as_ref(t)
     if ws is None:
-        return _resolve_contacts(tr, contacts, ncontacts, p, broken, log, nlog_max, ws)
+        return _resolve_contacts(tr, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog)
     else:
         ws.n[0] = 0
         ws.n[1] = 0
         code, nimp, nlog = _resolve_contacts(tr, contacts, ncontacts, p, broken, log, nlog_max,
-                                             ws)
+                                             ws, dlog)
         end_step(tr, ws, p, broken, code)
         return code, nimp, nlog
 
@@ -162,8 +164,20 @@ def end_step(t, ws, p, broken, code):
         clear_touched(ws)
 
 
+@inline
+def _book_image_momentum(t, dlog, q):
+    """A divided resolution (dlog given): what contact q added to Tables.dL_img, into dlog[q],
+    and dL_img zeroed for the next. Each contact adds one term at most (a rebound across an
+    image or a merge's re-imaging), so starting it from zero gives the term itself, bit for
+    bit, and the ranks add the terms of all contacts in their order (islands.apply_changes):
+    the sum the one sequence makes."""
+    for r in range(3):
+        dlog[q, r] = t.dL_img[r]
+        t.dL_img[r] = 0.0
+
+
 @kernel
-def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
+def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog):
     """Resolve contacts[:ncontacts] one after another, each from the current states (a
     contact that no longer approaches, or whose spheres now share an aggregate, is skipped).
     broken (bool, N) is restructuring's scratch: the spheres found over strength, False on
@@ -171,7 +185,9 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
     while fewer than nlog_max rows; returns (error code, number of impacts, number of rows
     logged). With a Workspace ws and p[RESTRUCTURE_WHEN] the impacts are not followed by
     restructuring: the spheres they touch and the bonds they make are recorded in ws for
-    topology.restructure_step."""
+    topology.restructure_step. dlog: None, or (ncontacts, 3) for a divided resolution, which
+    receives each contact's term of Tables.dL_img (_book_image_momentum) instead of their sum;
+    None compiles the loop without it."""
     Iinv1, Iinv2, d, sh, C, n, X2, P, R1, R2, u, R, tq, wk_impact, wk_topology, fs = \
         contact_scratch()
     Vb = np.empty((2, 3))
@@ -188,6 +204,8 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
     nimp = 0
     nlog = 0
     for q in range(ncontacts):
+        if dlog is not None and q > 0:
+            _book_image_momentum(t, dlog, q - 1)
         i = contacts[q, 0]
         j = contacts[q, 1]
         A = t.agg[i]
@@ -273,6 +291,8 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws):
                     Xb[1, r] += fs[r]
                 restructure(t, keep, -1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
                             duration, p, broken, wk_topology)
+    if dlog is not None and ncontacts > 0:
+        _book_image_momentum(t, dlog, ncontacts - 1)
     return OK, nimp, nlog
 
 

@@ -81,6 +81,10 @@ AUDIT_ON, AUDIT_RECORDS, AUDIT_FAILURES, AUDIT_POS, AUDIT_X, AUDIT_P, AUDIT_L, A
 AUDIT_NAMES = ("on", "records", "failures", "position", "centre", "momentum",
                "angular_momentum", "inertia", "principal_moments", "extent_over_bound")
 
+# The change log (Tables.logged, sphere_log, slot_log, changes)
+LOGGED_SPHERE, LOGGED_SLOT = 1, 2
+LOG_ON = 2
+
 # Status of one impact (impacts.solve_impact)
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
 
@@ -132,6 +136,13 @@ Tables = namedtuple("Tables", [
     "audit",    # (NAUDIT,) the bookkeeping audit's switch and results (AUDIT_*)
     "scratch",  # (N,) int64 work array, kept at -1 between uses
     "search",   # (N,2) int64 work array of splits: visited list, queue links (any content)
+    # the change log of a divided resolution (engine/islands.py): what a rank's events wrote,
+    # so that it can send exactly that to the other ranks. Off (changes[LOG_ON] = 0) outside
+    # it: log_sphere and log_slot then return at once
+    "logged",   # (N,) uint8: LOGGED_SPHERE set when sphere s is in the log, LOGGED_SLOT slot s
+    "sphere_log",  # (N,) int64 the spheres whose per-sphere state (pos .. imgdelta) was written
+    "slot_log",    # (N,) int64 the slots whose record (size .. bond_ratio) was written
+    "changes",  # (3,) int64: spheres logged, slots logged, LOG_ON
 ])
 
 
@@ -158,7 +169,8 @@ def as_ref(t):
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
                      t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
                      t.Ib, t.P, t.c, t.G, t.h, t.plain, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
-                     t.mass_unit, t.audit, t.scratch, t.search)
+                     t.mass_unit, t.audit, t.scratch, t.search, t.logged, t.sphere_log,
+                     t.slot_log, t.changes)
 
 
 @inline
@@ -169,7 +181,8 @@ def tables_of(r):
     return Tables(r.pos, r.rad, r.mass, r.agg, r.off, r.nxt, r.prv, r.bonds, r.nbond,
                   r.imgdelta, r.size, r.head, r.tail, r.Mq, r.M, r.X, r.V, r.W, r.L, r.Q,
                   r.Ib, r.P, r.c, r.G, r.h, r.plain, r.reach, r.bond_ratio, r.count, r.dL_img,
-                  r.box, r.mass_unit, r.audit, r.scratch, r.search)
+                  r.box, r.mass_unit, r.audit, r.scratch, r.search, r.logged, r.sphere_log,
+                  r.slot_log, r.changes)
 
 
 def mass_unit_of(masses):
@@ -202,7 +215,27 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         bond_ratio=np.full(n, np.inf), count=np.zeros(NCOUNT, dtype=np.int64),
         dL_img=np.zeros(3), box=np.asarray(box, dtype=np.float64).copy(),
         mass_unit=np.array([float(mass_unit), 1.0 / float(mass_unit)]), audit=audit,
-        scratch=np.full(n, -1, dtype=np.int64), search=np.zeros((n, 2), dtype=np.int64))
+        scratch=np.full(n, -1, dtype=np.int64), search=np.zeros((n, 2), dtype=np.int64),
+        logged=np.zeros(n, dtype=np.uint8), sphere_log=np.zeros(n, dtype=np.int64),
+        slot_log=np.zeros(n, dtype=np.int64), changes=np.zeros(3, dtype=np.int64))
+
+
+@inline
+def log_sphere(t, s):
+    """Sphere s's per-sphere state is being written: into the change log, once (log on)."""
+    if t.changes[LOG_ON] != 0 and not (t.logged[s] & LOGGED_SPHERE):
+        t.logged[s] |= LOGGED_SPHERE
+        t.sphere_log[t.changes[0]] = s
+        t.changes[0] += 1
+
+
+@inline
+def log_slot(t, a):
+    """Slot a's record is being written: into the change log, once (log on)."""
+    if t.changes[LOG_ON] != 0 and not (t.logged[a] & LOGGED_SLOT):
+        t.logged[a] |= LOGGED_SLOT
+        t.slot_log[t.changes[1]] = a
+        t.changes[1] += 1
 
 
 Workspace = namedtuple("Workspace", [

@@ -23,7 +23,8 @@ from .jit import inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
 from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, REIMAGED,
-                     RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS)
+                     RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS, log_slot,
+                     log_sphere)
 
 # Round-off margins of the restructuring bound (docs/model.md section 10): a relative one on the bound
 # and on the threshold, and an absolute one, in units of the magnitudes the velocity change is
@@ -65,6 +66,7 @@ def set_body_from_members(t, a, Vref, Wref, Xref):
 def insert_bond(t, s, b):
     """Add b to the bond list of s, kept in increasing order (the order is then a function of
     the bonds alone, whatever the order in which they were made and broken)."""
+    log_sphere(t, s)
     k = t.nbond[s]
     while k > 0 and t.bonds[s, k - 1] > b:
         t.bonds[s, k] = t.bonds[s, k - 1]
@@ -76,6 +78,7 @@ def insert_bond(t, s, b):
 @inline
 def remove_bond(t, s, b):
     """Remove b from the bond list of s, keeping it in order."""
+    log_sphere(t, s)
     n = t.nbond[s]
     k = 0
     while k < n and t.bonds[s, k] != b:
@@ -108,6 +111,8 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     else:
         keep = B
         other = A
+    log_slot(t, keep)
+    log_slot(t, other)
     for r in range(3):
         frame_shift[r] = 0.0
     if shift[0] != 0 or shift[1] != 0 or shift[2] != 0:
@@ -117,6 +122,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
             sv[r] = sign * shift[r] * t.box[r]
         s = t.head[other]
         while s >= 0:
+            log_sphere(t, s)
             for r in range(3):
                 t.pos[s, r] += sv[r]
                 t.imgdelta[s, r] += sign * shift[r]
@@ -200,6 +206,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     reach = t.reach[keep]
     s = t.head[other]
     while s >= 0:
+        log_sphere(t, s)
         for r in range(3):
             dd[r] = t.pos[s, r] - hK[r]
         for k in range(3):
@@ -219,6 +226,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
             t.P[keep, r, k] = (vec[0, r] * t.G[keep, 0, k] + vec[1, r] * t.G[keep, 1, k]
                                + vec[2, r] * t.G[keep, 2, k])
     # splice the lists: keep's members, then other's
+    log_sphere(t, t.tail[keep])
     t.nxt[t.tail[keep]] = t.head[other]
     t.prv[t.head[other]] = t.tail[keep]
     t.tail[keep] = t.tail[other]
@@ -720,6 +728,7 @@ def split(t, a, brk, nbrk, wk):
     for q in range(nv):
         label[vis[q]] = -1
     # a's record before any slot is written: a part may take the slot a
+    log_slot(t, a)
     frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
     old = wk[0:48]
     Mold = t.M[a]
@@ -746,11 +755,14 @@ def split(t, a, brk, nbrk, wk):
         s = key[q] % N
         p_ = t.prv[s]
         n_ = t.nxt[s]
+        log_sphere(t, s)
         if p_ >= 0:
+            log_sphere(t, p_)
             t.nxt[p_] = n_
         else:
             t.head[a] = n_
         if n_ >= 0:
+            log_sphere(t, n_)
             t.prv[n_] = p_
         else:
             t.tail[a] = p_
@@ -818,9 +830,11 @@ def split(t, a, brk, nbrk, wk):
             s = t.nxt[s]
         s = s_head
         while s >= 0:
+            log_sphere(t, s)
             t.agg[s] = sS
             s = t.nxt[s]
         t.count[MEMBERS_TOUCHED] += 2 * n_stay
+    log_slot(t, sS)
     t.head[sS] = s_head
     t.tail[sS] = s_tail
     if n_stay == 1:

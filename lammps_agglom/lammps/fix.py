@@ -226,9 +226,25 @@ def post_force(ptr, vflag=0):
         err = next((e for e, _, _ in got if e), None)
         if err is None:
             contacts = entry.merged_pairs([c for _, c, _ in got], len(r.tables.rad))
+    res = None
+    if err is None and r.nranks > 1 and len(contacts) and entry.divides(r.tables, r.work):
+        # the same contacts and the same decision on every rank (the gather above): each rank
+        # resolves its islands, and one more collective gives every rank all the results
+        share = None
+        try:
+            share = entry.resolve_own(r.tables, contacts, r.work, r.params, r.rank, r.nranks)
+        except Exception as exc:
+            err = error_text(exc)
+        got = r.comm.allgather((err, share))
+        err = next((e for e, _ in got if e), None)
+        if err is None:
+            try:
+                res = entry.apply_shares(r.tables, r.work, [s for _, s in got], r.rank)
+            except Exception as exc:
+                err = error_text(exc)
     if err is None:
         try:
-            _post_force(lmp, r, contacts)
+            _post_force(lmp, r, contacts, res)
         except Exception as exc:
             err = error_text(exc)
     err = agree(r, err)
@@ -265,15 +281,18 @@ def refresh_candidates(lmp, r):
         r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
 
 
-def _post_force(lmp, r, contacts=None):
+def _post_force(lmp, r, contacts=None, res=None):
     """The step's contacts resolved and its outputs; contacts: the touching pairs of all
-    ranks, merged (np > 1), or None: the candidates are this one rank's, all of them."""
+    ranks, merged (np > 1), or None: the candidates are this one rank's, all of them; res:
+    the StepResult of a resolution divided by islands (post_force), or None."""
     t = r.tables
     opts = r.opts
     if r.pending is not None and r.rank == 0:
         restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     step = lmp.extract_global("ntimestep")
-    if contacts is None:
+    if res is not None:
+        pass
+    elif contacts is None:
         res = entry.step(t, r.near.pairs(t, r.cand), r.work, r.params)
     else:
         res = entry.resolve(t, contacts, r.work, r.params)

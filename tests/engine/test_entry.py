@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lammps_agglom.engine import entry, params, prestep, state
+from lammps_agglom.engine import entry, islands, params, prestep, state
 from lammps_agglom.engine import step as kstep
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.energy_check import resolve_checked
@@ -262,3 +262,61 @@ def test_touching_per_rank_merged_then_resolved_is_step(kind):
     assert nimp > 50
     for f in state.Tables._fields:
         assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+
+
+DIVIDED = [entry.LITERAL, entry.READING]
+
+
+@pytest.mark.parametrize("nranks,Qh", [(2, 2.0), (3, 2.0), (3, 6.0)])
+@pytest.mark.parametrize("kind", DIVIDED)
+def test_islands_resolved_per_rank_are_resolve(kind, nranks, Qh):
+    """What np > 1 does with a kernel that divides (fix.post_force): each of nranks "ranks",
+    with tables of its own, resolves its islands (resolve_own), and every rank writes all
+    Shares (apply_shares): every rank's StepResult and tables are resolve's on one copy, bit
+    for bit, over busy steps with merges, splits and images (Tables.dL_img). Qh 6: bodies
+    merge with bodies (the larger keeps its frame), and split by subtraction."""
+    t, p0, cand, dt = busy_tables(Qh=Qh)
+    reading, check = KINDS[kind]
+    p = with_reading(p0, reading)
+    w_all = entry.Work(t, p, check)
+    w_all.reserve(len(cand))
+    ranks = [copied(t) for _ in range(nranks)]
+    works = [entry.Work(u, p, check) for u in ranks]
+    assert entry.divides(t, w_all) and all(entry.divides(u, w) for u, w in zip(ranks, works))
+    nimp, split_steps, crossing = 0, 0, 0
+    for _ in range(NSTEPS):
+        advance(t, dt)
+        for u in ranks:
+            advance(u, dt)
+        contacts = entry.touching(t, w_all, cand).copy()
+        splits = t.count[state.SPLITS]
+        want = entry.resolve(t, contacts, w_all, p)
+        split_steps += t.count[state.SPLITS] > splits
+        shares = [entry.resolve_own(u, contacts, w, p, r, nranks)
+                  for r, (u, w) in enumerate(zip(ranks, works))]
+        assert len({(s.islands, s.largest) for s in shares}) == 1
+        crossing += sum(s.ints[islands.H_TERMS] for s in shares)
+        if shares[0].islands > 1:  # more than one rank had work
+            assert sum(s.ints[islands.H_IMPACTS] > 0 for s in shares) > 1 or want.impacts < 2
+        for r, (u, w) in enumerate(zip(ranks, works)):
+            got = entry.apply_shares(u, w, shares, r)
+            assert (got.code, got.impacts) == (want.code, want.impacts)
+            assert np.array_equal(got.P, want.P) and (got.ke, got.mass) == (want.ke, want.mass)
+        nimp += want.impacts
+    assert nimp > 50 and split_steps > 0 and t.count[state.ADHESIONS] > 0
+    if Qh > 2:
+        assert t.size.max() > 4
+    assert crossing > 0 and np.any(t.dL_img != 0.0)  # impacts across the periodic boundary
+    for u in ranks:
+        for f in state.Tables._fields:
+            if f not in ("search", "sphere_log", "slot_log"):  # work arrays (any content)
+                assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+        assert u.changes[2] == 0 and not u.logged.any()  # the log off and clean
+
+
+def test_a_kernel_that_does_not_divide():
+    t, p0, _, _ = busy_tables()
+    assert not entry.divides(t, entry.Work(t, with_reading(p0, ("contacts", "prestep"))))
+    assert not entry.divides(t, entry.Work(t, p0, True))
+    t.audit[entry.AUDIT_ON] = 1.0
+    assert not entry.divides(t, entry.Work(t, p0))

@@ -166,7 +166,8 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
                   "ke_ratio", "skipped"):
             assert s[k] == s1[k], k
         assert s["ranks"] > 1
-        np.testing.assert_array_equal(f["i_agg"], f1["i_agg"])
+        for c in f1:  # the last frame, every column: each rank's tables stayed the others'
+            np.testing.assert_array_equal(f[c], f1[c], err_msg=c)
 
 
 @pytest.mark.mpi
