@@ -192,3 +192,42 @@ class NearPairs:
     def gathered(t, lefts):
         """Add every rank's take() of a step (gathered) to t.count[NEAR_PAIRS_LEFT_OUT]."""
         t.count[NEAR_PAIRS_LEFT_OUT] += sum(lefts)
+
+
+@kernel
+def merge_pair_runs(pairs, bounds):
+    """The union of sorted runs of pairs (rows (i, j); run r is pairs[bounds[r]:bounds[r+1]],
+    in (i, j) order, no pair twice within a run) in (i, j) order, each pair once: two-way merges
+    of neighbouring runs until one is left, O(m log runs). What entry.merged_pairs returns."""
+    src = pairs.copy()
+    dst = np.empty_like(src)
+    b = bounds.copy()
+    nb = b.shape[0]
+    while nb > 2:
+        out = 0
+        k = 0
+        for r in range(0, nb - 1, 2):
+            lo = b[r]
+            mid = b[r + 1]
+            hi = b[r + 2] if r + 2 < nb else mid
+            start = out
+            p, q = lo, mid
+            while p < mid or q < hi:
+                if q >= hi or (p < mid and (src[p, 0] < src[q, 0] or (
+                        src[p, 0] == src[q, 0] and src[p, 1] <= src[q, 1]))):
+                    take = p
+                    p += 1
+                    if q < hi and src[q, 0] == src[take, 0] and src[q, 1] == src[take, 1]:
+                        q += 1  # the same pair in both runs (periodic images): once
+                else:
+                    take = q
+                    q += 1
+                dst[out, 0] = src[take, 0]
+                dst[out, 1] = src[take, 1]
+                out += 1
+            b[k] = start
+            k += 1
+        b[k] = out
+        nb = k + 1
+        src, dst = dst, src
+    return src[:b[nb - 1]].copy()

@@ -239,7 +239,9 @@ def post_force(ptr, vflag=0):
         err = next((e for e, _ in got if e), None)
         if err is None:
             try:
-                res = entry.apply_shares(r.tables, r.work, [s for _, s in got], r.rank)
+                shares = [s for _, s in got]
+                res = entry.apply_shares(r.tables, r.work, shares, r.rank)
+                r.islands.add(shares)
             except Exception as exc:
                 err = error_text(exc)
     if err is None:

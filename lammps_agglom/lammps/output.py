@@ -118,6 +118,8 @@ def summary(run, step):
                              dt_factor=scene.dt_factor,
                              contact_skin=opts.contact_skin),
                prestep_fallbacks=run.fallbacks,
+               # np > 1: the steps resolved by contact islands, their sizes and messages
+               islands=run.islands.as_dict(),
                # docs/model.md section 10: bodies scanned, bodies the bound ruled out, members
                restructure_scans=int(t.count[RESTRUCTURE_SCANS]),
                restructure_skipped=int(t.count[RESTRUCTURE_SKIPPED]),

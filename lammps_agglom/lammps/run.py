@@ -18,6 +18,35 @@ import sys
 _current = None  # the live Run of this process, or None
 
 
+class IslandTally:
+    """The steps of a run whose resolution was divided between the ranks by contact islands
+    (engine/islands.py; np > 1): the summary's `islands` block. Counted by this process from
+    its start (a resumed run counts from its resume); the same on every rank."""
+
+    __slots__ = ("steps", "islands", "largest", "bytes_sum", "bytes_max")
+
+    def __init__(self):
+        self.steps = self.islands = self.largest = self.bytes_max = 0
+        self.bytes_sum = 0.0
+
+    def add(self, shares):
+        """One divided step: every rank's entry.Share, in rank order."""
+        self.steps += 1
+        self.islands += int(shares[0].islands)
+        self.largest = max(self.largest, int(shares[0].largest))
+        sent = [s.ints.nbytes + s.floats.nbytes for s in shares]
+        self.bytes_sum += sum(sent) / len(sent)
+        self.bytes_max = max(self.bytes_max, max(sent))
+
+    def as_dict(self):
+        """divided_steps; islands (all steps together); largest_island_contacts; the bytes a
+        rank's Share held (what it sent each divided step), mean over ranks and steps, and max."""
+        return dict(divided_steps=self.steps, islands=self.islands,
+                    largest_island_contacts=self.largest,
+                    share_bytes_mean=round(self.bytes_sum / self.steps) if self.steps else 0,
+                    share_bytes_max=self.bytes_max)
+
+
 class Run:
     """One run: its options and scene, the replicated tables, the counters and the outputs'
     bookkeeping. None = not yet known."""
@@ -56,6 +85,7 @@ class Run:
         self.last_hist = None
         self.rebuilds = 0
         self.fallbacks = 0
+        self.islands = IslandTally()  # the resolutions divided by islands (np > 1)
         self.obs = None              # observables cache (output.observables)
         self.max_size = 0            # the largest aggregate seen at a history row (rank 0)
         self.progress_at = None      # (wall, step) of the last progress line (output.progress)

@@ -1,9 +1,11 @@
 """The near-pair list (contacts.NearPairs) on a busy scene, without LAMMPS: it sees every
-contact that the full candidate list sees, in the same order."""
+contact that the full candidate list sees, in the same order; the merge of the ranks' touching
+pairs."""
 import numpy as np
+import pytest
 
 from lammps_agglom.engine import state as kstate
-from lammps_agglom.engine.contacts import NearPairs, minimum_image, touching
+from lammps_agglom.engine.contacts import NearPairs, merge_pair_runs, minimum_image, touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.engine.step import resolve_contacts
 
@@ -48,3 +50,22 @@ def test_near_pairs_see_every_contact_while_the_bound_holds():
     assert t.count[kstate.ADHESIONS] > 0 and t.count[kstate.BONDS_BROKEN] > 0
     # the list was made many times, used in between, and much smaller than the candidates
     assert reused > builds > 1 and max(sizes) < len(cand) // 4
+
+
+@pytest.mark.parametrize("runs", [2, 3, 8])
+def test_the_ranks_pairs_merge_into_one_sorted_list_each_pair_once(runs):
+    """contacts.merge_pair_runs (entry.merged_pairs at np > 1): sorted runs, some empty, some
+    sharing pairs (a periodic image can put a pair on two ranks), give their sorted union."""
+    rng = np.random.default_rng(runs)
+    n = 5000
+    parts = []
+    for r in range(runs):
+        i = rng.integers(0, n - 1, int(rng.integers(0, 400)) if r != 1 else 0)
+        j = np.minimum(i + rng.integers(1, 50, len(i)), n - 1)
+        parts.append(np.unique(np.stack([i, j], axis=1), axis=0).reshape(-1, 2))
+    parts[-1] = np.unique(np.concatenate([parts[-1], parts[0][::3]]), axis=0)  # shared pairs
+    want = np.unique(np.concatenate(parts), axis=0)
+    got = merge_pair_runs(np.concatenate(parts).astype(np.int64),
+                          np.cumsum([0] + [len(p) for p in parts]))
+    assert np.array_equal(got, want)
+    assert len(want) < sum(len(p) for p in parts)  # some pair was on two ranks

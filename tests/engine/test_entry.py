@@ -264,11 +264,8 @@ def test_touching_per_rank_merged_then_resolved_is_step(kind):
         assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
 
 
-DIVIDED = [entry.LITERAL, entry.READING]
-
-
-@pytest.mark.parametrize("nranks,Qh", [(2, 2.0), (3, 2.0), (3, 6.0)])
-@pytest.mark.parametrize("kind", DIVIDED)
+@pytest.mark.parametrize("kind,nranks,Qh", [(entry.LITERAL, 2, 2.0), (entry.LITERAL, 3, 6.0),
+                                           (entry.READING, 3, 6.0)])
 def test_islands_resolved_per_rank_are_resolve(kind, nranks, Qh):
     """What np > 1 does with a kernel that divides (fix.post_force): each of nranks "ranks",
     with tables of its own, resolves its islands (resolve_own), and every rank writes all

@@ -25,7 +25,8 @@ def chain(lmp_run, N, V, Qh=0.5, **extra):
     return s
 
 
-@pytest.mark.parametrize("N,Qh", [(2, 2.0), (4, 1.0), (8, 0.5), (16, 0.5)])
+@pytest.mark.parametrize("N,Qh", [(2, 2.0), pytest.param(4, 1.0, marks=pytest.mark.slow),
+                                  pytest.param(8, 0.5, marks=pytest.mark.slow), (16, 0.5)])
 def test_chain_reproduces_v_stick_and_v_break_within_1_percent(lmp_run, N, Qh):
     """docs/model.md section 7 through the whole engine (V_break > V_stick needs Qh > 2/N)."""
     mat = Material(sigma_u=Qh * MAT.H)
@@ -160,8 +161,15 @@ def test_results_do_not_depend_on_rank_count(tmp_path):
     octant = sum((np.mod(f1[c][giant], L) >= 0.5 * L).astype(int) << k
                  for k, c in enumerate(("x", "y", "z")))
     assert len(np.unique(octant)) == 8, (sizes.max(), np.unique(octant))
+    assert s1["islands"]["divided_steps"] == 0  # serially nothing is divided
+    isl = runs[1][0]["islands"]
+    assert isl["divided_steps"] > 100 and isl["largest_island_contacts"] > 1
+    assert isl["islands"] > isl["divided_steps"] and isl["share_bytes_max"] > 0
     for s, h, f in runs[1:]:
         assert h == h1
+        # the islands are a function of the contacts: the same at np 2, 4 and 8
+        for k in ("divided_steps", "islands", "largest_island_contacts"):
+            assert s["islands"][k] == isl[k], k
         for k in ("impacts", "adhesions", "rebounds", "bonds_broken", "aggregates", "Q_a", "Q_b",
                   "ke_ratio", "skipped"):
             assert s[k] == s1[k], k

@@ -21,7 +21,7 @@ pytestmark = pytest.mark.lammps
 SCENE = dict(Ns=3000, Tmax=200, Qk=1e-12, restart_every=500, dump_every=1000)
 # near_pairs (in `skipped`): made at other steps after a resume (docs/engine.md, Skips)
 NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "interrupted",
-               "near_pairs"}
+               "near_pairs", "islands"}
 
 
 @pytest.fixture(scope="module")

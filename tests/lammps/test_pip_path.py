@@ -26,7 +26,8 @@ BIN = Path(sys.prefix) / "bin"
 API = ["-var", "Qo", "5", "-var", "Ns", "400", "-var", "seed", "11", "-var", "steps", "2000"]
 # time, layout, a perf counter, the machine; near_pairs (in `skipped`): the near-pair lists are
 # made at other steps after a resume (docs/engine.md, Skips)
-NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "near_pairs"}
+NOT_RESULTS = {"wall_seconds", "ranks", "candidate_rebuilds", "memory", "near_pairs",
+               "islands"}
 
 PROBE = ("from lammps_agglom.lammps.external import preload_mpi; preload_mpi(); import lammps; "
          "l = lammps.lammps(cmdargs=['-log', 'none', '-screen', 'none', '-nocite']); "

@@ -21,7 +21,7 @@ from helpers import INPUTS, run_lmp
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
 # not results; near_pairs (in `skipped`): how many candidates the near-pair lists left out
 # depends on the steps the lists were made at, which a resume changes (docs/engine.md, Skips)
-UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks", "memory", "near_pairs"}
+UNCOMPARED = {"wall_seconds", "candidate_rebuilds", "ranks", "memory", "near_pairs", "islands"}
 
 
 def read_rows(path):
