@@ -25,6 +25,7 @@ import numpy as np
 from .jit import inline, kernel
 from .step import resolve_contacts
 from .tables import LOG_ON
+from .topology import _find
 
 # The arrays an event can write, by what they are indexed by, and their widths: what a rank
 # sends for every sphere or slot its events logged (tables.Tables describes each field), packed
@@ -36,21 +37,13 @@ SLOT_FLOATS = (("M", 1), ("X", 3), ("V", 3), ("W", 3), ("L", 3), ("Q", 9), ("Ib"
                ("c", 3), ("G", 9), ("h", 3), ("reach", 1), ("bond_ratio", 1))
 SPHERE_FIELDS = tuple(f for f, _ in SPHERE_INTS + SPHERE_FLOATS)
 SLOT_FIELDS = tuple(f for f, _ in SLOT_INTS + SLOT_FLOATS)
-NSPHERE_FLOATS = 6
-NSLOT_INTS = 7   # with the slot's index
-NSLOT_FLOATS = 51
+NSPHERE_FLOATS = sum(w for _, w in SPHERE_FLOATS)
+NSLOT_INTS = 1 + sum(w for _, w in SLOT_INTS)  # with the slot's index
+NSLOT_FLOATS = sum(w for _, w in SLOT_FLOATS)
 # the int buffer's header: status code, impacts, spheres, slots, dL_img terms; then the
 # NCOUNT counter increments, the sphere rows (index, 7 + max_bonds), the slot rows, the terms'
 # contact indices. The float buffer: sphere rows, slot rows, terms (3 each).
 H_CODE, H_IMPACTS, H_SPHERES, H_SLOTS, H_TERMS, NHEAD = range(6)
-
-
-@kernel
-def _find(parent, a):
-    while parent[a] != a:
-        parent[a] = parent[parent[a]]
-        a = parent[a]
-    return a
 
 
 @kernel

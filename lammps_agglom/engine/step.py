@@ -169,7 +169,7 @@ def _book_image_momentum(t, dlog, q):
     """A divided resolution (dlog given): what contact q added to Tables.dL_img, into dlog[q],
     and dL_img zeroed for the next. Each contact adds one term at most (a rebound across an
     image or a merge's re-imaging), so starting it from zero gives the term itself, bit for
-    bit, and the ranks add the terms of all contacts in their order (islands.apply_changes):
+    bit, and the ranks add the terms of all contacts in their order (islands.apply_shares):
     the sum the one sequence makes."""
     for r in range(3):
         dlog[q, r] = t.dL_img[r]

@@ -221,21 +221,25 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
 
 
 @inline
+def _log(t, k, flag, rows, which):
+    """Row k into the change log rows (t.changes[which] long), once: flag marks it in
+    t.logged. Nothing while the log is off."""
+    if t.changes[LOG_ON] != 0 and not (t.logged[k] & flag):
+        t.logged[k] |= flag
+        rows[t.changes[which]] = k
+        t.changes[which] += 1
+
+
+@inline
 def log_sphere(t, s):
     """Sphere s's per-sphere state is being written: into the change log, once (log on)."""
-    if t.changes[LOG_ON] != 0 and not (t.logged[s] & LOGGED_SPHERE):
-        t.logged[s] |= LOGGED_SPHERE
-        t.sphere_log[t.changes[0]] = s
-        t.changes[0] += 1
+    _log(t, s, LOGGED_SPHERE, t.sphere_log, 0)
 
 
 @inline
 def log_slot(t, a):
     """Slot a's record is being written: into the change log, once (log on)."""
-    if t.changes[LOG_ON] != 0 and not (t.logged[a] & LOGGED_SLOT):
-        t.logged[a] |= LOGGED_SLOT
-        t.slot_log[t.changes[1]] = a
-        t.changes[1] += 1
+    _log(t, a, LOGGED_SLOT, t.slot_log, 1)
 
 
 Workspace = namedtuple("Workspace", [

@@ -548,7 +548,7 @@ def clear_touched(ws):
 @inline
 def _find(parent, g):
     """The root of g in the union-find forest parent (paths halved on the way): split's
-    searches here, the clusters of bodies of contacts prestep."""
+    searches here, the clusters of bodies of contacts prestep, the contact islands."""
     while parent[g] != g:
         parent[g] = parent[parent[g]]
         g = parent[g]

@@ -292,11 +292,9 @@ def _post_force(lmp, r, contacts=None, res=None):
     if r.pending is not None and r.rank == 0:
         restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     step = lmp.extract_global("ntimestep")
-    if res is not None:
-        pass
-    elif contacts is None:
+    if res is None and contacts is None:
         res = entry.step(t, r.near.pairs(t, r.cand), r.work, r.params)
-    else:
+    elif res is None:
         res = entry.resolve(t, contacts, r.work, r.params)
     if res.code == entry.ERR_BONDS_FULL:
         raise AgglomError(f"a sphere reached -var max_bonds {opts.max_bonds} bonds; "
