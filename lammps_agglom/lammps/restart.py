@@ -37,6 +37,9 @@ SIDECAR_SCHEMA = dict(
     L0=_LIST, ke0=_NUM, mtot=_NUM, pscale=_NUM, lscale=_NUM, ke=_NUM, step0=_INT,
     hist_every=_INT, last_hist=_INT + (type(None),), rebuilds=_INT, energy=_LIST,
     wall_seconds=_NUM, history=_TEXT, dump_every=_INT, file=_TEXT, bytes=_INT, crc32=_INT)
+# Keys added within SIDECAR_FORMAT: checked where present; a sidecar written before one was
+# added resumes with the value given here (what the run before it did not count).
+SIDECAR_ADDED = dict(fallbacks=(_INT, 0))
 
 
 def schema_error(side):
@@ -46,7 +49,8 @@ def schema_error(side):
     if side.get("format") != SIDECAR_FORMAT:
         return (f"has format {side.get('format')!r}, and this version reads "
                 f"{SIDECAR_FORMAT!r}")
-    for key, types in SIDECAR_SCHEMA.items():
+    added = {k: types for k, (types, _) in SIDECAR_ADDED.items() if k in side}
+    for key, types in list(SIDECAR_SCHEMA.items()) + list(added.items()):
         if key not in side:
             return f"lacks the key {key!r}"
         v = side[key]
@@ -156,6 +160,7 @@ def snapshot(run, step):
                 pscale=float(run.pscale), lscale=float(run.lscale), ke=float(run.ke),
                 step0=int(run.step0), hist_every=int(run.hist_every),
                 last_hist=run.last_hist, rebuilds=int(run.rebuilds),
+                fallbacks=int(run.fallbacks),
                 energy=[float(x) for x in run.work.energy],
                 wall_seconds=run.wall_prev + time.time() - run.wall0, history=history,
                 dump_every=int(run.opts.dump_every))
@@ -304,6 +309,7 @@ def resume(lmp, run):
     run.ke0, run.mtot, run.pscale = side["ke0"], side["mtot"], side["pscale"]
     run.lscale, run.ke, run.step0 = side["lscale"], side["ke"], side["step0"]
     run.hist_every, run.rebuilds = side["hist_every"], side["rebuilds"]
+    run.fallbacks = side.get("fallbacks", SIDECAR_ADDED["fallbacks"][1])  # contacts prestep
     run.wall0, run.wall_prev = time.time(), side["wall_seconds"]
     if side["last_hist"] is not None:
         run.last_hist = side["last_hist"]

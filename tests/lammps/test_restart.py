@@ -135,6 +135,31 @@ def unwrap(frame, L=2e-3):
     return np.stack([frame[c] + frame["i" + c] * L for c in "xyz"], axis=1)
 
 
+def test_resumed_contacts_prestep_run_counts_its_fallbacks_on(tmp_path):
+    """contacts prestep: the clusters the run resolved sequentially before its restart
+    (prestep_fallbacks) are in the sidecar, and the resumed run counts on from them: the
+    uninterrupted run's summary. A sidecar written before the key was added still resumes, its
+    count from 0 (restart.SIDECAR_ADDED)."""
+    scene = dict(Ns=300, Qh=4, Qv=0.3, Tmax=6, contacts="prestep", restart_every=100)
+    full = tmp_path / "full"
+    full.mkdir()
+    _, ref = run_lmp(full, "agglom.in", scene)
+    k = 300
+    side = json.loads((full / f"restart.agglom.{k}.json").read_text())
+    assert 0 < side["fallbacks"] <= ref["prestep_fallbacks"]
+    for name, sidecar in (("part", side), ("older", {x: v for x, v in side.items()
+                                                      if x != "fallbacks"})):
+        d = tmp_path / name
+        d.mkdir()
+        shutil.copy(full / f"restart.agglom.{k}", d / f"restart.agglom.{k}")
+        (d / f"restart.agglom.{k}.json").write_text(json.dumps(sidecar))
+        _, s = run_lmp(d, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
+        if name == "part":
+            assert_same_summary(ref, s)
+        else:
+            assert s["prestep_fallbacks"] == ref["prestep_fallbacks"] - side["fallbacks"]
+
+
 def test_kill_mid_run_then_resume(tmp_path):
     """SIGKILL a run after its first restart is committed: the last restart, its sidecar and
     the history are valid, and resuming gives the uninterrupted run's results."""
