@@ -45,7 +45,7 @@ from .contacts import NearPairs, candidate_pairs, merge_pair_runs, near_pairs
 from .contacts import touching as touching_kernel
 from .energy_check import resolve_checked
 from .flight import kinetic_totals
-from .tables import AUDIT_ON, ERR_BONDS_FULL, OK, as_ref, empty_tables, empty_workspace
+from .tables import AUDIT_ON, ERR_BONDS_FULL, INDEX, OK, as_ref, empty_tables, empty_workspace
 
 __all__ = ["Work", "StepResult", "Share", "step", "touching", "merged_pairs", "resolve",
            "divides", "resolve_own", "apply_shares", "fly", "warm_up", "NearPairs",
@@ -213,8 +213,8 @@ def resolve_own(tables, contacts, work, p, rank, nranks):
     contacts = np.ascontiguousarray(contacts, dtype=np.int64)
     if work.parent is None:
         n = len(tables.rad)
-        work.parent = np.full(n, -1, dtype=np.int64)
-        work.label = np.full(n, -1, dtype=np.int64)
+        work.parent = np.full(n, -1, dtype=INDEX)
+        work.label = np.full(n, -1, dtype=INDEX)
     if work.kind == LITERAL:
         got = resolve_own_ref(tr, contacts, len(contacts), nranks, rank, work.parent,
                               work.label, p, work.broken, work.log)

@@ -52,8 +52,8 @@ def island_owners(agg, contacts, m, nranks, parent, label, owner):
     rows of tag - 1). The islands (union-find over the slots agg of the pairs' spheres) are
     dealt largest first (by contacts; ties: the island of the earlier first contact), each to
     the rank with the fewest contacts so far (ties: the lowest rank). parent and label: (N,)
-    int64 scratch, -1 on entry and on exit. Returns the number of islands and the contacts of
-    the largest."""
+    tables.INDEX scratch, -1 on entry and on exit. Returns the number of islands and the
+    contacts of the largest."""
     for q in range(m):
         for e in range(2):
             a = agg[contacts[q, e]]

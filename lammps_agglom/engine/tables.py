@@ -19,6 +19,14 @@ from numba.experimental import structref
 
 from .jit import inline, kernel
 
+# The integer type of the tables' sphere and slot indices and of every per-sphere or per-slot
+# count (agg, nxt, prv, bonds, nbond, imgdelta, size, head, tail, the work arrays and the
+# Workspace's): LAMMPS's own tagint (32 bits unless LAMMPS is built with -DLAMMPS_BIGBIG), so
+# every tag - 1 fits, and half the bytes of int64: 108 B a sphere and rank at max_bonds 12.
+# Arithmetic on them is done in 64 bits (numba widens narrower integers), so no sum of them
+# overflows; the event counters (count) and the share buffers stay int64.
+INDEX = np.int32
+
 # Counters in Tables.count. RESTRUCTURE_SCANS / RESTRUCTURE_SKIPPED: pre-impact bodies whose
 # members docs/model.md section 5 tested / whose test the bound of docs/model.md section 10
 # ruled out (bodies without a bond to test are neither); MEMBERS_VISITED: members those scans
@@ -134,14 +142,14 @@ Tables = namedtuple("Tables", [
     "mass_unit",  # (2,) 2^E, kg, and 2^-E: every sphere mass is an integer multiple of 2^E
                   # (exact sums)
     "audit",    # (NAUDIT,) the bookkeeping audit's switch and results (AUDIT_*)
-    "scratch",  # (N,) int64 work array, kept at -1 between uses
-    "search",   # (N,2) int64 work array of splits: visited list, queue links (any content)
+    "scratch",  # (N,) INDEX work array, kept at -1 between uses
+    "search",   # (N,2) INDEX work array of splits: visited list, queue links (any content)
     # the change log of a divided resolution (engine/islands.py): what a rank's events wrote,
     # so that it can send exactly that to the other ranks. Off (changes[LOG_ON] = 0) outside
     # it: log_sphere and log_slot then return at once
     "logged",   # (N,) uint8: LOGGED_SPHERE set when sphere s is in the log, LOGGED_SLOT slot s
-    "sphere_log",  # (N,) int64 the spheres whose per-sphere state (pos .. imgdelta) was written
-    "slot_log",    # (N,) int64 the slots whose record (size .. bond_ratio) was written
+    "sphere_log",  # (N,) INDEX the spheres whose per-sphere state (pos .. imgdelta) was written
+    "slot_log",    # (N,) INDEX the slots whose record (size .. bond_ratio) was written
     "changes",  # (3,) int64: spheres logged, slots logged, LOG_ON
 ])
 
@@ -196,18 +204,18 @@ def mass_unit_of(masses):
 
 
 def empty_tables(n, max_bonds, box, mass_unit=1.0):
-    """Allocate tables for n spheres; O(n) memory (about 90 doubles per sphere)."""
+    """Allocate tables for n spheres; O(n) memory (598 B a sphere at max_bonds 12)."""
     eye = np.zeros((n, 3, 3))
     eye[:, 0, 0] = eye[:, 1, 1] = eye[:, 2, 2] = 1.0
     audit = np.zeros(NAUDIT)
     return Tables(
         pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),
-        agg=np.arange(n, dtype=np.int64), off=np.zeros((n, 3)),
-        nxt=np.full(n, -1, dtype=np.int64), prv=np.full(n, -1, dtype=np.int64),
-        bonds=np.full((n, max_bonds), -1, dtype=np.int64),
-        nbond=np.zeros(n, dtype=np.int64), imgdelta=np.zeros((n, 3), dtype=np.int64),
-        size=np.ones(n, dtype=np.int64), head=np.arange(n, dtype=np.int64),
-        tail=np.arange(n, dtype=np.int64), Mq=np.zeros((n, 2), dtype=np.uint64),
+        agg=np.arange(n, dtype=INDEX), off=np.zeros((n, 3)),
+        nxt=np.full(n, -1, dtype=INDEX), prv=np.full(n, -1, dtype=INDEX),
+        bonds=np.full((n, max_bonds), -1, dtype=INDEX),
+        nbond=np.zeros(n, dtype=INDEX), imgdelta=np.zeros((n, 3), dtype=INDEX),
+        size=np.ones(n, dtype=INDEX), head=np.arange(n, dtype=INDEX),
+        tail=np.arange(n, dtype=INDEX), Mq=np.zeros((n, 2), dtype=np.uint64),
         M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
         L=np.zeros((n, 3)), Q=eye.copy(), Ib=np.zeros((n, 3)), P=eye.copy(),
         c=np.zeros((n, 3)), G=eye, h=np.zeros((n, 3)), plain=np.ones(n, dtype=np.bool_),
@@ -215,9 +223,9 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         bond_ratio=np.full(n, np.inf), count=np.zeros(NCOUNT, dtype=np.int64),
         dL_img=np.zeros(3), box=np.asarray(box, dtype=np.float64).copy(),
         mass_unit=np.array([float(mass_unit), 1.0 / float(mass_unit)]), audit=audit,
-        scratch=np.full(n, -1, dtype=np.int64), search=np.zeros((n, 2), dtype=np.int64),
-        logged=np.zeros(n, dtype=np.uint8), sphere_log=np.zeros(n, dtype=np.int64),
-        slot_log=np.zeros(n, dtype=np.int64), changes=np.zeros(3, dtype=np.int64))
+        scratch=np.full(n, -1, dtype=INDEX), search=np.zeros((n, 2), dtype=INDEX),
+        logged=np.zeros(n, dtype=np.uint8), sphere_log=np.zeros(n, dtype=INDEX),
+        slot_log=np.zeros(n, dtype=INDEX), changes=np.zeros(3, dtype=np.int64))
 
 
 @inline
@@ -248,10 +256,10 @@ Workspace = namedtuple("Workspace", [
     "v0",         # (N,3) velocity of a recorded sphere before its first impact of the step, m/s
     "dur",        # (N,) shortest impact duration the sphere took part in this step, s (inf idle)
     "touched",    # (N,) bool: sphere recorded this step
-    "tlist",      # (N,) int64 the recorded spheres, in the order first met
-    "newb",       # (N,2) int64 bonds made during the step (not tested unless bonds_tested all)
+    "tlist",      # (N,) INDEX the recorded spheres, in the order first met
+    "newb",       # (N,2) INDEX bonds made during the step (not tested unless bonds_tested all)
     "n",          # (2,) int64 recorded spheres, bonds made (lengths of tlist and newb)
-    "slot_mark",  # (N,) int64 aggregate flags / union-find parents (prestep), -1 idle
+    "slot_mark",  # (N,) INDEX aggregate flags / union-find parents (prestep), -1 idle
     "body0",      # (N,9) V, W, L of a body at the start of the step (prestep), SI units
 ])
 
@@ -259,6 +267,6 @@ Workspace = namedtuple("Workspace", [
 def empty_workspace(n):
     """A Workspace for n spheres, O(n) memory; allocated once per run."""
     return Workspace(v0=np.zeros((n, 3)), dur=np.full(n, np.inf),
-                     touched=np.zeros(n, dtype=np.bool_), tlist=np.zeros(n, dtype=np.int64),
-                     newb=np.zeros((n, 2), dtype=np.int64), n=np.zeros(2, dtype=np.int64),
-                     slot_mark=np.full(n, -1, dtype=np.int64), body0=np.zeros((n, 9)))
+                     touched=np.zeros(n, dtype=np.bool_), tlist=np.zeros(n, dtype=INDEX),
+                     newb=np.zeros((n, 2), dtype=INDEX), n=np.zeros(2, dtype=np.int64),
+                     slot_mark=np.full(n, -1, dtype=INDEX), body0=np.zeros((n, 9)))
