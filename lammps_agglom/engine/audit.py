@@ -7,7 +7,7 @@ Tables.audit[AUDIT_ON] set (AGGLOM_AUDIT_RECORDS=1 in a run's environment, or by
 record an event changes is audited right after the event (topology.merge, topology.split, and
 step.py after a rebound), in O(its size):
   - exact: the member list (size, links, every member's slot), the id (the sphere whose tag is
-    the id is a member), the bond graph (the members are one connected component, no bond
+    the id is a member), the frame pool row (a body holds one, a free sphere none), the bond graph (the members are one connected component, no bond
     leaves it, every bond list increasing and symmetric), the mass (the exact integer Mq is the
     sum of the members' and M its correct rounding), reach (no member beyond it) and bond_ratio
     (no bond below it); a failure counts in AUDIT_FAILURES;
@@ -50,6 +50,8 @@ def audit_slot(t, a):
         k += 1
         s = t.nxt[s]
     if k != n or t.tail[a] != prev or t.agg[a] != a:
+        fails += 1
+    if (n >= 2) != (t.frame[a] >= 0):  # a body holds a frame pool row, a free sphere none
         fails += 1
     if fails > 0:
         t.audit[AUDIT_FAILURES] += fails
@@ -114,15 +116,15 @@ def audit_slot(t, a):
         t.audit[AUDIT_FAILURES] += fails
         return fails
     # the members from the frame, the rebuilt centre of mass and the true extent
-    frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
+    f = frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
     cs = np.empty((n, 3))
     X = np.zeros(3)
     dpos = 0.0
     for q in range(n):
         s = members[q]
         for r in range(3):
-            cs[q, r] = t.h[a, r] + (t.G[a, r, 0] * t.off[s, 0] + t.G[a, r, 1] * t.off[s, 1]
-                                    + t.G[a, r, 2] * t.off[s, 2])
+            cs[q, r] = t.h[f, r] + (t.G[f, r, 0] * t.off[s, 0] + t.G[f, r, 1] * t.off[s, 1]
+                                    + t.G[f, r, 2] * t.off[s, 2])
             X[r] += t.mass[s] * cs[q, r]
             dpos = max(dpos, abs(cs[q, r] - t.pos[s, r]))
         if np.sqrt(t.off[s, 0] ** 2 + t.off[s, 1] ** 2 + t.off[s, 2] ** 2) + t.rad[s] > t.reach[a]:

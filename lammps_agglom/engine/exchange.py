@@ -103,12 +103,13 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
             body[k, 6 + r] = t.W[a, r]
             body[k, 9 + r] = t.L[a, r]
             body[k, 21 + r] = t.Ib[a, r]
-        plain = t.plain[a]  # P = 1, c = 0, not kept in the tables
+        f = t.frame[a]
+        plain = t.plain[a] or f < 0  # P = 1, c = 0, not kept in the tables (a free sphere: none)
         for r in range(3):
             for c in range(3):
                 body[k, 12 + 3 * r + c] = t.Q[a, r, c]
-                body[k, 24 + 3 * r + c] = (1.0 if r == c else 0.0) if plain else t.P[a, r, c]
-            body[k, 33 + r] = 0.0 if plain else t.c[a, r]
+                body[k, 24 + 3 * r + c] = (1.0 if r == c else 0.0) if plain else t.P[f, r, c]
+            body[k, 33 + r] = 0.0 if plain else t.c[f, r]
         body[k, 36] = t.reach[a]
         body[k, 37] = t.bond_ratio[a] if t.bond_ratio[a] < np.inf else 0.0
         agg[k] = a + 1

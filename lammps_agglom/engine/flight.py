@@ -2,12 +2,13 @@
 import numpy as np
 
 from .jit import inline, kernel
-from .tables import FREE_SPHERE_ROTATIONS
+from .tables import FREE_SPHERE_ROTATIONS, frame_row
 
 @inline
 def _place(t, origin, linear, a, s):
-    """Centre of sphere s of aggregate slot a as origin[a] + linear[a] off[s] (m), written to
-    pos; returns the squared distance it moved, m^2."""
+    """Centre of sphere s as origin[a] + linear[a] off[s] (m), written to pos, with a the row
+    of origin and linear (a slot for X and Q, a frame pool row for h and G); returns the
+    squared distance it moved, m^2."""
     moved = 0.0
     for r in range(3):
         c = origin[a, r] + (linear[a, r, 0] * t.off[s, 0] + linear[a, r, 1] * t.off[s, 1]
@@ -20,8 +21,9 @@ def _place(t, origin, linear, a, s):
 @inline
 def place_sphere(t, a, s):
     """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
-    h = X - G c, kept by update_frame). Returns the squared distance it moved, m^2."""
-    return _place(t, t.h, t.G, a, s)
+    h = X - G c, kept by update_frame; in its frame pool row). Returns the squared distance it
+    moved, m^2."""
+    return _place(t, t.h, t.G, t.frame[a], s)
 
 
 @inline
@@ -36,33 +38,39 @@ def update_frame(t, a):
     """The body's affine map from its reference frame to the lab, from its record: G = Q P and
     h = X - G c; for a plain frame (Tables.plain: the principal frame at the centre of mass,
     whose P = 1 and c = 0 are not written) G = Q and h = X, which the general form gives to
-    the last bit."""
+    the last bit. A free sphere has no frame (Tables.frame): nothing to update."""
+    f = t.frame[a]
+    if f < 0:
+        return
     if t.plain[a]:
         for r in range(3):
             for k in range(3):
-                t.G[a, r, k] = t.Q[a, r, k]
-            t.h[a, r] = t.X[a, r]
+                t.G[f, r, k] = t.Q[a, r, k]
+            t.h[f, r] = t.X[a, r]
         return
     for r in range(3):
         for k in range(3):
-            t.G[a, r, k] = t.Q[a, r, 0] * t.P[a, 0, k] + t.Q[a, r, 1] * t.P[a, 1, k] \
-                + t.Q[a, r, 2] * t.P[a, 2, k]
+            t.G[f, r, k] = t.Q[a, r, 0] * t.P[f, 0, k] + t.Q[a, r, 1] * t.P[f, 1, k] \
+                + t.Q[a, r, 2] * t.P[f, 2, k]
     for r in range(3):
-        t.h[a, r] = t.X[a, r] - (t.G[a, r, 0] * t.c[a, 0] + t.G[a, r, 1] * t.c[a, 1]
-                                 + t.G[a, r, 2] * t.c[a, 2])
+        t.h[f, r] = t.X[a, r] - (t.G[f, r, 0] * t.c[f, 0] + t.G[f, r, 1] * t.c[f, 1]
+                                 + t.G[f, r, 2] * t.c[f, 2])
 
 
 @inline
 def frame_of(t, a):
-    """Make every part of slot a's frame current before code reads it as a whole (P, c, G, h):
-    a plain frame gets its P = 1 and c = 0 written (it stays plain), then G and h."""
+    """Make every part of body a's frame current before code reads it as a whole (P, c, G, h,
+    in its frame pool row): a plain frame gets its P = 1 and c = 0 written (it stays plain),
+    then G and h. Returns the row (taken now if the body has none yet)."""
+    f = frame_row(t, a)
     if t.plain[a]:
         for r in range(3):
             for k in range(3):
-                t.P[a, r, k] = 0.0
-            t.P[a, r, r] = 1.0
-            t.c[a, r] = 0.0
+                t.P[f, r, k] = 0.0
+            t.P[f, r, r] = 1.0
+            t.c[f, r] = 0.0
     update_frame(t, a)
+    return f
 
 
 @inline

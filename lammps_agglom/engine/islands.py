@@ -24,12 +24,14 @@ import numpy as np
 
 from .jit import inline, kernel
 from .step import resolve_contacts
-from .tables import LOG_ON
+from .tables import LOG_ON, drop_frame, frame_row
 from .topology import _find
 
 # The arrays an event can write, by what they are indexed by, and their widths: what a rank
 # sends for every sphere or slot its events logged (tables.Tables describes each field), packed
-# by pack_share into one int64 and one float64 buffer in this order.
+# by pack_share into one int64 and one float64 buffer in this order. A slot's P, c, G and h are
+# those of its frame pool row (Tables.frame; zeros for a slot without a body): the rows are
+# each rank's own, so the frame travels by slot.
 SPHERE_INTS = (("agg", 1), ("nxt", 1), ("prv", 1), ("nbond", 1), ("imgdelta", 3), ("bonds", None))
 SPHERE_FLOATS = (("pos", 3), ("off", 3))
 SLOT_INTS = (("size", 1), ("head", 1), ("tail", 1), ("Mq", 2), ("plain", 1))
@@ -200,18 +202,19 @@ def pack_share(t, code, nimp, count0, dlog, at):
         ints[i + 6] = 1 if t.plain[a] else 0
         i += NSLOT_INTS
         floats[f] = t.M[a]
+        fr = t.frame[a]  # a body's frame pool row; a free sphere's or unused slot's: zeros
         for r in range(3):
             floats[f + 1 + r] = t.X[a, r]
             floats[f + 4 + r] = t.V[a, r]
             floats[f + 7 + r] = t.W[a, r]
             floats[f + 10 + r] = t.L[a, r]
             floats[f + 22 + r] = t.Ib[a, r]
-            floats[f + 34 + r] = t.c[a, r]
-            floats[f + 46 + r] = t.h[a, r]
+            floats[f + 34 + r] = t.c[fr, r] if fr >= 0 else 0.0
+            floats[f + 46 + r] = t.h[fr, r] if fr >= 0 else 0.0
             for c in range(3):
                 floats[f + 13 + 3 * r + c] = t.Q[a, r, c]
-                floats[f + 25 + 3 * r + c] = t.P[a, r, c]
-                floats[f + 37 + 3 * r + c] = t.G[a, r, c]
+                floats[f + 25 + 3 * r + c] = t.P[fr, r, c] if fr >= 0 else 0.0
+                floats[f + 37 + 3 * r + c] = t.G[fr, r, c] if fr >= 0 else 0.0
         floats[f + 49] = t.reach[a]
         floats[f + 50] = t.bond_ratio[a]
         f += NSLOT_FLOATS
@@ -288,12 +291,20 @@ def apply_shares(t, ints, floats, ioff, foff, rank):
                     t.W[a, r] = floats[f + 7 + r]
                     t.L[a, r] = floats[f + 10 + r]
                     t.Ib[a, r] = floats[f + 22 + r]
-                    t.c[a, r] = floats[f + 34 + r]
-                    t.h[a, r] = floats[f + 46 + r]
                     for c in range(3):
                         t.Q[a, r, c] = floats[f + 13 + 3 * r + c]
-                        t.P[a, r, c] = floats[f + 25 + 3 * r + c]
-                        t.G[a, r, c] = floats[f + 37 + 3 * r + c]
+                # a body's frame into its frame pool row (taken here where the slot just
+                # became a body); a free sphere or unused slot gives its row back
+                if t.size[a] >= 2:
+                    fr = frame_row(t, a)
+                    for r in range(3):
+                        t.c[fr, r] = floats[f + 34 + r]
+                        t.h[fr, r] = floats[f + 46 + r]
+                        for c in range(3):
+                            t.P[fr, r, c] = floats[f + 25 + 3 * r + c]
+                            t.G[fr, r, c] = floats[f + 37 + 3 * r + c]
+                else:
+                    drop_frame(t, a)
                 t.reach[a] = floats[f + 49]
                 t.bond_ratio[a] = floats[f + 50]
             i += NSLOT_INTS

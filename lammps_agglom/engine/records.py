@@ -19,7 +19,7 @@ from their members with them and compares.
 import numpy as np
 
 from .jit import inline, kernel
-from .tables import log_slot, log_sphere
+from .tables import drop_frame, frame_row, log_slot, log_sphere
 
 WORK_RECORD = 45  # doubles of scratch fresh_record needs
 
@@ -183,15 +183,21 @@ def extent_bound(t, a):
         return t.rad[t.head[a]]
     if t.plain[a]:
         return t.reach[a]  # c = 0
-    return t.reach[a] + np.sqrt(t.c[a, 0] ** 2 + t.c[a, 1] ** 2 + t.c[a, 2] ** 2)
+    f = t.frame[a]
+    return t.reach[a] + np.sqrt(t.c[f, 0] ** 2 + t.c[f, 1] ** 2 + t.c[f, 2] ** 2)
 
 
 @inline
 def set_free_frame(t, a):
     """The frame of a body built from its members (and of a free sphere): the principal frame
     at the centre of mass, P = 1, c = 0, so G = Q and h = X: Tables.plain, nothing else written
-    (flight.update_frame and flight.frame_of fill the rest where it is read)."""
+    (flight.update_frame and flight.frame_of fill the rest where it is read). A body (size
+    already set) holds a frame pool row, a free sphere none (Tables.frame)."""
     t.plain[a] = True
+    if t.size[a] >= 2:
+        frame_row(t, a)
+    else:
+        drop_frame(t, a)
 
 
 @kernel

@@ -11,8 +11,8 @@ from .records import free_records, member_masses
 from .tables import (ADHESIONS, BONDS_BROKEN, FREE_SPHERE_ROTATIONS,  # noqa: F401
                      FRICTION_SKIPPED, IMPACTS, MEMBERS_TOUCHED, MEMBERS_VISITED, NCOUNT,
                      NEAR_PAIRS_LEFT_OUT, REBOUNDS, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED,
-                     SMALLER_PARTS, SPLITS, Tables, TablesRef, as_ref, empty_tables,
-                     mass_unit_of)
+                     FRAME_POOL, FRAME_ROWS, SMALLER_PARTS, SPLITS, Tables, TablesRef, as_ref,
+                     empty_tables, mass_unit_of)
 from .topology import set_body_from_members
 
 
@@ -99,13 +99,33 @@ def tables_from_aggregates(placed, max_bonds, box):
 BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3 + 9 + 3 + 1 + 1  # X, V, W, L, Q, Ib, P, c, reach, bond_ratio
 
 
+def by_slot(t):
+    """Every field of the tables by name, the frame pool's (P, c, G, h) by slot: the kept
+    frame of each body whose frame is not plain, zeros elsewhere (a plain frame's are not
+    kept, tables.Tables.plain); the pool's own bookkeeping (tables.FRAME_ROWS) left out. Two
+    tables that hold the same state give equal arrays, whatever rows their frames took."""
+    out = {f: getattr(t, f) for f in Tables._fields if f not in FRAME_POOL + FRAME_ROWS}
+    rows = t.frame
+    kept = (rows >= 0) & ~t.plain
+    for f in FRAME_POOL:
+        pool = getattr(t, f)
+        dense = np.zeros((len(rows),) + pool.shape[1:])
+        dense[kept] = pool[rows[kept]]
+        out[f] = dense
+    return out
+
+
 def body_record(t, slots):
     """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0
     where a body has no bond: inf does not survive every reader) for the given slots."""
     ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
-    plain = t.plain[slots]
-    P = np.where(plain[:, None, None], np.eye(3), t.P[slots])  # a plain frame: P = 1, c = 0
-    c = np.where(plain[:, None], 0.0, t.c[slots])
+    slots = np.asarray(slots)
+    rows = t.frame[slots]
+    kept = ~t.plain[slots] & (rows >= 0)  # a plain frame (or none): P = 1, c = 0
+    P = np.broadcast_to(np.eye(3), (len(slots), 3, 3)).copy()
+    c = np.zeros((len(slots), 3))
+    P[kept] = t.P[rows[kept]]
+    c[kept] = t.c[rows[kept]]
     return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
                            t.Q[slots].reshape(-1, 9), t.Ib[slots], P.reshape(-1, 9),
                            c, t.reach[slots, None], ratio[:, None]], axis=1)
@@ -169,19 +189,21 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
     t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
     t.Ib[slots] = rec[:, 21:24]
-    t.P[slots] = rec[:, 24:33].reshape(-1, 3, 3)
-    t.c[slots] = rec[:, 33:36]
     t.reach[slots] = rec[:, 36]
     t.bond_ratio[slots] = np.where(rec[:, 37] > 0, rec[:, 37], np.inf)
     member_masses(t)
-    single = slots[counts == 1]
-    t.P[single] = np.eye(3)
-    t.c[single] = 0.0
+    # the bodies' frames in the frame pool, in slot order; a free sphere has none
+    is_body = counts > 1
+    bodies = slots[is_body]
+    rows = np.arange(len(bodies))
+    t.frame[bodies] = rows
+    t.frames[0] = len(bodies)
+    t.P[rows] = rec[is_body, 24:33].reshape(-1, 3, 3)
+    t.c[rows] = rec[is_body, 33:36]
     # plain: the frame is exactly the principal frame at the centre of mass (P = 1, c = 0)
     t.plain[:] = True
-    bodies = slots[counts > 1]
-    t.plain[bodies] = np.all(t.P[bodies] == np.eye(3), axis=(1, 2)) & np.all(t.c[bodies] == 0.0,
-                                                                           axis=1)
+    t.plain[bodies] = np.all(t.P[rows] == np.eye(3), axis=(1, 2)) & np.all(t.c[rows] == 0.0,
+                                                                         axis=1)
     for a in bodies:
         update_frame(t, a)
     place_all(t)  # positions exactly as free flight computes them

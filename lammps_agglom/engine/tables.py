@@ -123,14 +123,22 @@ Tables = namedtuple("Tables", [
     "L",        # (N,3) angular momentum about X, kg m^2/s
     "Q",        # (N,3,3) orientation: lab = Q @ principal
     "Ib",       # (N,3) principal moments of inertia, kg m^2
-    "P",        # (N,3,3) fixed rotation of the reference frame: principal = P @ reference
-    "c",        # (N,3) centre of mass in the reference frame, m
-    "G",        # (N,3,3) derived, Q @ P: lab = G @ reference (kept current by flight, merges)
-    "h",        # (N,3) derived, X - G c: where the reference origin is, m (bodies only)
+    # a body's reference frame, in the frame pool: the rows of the slots of size >= 2 only
+    # (frame[a]; a free sphere has no frame), at most N // 2 of them, so that the 192 B a
+    # frame takes are not spent on every sphere (zero pages count once touched)
+    "frame",    # (N,) INDEX the pool row of slot a's frame, -1 for none (size < 2)
+    "P",        # (R,3,3) by pool row: fixed rotation of the reference frame,
+                # principal = P @ reference
+    "c",        # (R,3) by pool row: centre of mass in the reference frame, m
+    "G",        # (R,3,3) by pool row, derived, Q @ P: lab = G @ reference (kept current by
+                # flight, merges)
+    "h",        # (R,3) by pool row, derived, X - G c: where the reference origin is, m
+    "frame_free",  # (R,) INDEX pool rows given back (a stack), frames[1] of them
+    "frames",   # (2,) int64: pool rows ever taken (the next new row), rows on frame_free
     "plain",    # (N,) bool: the frame is the principal frame at the centre of mass (a body
                 # built from its members): P = 1, c = 0, G = Q and h = X, none of them kept
                 # up to date (flight places its members from Q and X; flight.frame_of writes
-                # them where they are read)
+                # them where they are read); True for a free sphere
     "reach",    # (N,) upper bound of |off| + radius over the members, m: the extent about X
                 # is at most reach + |c| (docs/model.md section 10)
     "bond_ratio",  # (N,) lower bound of the min over the aggregate's bonds (s, b) of
@@ -176,7 +184,8 @@ def as_ref(t):
     updates each way (about 0.4 us a call for 24, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
                      t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
-                     t.Ib, t.P, t.c, t.G, t.h, t.plain, t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
+                     t.Ib, t.frame, t.P, t.c, t.G, t.h, t.frame_free, t.frames, t.plain,
+                     t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
                      t.mass_unit, t.audit, t.scratch, t.search, t.logged, t.sphere_log,
                      t.slot_log, t.changes)
 
@@ -188,7 +197,8 @@ def tables_of(r):
     read reloads the array from the struct (free flight at 10^4 took 170 against 80 us)."""
     return Tables(r.pos, r.rad, r.mass, r.agg, r.off, r.nxt, r.prv, r.bonds, r.nbond,
                   r.imgdelta, r.size, r.head, r.tail, r.Mq, r.M, r.X, r.V, r.W, r.L, r.Q,
-                  r.Ib, r.P, r.c, r.G, r.h, r.plain, r.reach, r.bond_ratio, r.count, r.dL_img,
+                  r.Ib, r.frame, r.P, r.c, r.G, r.h, r.frame_free, r.frames, r.plain,
+                  r.reach, r.bond_ratio, r.count, r.dL_img,
                   r.box, r.mass_unit, r.audit, r.scratch, r.search, r.logged, r.sphere_log,
                   r.slot_log, r.changes)
 
@@ -204,9 +214,11 @@ def mass_unit_of(masses):
 
 
 def empty_tables(n, max_bonds, box, mass_unit=1.0):
-    """Allocate tables for n spheres; O(n) memory (598 B a sphere at max_bonds 12)."""
+    """Allocate tables for n free spheres; O(n) memory (406 B a sphere at max_bonds 12, and
+    the frame pool's 192 B a body, touched as bodies form)."""
     eye = np.zeros((n, 3, 3))
     eye[:, 0, 0] = eye[:, 1, 1] = eye[:, 2, 2] = 1.0
+    rows = n // 2 + 1  # a body has two spheres or more
     audit = np.zeros(NAUDIT)
     return Tables(
         pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),
@@ -217,8 +229,10 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         size=np.ones(n, dtype=INDEX), head=np.arange(n, dtype=INDEX),
         tail=np.arange(n, dtype=INDEX), Mq=np.zeros((n, 2), dtype=np.uint64),
         M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
-        L=np.zeros((n, 3)), Q=eye.copy(), Ib=np.zeros((n, 3)), P=eye.copy(),
-        c=np.zeros((n, 3)), G=eye, h=np.zeros((n, 3)), plain=np.ones(n, dtype=np.bool_),
+        L=np.zeros((n, 3)), Q=eye, Ib=np.zeros((n, 3)),
+        frame=np.full(n, -1, dtype=INDEX), P=np.zeros((rows, 3, 3)), c=np.zeros((rows, 3)),
+        G=np.zeros((rows, 3, 3)), h=np.zeros((rows, 3)), frame_free=np.zeros(rows, dtype=INDEX),
+        frames=np.zeros(2, dtype=np.int64), plain=np.ones(n, dtype=np.bool_),
         reach=np.zeros(n),
         bond_ratio=np.full(n, np.inf), count=np.zeros(NCOUNT, dtype=np.int64),
         dL_img=np.zeros(3), box=np.asarray(box, dtype=np.float64).copy(),
@@ -248,6 +262,43 @@ def log_sphere(t, s):
 def log_slot(t, a):
     """Slot a's record is being written: into the change log, once (log on)."""
     _log(t, a, LOGGED_SLOT, t.slot_log, 1)
+
+
+# The frame pool (Tables.frame): the frames by pool row, and the rows' bookkeeping, which is
+# each rank's own (a rank takes rows in the order of its events): what is compared or sent
+# between ranks is a slot's frame, never a row.
+FRAME_POOL = ("P", "c", "G", "h")
+FRAME_ROWS = ("frame", "frame_free", "frames")
+
+
+@inline
+def frame_row(t, a):
+    """The frame pool row of slot a (a body: size >= 2), taken for it if it has none: a row
+    given back first (last given, first taken), else the next new one. Its P, c, G and h are
+    what the previous holder left: a plain frame's are not read (Tables.plain), and every
+    other frame is written whole before it is read."""
+    f = t.frame[a]
+    if f >= 0:
+        return f
+    if t.frames[1] > 0:
+        t.frames[1] -= 1
+        f = t.frame_free[t.frames[1]]
+    else:
+        f = t.frames[0]
+        t.frames[0] += 1
+    t.frame[a] = f
+    return f
+
+
+@inline
+def drop_frame(t, a):
+    """Slot a holds no body any more (a free sphere, or unused): its frame pool row, if any,
+    is given back."""
+    f = t.frame[a]
+    if f >= 0:
+        t.frame_free[t.frames[1]] = f
+        t.frames[1] += 1
+        t.frame[a] = -1
 
 
 Workspace = namedtuple("Workspace", [

@@ -23,8 +23,8 @@ from .jit import inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
 from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, REIMAGED,
-                     RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS, log_slot,
-                     log_sphere)
+                     RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS, drop_frame,
+                     frame_row, log_slot, log_sphere)
 
 # Round-off margins of the restructuring bound (docs/model.md section 10): a relative one on the bound
 # and on the threshold, and an absolute one, in units of the magnitudes the velocity change is
@@ -178,6 +178,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
         t.size[other] = 0
         t.head[other] = -1
         t.tail[other] = -1
+        drop_frame(t, other)  # a free sphere: none (uniform with the body merge below)
         t.count[MEMBERS_TOUCHED] += n_other
         t.count[SMALLER_PARTS] += n_other
         if t.audit[AUDIT_ON] != 0.0:
@@ -197,11 +198,11 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     vec = wk[39:48].reshape((3, 3))
     _sym_eig3(I3, wk[48:57].reshape((3, 3)), wk[57:66].reshape((3, 3)), w, vec)
     # the larger body's frame is kept: G = Q P of keep (current), its origin h = X - G c
-    frame_of(t, keep)  # current: flight updates a plain frame's G and h not at all
+    fk = frame_of(t, keep)  # current: flight updates a plain frame's G and h not at all
     hK = wk[66:69]
     for r in range(3):
-        hK[r] = t.X[keep, r] - (t.G[keep, r, 0] * t.c[keep, 0] + t.G[keep, r, 1] * t.c[keep, 1]
-                                + t.G[keep, r, 2] * t.c[keep, 2])
+        hK[r] = t.X[keep, r] - (t.G[fk, r, 0] * t.c[fk, 0] + t.G[fk, r, 1] * t.c[fk, 1]
+                                + t.G[fk, r, 2] * t.c[fk, 2])
     dd = wk[69:72]
     reach = t.reach[keep]
     s = t.head[other]
@@ -210,7 +211,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
         for r in range(3):
             dd[r] = t.pos[s, r] - hK[r]
         for k in range(3):
-            t.off[s, k] = t.G[keep, 0, k] * dd[0] + t.G[keep, 1, k] * dd[1] + t.G[keep, 2, k] * dd[2]
+            t.off[s, k] = t.G[fk, 0, k] * dd[0] + t.G[fk, 1, k] * dd[1] + t.G[fk, 2, k] * dd[2]
         e = np.sqrt(t.off[s, 0] ** 2 + t.off[s, 1] ** 2 + t.off[s, 2] ** 2) + t.rad[s]
         if e > reach:
             reach = e
@@ -220,11 +221,11 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     for r in range(3):
         dd[r] = X3[r] - t.X[keep, r]
     for k in range(3):
-        t.c[keep, k] += t.G[keep, 0, k] * dd[0] + t.G[keep, 1, k] * dd[1] + t.G[keep, 2, k] * dd[2]
+        t.c[fk, k] += t.G[fk, 0, k] * dd[0] + t.G[fk, 1, k] * dd[1] + t.G[fk, 2, k] * dd[2]
     for r in range(3):
         for k in range(3):
-            t.P[keep, r, k] = (vec[0, r] * t.G[keep, 0, k] + vec[1, r] * t.G[keep, 1, k]
-                               + vec[2, r] * t.G[keep, 2, k])
+            t.P[fk, r, k] = (vec[0, r] * t.G[fk, 0, k] + vec[1, r] * t.G[fk, 1, k]
+                               + vec[2, r] * t.G[fk, 2, k])
     # splice the lists: keep's members, then other's
     log_sphere(t, t.tail[keep])
     t.nxt[t.tail[keep]] = t.head[other]
@@ -248,6 +249,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     t.size[other] = 0
     t.head[other] = -1
     t.tail[other] = -1
+    drop_frame(t, other)
     t.plain[keep] = False
     omega_from_L(t, keep)
     update_frame(t, keep)
@@ -729,7 +731,7 @@ def split(t, a, brk, nbrk, wk):
         label[vis[q]] = -1
     # a's record before any slot is written: a part may take the slot a
     log_slot(t, a)
-    frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
+    fa = frame_of(t, a)  # current: flight updates a plain frame's G and h not at all
     old = wk[0:48]
     Mold = t.M[a]
     lo_old = t.Mq[a, 0]
@@ -739,10 +741,10 @@ def split(t, a, brk, nbrk, wk):
         old[3 + r] = t.V[a, r]
         old[6 + r] = t.W[a, r]
         old[9 + r] = t.L[a, r]
-        old[12 + r] = t.c[a, r]
+        old[12 + r] = t.c[fa, r]
         old[15 + r] = t.Ib[a, r]
         for c in range(3):
-            old[18 + 3 * r + c] = t.G[a, r, c]
+            old[18 + 3 * r + c] = t.G[fa, r, c]
             old[27 + 3 * r + c] = t.Q[a, r, c]
     reach_old = t.reach[a]
     ratio_old = t.bond_ratio[a]
@@ -874,13 +876,15 @@ def split(t, a, brk, nbrk, wk):
             t.Ib[sS, r] = w[r]
             for c in range(3):
                 t.Q[sS, r, c] = vec[r, c]
-        # the kept frame: P = Q_S^T G_a, c = c_a + G_a^T (X_S - X)
+        # the kept frame: P = Q_S^T G_a, c = c_a + G_a^T (X_S - X), in sS's frame pool row
+        # (a's, or a new one where the part that stays changes its id)
+        fs = frame_row(t, sS)
         for r in range(3):
             for k in range(3):
-                t.P[sS, r, k] = (vec[0, r] * old[18 + k] + vec[1, r] * old[21 + k]
+                t.P[fs, r, k] = (vec[0, r] * old[18 + k] + vec[1, r] * old[21 + k]
                                  + vec[2, r] * old[24 + k])
         for k in range(3):
-            t.c[sS, k] = old[12 + k] + (old[18 + k] * dS[0] + old[21 + k] * dS[1]
+            t.c[fs, k] = old[12 + k] + (old[18 + k] * dS[0] + old[21 + k] * dS[1]
                                         + old[24 + k] * dS[2])
         t.reach[sS] = reach_old
         t.bond_ratio[sS] = ratio_old

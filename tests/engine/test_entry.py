@@ -89,8 +89,9 @@ def run_both(kind):
         if got.impacts:
             assert np.array_equal(got.P, want[2]) and (got.ke, got.mass) == want[3:5]
         nimp += got.impacts
-    for f in state.Tables._fields:
-        assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+    want_t, got_u = state.by_slot(t), state.by_slot(u)
+    for f in want_t:
+        assert np.array_equal(want_t[f], got_u[f]), (kind, f)
     if kind == entry.CHECKED:
         assert np.array_equal(work.energy, en)
     return t, work, nimp
@@ -116,7 +117,8 @@ def test_the_kinds_are_different_kernels(runs):
     final = {kind: runs[kind][0] for kind in KINDS}
 
     def same(a, b):
-        return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in state.Tables._fields)
+        sa, sb = state.by_slot(a), state.by_slot(b)
+        return all(np.array_equal(sa[f], sb[f]) for f in sa)
     assert same(final[entry.LITERAL], final[entry.CHECKED])
     assert not same(final[entry.LITERAL], final[entry.READING])
     assert not same(final[entry.LITERAL], final[entry.PRESTEP])
@@ -174,7 +176,7 @@ def test_warm_up_leaves_the_run_alone(kind):
     image = np.full(n, (512 << 20) | (512 << 10) | 512, dtype=np.int32)
     entry.warm_up(t, work, p, x, tag, image)
     entry.warm_up(t, work, p)
-    for f in state.Tables._fields:
+    for f in state.Tables._fields:  # warm_up touches nothing, the frame pool's rows included
         assert np.array_equal(getattr(t, f), getattr(u, f)), f
     assert work.tables is t
     for k, v in before.items():
@@ -260,8 +262,9 @@ def test_touching_per_rank_merged_then_resolved_is_step(kind):
         assert np.array_equal(got.P, want.P) and (got.ke, got.mass) == (want.ke, want.mass)
         nimp += got.impacts
     assert nimp > 50
-    for f in state.Tables._fields:
-        assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+    want_t, got_u = state.by_slot(t), state.by_slot(u)
+    for f in want_t:
+        assert np.array_equal(want_t[f], got_u[f]), (kind, f)
 
 
 @pytest.mark.parametrize("kind,nranks,Qh", [(entry.LITERAL, 2, 2.0), (entry.LITERAL, 3, 6.0),
@@ -304,10 +307,12 @@ def test_islands_resolved_per_rank_are_resolve(kind, nranks, Qh):
     if Qh > 2:
         assert t.size.max() > 4
     assert crossing > 0 and np.any(t.dL_img != 0.0)  # impacts across the periodic boundary
+    want_t = state.by_slot(t)
     for u in ranks:
-        for f in state.Tables._fields:
+        got_u = state.by_slot(u)  # each rank's frames in its own pool rows: compared by slot
+        for f in want_t:
             if f not in ("search", "sphere_log", "slot_log"):  # work arrays (any content)
-                assert np.array_equal(getattr(t, f), getattr(u, f)), (kind, f)
+                assert np.array_equal(want_t[f], got_u[f]), (kind, f)
         assert u.changes[2] == 0 and not u.logged.any()  # the log off and clean
 
 

@@ -28,8 +28,9 @@ def _tree(rng, n, first=0):
 def _changed(before, after, fields):
     """Indices of the rows that differ in any of fields."""
     rows = set()
+    was, now = state.by_slot(before), state.by_slot(after)
     for f in fields:
-        a, b = getattr(before, f), getattr(after, f)
+        a, b = was[f], now[f]
         diff = a != b
         rows |= set(np.flatnonzero(diff.reshape(len(a), -1).any(axis=1)).tolist())
     return rows
@@ -60,9 +61,10 @@ def _logged_event(t, event):
     assert len(floats) == len(spheres) * NSPHERE_FLOATS + len(slots) * NSLOT_FLOATS + 3 * nterm
     sent = state.Tables(*[copy.deepcopy(a) for a in before])
     apply_shares(sent, ints, floats, np.array([0, len(ints)]), np.array([0, len(floats)]), 1)
-    for f in state.Tables._fields:
+    got, want = state.by_slot(sent), state.by_slot(t)  # frames by slot: rows are per rank
+    for f in want:
         if f not in WORK:
-            assert np.array_equal(getattr(sent, f), getattr(t, f)), f
+            assert np.array_equal(got[f], want[f]), f
     t.logged[spheres] = 0
     t.logged[slots] = 0
     t.changes[:] = 0
@@ -136,8 +138,7 @@ def test_the_packing_covers_every_field_an_event_writes():
     arrays is sent."""
     t = tables_of([_tree(np.random.default_rng(1), 5)])
     n = len(t.rad)
-    width = {f: (getattr(t, f).size // n) for f in state.Tables._fields
-             if getattr(t, f).shape[:1] == (n,)}
+    width = {f: (a.size // n) for f, a in state.by_slot(t).items() if a.shape[:1] == (n,)}
     sent = dict(SPHERE_INTS + SPHERE_FLOATS + SLOT_INTS + SLOT_FLOATS)
     sent["bonds"] = t.bonds.shape[1]
     assert set(width) - set(sent) == {"rad", "mass"} | set(WORK) - {"changes"}

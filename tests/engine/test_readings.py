@@ -256,8 +256,9 @@ def test_literal_options_reproduce_the_default_path_bit_for_bit(bonds_tested):
     a, _ = run_scene(p, 400, use_default=True)
     b, _ = run_scene(p, 400)
     assert a.count[state.ADHESIONS] > 20 and a.count[state.BONDS_BROKEN] > 0
-    for f in state.Tables._fields:
-        x, y = getattr(a, f), getattr(b, f)
+    sa, sb = state.by_slot(a), state.by_slot(b)
+    for f in sa:
+        x, y = sa[f], sb[f]
         if f == "count":  # the paths skip restructuring scans per body / per impact
             x, y = x[:state.RESTRUCTURE_SCANS], y[:state.RESTRUCTURE_SCANS]
         np.testing.assert_array_equal(x, y, err_msg=f)

@@ -41,7 +41,9 @@ def _audit(t0, pair, p_on, p_off, p_rigid, tally):
     rigid, full, fast = _copy(t0), _copy(t0), _copy(t0)
     nimp, row = _resolve(rigid, pair, p_rigid)
     assert _resolve(full, pair, p_off)[0] == nimp and _resolve(fast, pair, p_on)[0] == nimp
-    for name, a, b in zip(state.Tables._fields, full, fast):
+    by_full, by_fast = state.by_slot(full), state.by_slot(fast)
+    for name in by_full:
+        a, b = by_full[name], by_fast[name]
         if name == "search":  # the splits' work array: any content between uses
             continue
         if name == "count":  # all but the restructuring counters

@@ -48,9 +48,10 @@ def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
     live = t.size > 0
     for k in ("agg", "nxt", "prv", "bonds", "nbond", "size", "pos", "rad", "mass", "off"):
         assert np.array_equal(getattr(t, k), getattr(u, k)), k
+    bt, bu = kstate.by_slot(t), kstate.by_slot(u)  # frames by slot: the rows are the pool's
     for k in ("head", "tail", "Mq", "M", "X", "V", "W", "L", "Q", "Ib", "P", "c", "G", "h",
-              "reach", "bond_ratio"):
-        assert np.array_equal(getattr(t, k)[live], getattr(u, k)[live]), k
+              "reach", "bond_ratio", "plain"):
+        assert np.array_equal(bt[k][live], bu[k][live]), k
 
 
 def _members(t, a):
