@@ -107,7 +107,8 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
         plain = t.plain[a] or f < 0  # P = 1, c = 0, not kept in the tables (a free sphere: none)
         for r in range(3):
             for c in range(3):
-                body[k, 12 + 3 * r + c] = t.Q[a, r, c]
+                # a free sphere's orientation is the identity (it has none in the tables)
+                body[k, 12 + 3 * r + c] = t.Q[f, r, c] if f >= 0 else (1.0 if r == c else 0.0)
                 body[k, 24 + 3 * r + c] = (1.0 if r == c else 0.0) if plain else t.P[f, r, c]
             body[k, 33 + r] = 0.0 if plain else t.c[f, r]
         body[k, 36] = t.reach[a]

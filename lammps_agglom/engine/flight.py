@@ -5,14 +5,14 @@ from .jit import inline, kernel
 from .tables import FREE_SPHERE_ROTATIONS, frame_row
 
 @inline
-def _place(t, origin, linear, a, s):
-    """Centre of sphere s as origin[a] + linear[a] off[s] (m), written to pos, with a the row
-    of origin and linear (a slot for X and Q, a frame pool row for h and G); returns the
-    squared distance it moved, m^2."""
+def _place(t, origin, o, linear, f, s):
+    """Centre of sphere s as origin[o] + linear[f] off[s] (m), written to pos (o: a slot for
+    X, the frame pool row for h; f: the frame pool row of Q or G); returns the squared
+    distance it moved, m^2."""
     moved = 0.0
     for r in range(3):
-        c = origin[a, r] + (linear[a, r, 0] * t.off[s, 0] + linear[a, r, 1] * t.off[s, 1]
-                            + linear[a, r, 2] * t.off[s, 2])
+        c = origin[o, r] + (linear[f, r, 0] * t.off[s, 0] + linear[f, r, 1] * t.off[s, 1]
+                            + linear[f, r, 2] * t.off[s, 2])
         moved += (c - t.pos[s, r]) ** 2
         t.pos[s, r] = c
     return moved
@@ -23,14 +23,15 @@ def place_sphere(t, a, s):
     """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
     h = X - G c, kept by update_frame; in its frame pool row). Returns the squared distance it
     moved, m^2."""
-    return _place(t, t.h, t.G, t.frame[a], s)
+    f = t.frame[a]
+    return _place(t, t.h, f, t.G, f, s)
 
 
 @inline
 def place_sphere_plain(t, a, s):
     """place_sphere for a body whose frame is plain (Tables.plain: G = Q, h = X to the last
     bit): c = X + Q off, without reading G and h. Returns the squared distance it moved, m^2."""
-    return _place(t, t.X, t.Q, a, s)
+    return _place(t, t.X, a, t.Q, t.frame[a], s)
 
 
 @inline
@@ -45,13 +46,13 @@ def update_frame(t, a):
     if t.plain[a]:
         for r in range(3):
             for k in range(3):
-                t.G[f, r, k] = t.Q[a, r, k]
+                t.G[f, r, k] = t.Q[f, r, k]
             t.h[f, r] = t.X[a, r]
         return
     for r in range(3):
         for k in range(3):
-            t.G[f, r, k] = t.Q[a, r, 0] * t.P[f, 0, k] + t.Q[a, r, 1] * t.P[f, 1, k] \
-                + t.Q[a, r, 2] * t.P[f, 2, k]
+            t.G[f, r, k] = t.Q[f, r, 0] * t.P[f, 0, k] + t.Q[f, r, 1] * t.P[f, 1, k] \
+                + t.Q[f, r, 2] * t.P[f, 2, k]
     for r in range(3):
         t.h[f, r] = t.X[a, r] - (t.G[f, r, 0] * t.c[f, 0] + t.G[f, r, 1] * t.c[f, 1]
                                  + t.G[f, r, 2] * t.c[f, 2])
@@ -100,7 +101,8 @@ def place_all(t):
 
 @inline
 def _rotate_body(Qall, a, Lb, axis, theta):
-    """Rotate body a by theta about its principal axis `axis`: Q <- Q R, Lb <- R^T Lb."""
+    """Rotate the body of frame pool row a by theta about its principal axis `axis`:
+    Q <- Q R, Lb <- R^T Lb."""
     c = np.cos(theta)
     s = np.sin(theta)
     i = (axis + 1) % 3
@@ -118,12 +120,13 @@ def _rotate_body(Qall, a, Lb, axis, theta):
 
 @inline
 def omega_from_L(t, a):
-    """W = Q diag(1/Ib) Q^T L for aggregate slot a."""
+    """W = Q diag(1/Ib) Q^T L for body a (its Q in its frame pool row)."""
+    f = t.frame[a]
     for r in range(3):
         acc = 0.0
         for k in range(3):
-            lb = t.Q[a, 0, k] * t.L[a, 0] + t.Q[a, 1, k] * t.L[a, 1] + t.Q[a, 2, k] * t.L[a, 2]
-            acc += t.Q[a, r, k] * lb / t.Ib[a, k]
+            lb = t.Q[f, 0, k] * t.L[a, 0] + t.Q[f, 1, k] * t.L[a, 1] + t.Q[f, 2, k] * t.L[a, 2]
+            acc += t.Q[f, r, k] * lb / t.Ib[a, k]
         t.W[a, r] = acc
 
 
@@ -175,13 +178,14 @@ def _rotate_bodies(t, dt):
         nbodies += 1
         members += t.size[a]
         if t.L[a, 0] != 0.0 or t.L[a, 1] != 0.0 or t.L[a, 2] != 0.0:
+            f = t.frame[a]
             for k in range(3):
-                Lb[k] = t.Q[a, 0, k] * t.L[a, 0] + t.Q[a, 1, k] * t.L[a, 1] + t.Q[a, 2, k] * t.L[a, 2]
-            _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
-            _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
-            _rotate_body(t.Q, a, Lb, 2, dt * Lb[2] / t.Ib[a, 2])
-            _rotate_body(t.Q, a, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
-            _rotate_body(t.Q, a, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
+                Lb[k] = t.Q[f, 0, k] * t.L[a, 0] + t.Q[f, 1, k] * t.L[a, 1] + t.Q[f, 2, k] * t.L[a, 2]
+            _rotate_body(t.Q, f, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
+            _rotate_body(t.Q, f, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
+            _rotate_body(t.Q, f, Lb, 2, dt * Lb[2] / t.Ib[a, 2])
+            _rotate_body(t.Q, f, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
+            _rotate_body(t.Q, f, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
         if not t.plain[a]:
             update_frame(t, a)

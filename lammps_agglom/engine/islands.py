@@ -17,8 +17,8 @@ with the fewest contacts so far; a function of the contacts alone, so every rank
 same). Its events log what they write (tables.log_sphere, log_slot); the rows logged are what
 it sends (resolve_own, pack_share: two flat buffers), and every other rank writes them into its
 own tables (apply_shares).
-The tables are then the same on every rank, bit for bit, and the same as one rank resolving
-every contact.
+The tables then hold the same state on every rank, bit for bit, and the same as one rank
+resolving every contact (the frame pool's rows aside: frames are sent by slot).
 """
 import numpy as np
 
@@ -29,8 +29,8 @@ from .topology import _find
 
 # The arrays an event can write, by what they are indexed by, and their widths: what a rank
 # sends for every sphere or slot its events logged (tables.Tables describes each field), packed
-# by pack_share into one int64 and one float64 buffer in this order. A slot's P, c, G and h are
-# those of its frame pool row (Tables.frame; zeros for a slot without a body): the rows are
+# by pack_share into one int64 and one float64 buffer in this order. A slot's Q, P, c, G and h
+# are those of its frame pool row (Tables.frame; zeros for a slot without a body): the rows are
 # each rank's own, so the frame travels by slot.
 SPHERE_INTS = (("agg", 1), ("nxt", 1), ("prv", 1), ("nbond", 1), ("imgdelta", 3), ("bonds", None))
 SPHERE_FLOATS = (("pos", 3), ("off", 3))
@@ -212,7 +212,7 @@ def pack_share(t, code, nimp, count0, dlog, at):
             floats[f + 34 + r] = t.c[fr, r] if fr >= 0 else 0.0
             floats[f + 46 + r] = t.h[fr, r] if fr >= 0 else 0.0
             for c in range(3):
-                floats[f + 13 + 3 * r + c] = t.Q[a, r, c]
+                floats[f + 13 + 3 * r + c] = t.Q[fr, r, c] if fr >= 0 else 0.0
                 floats[f + 25 + 3 * r + c] = t.P[fr, r, c] if fr >= 0 else 0.0
                 floats[f + 37 + 3 * r + c] = t.G[fr, r, c] if fr >= 0 else 0.0
         floats[f + 49] = t.reach[a]
@@ -291,8 +291,6 @@ def apply_shares(t, ints, floats, ioff, foff, rank):
                     t.W[a, r] = floats[f + 7 + r]
                     t.L[a, r] = floats[f + 10 + r]
                     t.Ib[a, r] = floats[f + 22 + r]
-                    for c in range(3):
-                        t.Q[a, r, c] = floats[f + 13 + 3 * r + c]
                 # a body's frame into its frame pool row (taken here where the slot just
                 # became a body); a free sphere or unused slot gives its row back
                 if t.size[a] >= 2:
@@ -301,6 +299,7 @@ def apply_shares(t, ints, floats, ioff, foff, rank):
                         t.c[fr, r] = floats[f + 34 + r]
                         t.h[fr, r] = floats[f + 46 + r]
                         for c in range(3):
+                            t.Q[fr, r, c] = floats[f + 13 + 3 * r + c]
                             t.P[fr, r, c] = floats[f + 25 + 3 * r + c]
                             t.G[fr, r, c] = floats[f + 37 + 3 * r + c]
                 else:

@@ -148,10 +148,11 @@ def lab_inertia(t, a, I):
                 I[r, c] = 0.0
             I[r, r] = t.Ib[a, 0]
         return
+    f = t.frame[a]
     for r in range(3):
         for c in range(3):
-            I[r, c] = (t.Q[a, r, 0] * t.Ib[a, 0] * t.Q[a, c, 0] + t.Q[a, r, 1] * t.Ib[a, 1]
-                       * t.Q[a, c, 1] + t.Q[a, r, 2] * t.Ib[a, 2] * t.Q[a, c, 2])
+            I[r, c] = (t.Q[f, r, 0] * t.Ib[a, 0] * t.Q[f, c, 0] + t.Q[f, r, 1] * t.Ib[a, 1]
+                       * t.Q[f, c, 1] + t.Q[f, r, 2] * t.Ib[a, 2] * t.Q[f, c, 2])
 
 
 @inline
@@ -219,6 +220,7 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
     M = mq_value(t, lo, hi)
     t.M[a] = M
     t.size[a] = n
+    set_free_frame(t, a)  # its frame pool row (a body) before Q is written, or none
     prev = -1
     for q in range(n):
         s = members[q]
@@ -257,10 +259,6 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
         t.W[a, r] = Wref[r]
     if n == 1:
         s = members[0]
-        for r in range(3):
-            for c in range(3):
-                t.Q[a, r, c] = 0.0
-            t.Q[a, r, r] = 1.0
         iso = 0.4 * t.mass[s] * t.rad[s] ** 2
         for r in range(3):
             t.Ib[a, r] = iso
@@ -268,7 +266,6 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
             t.off[s, r] = 0.0
         t.reach[a] = t.rad[s]
         t.bond_ratio[a] = np.inf
-        set_free_frame(t, a)
         return
     I = wk[6:15].reshape((3, 3))
     for r in range(3):
@@ -294,9 +291,10 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
     w = wk[15:18]
     vec = wk[18:27].reshape((3, 3))
     _sym_eig3(I, wk[27:36].reshape((3, 3)), wk[36:45].reshape((3, 3)), w, vec)
+    f = t.frame[a]
     for r in range(3):
         for c in range(3):
-            t.Q[a, r, c] = vec[r, c]
+            t.Q[f, r, c] = vec[r, c]
     for r in range(3):
         t.Ib[a, r] = w[r]
         t.L[a, r] = I[r, 0] * Wref[0] + I[r, 1] * Wref[1] + I[r, 2] * Wref[2]
@@ -311,7 +309,6 @@ def fresh_record(t, a, members, n, Vref, Wref, Xref, wk):
         if e > reach:
             reach = e
     t.reach[a] = reach
-    set_free_frame(t, a)
 
 
 @kernel

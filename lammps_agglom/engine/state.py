@@ -100,17 +100,23 @@ BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3 + 9 + 3 + 1 + 1  # X, V, W, L, Q, Ib, P, c, 
 
 
 def by_slot(t):
-    """Every field of the tables by name, the frame pool's (P, c, G, h) by slot: the kept
-    frame of each body whose frame is not plain, zeros elsewhere (a plain frame's are not
-    kept, tables.Tables.plain); the pool's own bookkeeping (tables.FRAME_ROWS) left out. Two
-    tables that hold the same state give equal arrays, whatever rows their frames took."""
+    """Every field of the tables by name, the frame pool's (tables.FRAME_POOL) by slot: each
+    body's Q (the identity for a slot without a body), and the P, c, G and h of each body
+    whose frame is not plain (zeros elsewhere: a plain frame's are not kept,
+    tables.Tables.plain); the pool's own bookkeeping (tables.FRAME_ROWS) left out. Two tables
+    that hold the same state give equal arrays, whatever rows their frames took."""
     out = {f: getattr(t, f) for f in Tables._fields if f not in FRAME_POOL + FRAME_ROWS}
     rows = t.frame
-    kept = (rows >= 0) & ~t.plain
+    body = rows >= 0
+    kept = body & ~t.plain
     for f in FRAME_POOL:
         pool = getattr(t, f)
         dense = np.zeros((len(rows),) + pool.shape[1:])
-        dense[kept] = pool[rows[kept]]
+        if f == "Q":
+            dense[:] = np.eye(3)
+            dense[body] = pool[rows[body]]
+        else:
+            dense[kept] = pool[rows[kept]]
         out[f] = dense
     return out
 
@@ -121,13 +127,16 @@ def body_record(t, slots):
     ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
     slots = np.asarray(slots)
     rows = t.frame[slots]
-    kept = ~t.plain[slots] & (rows >= 0)  # a plain frame (or none): P = 1, c = 0
-    P = np.broadcast_to(np.eye(3), (len(slots), 3, 3)).copy()
+    body = rows >= 0
+    kept = ~t.plain[slots] & body  # a plain frame (or none): P = 1, c = 0
+    Q = np.broadcast_to(np.eye(3), (len(slots), 3, 3)).copy()  # a free sphere: the identity
+    P = Q.copy()
     c = np.zeros((len(slots), 3))
+    Q[body] = t.Q[rows[body]]
     P[kept] = t.P[rows[kept]]
     c[kept] = t.c[rows[kept]]
     return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
-                           t.Q[slots].reshape(-1, 9), t.Ib[slots], P.reshape(-1, 9),
+                           Q.reshape(-1, 9), t.Ib[slots], P.reshape(-1, 9),
                            c, t.reach[slots, None], ratio[:, None]], axis=1)
 
 
@@ -187,7 +196,6 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
         return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
     rec = body[slots]
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
-    t.Q[slots] = rec[:, 12:21].reshape(-1, 3, 3)
     t.Ib[slots] = rec[:, 21:24]
     t.reach[slots] = rec[:, 36]
     t.bond_ratio[slots] = np.where(rec[:, 37] > 0, rec[:, 37], np.inf)
@@ -198,6 +206,7 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     rows = np.arange(len(bodies))
     t.frame[bodies] = rows
     t.frames[0] = len(bodies)
+    t.Q[rows] = rec[is_body, 12:21].reshape(-1, 3, 3)
     t.P[rows] = rec[is_body, 24:33].reshape(-1, 3, 3)
     t.c[rows] = rec[is_body, 33:36]
     # plain: the frame is exactly the principal frame at the centre of mass (P = 1, c = 0)

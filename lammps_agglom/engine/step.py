@@ -41,11 +41,12 @@ def inverse_inertia(t, a, out):
                 out[r, c] = 0.0
             out[r, r] = 1.0 / t.Ib[a, 0]
         return
+    f = t.frame[a]
     for r in range(3):
         for c in range(3):
             acc = 0.0
             for k in range(3):
-                acc += t.Q[a, r, k] * t.Q[a, c, k] / t.Ib[a, k]
+                acc += t.Q[f, r, k] * t.Q[f, c, k] / t.Ib[a, k]
             out[r, c] = acc
 
 

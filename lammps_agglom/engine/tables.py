@@ -1,6 +1,7 @@
 """The replicated tables and the codes the kernels return: the engine's shared vocabulary.
 
-Every rank holds the same copy of the tables and applies the same events. Spheres are
+Every rank holds the same state in its tables and applies the same events; only the rows a
+body's frame takes in the frame pool (Tables.frame) are each rank's own. Spheres are
 indexed by LAMMPS tag - 1; an aggregate lives in the slot of its id - 1, its id being the tag
 of one of its spheres (docs/model.md section 1: a free sphere is its own aggregate; a merge
 keeps the larger body's id, a split leaves the id with the part that holds its sphere and gives
@@ -59,11 +60,12 @@ SKIPS = (
          "impulse is along n, as the full solve gives it at mu = 0"),
     Skip("free_sphere_rotations", FREE_SPHERE_ROTATIONS,
          "orientation updates free flight does not do: one per free sphere per step "
-         "(flight.advance moves a free sphere's centre only; its Q is not advanced)",
+         "(flight.advance moves a free sphere's centre only; the tables hold no Q for it, "
+         "Tables.frame)",
          "the model gives a free sphere no orientation (docs/model.md section 2): its "
          "position is its centre, which rotation does not move, its spin stays constant and "
-         "its inertia is isotropic (step.inverse_inertia takes 1/Ib whatever Q), so nothing "
-         "the engine computes reads a free sphere's Q"),
+         "its inertia is isotropic (step.inverse_inertia and records.lab_inertia take Ib "
+         "alone), so nothing the engine computes needs a free sphere's Q"),
     Skip("restructure_scans", RESTRUCTURE_SKIPPED,
          "restructuring scans of pre-impact bodies the bound ruled out (docs/model.md "
          "section 10; the summary's restructure_skipped; per-impact restructuring only: "
@@ -121,12 +123,13 @@ Tables = namedtuple("Tables", [
     "V",        # (N,3) velocity, m/s
     "W",        # (N,3) angular velocity, rad/s
     "L",        # (N,3) angular momentum about X, kg m^2/s
-    "Q",        # (N,3,3) orientation: lab = Q @ principal
     "Ib",       # (N,3) principal moments of inertia, kg m^2
-    # a body's reference frame, in the frame pool: the rows of the slots of size >= 2 only
-    # (frame[a]; a free sphere has no frame), at most N // 2 of them, so that the 192 B a
-    # frame takes are not spent on every sphere (zero pages count once touched)
+    # a body's orientation and reference frame, in the frame pool: the rows of the slots of
+    # size >= 2 only (frame[a]; a free sphere has neither: its inertia is isotropic and its
+    # position its centre, docs/model.md section 2), at most N // 2 of them, so that the 264 B
+    # of a frame are not spent on every sphere (zero pages count once touched)
     "frame",    # (N,) INDEX the pool row of slot a's frame, -1 for none (size < 2)
+    "Q",        # (R,3,3) by pool row: orientation, lab = Q @ principal
     "P",        # (R,3,3) by pool row: fixed rotation of the reference frame,
                 # principal = P @ reference
     "c",        # (R,3) by pool row: centre of mass in the reference frame, m
@@ -183,8 +186,8 @@ def as_ref(t):
     helpers: handing a 35-array tuple to a compiled function costs 35 reference-count
     updates each way (about 0.4 us a call for 24, measured), a struct reference costs one."""
     return TablesRef(t.pos, t.rad, t.mass, t.agg, t.off, t.nxt, t.prv, t.bonds, t.nbond,
-                     t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L, t.Q,
-                     t.Ib, t.frame, t.P, t.c, t.G, t.h, t.frame_free, t.frames, t.plain,
+                     t.imgdelta, t.size, t.head, t.tail, t.Mq, t.M, t.X, t.V, t.W, t.L,
+                     t.Ib, t.frame, t.Q, t.P, t.c, t.G, t.h, t.frame_free, t.frames, t.plain,
                      t.reach, t.bond_ratio, t.count, t.dL_img, t.box,
                      t.mass_unit, t.audit, t.scratch, t.search, t.logged, t.sphere_log,
                      t.slot_log, t.changes)
@@ -196,8 +199,8 @@ def tables_of(r):
     of as_ref. A hot loop reads the tuple's arrays from registers; through the reference each
     read reloads the array from the struct (free flight at 10^4 took 170 against 80 us)."""
     return Tables(r.pos, r.rad, r.mass, r.agg, r.off, r.nxt, r.prv, r.bonds, r.nbond,
-                  r.imgdelta, r.size, r.head, r.tail, r.Mq, r.M, r.X, r.V, r.W, r.L, r.Q,
-                  r.Ib, r.frame, r.P, r.c, r.G, r.h, r.frame_free, r.frames, r.plain,
+                  r.imgdelta, r.size, r.head, r.tail, r.Mq, r.M, r.X, r.V, r.W, r.L,
+                  r.Ib, r.frame, r.Q, r.P, r.c, r.G, r.h, r.frame_free, r.frames, r.plain,
                   r.reach, r.bond_ratio, r.count, r.dL_img,
                   r.box, r.mass_unit, r.audit, r.scratch, r.search, r.logged, r.sphere_log,
                   r.slot_log, r.changes)
@@ -214,10 +217,8 @@ def mass_unit_of(masses):
 
 
 def empty_tables(n, max_bonds, box, mass_unit=1.0):
-    """Allocate tables for n free spheres; O(n) memory (406 B a sphere at max_bonds 12, and
-    the frame pool's 192 B a body, touched as bodies form)."""
-    eye = np.zeros((n, 3, 3))
-    eye[:, 0, 0] = eye[:, 1, 1] = eye[:, 2, 2] = 1.0
+    """Allocate tables for n free spheres; O(n) memory (338 B a sphere at max_bonds 12, and
+    the frame pool's 264 B a body, touched as bodies form)."""
     rows = n // 2 + 1  # a body has two spheres or more
     audit = np.zeros(NAUDIT)
     return Tables(
@@ -229,8 +230,9 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         size=np.ones(n, dtype=INDEX), head=np.arange(n, dtype=INDEX),
         tail=np.arange(n, dtype=INDEX), Mq=np.zeros((n, 2), dtype=np.uint64),
         M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
-        L=np.zeros((n, 3)), Q=eye, Ib=np.zeros((n, 3)),
-        frame=np.full(n, -1, dtype=INDEX), P=np.zeros((rows, 3, 3)), c=np.zeros((rows, 3)),
+        L=np.zeros((n, 3)), Ib=np.zeros((n, 3)),
+        frame=np.full(n, -1, dtype=INDEX), Q=np.zeros((rows, 3, 3)),
+        P=np.zeros((rows, 3, 3)), c=np.zeros((rows, 3)),
         G=np.zeros((rows, 3, 3)), h=np.zeros((rows, 3)), frame_free=np.zeros(rows, dtype=INDEX),
         frames=np.zeros(2, dtype=np.int64), plain=np.ones(n, dtype=np.bool_),
         reach=np.zeros(n),
@@ -267,16 +269,17 @@ def log_slot(t, a):
 # The frame pool (Tables.frame): the frames by pool row, and the rows' bookkeeping, which is
 # each rank's own (a rank takes rows in the order of its events): what is compared or sent
 # between ranks is a slot's frame, never a row.
-FRAME_POOL = ("P", "c", "G", "h")
+FRAME_POOL = ("Q", "P", "c", "G", "h")
 FRAME_ROWS = ("frame", "frame_free", "frames")
 
 
 @inline
 def frame_row(t, a):
     """The frame pool row of slot a (a body: size >= 2), taken for it if it has none: a row
-    given back first (last given, first taken), else the next new one. Its P, c, G and h are
-    what the previous holder left: a plain frame's are not read (Tables.plain), and every
-    other frame is written whole before it is read."""
+    given back first (last given, first taken), else the next new one. Its Q, P, c, G and h
+    are what the previous holder left: whatever makes a body writes its Q, a plain frame's P,
+    c, G and h are not read (Tables.plain), and every other frame is written whole before it
+    is read."""
     f = t.frame[a]
     if f >= 0:
         return f

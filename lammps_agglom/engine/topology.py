@@ -245,7 +245,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
         t.L[keep, r] = L3[r]
         t.Ib[keep, r] = w[r]
         for c in range(3):
-            t.Q[keep, r, c] = vec[r, c]
+            t.Q[fk, r, c] = vec[r, c]
     t.size[other] = 0
     t.head[other] = -1
     t.tail[other] = -1
@@ -745,7 +745,7 @@ def split(t, a, brk, nbrk, wk):
         old[15 + r] = t.Ib[a, r]
         for c in range(3):
             old[18 + 3 * r + c] = t.G[fa, r, c]
-            old[27 + 3 * r + c] = t.Q[a, r, c]
+            old[27 + 3 * r + c] = t.Q[fa, r, c]
     reach_old = t.reach[a]
     ratio_old = t.bond_ratio[a]
     n_old = t.size[a]
@@ -872,13 +872,13 @@ def split(t, a, brk, nbrk, wk):
         vec = wk[84:93].reshape((3, 3))
         _sym_eig3(IS, wk[WORK_OWN:WORK_OWN + 9].reshape((3, 3)),
                   wk[WORK_OWN + 9:WORK_OWN + 18].reshape((3, 3)), w, vec)
+        # the kept frame: P = Q_S^T G_a, c = c_a + G_a^T (X_S - X), and Q_S, in sS's frame
+        # pool row (a's, or a new one where the part that stays changes its id)
+        fs = frame_row(t, sS)
         for r in range(3):
             t.Ib[sS, r] = w[r]
             for c in range(3):
-                t.Q[sS, r, c] = vec[r, c]
-        # the kept frame: P = Q_S^T G_a, c = c_a + G_a^T (X_S - X), in sS's frame pool row
-        # (a's, or a new one where the part that stays changes its id)
-        fs = frame_row(t, sS)
+                t.Q[fs, r, c] = vec[r, c]
         for r in range(3):
             for k in range(3):
                 t.P[fs, r, k] = (vec[0, r] * old[18 + k] + vec[1, r] * old[21 + k]

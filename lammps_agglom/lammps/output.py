@@ -92,7 +92,8 @@ def write_meta(run):
 def nonfinite(t):
     """Number of NaN or infinite values in the live rigid state (a stress-run check)."""
     live = t.size > 0
-    return int(sum(np.count_nonzero(~np.isfinite(a[live])) for a in (t.X, t.V, t.W, t.L, t.Q)))
+    return int(sum(np.count_nonzero(~np.isfinite(a[live])) for a in (t.X, t.V, t.W, t.L))
+               + np.count_nonzero(~np.isfinite(t.Q[t.frame[t.frame >= 0]])))
 
 
 def summary(run, step):

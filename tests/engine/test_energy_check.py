@@ -36,8 +36,9 @@ def test_checked_resolution_equals_the_engine_and_sees_every_impact():
             assert (code, k) == (code2, k2)
             nimp += k
     assert nimp > 50 and en[0] == nimp and t.count[kstate.ADHESIONS] > 0
+    bt, bu = kstate.by_slot(t), kstate.by_slot(u)
     for k in ("agg", "nxt", "bonds", "pos", "X", "V", "W", "L", "Q", "M"):
-        assert np.array_equal(getattr(t, k), getattr(u, k)), k
+        assert np.array_equal(bt[k], bu[k]), k
     assert en[1] == 0 and en[2] <= ROUNDOFF
 
 
