@@ -25,7 +25,9 @@ LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
 # its share of LAMMPS's per-atom storage (x, v, omega, the four fix property/atom arrays,
 # neighbor bins and lists, the create_atoms chunk, the restart buffer, which every run needs
 # since an interrupt writes one: about 1.74 kB an atom). The constants round these up by
-# 15 to 25 %.
+# 15 to 25 %. Since then the tables have shrunk (32-bit indices, the bodies' frames in a pool:
+# 338 B a sphere and 264 B a body, docs/engine.md Memory per sphere), so the estimate now
+# errs further on the safe side; it is to be measured again when the tables leave the ranks.
 BASE_BYTES = 450e6     # a rank
 SPHERE_BYTES = 850     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 16        # a bond slot of a sphere, in every rank
