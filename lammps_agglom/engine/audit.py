@@ -7,8 +7,9 @@ Tables.audit[AUDIT_ON] set (AGGLOM_AUDIT_RECORDS=1 in a run's environment, or by
 record an event changes is audited right after the event (topology.merge, topology.split, and
 step.py after a rebound), in O(its size):
   - exact: the member list (size, links, every member's slot), the id (the sphere whose tag is
-    the id is a member), the frame pool row (a body holds one, a free sphere none), the bond graph (the members are one connected component, no bond
-    leaves it, every bond list increasing and symmetric), the mass (the exact integer Mq is the
+    the id is a member), the frame pool row (a body holds one, a free sphere none), the bond
+    graph (the members are one connected component, no bond leaves it, every bond list
+    increasing and symmetric), the mass (the exact integer Mq is the
     sum of the members' and M its correct rounding), reach (no member beyond it) and bond_ratio
     (no bond below it); a failure counts in AUDIT_FAILURES;
   - to round-off, as the largest relative deviation seen: the members' positions from the
