@@ -14,7 +14,11 @@ HISTORY_COLUMNS = ("step", "T", "Q_a", "Q_b", "ke_ratio", "aggregates", "impacts
 
 RESTART_FILE = "restart.agglom"  # restart files restart.agglom.<step>, sidecars <file>.json
 RESTART_PART = ".part"           # LAMMPS writes restart.agglom.<step>.part, renamed when whole
-SIDECAR_FORMAT = "lammps-agglom restart sidecar 3"  # 3: body frames (d2_frame); 2: dump_every
+# restart.agglom.<step>.bodies: every aggregate's record (engine/state.py body_record), a .npy
+# file written by rank 0 beside LAMMPS's restart file (docs/reliability.md "Restarts")
+RESTART_BODIES = ".bodies"
+# 4: the records in RESTART_BODIES, not per atom; 3: body frames (d2_frame); 2: dump_every
+SIDECAR_FORMAT = "lammps-agglom restart sidecar 4"
 RESTARTS_KEPT = 2                # committed restarts a run keeps (older ones it wrote go)
 
 

@@ -40,6 +40,13 @@ def lmp_command(input_name, variables=None, np=1):
     return launch.lmp(INPUTS / input_name, variables, np)
 
 
+def restart_files(restart):
+    """The files of restart `restart` (restart.agglom.<step>) that a resume reads: LAMMPS's
+    restart file, its sidecar and its bodies file (lammps/restart.py)."""
+    from lammps_agglom.formats import RESTART_BODIES
+    return restart, restart + ".json", restart + RESTART_BODIES
+
+
 def run_lmp(workdir, input_name, variables=None, np=1, timeout=600, check=True):
     """Run lmp -in inputs/<input_name> in workdir; returns (CompletedProcess, summary or None).
     variables: a dict, or (name, value) pairs (a name may repeat)."""

@@ -80,11 +80,11 @@ def apply_image_changes(t, tag, image, nlocal):
 
 
 @kernel
-def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
+def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds):
     """Durable per-atom copy for dumps, restarts and data files: velocity v = V + W x (c - X),
-    spin omega = W, aggregate id, offset in the body's reference frame, bond partners (tags,
-    0 = none) and the aggregate's record on every one of its atoms, in the columns of
-    state.body_record: X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0 for none)."""
+    spin omega = W, aggregate id, offset in the body's reference frame and bond partners
+    (tags, 0 = none). The aggregates' records are not per atom: a restart keeps them in its
+    bodies file (state.body_record)."""
     K = bonds.shape[1]
     for k in range(nlocal):
         s = tag[k] - 1
@@ -98,21 +98,6 @@ def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds, body):
         for r in range(3):
             omega[k, r] = t.W[a, r]
             off[k, r] = t.off[s, r]
-            body[k, r] = t.X[a, r]
-            body[k, 3 + r] = t.V[a, r]
-            body[k, 6 + r] = t.W[a, r]
-            body[k, 9 + r] = t.L[a, r]
-            body[k, 21 + r] = t.Ib[a, r]
-        f = t.frame[a]
-        plain = t.plain[a] or f < 0  # P = 1, c = 0, not kept in the tables (a free sphere: none)
-        for r in range(3):
-            for c in range(3):
-                # a free sphere's orientation is the identity (it has none in the tables)
-                body[k, 12 + 3 * r + c] = t.Q[f, r, c] if f >= 0 else (1.0 if r == c else 0.0)
-                body[k, 24 + 3 * r + c] = (1.0 if r == c else 0.0) if plain else t.P[f, r, c]
-            body[k, 33 + r] = 0.0 if plain else t.c[f, r]
-        body[k, 36] = t.reach[a]
-        body[k, 37] = t.bond_ratio[a] if t.bond_ratio[a] < np.inf else 0.0
         agg[k] = a + 1
         for b in range(K):
             bonds[k, b] = t.bonds[s, b] + 1

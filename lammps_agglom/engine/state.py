@@ -93,9 +93,10 @@ def tables_from_aggregates(placed, max_bonds, box):
     return t
 
 
-# Per-atom durable copy: the record of each aggregate is written on every one of its atoms and
-# read back from the atom whose tag is the aggregate id, so that a restart rebuilds the tables
-# bit for bit. M is not stored: the exact mass is a function of the members (records.py).
+# The record of each aggregate as a restart keeps it (body_record's columns), so that a restart
+# rebuilds the tables bit for bit: the LAMMPS layer writes the records of all aggregates, in
+# increasing id order (aggregate_slots), into the restart's bodies file. M is not stored: the
+# exact mass is a function of the members (records.py).
 BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3 + 9 + 3 + 1 + 1  # X, V, W, L, Q, Ib, P, c, reach, bond_ratio
 
 
@@ -121,6 +122,12 @@ def by_slot(t):
     return out
 
 
+def aggregate_slots(t):
+    """The slots that hold an aggregate (a free sphere or a body), in increasing order: the
+    rows of a restart's records, which tables_from_atoms reads back in the same order."""
+    return np.flatnonzero(t.size > 0)
+
+
 def body_record(t, slots):
     """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0
     where a body has no bond: inf does not survive every reader) for the given slots."""
@@ -140,17 +147,18 @@ def body_record(t, slots):
                            c, t.reach[slots, None], ratio[:, None]], axis=1)
 
 
-def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bonds, nxt=None,
-                      vel=None, omega=None):
+def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, records, box, max_bonds,
+                      nxt=None, vel=None, omega=None):
     """Rebuild the tables from gathered per-atom data (global, any order): the inverse of
     what the layer writes back. tag, agg_id, bonds and nxt are 1-based LAMMPS tags (0 = none).
     nxt (the next sphere of each aggregate's member list) restores the list order (nothing
     computed depends on it: sums over members run in tag order); without it the lists are in
-    increasing tag order. With body (a restart: the records at full precision, body_record's
-    columns) pos is not used: positions follow from the records exactly as free flight places
-    them. With body None (a data file: write_data keeps custom doubles to 6 digits only) each
-    aggregate is rebuilt from its members' unwrapped positions pos, velocities vel and spins
-    omega, to round-off, in a new frame."""
+    increasing tag order. With records (a restart: one row of body_record's columns per
+    aggregate, in increasing aggregate id order, at full precision) pos is not used: positions
+    follow from the records exactly as free flight places them. With records None (a data
+    file: write_data keeps custom doubles to 6 digits only) each aggregate is rebuilt from its
+    members' unwrapped positions pos, velocities vel and spins omega, to round-off, in a new
+    frame."""
     n = len(tag)
     order = np.argsort(tag)
     tag = tag[order]
@@ -171,7 +179,6 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
     b = np.sort(np.where(b >= 0, b, n), axis=1)
     t.bonds[:, :b.shape[1]] = np.where(b < n, b, -1)
     t.nbond[:] = (b < n).sum(axis=1)
-    body = None if body is None else body[order]
     t.size[:] = 0
     slots, counts = np.unique(t.agg, return_counts=True)
     t.size[slots] = counts
@@ -191,10 +198,14 @@ def tables_from_atoms(tag, pos, rad, mass, agg_id, off, bonds, body, box, max_bo
             t.head[a] = s
     else:
         _lists_from_nxt(t, np.asarray(nxt)[order] - 1)
-    if body is None:
+    if records is None:
         t.bond_ratio[:] = bond_ratios(t)
         return _bodies_from_members(t, slots, counts, pos[order], vel[order], omega[order])
-    rec = body[slots]
+    if records.shape != (len(slots), BODY_FIELDS):
+        raise ValueError(f"the bodies file holds {records.shape[0]} records of "
+                         f"{records.shape[1] if records.ndim == 2 else '?'} values, and the "
+                         f"atoms {len(slots)} aggregates of {BODY_FIELDS}")
+    rec = np.asarray(records, dtype=np.float64)
     t.X[slots], t.V[slots], t.W[slots], t.L[slots] = rec[:, 0:3], rec[:, 3:6], rec[:, 6:9], rec[:, 9:12]
     t.Ib[slots] = rec[:, 21:24]
     t.reach[slots] = rec[:, 36]

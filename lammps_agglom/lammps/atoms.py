@@ -4,10 +4,11 @@ from __future__ import annotations
 import numpy as np
 
 from ..engine import state as kstate
+from ..formats import RESTART_BODIES, RESTART_FILE
 from ..engine.contacts import candidate_pairs
 from ..engine.exchange import decode_images, write_atoms
 from .lib import AgglomError, comm_of
-from .wiring import AXES_COLUMNS, BODY_COLUMNS, FRAME_COLUMNS, PAIRS_COMPUTE, per_atom_fixes
+from .wiring import OLD_RECORD_FIXES, PAIRS_COMPUTE, per_atom_fixes
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
 
@@ -33,14 +34,8 @@ def atom_arrays(lmp, nlocal, max_bonds):
     arr["agg"] = npy.extract_atom("i_agg")
     arr["off"] = npy.extract_atom("d2_off", LAMMPS_DOUBLE_2D, nlocal, 3)
     arr["bonds"] = _int_columns(lmp, "i2_bond", nlocal, max_bonds)
-    # the record (kstate.BODY_FIELDS = 38) in three parts: X V W L (d2_body), Q Ib (d2_axes),
-    # P c reach bond_ratio (d2_frame), so that write_data lines stay under the 256 characters
-    # read_data of LAMMPS 2021 accepts
-    arr["body"] = npy.extract_atom("d2_body", LAMMPS_DOUBLE_2D, nlocal, BODY_COLUMNS)
-    arr["axes"] = npy.extract_atom("d2_axes", LAMMPS_DOUBLE_2D, nlocal, AXES_COLUMNS)
-    arr["frame"] = npy.extract_atom("d2_frame", LAMMPS_DOUBLE_2D, nlocal, FRAME_COLUMNS)
     arr["nxt"] = npy.extract_atom("i_nxt")
-    if any(arr[k] is None for k in ("agg", "off", "bonds", "body", "axes", "frame", "nxt")):
+    if any(arr[k] is None for k in ("agg", "off", "bonds", "nxt")):
         raise AgglomError(f"fix property/atom is missing or incomplete: {fix_hint(max_bonds)}")
     return arr
 
@@ -61,39 +56,36 @@ def _int_columns(lmp, name, nlocal, ncols):
 
 
 def fix_hint(max_bonds):
-    fixes = [f"'{' '.join(line.split())}'" for line in per_atom_fixes(max_bonds).splitlines()]
-    return (f"define {', '.join(fixes[:-1])} and {fixes[-1]} before agglom_scene, as "
+    return (f"define '{' '.join(per_atom_fixes(max_bonds).split())}' before agglom_scene, as "
             "inputs/agglom.in does")
 
 
 def check_input(lmp, max_bonds):
-    """The parts of a user's own input the layer relies on: atom style and durable storage."""
+    """The parts of a user's own input the layer relies on: atom style and durable storage.
+    Returns a line naming the per-atom record fixes of versions before sidecar format 4 that
+    the input still defines (no longer read: they only take memory), or None."""
     for flag in ("radius_flag", "rmass_flag", "omega_flag"):
         if not lmp.extract_setting(flag):
             raise AgglomError("the atom style has no per-atom radius, mass and spin: use "
                               "'atom_style sphere' (inputs/agglom.in)")
     if not lmp.has_id("fix", FIX_PROPERTY):
         raise AgglomError(f"fix {FIX_PROPERTY} (property/atom) is missing: {fix_hint(max_bonds)}")
-
-
-WRITE_CHUNK = 1 << 15  # atoms per write_atoms call: a record buffer of 10 MB, not 304 bytes an atom
+    old = [name for name in OLD_RECORD_FIXES if lmp.has_id("fix", name)]
+    if not old:
+        return None
+    nbytes = 8 * sum(OLD_RECORD_FIXES[name] for name in old)
+    return (f"agglom: fix {', '.join(old)} (property/atom): no longer read, the aggregates' "
+            f"records are kept in the restart's bodies file ({RESTART_FILE}.<step>"
+            f"{RESTART_BODIES}), not on every atom; remove {'them' if len(old) > 1 else 'it'} "
+            f"from the input to save {nbytes} bytes an atom")
 
 
 def write_back(t, arr, nlocal):
-    """The tables' per-atom state into LAMMPS's arrays (dump, restart, end of run). The
-    records go through a buffer of WRITE_CHUNK rows, reused chunk after chunk: one of all
-    nlocal rows was the largest allocation of the set-up and of every dump or restart step
-    (152 MB a rank at 10^6 spheres and np 2). Each atom's values do not depend on the chunks."""
+    """The tables' per-atom state into LAMMPS's arrays (dump, restart, end of run): v, omega,
+    aggregate id, offset, bonds and the member-list order. The aggregates' records are not
+    per atom (a restart's bodies file keeps them: lammps/restart.py)."""
     tag = arr["tag"][:nlocal]
-    body = np.empty((min(nlocal, WRITE_CHUNK), kstate.BODY_FIELDS))
-    for a in range(0, nlocal, WRITE_CHUNK):
-        b = min(nlocal, a + WRITE_CHUNK)
-        rec = body[:b - a]
-        write_atoms(t, tag[a:b], b - a, arr["v"][a:b], arr["omega"][a:b], arr["agg"][a:b],
-                    arr["off"][a:b], arr["bonds"][a:b], rec)
-        arr["body"][a:b] = rec[:, :BODY_COLUMNS]
-        arr["axes"][a:b] = rec[:, BODY_COLUMNS:BODY_COLUMNS + AXES_COLUMNS]
-        arr["frame"][a:b] = rec[:, BODY_COLUMNS + AXES_COLUMNS:]
+    write_atoms(t, tag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"], arr["bonds"])
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
@@ -113,30 +105,28 @@ def new_atoms(lmp, t, max_bonds):
     write_back(t, arr, nlocal)
 
 
-def tables_from_lammps(lmp, max_bonds, box, data_file=False):
+def tables_from_lammps(lmp, max_bonds, box, records=None):
     """Per-atom durable state of all ranks -> rebuilt replicated tables (tables_from_atoms).
-    A restart (-var resume) continues bit for bit from d2_body. After read_data
-    (data_file=True) the bodies are rebuilt from x, image, v and omega, to round-off, since
-    write_data keeps the custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
+    A restart (-var resume) continues bit for bit from its aggregates' `records` (the bodies
+    file, state.body_record rows in increasing aggregate id). Without records (read_data) the
+    bodies are rebuilt from x, image, v and omega, to round-off, since write_data keeps the
+    custom doubles to 6 digits; topology (i_agg, i2_bond, i_nxt) is exact."""
     nlocal = lmp.extract_global("nlocal")
     arr = atom_arrays(lmp, nlocal, max_bonds)
     img = decode_images(np.ascontiguousarray(arr["image"][:nlocal]))
     arr["unwrapped"] = arr["x"][:nlocal] + img * np.asarray(box)
-    arr["body"] = np.concatenate([arr["body"][:nlocal], arr["axes"][:nlocal],
-                                  arr["frame"][:nlocal]], axis=1)
-    keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "body", "nxt", "unwrapped",
-            "v", "omega")
+    keys = ("tag", "radius", "rmass", "agg", "off", "bonds", "nxt", "unwrapped", "v", "omega")
     # gathered one array at a time straight from LAMMPS's storage (Allgatherv): no pickled
     # copies of every rank's arrays (about three times the gathered 530 bytes a sphere)
     comm = comm_of(lmp) if lmp.extract_setting("world_size") > 1 else None
     got = [np.ascontiguousarray(arr[k][:nlocal]) for k in keys]
     if comm is not None:
         got = [_gather_rows(comm, a) for a in got]
-    tag, rad, mass, agg, off, bonds, body, nxt, pos, vel, omega = got
-    if data_file:
+    tag, rad, mass, agg, off, bonds, nxt, pos, vel, omega = got
+    if records is None:
         return kstate.tables_from_atoms(tag, pos, rad, mass, agg, off, bonds, None, box,
                                         max_bonds, nxt=nxt, vel=vel, omega=omega)
-    return kstate.tables_from_atoms(tag, None, rad, mass, agg, off, bonds, body, box,
+    return kstate.tables_from_atoms(tag, None, rad, mass, agg, off, bonds, records, box,
                                     max_bonds, nxt=nxt)
 
 

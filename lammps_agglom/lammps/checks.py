@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 import re
 
-from ..formats import RESTART_FILE
+from ..formats import RESTART_BODIES, RESTART_FILE
 from ..options import repeated_message, specs, unknown_message
 
 # -vars of the layer itself: Simulation's marker and the bench inputs' root folder
@@ -205,8 +205,9 @@ def colliding_outputs(opts, log_file):
         if name and os.path.dirname(real) == here and \
                 os.path.basename(real).startswith(RESTART_FILE + "."):
             return (f"{what} is named like the restart files {RESTART_FILE}.<step> (and their "
-                    ".json and .part) that a run writes in this folder with -var restart_every "
-                    f"and at an interrupt; give another name, e.g. -var {name} "
+                    f".json, {RESTART_BODIES} and .part) that a run writes in this folder "
+                    "with -var restart_every and at an interrupt; give another name, e.g. "
+                    f"-var {name} "
                     f"{_free_name(name, files)}")
         for what2, name2, path2 in files[:k]:
             if real == os.path.realpath(path2) or _same_file(path, path2):

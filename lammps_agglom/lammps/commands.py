@@ -147,7 +147,9 @@ def create_scene(ptr):
     r.rank = rank(lmp)
     opts, scene = r.opts, r.scene
     try:
-        check_input(lmp, opts.max_bonds)
+        unread = check_input(lmp, opts.max_bonds)
+        if unread and r.rank == 0:
+            say(unread, r)
         if r.resume is not None:
             restart.resume(lmp, r)
             output.write_meta(r)

@@ -20,8 +20,9 @@ the step at which the energy test stops the run (fix halt on v_done), does not f
 LAMMPS writes dumps and restarts at the end of step n, after the callback has written
 x(n+1): the callback keeps x(n) in the per-atom array d2_agglom_xn on dump steps, and the dump
 writes those columns under the names x y z (dump_modify colname). The restart files of this
-path hold x(n+1); a resumed run rewrites x from the rigid state (d2_body) before its first
-step, so it continues bit for bit all the same.
+path hold x(n+1); a resumed run rewrites x from the rigid state (the aggregates' records of
+the restart's bodies file, written at n) before its first step, so it continues bit for bit
+all the same.
 
 Thermo columns and the stop test are internal-style variables that the callback sets
 (lammps.set_internal_variable, LAMMPS 7Feb2024 or later).

@@ -1,5 +1,6 @@
-"""Restarts: the sidecar (run state that is not per-atom, with the restart file's size and
-CRC-32), its validation on -var resume, pruning of old restarts, dump truncation."""
+"""Restarts: the bodies file (every aggregate's record), the sidecar (run state that is not
+per-atom, with the restart and bodies files' sizes and CRC-32s), their validation on -var
+resume, pruning of old restarts, dump truncation."""
 from __future__ import annotations
 
 import errno
@@ -10,7 +11,8 @@ import zlib
 
 import numpy as np
 
-from ..formats import RESTART_FILE, RESTART_PART, RESTARTS_KEPT, SIDECAR_FORMAT
+from ..engine.state import BODY_FIELDS, aggregate_slots, body_record
+from ..formats import RESTART_BODIES, RESTART_FILE, RESTART_PART, RESTARTS_KEPT, SIDECAR_FORMAT
 from ..options import specs
 from ..scene import SceneError
 from .lib import AgglomError, os_error_text, rank, say, writing
@@ -35,11 +37,13 @@ _NUM, _INT, _LIST, _TEXT = (int, float), (int,), (list,), (str,)
 SIDECAR_SCHEMA = dict(
     format=_TEXT, step=_INT, natoms=_INT, scene=(dict,), count=_LIST, dL_img=_LIST, P0=_LIST,
     L0=_LIST, ke0=_NUM, mtot=_NUM, pscale=_NUM, lscale=_NUM, ke=_NUM, step0=_INT,
-    hist_every=_INT, last_hist=_INT + (type(None),), rebuilds=_INT, energy=_LIST,
-    wall_seconds=_NUM, history=_TEXT, dump_every=_INT, file=_TEXT, bytes=_INT, crc32=_INT)
+    hist_every=_INT, last_hist=_INT + (type(None),), rebuilds=_INT, fallbacks=_INT,
+    energy=_LIST, wall_seconds=_NUM, history=_TEXT, dump_every=_INT, file=_TEXT, bytes=_INT,
+    crc32=_INT, bodies_bytes=_INT, bodies_crc32=_INT)
 # Keys added within SIDECAR_FORMAT: checked where present; a sidecar written before one was
-# added resumes with the value given here (what the run before it did not count).
-SIDECAR_ADDED = dict(fallbacks=(_INT, 0))
+# added resumes with the value given here (what the run before it did not count). None yet
+# in format 4.
+SIDECAR_ADDED = {}
 
 
 def schema_error(side):
@@ -92,10 +96,56 @@ def lammps_version_of(path):
         return None
 
 
+def bodies_file(path):
+    """The bodies file of restart file `path`: restart.agglom.<step>.bodies."""
+    return path + RESTART_BODIES
+
+
+RECORDS_CHUNK = 1 << 15  # records a write builds at a time: 10 MB, whatever the aggregates
+
+
+def write_bodies(t, path):
+    """Every aggregate's record (state.body_record: X, V, W, L, Q, I, P, c, reach,
+    bond_ratio; full precision), in increasing aggregate id, into the .npy file `path`
+    (rank 0: the tables are whole there). Built RECORDS_CHUNK rows at a time, so that a
+    restart step's memory does not grow with the aggregates. Returns the number of records."""
+    slots = aggregate_slots(t)
+    header = dict(descr=np.lib.format.dtype_to_descr(np.dtype("<f8")), fortran_order=False,
+                  shape=(len(slots), BODY_FIELDS))
+    try:
+        with writing(path, "-var restart_every"):
+            with open(path, "wb") as fh:
+                np.lib.format.write_array_header_1_0(fh, header)
+                for a in range(0, len(slots), RECORDS_CHUNK):
+                    rec = body_record(t, slots[a:a + RECORDS_CHUNK])
+                    fh.write(np.ascontiguousarray(rec, dtype="<f8").tobytes())
+                fh.flush()
+                os.fsync(fh.fileno())
+    except BaseException:
+        if os.path.exists(path):  # a full disk: no half-written file stays
+            os.remove(path)
+        raise
+    return len(slots)
+
+
+def read_bodies(path):
+    """The records of bodies file `path` (validated by read_sidecar), mapped, not read whole:
+    tables_from_atoms takes what it needs. Raises ValueError naming what is wrong."""
+    try:
+        rec = np.load(path, mmap_mode="r", allow_pickle=False)
+    except Exception as exc:
+        raise ValueError(f"its bodies file {path} is not a records file ({exc})") from None
+    if rec.dtype != np.float64 or rec.ndim != 2 or rec.shape[1] != BODY_FIELDS:
+        raise ValueError(f"its bodies file {path} holds {rec.dtype} {rec.shape}, not records "
+                         f"of {BODY_FIELDS} doubles")
+    return rec
+
+
 def read_sidecar(path, here):
-    """Validate `-var resume FILE` before anything is opened: FILE and its sidecar FILE.json
-    exist, FILE is the complete file the sidecar describes (size, CRC-32), and the scene is
-    this one. Returns the sidecar dict; raises SceneError naming the problem and the fix."""
+    """Validate `-var resume FILE` before anything is opened: FILE, its sidecar FILE.json and
+    its bodies file FILE.bodies exist, FILE and FILE.bodies are the complete files the sidecar
+    describes (size, CRC-32), and the scene is this one. Returns the sidecar dict; raises
+    SceneError naming the problem and the fix."""
     if not os.path.isfile(path):
         raise SceneError(f"-var resume {path}: no such file; give a restart file written by "
                          f"-var restart_every ({RESTART_FILE}.<step>)")
@@ -117,6 +167,15 @@ def read_sidecar(path, here):
     if os.path.getsize(path) != side["bytes"] or crc(path) != side["crc32"]:
         raise SceneError(f"-var resume {path} is corrupt: its size or checksum differs from "
                          f"{side_path}; resume from an earlier restart")
+    bodies = bodies_file(path)
+    if not os.path.isfile(bodies):
+        raise SceneError(f"-var resume {path} has no bodies file {bodies} (its aggregates' "
+                         "records): it was moved or removed without it; copy it beside the "
+                         "restart file, or resume from an earlier restart")
+    if os.path.getsize(bodies) != side["bodies_bytes"] or crc(bodies) != side["bodies_crc32"]:
+        raise SceneError(f"-var resume {path} is corrupt: the size or checksum of its bodies "
+                         f"file {bodies} differs from {side_path}; resume from an earlier "
+                         "restart")
     for name, value in here.items():
         there = side["scene"].get(name)
         if there != value:
@@ -147,8 +206,11 @@ def atomic_write(path, text):
 
 
 def snapshot(run, step):
-    """The run state that is not per-atom, at the end of `step` (rank 0), for the sidecar."""
+    """The run state that is not per-atom, at the end of `step` (rank 0), for the sidecar; the
+    aggregates' records written now to the bodies file's .part (the tables move on before
+    LAMMPS has closed its restart file and commit_restart writes the sidecar)."""
     t = run.tables
+    write_bodies(t, bodies_file(f"{RESTART_FILE}.{step}") + RESTART_PART)
     if run.near is not None:  # the near-pair count goes on from the restart
         run.near.flush(t)
     with open(run.opts.history) as fh:
@@ -176,27 +238,36 @@ def commit_restart(run):
         return None
     path = f"{RESTART_FILE}.{side['step']}"
     part = path + RESTART_PART
+    bodies = bodies_file(path)
     if not os.path.isfile(part):
+        if os.path.exists(bodies + RESTART_PART):
+            os.remove(bodies + RESTART_PART)
         return None
     if disk_full(part):
         # LAMMPS does not check its writes: on a full disk the file may be cut short
-        os.remove(part)
+        for f in (part, bodies + RESTART_PART):
+            if os.path.exists(f):
+                os.remove(f)
         raise AgglomError(os_error_text(OSError(errno.ENOSPC, "full"), path,
                                         "-var restart_every"))
     with writing(path, "-var restart_every"):
         os.replace(part, path)
-        side.update(file=path, bytes=os.path.getsize(path), crc32=crc(path))
+        os.replace(bodies + RESTART_PART, bodies)
+        side.update(file=path, bytes=os.path.getsize(path), crc32=crc(path),
+                    bodies_bytes=os.path.getsize(bodies), bodies_crc32=crc(bodies))
     try:
         with writing(path + ".json", "-var restart_every"):
             atomic_write(path + ".json", json.dumps(side, indent=1))
     except AgglomError:
-        os.remove(path)  # never resumed without its sidecar: its space back to a full disk
+        for f in (path, bodies):  # never resumed without its sidecar: the space back
+            os.remove(f)
         raise
     kept = run.committed
     kept.append(path)
     while len(kept) > RESTARTS_KEPT:
         old = kept.pop(0)
-        for f in (old + ".json", old):  # sidecar first: a restart without one is never used
+        # sidecar first: a restart without one is never used
+        for f in (old + ".json", old, bodies_file(old)):
             if os.path.exists(f):
                 os.remove(f)
     return path
@@ -288,8 +359,9 @@ def _int_line(line):
 
 
 def resume(lmp, run):
-    """Tables from the restart's per-atom data, run state from its sidecar; the history is
-    rewritten to the rows up to the restart step (a killed run may have written more)."""
+    """Tables from the restart's per-atom data and its bodies file, run state from its
+    sidecar; the history is rewritten to the rows up to the restart step (a killed run may
+    have written more)."""
     from .atoms import tables_from_lammps
     opts, side = run.opts, run.resume
     if lmp.get_natoms() != side["natoms"]:
@@ -299,7 +371,9 @@ def resume(lmp, run):
         raise AgglomError(f"-var resume {opts.resume} is at step "
                           f"{lmp.extract_global('ntimestep')}, its sidecar at {side['step']}")
     try:
-        t = tables_from_lammps(lmp, opts.max_bonds, [run.scene.L] * 3)
+        records = read_bodies(bodies_file(opts.resume))
+        t = tables_from_lammps(lmp, opts.max_bonds, [run.scene.L] * 3, records=records)
+        del records
     except ValueError as exc:
         raise AgglomError(f"-var resume {opts.resume}: {exc}; resume from an earlier restart")
     t.count[:len(side["count"])] = side["count"]  # a sidecar from before a counter was added
@@ -309,7 +383,7 @@ def resume(lmp, run):
     run.ke0, run.mtot, run.pscale = side["ke0"], side["mtot"], side["pscale"]
     run.lscale, run.ke, run.step0 = side["lscale"], side["ke"], side["step0"]
     run.hist_every, run.rebuilds = side["hist_every"], side["rebuilds"]
-    run.fallbacks = side.get("fallbacks", SIDECAR_ADDED["fallbacks"][1])  # contacts prestep
+    run.fallbacks = side["fallbacks"]  # contacts prestep
     run.wall0, run.wall_prev = time.time(), side["wall_seconds"]
     if side["last_hist"] is not None:
         run.last_hist = side["last_hist"]

@@ -68,19 +68,16 @@ class If:
         return " &\n".join([first] + [f'  "{c}"' for c in rest])
 
 
-# Columns of the record's three per-atom arrays (engine/state.py body_record): X V W L; Q and the
-# principal moments; the frame P, c, reach and bond_ratio. At most 14 so that write_data lines
-# stay under the 256 characters read_data of LAMMPS 2021 accepts.
-BODY_COLUMNS, AXES_COLUMNS, FRAME_COLUMNS = 12, 12, 14
+# The per-atom copies of the aggregates' records of sidecar formats 1 to 3 (d2_body 12,
+# d2_axes 12, d2_frame 14): no longer defined or read; atoms.check_input names them where a
+# user's input still defines them.
+OLD_RECORD_FIXES = dict(agglom_body=12, agglom_axes=12, agglom_frame=14)  # ID: doubles
 
 
 def per_atom_fixes(max_bonds="${max_bonds}"):
     """The per-atom storage: aggregate id, offset in the body's frame, bond partners,
-    member-list order; the body's record in three parts (docs/engine.md)."""
-    return (f"fix             agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt\n"
-            f"fix             agglom_body all property/atom d2_body {BODY_COLUMNS}\n"
-            f"fix             agglom_axes all property/atom d2_axes {AXES_COLUMNS}\n"
-            f"fix             agglom_frame all property/atom d2_frame {FRAME_COLUMNS}")
+    member-list order (docs/engine.md). The aggregates' records are not per atom."""
+    return f"fix             agglom all property/atom i_agg d2_off 3 i2_bond {max_bonds} i_nxt"
 
 
 BOX = """units           si
@@ -143,12 +140,13 @@ def commands(scene="volume", backend=PYTHON):
         yield from block(If("${agglom_resume} > 0", ["read_restart ${agglom_resume_file}"],
                             NEW_BOX))
         comment = ("# durable per-atom state: aggregate id, body-frame offset, bond partners, "
-                   "rigid-body state,\n# member-list order (defined after read_restart with "
-                   "the same ID, its values come back)")
+                   "member-list order\n# (defined after read_restart with the same ID, its "
+                   "values come back; the aggregates' records\n# come from the restart's "
+                   "bodies file)")
     else:
         yield from block("\n".join(NEW_BOX))
         comment = ("# durable per-atom state: aggregate id, body-frame offset, bond partners, "
-                   "rigid-body state")
+                   "member-list order")
     yield from block(comment, per_atom_fixes(), _invoke("agglom_scene") if py else Hook("scene"))
     yield from block("", NEIGHBOR, PAIRS, "")
     if py:

@@ -1,6 +1,6 @@
 """lammps_agglom.engine.state.tables_from_atoms: the tables rebuilt from the per-atom arrays
-the LAMMPS layer writes (restart, read_data), bit for bit, and corrupt member lists refused. No
-LAMMPS."""
+the LAMMPS layer writes and a restart's records (body_record of every aggregate), bit for bit;
+corrupt member lists and records of other aggregates refused. No LAMMPS."""
 import numpy as np
 import pytest
 
@@ -27,15 +27,16 @@ def _scrambled_tables():
 
 
 def _per_atom(t, perm):
-    """What the LAMMPS layer writes to the per-atom arrays (write_atoms + i_nxt), in atom order perm."""
+    """What the LAMMPS layer writes to the per-atom arrays (write_atoms + i_nxt), in atom order
+    perm, and the records a restart's bodies file holds (lammps/restart.py write_bodies)."""
     n, K = len(t.rad), t.bonds.shape[1]
     tag = (perm + 1).astype(np.int64)
     v, om, off = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     agg, bonds = np.zeros(n, dtype=np.int32), np.zeros((n, K), dtype=np.int32)
-    body = np.zeros((n, kstate.BODY_FIELDS))
-    write_atoms(t, tag, n, v, om, agg, off, bonds, body)
+    write_atoms(t, tag, n, v, om, agg, off, bonds)
+    records = kstate.body_record(t, kstate.aggregate_slots(t))
     nxt = t.nxt[perm] + 1
-    return tag, agg, off, bonds, body, nxt, v, om
+    return tag, agg, off, bonds, records, nxt, v, om
 
 
 def test_tables_from_atoms_rebuilds_the_tables_bit_for_bit():
@@ -69,3 +70,15 @@ def test_tables_from_atoms_rejects_corrupt_member_lists():
     with pytest.raises(ValueError, match="member list of aggregate 1 is corrupt"):
         kstate.tables_from_atoms(tag, None, t.rad, t.mass, agg, off, bonds, body, t.box, 4,
                                  nxt=nxt)
+
+
+def test_tables_from_atoms_refuses_records_of_other_aggregates():
+    """A bodies file of another restart (one record more or fewer than the atoms' aggregates,
+    or of other columns) is refused with what it holds, not read out of step."""
+    t = _scrambled_tables()
+    perm = np.arange(6)
+    tag, agg, off, bonds, records, nxt, _, _ = _per_atom(t, perm)
+    for bad in (records[:-1], np.vstack([records, records[:1]]), records[:, :-1]):
+        with pytest.raises(ValueError, match="the bodies file holds"):
+            kstate.tables_from_atoms(tag, None, t.rad, t.mass, agg, off, bonds, bad, t.box, 4,
+                                     nxt=nxt)

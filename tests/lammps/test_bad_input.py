@@ -6,7 +6,7 @@ import shutil
 
 import pytest
 
-from helpers import doc_catalogue, one_error_line, run_lmp
+from helpers import doc_catalogue, one_error_line, restart_files, run_lmp
 
 pytestmark = pytest.mark.lammps
 SMALL = dict(Ns=200, Tmax=0.5)
@@ -19,7 +19,7 @@ CASES = {
     'atom_style_atomic': ('../tests/inputs/user_atomic.in', dict(),
         "ERROR: the atom style has no per-atom radius, mass and spin: use 'atom_style sphere' (inputs/agglom.in)"),
     'no_fix_property_atom': ('../tests/inputs/user_nofix.in', dict(),
-        "ERROR: fix agglom (property/atom) is missing: define 'fix agglom all property/atom i_agg d2_off 3 i2_bond 12 i_nxt', 'fix agglom_body all property/atom d2_body 12', 'fix agglom_axes all property/atom d2_axes 12' and 'fix agglom_frame all property/atom d2_frame 14' before agglom_scene, as inputs/agglom.in does"),
+        "ERROR: fix agglom (property/atom) is missing: define 'fix agglom all property/atom i_agg d2_off 3 i2_bond 12 i_nxt' before agglom_scene, as inputs/agglom.in does"),
     'H_zero': ('agglom.in', dict(H=0),
         'ERROR: -var H 0.0 is invalid: it must be > 0 (Pa)'),
     'H_negative': ('agglom.in', dict(H=-400000000.0),
@@ -66,6 +66,10 @@ CASES = {
         'ERROR: -var resume restart.agglom.20 is corrupt: its size or checksum differs from restart.agglom.20.json; resume from an earlier restart'),
     'restart_truncated': ('agglom.in', dict(resume=RESTART),
         'ERROR: -var resume restart.agglom.20 is corrupt: its size or checksum differs from restart.agglom.20.json; resume from an earlier restart'),
+    'restart_no_bodies': ('agglom.in', dict(resume=RESTART),
+        "ERROR: -var resume restart.agglom.20 has no bodies file restart.agglom.20.bodies (its aggregates' records): it was moved or removed without it; copy it beside the restart file, or resume from an earlier restart"),
+    'restart_bodies_corrupt': ('agglom.in', dict(resume=RESTART),
+        'ERROR: -var resume restart.agglom.20 is corrupt: the size or checksum of its bodies file restart.agglom.20.bodies differs from restart.agglom.20.json; resume from an earlier restart'),
     'Qo_overflows': ('agglom.in', dict(Qo=1e300),
         "ERROR: -var Qo 1e+300 is too extreme: it makes the speed V_o = Qo V'_min = 4.9e+300 "
         f"m/s, {_EXTREME} Qo nearer its default 4"),
@@ -93,21 +97,24 @@ CASES = {
 def restart_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("restart")
     run_lmp(d, "agglom.in", dict(SMALL, restart_every=20))
-    assert (d / RESTART).exists() and (d / f"{RESTART}.json").exists()
+    assert all((d / f).exists() for f in restart_files(RESTART))
     return d
 
 
 def prepare(case, tmp_path, restart_dir):
     if case.startswith(("resume_other", "resume_no", "restart_")):
-        shutil.copy(restart_dir / RESTART, tmp_path / RESTART)
-        if case != "resume_no_sidecar":
-            shutil.copy(restart_dir / f"{RESTART}.json", tmp_path / f"{RESTART}.json")
-        data = bytearray((tmp_path / RESTART).read_bytes())
-        if case == "restart_corrupt":
+        restart, sidecar, bodies = restart_files(RESTART)
+        for f in (restart, sidecar, bodies):
+            if not (f == sidecar and case == "resume_no_sidecar" or
+                    f == bodies and case == "restart_no_bodies"):
+                shutil.copy(restart_dir / f, tmp_path / f)
+        hurt = bodies if case == "restart_bodies_corrupt" else restart
+        data = bytearray((tmp_path / hurt).read_bytes())
+        if case in ("restart_corrupt", "restart_bodies_corrupt"):
             data[len(data) // 2] ^= 0xFF
         elif case == "restart_truncated":
             data = data[: len(data) * 2 // 3]
-        (tmp_path / RESTART).write_bytes(bytes(data))
+        (tmp_path / hurt).write_bytes(bytes(data))
     # what a previous run left: a failed start must not touch it
     for name in ("summary.json", "history.csv", "dump.agglom"):
         (tmp_path / name).write_text(f'{{"earlier": "{name}"}}\n')

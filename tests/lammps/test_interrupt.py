@@ -14,7 +14,7 @@ import sys
 
 import pytest
 
-from helpers import lmp_env, lmp_command, results_of, run_lmp, signal_mid_run
+from helpers import lmp_env, lmp_command, restart_files, results_of, run_lmp, signal_mid_run
 
 pytestmark = pytest.mark.lammps
 # 18854 steps, long enough (a few seconds) to be interrupted in its loop
@@ -97,7 +97,7 @@ def test_restarts_off_an_interrupt_still_writes_one(uninterrupted, tmp_path):
     rc, screen = signal_mid_run(lmp_command("agglom.in", scene), tmp_path, signal.SIGTERM)
     assert rc == 143
     step, restart = assert_interrupted(tmp_path, screen, "SIGTERM")
-    assert sorted(p.name for p in tmp_path.glob("restart.agglom.*")) == [restart, restart + ".json"]
+    assert sorted(p.name for p in tmp_path.glob("restart.agglom.*")) == sorted(restart_files(restart))
     _, s = run_lmp(tmp_path, "agglom.in", dict(scene, resume=restart))
     assert (tmp_path / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
 
@@ -126,7 +126,7 @@ def test_simulation_raises_keyboard_interrupt_after_the_files(uninterrupted, tmp
     out = json.loads((tmp_path / "out.json").read_text())
     assert out["kind"] == "SimulationInterrupted" and out["status"] == 130
     assert out["summary"] == "SIGINT" and out["restart"] == f"restart.agglom.{out['step']}"
-    assert out["restart"] in out["files"] and out["restart"] + ".json" in out["files"]
+    assert set(restart_files(out["restart"])) <= set(out["files"])
     assert out["text"].startswith(f"SIGINT: interrupted at step {out['step']}; resume with")
     assert "default_int_handler" in out["handler"]  # the caller's handler is back
     _, s = run_lmp(tmp_path, "agglom.in", dict(SCENE, resume=out["restart"]))

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers import assert_recorded_summary, results_of, signal_mid_run
+from helpers import assert_recorded_summary, restart_files, results_of, signal_mid_run
 from lammps_agglom import launch
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -144,7 +144,7 @@ def test_resume_continues_bit_for_bit(tmp_path):
     whole.mkdir()
     part.mkdir()
     run(whole, scene)
-    for name in ("restart.agglom.200", "restart.agglom.200.json"):
+    for name in restart_files("restart.agglom.200"):
         (part / name).write_bytes((whole / name).read_bytes())
     run(part, scene + ["-var", "resume", "restart.agglom.200"])
     assert (part / "history.csv").read_bytes() == (whole / "history.csv").read_bytes()

@@ -15,7 +15,7 @@ import pytest
 from lammps_agglom.analysis import dump_frames
 from lammps_agglom.engine.tables import NEAR_PAIRS_LEFT_OUT
 
-from helpers import INPUTS, run_lmp
+from helpers import INPUTS, restart_files, run_lmp
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
 SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
@@ -67,10 +67,17 @@ def test_restart_files_and_sidecars_are_written_and_pruned(uninterrupted):
     d, s = uninterrupted
     last = (s["steps"] // 100) * 100
     kept = sorted(p.name for p in d.glob("restart.agglom.*"))
-    assert kept == sorted([f"restart.agglom.{last - 100}", f"restart.agglom.{last - 100}.json",
-                           f"restart.agglom.{last}", f"restart.agglom.{last}.json"])
+    assert kept == sorted(restart_files(f"restart.agglom.{last - 100}") +
+                          restart_files(f"restart.agglom.{last}"))
     side = json.loads((d / f"restart.agglom.{last}.json").read_text())
     assert side["step"] == last and side["bytes"] == (d / f"restart.agglom.{last}").stat().st_size
+    # the bodies file: one record of every aggregate, in increasing id, at full precision
+    bodies = np.load(d / f"restart.agglom.{last}.bodies")
+    assert side["bodies_bytes"] == (d / f"restart.agglom.{last}.bodies").stat().st_size
+    frame = dict(dump_frames(d / "dump.agglom"))[last]
+    assert bodies.dtype == np.float64
+    assert bodies.shape == (len(np.unique(frame["i_agg"])), 38)
+    assert np.all(bodies[:, 21:24] > 0) and np.all(bodies[:, 36] > 0)  # moments, reach
     assert s["largest_aggregates"][0] >= 10 and s["bonds_broken"] > 0  # a scene worth restarting
 
 
@@ -81,7 +88,7 @@ def test_resumed_run_equals_uninterrupted(uninterrupted, tmp_path, np_):
     The serial restart resumed at np 2 also checks rank independence across a restart."""
     d, ref = uninterrupted
     k = (ref["steps"] // 100) * 100 - 100
-    for f in (f"restart.agglom.{k}", f"restart.agglom.{k}.json"):
+    for f in restart_files(f"restart.agglom.{k}"):
         shutil.copy(d / f, tmp_path / f)
     rows = read_rows(d / "history.csv")
     # the history as a run killed well after k leaves it: rows after k, a torn last line
@@ -95,7 +102,7 @@ def test_resumed_run_equals_uninterrupted(uninterrupted, tmp_path, np_):
     assert s["skipped"]["near_pairs"] > at_k > 0
     # the restart the resumed run writes carries the same run state as the reference's
     a, b = (json.loads((p / f"restart.agglom.{k + 100}.json").read_text()) for p in (d, tmp_path))
-    for key in ("wall_seconds", "bytes", "crc32", "rebuilds"):
+    for key in ("wall_seconds", "bytes", "crc32", "rebuilds"):  # bodies_crc32 compared
         a.pop(key), b.pop(key)
     for side in (a, b):  # the one counter that is not a result (UNCOMPARED)
         side["count"][NEAR_PAIRS_LEFT_OUT] = None
@@ -124,7 +131,7 @@ def test_resumed_energy_check_goes_on_from_its_restart(tmp_path):
     k = (ref["steps"] // 100) * 100 - 100
     side = json.loads((full / f"restart.agglom.{k}.json").read_text())
     assert 0 < side["energy"][0] < ref["energy_checked_impacts"] == ref["impacts"]
-    for f in (f"restart.agglom.{k}", f"restart.agglom.{k}.json", "history.csv"):
+    for f in restart_files(f"restart.agglom.{k}") + ("history.csv",):
         shutil.copy(full / f, resumed / f)
     _, s = run_lmp(resumed, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
     assert_same_summary(ref, s)
@@ -138,26 +145,19 @@ def unwrap(frame, L=2e-3):
 def test_resumed_contacts_prestep_run_counts_its_fallbacks_on(tmp_path):
     """contacts prestep: the clusters the run resolved sequentially before its restart
     (prestep_fallbacks) are in the sidecar, and the resumed run counts on from them: the
-    uninterrupted run's summary. A sidecar written before the key was added still resumes, its
-    count from 0 (restart.SIDECAR_ADDED)."""
+    uninterrupted run's summary."""
     scene = dict(Ns=300, Qh=4, Qv=0.3, Tmax=6, contacts="prestep", restart_every=100)
-    full = tmp_path / "full"
+    full, d = tmp_path / "full", tmp_path / "resumed"
     full.mkdir()
+    d.mkdir()
     _, ref = run_lmp(full, "agglom.in", scene)
     k = 300
     side = json.loads((full / f"restart.agglom.{k}.json").read_text())
     assert 0 < side["fallbacks"] <= ref["prestep_fallbacks"]
-    for name, sidecar in (("part", side), ("older", {x: v for x, v in side.items()
-                                                      if x != "fallbacks"})):
-        d = tmp_path / name
-        d.mkdir()
-        shutil.copy(full / f"restart.agglom.{k}", d / f"restart.agglom.{k}")
-        (d / f"restart.agglom.{k}.json").write_text(json.dumps(sidecar))
-        _, s = run_lmp(d, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
-        if name == "part":
-            assert_same_summary(ref, s)
-        else:
-            assert s["prestep_fallbacks"] == ref["prestep_fallbacks"] - side["fallbacks"]
+    for f in restart_files(f"restart.agglom.{k}"):
+        shutil.copy(full / f, d / f)
+    _, s = run_lmp(d, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
+    assert_same_summary(ref, s)
 
 
 def test_kill_mid_run_then_resume(tmp_path):
@@ -213,3 +213,34 @@ def test_write_data_read_data_round_trip(tmp_path):
     inertia = [np.einsum("nij,nj,nkj->nik", t["Q"][live], t["Ib"][live], t["Q"][live]) for t in (a, b)]
     assert np.abs(inertia[0] - inertia[1]).max() <= 1e-13 * np.abs(inertia[0]).max()
     assert np.abs(a["pos"] - b["pos"]).max() <= 1e-13 * 2e-3
+
+
+def test_an_input_with_the_old_per_atom_records_runs_as_before(tmp_path):
+    """An input written for sidecar formats 1 to 3 still defines fix agglom_body, agglom_axes
+    and agglom_frame (the records on every atom): it runs with the same history, one line
+    naming the fixes and the memory they take, and its restart resumes with today's input."""
+    scene = dict(Ns=200, Tmax=1, seed=3, restart_every=20)
+    old = (INPUTS / "agglom.in").read_text().replace(
+        "python agglom_scene input", "fix             agglom_body all property/atom d2_body 12\n"
+        "fix             agglom_axes all property/atom d2_axes 12\n"
+        "fix             agglom_frame all property/atom d2_frame 14\n"
+        "python agglom_scene input", 1)
+    (tmp_path / "old.in").write_text(old)
+    new_dir, old_dir = tmp_path / "new", tmp_path / "old"
+    new_dir.mkdir()
+    old_dir.mkdir()
+    run_lmp(new_dir, "agglom.in", scene)
+    proc, _ = run_lmp(old_dir, str(tmp_path / "old.in"), scene)
+    lines = [l for l in proc.stdout.splitlines() if "no longer read" in l]
+    assert lines == ["agglom: fix agglom_body, agglom_axes, agglom_frame (property/atom): no "
+                     "longer read, the aggregates' records are kept in the restart's bodies "
+                     "file (restart.agglom.<step>.bodies), not on every atom; remove them from "
+                     "the input to save 304 bytes an atom"]
+    assert (old_dir / "history.csv").read_bytes() == (new_dir / "history.csv").read_bytes()
+    k = min(int(p.name.split(".")[2]) for p in old_dir.glob("restart.agglom.*.json"))
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    for f in restart_files(f"restart.agglom.{k}"):
+        shutil.copy(old_dir / f, resumed / f)
+    run_lmp(resumed, "agglom.in", dict(scene, resume=f"restart.agglom.{k}"))
+    assert (resumed / "history.csv").read_bytes() == (new_dir / "history.csv").read_bytes()

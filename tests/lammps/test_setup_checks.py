@@ -13,7 +13,7 @@ import zlib
 
 import pytest
 
-from helpers import ROOT, doc_catalogue, matches, one_error_line, run_lmp
+from helpers import ROOT, doc_catalogue, matches, one_error_line, restart_files, run_lmp
 
 SMALL = dict(Ns=200, Tmax=0.5)
 RESTART = "restart.agglom.20"
@@ -91,9 +91,9 @@ CASES = {
         f"the same file log.lammps: {_SAME} -var summary summary.json"),
     "history_named_like_restarts": ("agglom.in", dict(history="restart.agglom.5"),
         "ERROR: -var history restart.agglom.5 is named like the restart files "
-        "restart.agglom.<step> (and their .json and .part) that a run writes in this folder "
-        "with -var restart_every and at an interrupt; give another name, e.g. -var history "
-        "history.csv"),
+        "restart.agglom.<step> (and their .json, .bodies and .part) that a run writes in this "
+        "folder with -var restart_every and at an interrupt; give another name, e.g. -var "
+        "history history.csv"),
     "another_run_writes_here": ("agglom.in", {},
         "ERROR: history.csv is being written by another run: process … on … since … (lmp -in "
         f"other.in); {_LOCKED}"),
@@ -104,7 +104,7 @@ CASES = {
         f"expected str; {_SIDECAR}"),
     "sidecar_old_format": ("agglom.in", dict(resume=RESTART),
         f"ERROR: -var resume {RESTART}: sidecar {RESTART}.json has format 'lammps-agglom "
-        "restart sidecar 1', and this version reads 'lammps-agglom restart sidecar 3'; "
+        "restart sidecar 1', and this version reads 'lammps-agglom restart sidecar 4'; "
         f"{_SIDECAR}"),
     "resume_newer_lammps": ("agglom.in", dict(resume=RESTART),
         f"ERROR: -var resume {RESTART} was written by LAMMPS 22 Jul 2025, newer than this "
@@ -137,7 +137,7 @@ LIBRARY_CASES = {
 def restart_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("restart2")
     run_lmp(d, "agglom.in", dict(SMALL, restart_every=20, dump_every=10), timeout=120)
-    assert (d / RESTART).exists() and (d / f"{RESTART}.json").exists()
+    assert all((d / f).exists() for f in restart_files(RESTART))
     return d
 
 
@@ -155,7 +155,8 @@ def prepare(case, tmp_path, restart_dir):
         assert err is None
         return held
     if case.startswith(("sidecar_", "resume_")):
-        shutil.copy(restart_dir / RESTART, tmp_path / RESTART)
+        for f in restart_files(RESTART)[::2]:  # the restart and its bodies file
+            shutil.copy(restart_dir / f, tmp_path / f)
         shutil.copy(restart_dir / "dump.agglom", tmp_path / "dump.agglom")
         side = json.loads((restart_dir / f"{RESTART}.json").read_text())
         if case == "sidecar_lacks_key":
