@@ -100,25 +100,33 @@ def tables_from_aggregates(placed, max_bonds, box):
 BODY_FIELDS = 3 + 3 + 3 + 3 + 9 + 3 + 9 + 3 + 1 + 1  # X, V, W, L, Q, Ib, P, c, reach, bond_ratio
 
 
+def frames_of(t, slots, field, plain=0.0):
+    """The frame pool's `field` (tables.FRAME_POOL) of the given slots, one row each: a body's
+    Q; for P, c, G and h a body's own where its frame is not plain, else `plain` (a plain
+    frame's are not kept, tables.Tables.plain: P = 1, c = 0 for a restart's record, zeros
+    where tables are compared); a slot without a body: the identity for Q, `plain` else."""
+    slots = np.asarray(slots)
+    rows = t.frame[slots]
+    pool = getattr(t, field)
+    kept = rows >= 0
+    if field != "Q":
+        kept &= ~t.plain[slots]
+    out = np.empty((len(slots),) + pool.shape[1:])
+    out[:] = np.eye(3) if field == "Q" else plain
+    out[kept] = pool[rows[kept]]
+    return out
+
+
 def by_slot(t):
-    """Every field of the tables by name, the frame pool's (tables.FRAME_POOL) by slot: each
-    body's Q (the identity for a slot without a body), and the P, c, G and h of each body
-    whose frame is not plain (zeros elsewhere: a plain frame's are not kept,
-    tables.Tables.plain); the pool's own bookkeeping (tables.FRAME_ROWS) left out. Two tables
-    that hold the same state give equal arrays, whatever rows their frames took."""
+    """Every field of the tables by name, the frame pool's (tables.FRAME_POOL) by slot
+    (frames_of: each body's Q, the identity for a slot without a body; the P, c, G and h of
+    each body whose frame is not plain, zeros elsewhere); the pool's own bookkeeping
+    (tables.FRAME_ROWS) left out. Two tables that hold the same state give equal arrays,
+    whatever rows their frames took."""
     out = {f: getattr(t, f) for f in Tables._fields if f not in FRAME_POOL + FRAME_ROWS}
-    rows = t.frame
-    body = rows >= 0
-    kept = body & ~t.plain
+    slots = np.arange(len(t.frame))
     for f in FRAME_POOL:
-        pool = getattr(t, f)
-        dense = np.zeros((len(rows),) + pool.shape[1:])
-        if f == "Q":
-            dense[:] = np.eye(3)
-            dense[body] = pool[rows[body]]
-        else:
-            dense[kept] = pool[rows[kept]]
-        out[f] = dense
+        out[f] = frames_of(t, slots, f)
     return out
 
 
@@ -131,17 +139,11 @@ def aggregate_slots(t):
 def body_record(t, slots):
     """(len(slots), BODY_FIELDS) rows of X, V, W, L, Q, Ib, P, c, reach and bond_ratio (0
     where a body has no bond: inf does not survive every reader) for the given slots."""
-    ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
     slots = np.asarray(slots)
-    rows = t.frame[slots]
-    body = rows >= 0
-    kept = ~t.plain[slots] & body  # a plain frame (or none): P = 1, c = 0
-    Q = np.broadcast_to(np.eye(3), (len(slots), 3, 3)).copy()  # a free sphere: the identity
-    P = Q.copy()
-    c = np.zeros((len(slots), 3))
-    Q[body] = t.Q[rows[body]]
-    P[kept] = t.P[rows[kept]]
-    c[kept] = t.c[rows[kept]]
+    ratio = np.where(np.isfinite(t.bond_ratio[slots]), t.bond_ratio[slots], 0.0)
+    Q = frames_of(t, slots, "Q")
+    P = frames_of(t, slots, "P", np.eye(3))
+    c = frames_of(t, slots, "c")
     return np.concatenate([t.X[slots], t.V[slots], t.W[slots], t.L[slots],
                            Q.reshape(-1, 9), t.Ib[slots], P.reshape(-1, 9),
                            c, t.reach[slots, None], ratio[:, None]], axis=1)
