@@ -15,23 +15,20 @@ from ..options import repeated_message, specs, unknown_message
 # -vars of the layer itself: Simulation's marker and the bench inputs' root folder
 LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
 
-# Memory, bytes, measured as the largest resident size of each rank (/usr/bin/time, and
-# ru_maxrss at every stage of the set-up) of `lmp -in inputs/agglom.in -var steps 4
-# -var restart_every 2 -var dump_every 2`, max_bonds 12 (2026-12-16, the engine of records):
-# serial 2.83 GB at Ns 1e6; np 2 1.96 GB a rank. A rank holds its base (Python, numba,
-# LAMMPS: 205 MB measured at Ns 200, 420 MB in the first run on a machine, which compiles
-# the kernels) and the engine's replicated tables of every sphere (records, member lists,
-# bonds, candidate pairs, gather buffers: about 890 bytes a sphere with 12 bond slots), and
-# its share of LAMMPS's per-atom storage (x, v, omega, the four fix property/atom arrays,
-# neighbor bins and lists, the create_atoms chunk, the restart buffer, which every run needs
-# since an interrupt writes one: about 1.74 kB an atom). The constants round these up by
-# 15 to 25 %. Since then the tables have shrunk (32-bit indices, the bodies' frames in a pool:
-# 338 B a sphere and 264 B a body, docs/engine.md Memory per sphere), so the estimate now
-# errs further on the safe side; it is to be measured again when the tables leave the ranks.
+# Memory, bytes: fitted to the summary's memory.peak_bytes (the sum of the ranks' largest
+# resident sizes, set-up included) of `python bench/memory.py --sizes 100000 1000000 --np 1 2
+# --steps 100` (2026-12-17, the records in the restart's bodies file, max_bonds 12), as
+# ranks x (base + n x per-rank bytes) + n x shared bytes: a rank's base 261 MB (420 MB in the
+# first run on a machine, which compiles the kernels), 560 B a sphere in every rank (the
+# replicated tables and scratch, with the table pages 100 steps touch) and 569-633 B an atom
+# of LAMMPS's storage (atom_style sphere, fix agglom, ghosts, neighbor lists) shared out over
+# the ranks. The constants cover the first run's base, the tables' pages that later events
+# touch (the frame pool's 264 B a body: up to 132 B a sphere in a scene of dimers) and 14 %
+# more for LAMMPS's share; bench/results/memory-fit-1e6.json holds the runs.
 BASE_BYTES = 450e6     # a rank
-SPHERE_BYTES = 850     # a sphere, in every rank (replicated tables)
-BOND_BYTES = 16        # a bond slot of a sphere, in every rank
-ATOM_BYTES = 2100      # an atom of LAMMPS's storage, shared out over the ranks
+SPHERE_BYTES = 600     # a sphere, in every rank (replicated tables)
+BOND_BYTES = 8         # a bond slot of a sphere, in every rank
+ATOM_BYTES = 720       # an atom of LAMMPS's storage, shared out over the ranks
 # LAMMPS's neighbor bins and atom-sort bins, an int each (bins of half the neighbor cutoff
 # over the box): 1.5 GB measured for the 1.9e8 bins of Ns 1000 at -var Qv 1e-5 (7.9 bytes a
 # bin). Its atom sort refuses more than MAX_BINS.

@@ -21,7 +21,7 @@ _OPEN = "give a file in a writable folder"
 _LOCKED = ("wait for it to end, or give this run files of its own (another folder, or other "
            "-var history, summary, dump_file and -log)")
 _SAME = "one would overwrite the other; give each output its own file, e.g."
-_MEMORY = ("of the run's 2 rank(s) here, each 450 MB and 1.04 kB a sphere, and 2.1 kB an atom "
+_MEMORY = ("of the run's 2 rank(s) here, each 450 MB and 0.696 kB a sphere, and 0.72 kB an atom "
            "shared out over the ranks) and this machine has … GB available (MemAvailable); give "
            "at most about … spheres here, fewer ranks on this node, or a machine with more "
            "memory")
@@ -234,8 +234,10 @@ def test_catalogued_messages_of_the_library_checks():
 def test_memory_estimate_refuses_what_does_not_fit():
     """Every rank on the node counts: its base and replicated tables, and the node's share of
     LAMMPS's per-atom storage. Ns 1e7 at np 2 was estimated 16.6 GB, passed on a machine with
-    20 GB free, and the kernel killed a rank at 12.3 GB; now the estimate is 42.7 GB and the
-    largest Ns that fits is named."""
+    20 GB free, and the kernel killed a rank at 12.3 GB; the estimate became 42.7 GB, and since
+    the tables shrank and the records left the atoms it is 22 GB, fitted to measured runs with
+    room for the pages later events touch (lammps/checks.py); the largest Ns that fits is
+    named."""
     from lammps_agglom.lammps import checks
     from lammps_agglom.options import RunOptions
     opts = RunOptions.of(Ns=10 ** 7)
@@ -243,7 +245,7 @@ def test_memory_estimate_refuses_what_does_not_fit():
         2 * (checks.BASE_BYTES + 10 ** 7 * (checks.SPHERE_BYTES + 12 * checks.BOND_BYTES)) + \
         10 ** 7 * checks.ATOM_BYTES
     msg = checks.too_much_memory(opts, 10 ** 7, ranks_here=2, ranks=2, available=20e9)
-    assert msg.startswith("-var Ns 10000000 needs about 42.7 GB of memory on this node (2 of "
+    assert msg.startswith("-var Ns 10000000 needs about 22 GB of memory on this node (2 of "
                           "the run's 2 rank(s) here"), msg
     fit = int(msg.split("give at most about ")[1].split()[0])
     assert checks.memory_needed(fit, 12, 2, 2) <= 20e9 < checks.memory_needed(fit + 1, 12, 2, 2)
