@@ -232,8 +232,9 @@ class RunOptions:
     rho: float = _opt(6000.0, FLOAT, "density", unit="kg/m³", lo=0, lo_open=True,
                       note="(kg/m^3)", scene_field="rho", defines_scene=True, group="material")
     # --- long jobs and checks
-    restart_every: int = _opt(0, INT, "write `restart.agglom.<step>` and its sidecar `.json` "
-                              "every K steps (0 = none); a run keeps its last two", lo=0,
+    restart_every: int = _opt(0, INT, "write `restart.agglom.<step>` with its sidecar `.json` "
+                              "and bodies file `.bodies` every K steps (0 = none); a run keeps "
+                              "its last two", lo=0,
                               note="(0 = no restart files)", group="output")
     resume: str = _opt("none", TEXT, "continue from this restart file; give the same scene -vars "
                        "(docs/reliability.md)", group="output")
