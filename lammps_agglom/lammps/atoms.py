@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..engine import state as kstate
-from ..formats import RESTART_BODIES, RESTART_FILE
 from ..engine.contacts import candidate_pairs
 from ..engine.exchange import decode_images, write_atoms
+from ..formats import RESTART_BODIES, RESTART_FILE
 from .lib import AgglomError, comm_of
 from .wiring import OLD_RECORD_FIXES, PAIRS_COMPUTE, per_atom_fixes
 

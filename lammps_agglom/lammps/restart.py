@@ -108,7 +108,7 @@ def write_bodies(t, path):
     """Every aggregate's record (state.body_record: X, V, W, L, Q, I, P, c, reach,
     bond_ratio; full precision), in increasing aggregate id, into the .npy file `path`
     (rank 0: the tables are whole there). Built RECORDS_CHUNK rows at a time, so that a
-    restart step's memory does not grow with the aggregates. Returns the number of records."""
+    restart step's memory does not grow with the aggregates."""
     slots = aggregate_slots(t)
     header = dict(descr=np.lib.format.dtype_to_descr(np.dtype("<f8")), fortran_order=False,
                   shape=(len(slots), BODY_FIELDS))
@@ -122,22 +122,28 @@ def write_bodies(t, path):
                 fh.flush()
                 os.fsync(fh.fileno())
     except BaseException:
-        if os.path.exists(path):  # a full disk: no half-written file stays
-            os.remove(path)
+        _remove(path)  # a full disk: no half-written file stays
         raise
-    return len(slots)
+
+
+def _remove(*paths):
+    """Remove those of `paths` that exist."""
+    for f in paths:
+        if os.path.exists(f):
+            os.remove(f)
 
 
 def read_bodies(path):
     """The records of bodies file `path` (validated by read_sidecar), mapped, not read whole:
-    tables_from_atoms takes what it needs. Raises ValueError naming what is wrong."""
+    tables_from_atoms takes what it needs and checks their number and columns. Raises
+    ValueError naming what is wrong."""
     try:
         rec = np.load(path, mmap_mode="r", allow_pickle=False)
     except Exception as exc:
         raise ValueError(f"its bodies file {path} is not a records file ({exc})") from None
-    if rec.dtype != np.float64 or rec.ndim != 2 or rec.shape[1] != BODY_FIELDS:
-        raise ValueError(f"its bodies file {path} holds {rec.dtype} {rec.shape}, not records "
-                         f"of {BODY_FIELDS} doubles")
+    if rec.dtype != np.float64 or rec.ndim != 2:
+        raise ValueError(f"its bodies file {path} holds {rec.dtype} {rec.shape}, not rows of "
+                         "doubles")
     return rec
 
 
@@ -240,14 +246,11 @@ def commit_restart(run):
     part = path + RESTART_PART
     bodies = bodies_file(path)
     if not os.path.isfile(part):
-        if os.path.exists(bodies + RESTART_PART):
-            os.remove(bodies + RESTART_PART)
+        _remove(bodies + RESTART_PART)
         return None
     if disk_full(part):
         # LAMMPS does not check its writes: on a full disk the file may be cut short
-        for f in (part, bodies + RESTART_PART):
-            if os.path.exists(f):
-                os.remove(f)
+        _remove(part, bodies + RESTART_PART)
         raise AgglomError(os_error_text(OSError(errno.ENOSPC, "full"), path,
                                         "-var restart_every"))
     with writing(path, "-var restart_every"):
@@ -266,10 +269,7 @@ def commit_restart(run):
     kept.append(path)
     while len(kept) > RESTARTS_KEPT:
         old = kept.pop(0)
-        # sidecar first: a restart without one is never used
-        for f in (old + ".json", old, bodies_file(old)):
-            if os.path.exists(f):
-                os.remove(f)
+        _remove(old + ".json", old, bodies_file(old))  # sidecar first: never used without it
     return path
 
 
