@@ -26,8 +26,8 @@ from .impacts import WORK_IMPACT, contact_velocity, solve_impact
 from .jit import inline, kernel
 from .audit import audit_slot
 from .records import extent_bound
-from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, FRICTION_SKIPPED, IMPACTS,
-                     NOT_APPROACHING, OK, REBOUND, REBOUNDS, as_ref, log_slot)
+from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, ERR_NEED_BODY, FRICTION_SKIPPED,
+                     IMPACTS, NEED, NOT_APPROACHING, OK, REBOUND, REBOUNDS, as_ref, log_slot)
 from .topology import (WORK_TOPOLOGY, clear_touched, merge, record_touch, restructure,
                        restructure_step)
 
@@ -205,6 +205,8 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
     nimp = 0
     nlog = 0
     for q in range(ncontacts):
+        if t.changes[NEED] != 0:  # the contact before needed a body held in part
+            return ERR_NEED_BODY, nimp, nlog
         if dlog is not None and q > 0:
             _book_image_momentum(t, dlog, q - 1)
         i = contacts[q, 0]
@@ -247,7 +249,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
                 else:
                     t.count[ADHESIONS] += 1
                     if merge(t, A, B, i, j, sh, fs, wk_topology) < 0:
-                        return ERR_BONDS_FULL, nimp, nlog
+                        return _merge_failed(t), nimp, nlog
                     record_bond(ws, i, j)
                 continue
         bonded = t.nbond[i] > 0 or t.nbond[j] > 0 or t.size[A] > 1 or t.size[B] > 1
@@ -283,7 +285,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
             t.count[ADHESIONS] += 1
             keep = merge(t, A, B, i, j, sh, fs, wk_topology)
             if keep < 0:
-                return ERR_BONDS_FULL, nimp, nlog
+                return _merge_failed(t), nimp, nlog
             if check:
                 # the merge moved the smaller body into the larger one's image: the pre-impact
                 # centres follow the positions (fs is nonzero only when A was the one moved)
@@ -292,9 +294,18 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
                     Xb[1, r] += fs[r]
                 restructure(t, keep, -1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
                             duration, p, broken, wk_topology)
+    if t.changes[NEED] != 0:
+        return ERR_NEED_BODY, nimp, nlog
     if dlog is not None and ncontacts > 0:
         _book_image_momentum(t, dlog, ncontacts - 1)
     return OK, nimp, nlog
+
+
+@inline
+def _merge_failed(t):
+    """The code of a merge that returned -1: a body held in part (tables.held_in_part), or
+    a sphere without a free bond slot."""
+    return ERR_NEED_BODY if t.changes[NEED] != 0 else ERR_BONDS_FULL
 
 
 @inline

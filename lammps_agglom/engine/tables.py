@@ -94,12 +94,18 @@ AUDIT_NAMES = ("on", "records", "failures", "position", "centre", "momentum",
 # The change log (Tables.logged, sphere_log, slot_log, changes)
 LOGGED_SPHERE, LOGGED_SLOT = 1, 2
 LOG_ON = 2
+# Tables.changes[NEED]: in a working set (engine/working.py), 1 + the slot of a body held in
+# part (its head stored as -2 - head) whose members an event had to walk: the resolution stops
+# with ERR_NEED_BODY, and the working set is gathered again with that body whole. 0 otherwise.
+NEED = 3
 
 # Status of one impact (impacts.solve_impact)
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
 
-# Error codes of the contact kernels (step.contact_step, prestep.contact_step)
-OK, ERR_BONDS_FULL = 0, 1
+# Error codes of the contact kernels (step.contact_step, prestep.contact_step).
+# ERR_NEED_BODY only from tables of a working set that hold a body in part (Tables.changes
+# NEED); working.resolve answers it, so it never reaches a driver.
+OK, ERR_BONDS_FULL, ERR_NEED_BODY = 0, 1, 2
 
 Tables = namedtuple("Tables", [
     # spheres, by tag-1
@@ -161,7 +167,7 @@ Tables = namedtuple("Tables", [
     "logged",   # (N,) uint8: LOGGED_SPHERE set when sphere s is in the log, LOGGED_SLOT slot s
     "sphere_log",  # (N,) INDEX the spheres whose per-sphere state (pos .. imgdelta) was written
     "slot_log",    # (N,) INDEX the slots whose record (size .. bond_ratio) was written
-    "changes",  # (3,) int64: spheres logged, slots logged, LOG_ON
+    "changes",  # (4,) int64: spheres logged, slots logged, LOG_ON, NEED
 ])
 
 
@@ -241,7 +247,17 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         mass_unit=np.array([float(mass_unit), 1.0 / float(mass_unit)]), audit=audit,
         scratch=np.full(n, -1, dtype=INDEX), search=np.zeros((n, 2), dtype=INDEX),
         logged=np.zeros(n, dtype=np.uint8), sphere_log=np.zeros(n, dtype=INDEX),
-        slot_log=np.zeros(n, dtype=INDEX), changes=np.zeros(3, dtype=np.int64))
+        slot_log=np.zeros(n, dtype=INDEX), changes=np.zeros(4, dtype=np.int64))
+
+
+@inline
+def held_in_part(t, a):
+    """Is slot a a body that these tables (a working set) hold in part? Then its members
+    cannot be walked: Tables.changes[NEED] is set to name it, and the caller stops."""
+    if t.head[a] < -1:
+        t.changes[NEED] = a + 1
+        return True
+    return False
 
 
 @inline
