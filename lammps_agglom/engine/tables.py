@@ -104,7 +104,7 @@ NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
 
 # Error codes of the contact kernels (step.contact_step, prestep.contact_step).
 # ERR_NEED_BODY only from tables of a working set that hold a body in part (Tables.changes
-# NEED); working.resolve answers it, so it never reaches a driver.
+# NEED); working.WorkingSet.resolve answers it, so it never reaches a driver.
 OK, ERR_BONDS_FULL, ERR_NEED_BODY = 0, 1, 2
 
 Tables = namedtuple("Tables", [
