@@ -32,7 +32,6 @@ def one_run(root, n, steps, variables):
     sys.path.insert(0, str(root))
     import numpy as np
     import lammps_agglom.lammps as layer
-    from lammps import lammps
     spent = {"fly": [], "post_force": []}
     fly, post = layer.AgglomFix.initial_integrate, layer.post_force
 
@@ -47,14 +46,7 @@ def one_run(root, n, steps, variables):
         spent["post_force"].append(time.thread_time_ns() - t0)
     layer.AgglomFix.initial_integrate = timed_fly
     layer.post_force = timed_post  # the input imports it by this name when it wires the fix
-    L = 2e-3 * (n / 1000) ** (1 / 3)
-    args = ["-log", "none", "-screen", "none", "-var", "Ns", str(n), "-var", "L", repr(L),
-            "-var", "steps", str(steps), "-var", "thermo_every", str(10 ** 9), "-var", "Tmax",
-            "1e9", "-var", "agglom_root", str(root)]
-    for name, value in variables:
-        args += ["-var", name, value]
-    lmp = lammps(cmdargs=args)
-    lmp.file(str(Path(root) / "inputs/agglom.in"))
+    run_input(root, n, steps, variables)
     s = json.loads(Path("summary.json").read_text())
     out = {}
     for name, t in spent.items():
@@ -64,6 +56,23 @@ def one_run(root, n, steps, variables):
     out.update(steps=len(spent["fly"]), impacts=s["impacts"], aggregates=s["aggregates"],
                largest=s["largest_aggregates"][:3])
     return out
+
+
+def run_input(root, n, steps, variables):
+    """inputs/agglom.in of the checkout root run in this process (the lammps Python module),
+    N_s = n in the literal scene's box (Q_v = 0.2 at the paper's radius), steps steps, no
+    thermo, no time limit, -vars added from variables ((name, value) pairs). Returns the
+    lammps object, open."""
+    from lammps import lammps
+    L = 2e-3 * (n / 1000) ** (1 / 3)
+    args = ["-log", "none", "-screen", "none", "-var", "Ns", str(n), "-var", "L", repr(L),
+            "-var", "steps", str(steps), "-var", "thermo_every", str(10 ** 9), "-var", "Tmax",
+            "1e9", "-var", "agglom_root", str(root)]
+    for name, value in variables:
+        args += ["-var", name, value]
+    lmp = lammps(cmdargs=args)
+    lmp.file(str(Path(root) / "inputs/agglom.in"))
+    return lmp
 
 
 def measure(root, n, steps, variables, cwd):

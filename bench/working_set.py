@@ -32,7 +32,7 @@ def run(n, steps, variables, through):
     the step) a step. through: resolve each step through working sets (else as always, the
     working set only counted)."""
     sys.path.insert(0, str(ROOT))
-    from lammps import lammps
+    from callbacks import run_input  # bench/ is on the path: this script's folder
     from lammps_agglom.engine import entry, working
     rows = []
     real_step = entry.step
@@ -59,15 +59,7 @@ def run(n, steps, variables, through):
         rows.append(row + [elapsed])
         return res
     entry.step = step  # fix.py calls entry.step by this name
-    L = 2e-3 * (n / 1000) ** (1 / 3)
-    args = ["-log", "none", "-screen", "none", "-var", "Ns", str(n), "-var", "L", repr(L),
-            "-var", "steps", str(steps), "-var", "thermo_every", str(10 ** 9), "-var", "Tmax",
-            "1e9"]
-    for name, value in variables:
-        args += ["-var", name, value]
-    lmp = lammps(cmdargs=args)
-    lmp.file(str(ROOT / "inputs/agglom.in"))
-    lmp.close()
+    run_input(ROOT, n, steps, variables).close()
     return np.array(rows)
 
 
