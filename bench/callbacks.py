@@ -75,17 +75,23 @@ def run_input(root, n, steps, variables):
     return lmp
 
 
-def measure(root, n, steps, variables, cwd):
-    """one_run in a fresh process (its own package on PYTHONPATH) in cwd."""
+def in_child(root, module, call, cwd):
+    """module.call (a call in Python source, on a module of bench/) in a fresh process in cwd,
+    with root's package on PYTHONPATH; its result, which it prints as JSON on its last line."""
     env = dict(os.environ, PYTHONPATH=str(root))
-    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'bench')!r}); import callbacks; "
-            f"print(json.dumps(callbacks.one_run({str(root)!r}, {n}, {steps}, "
-            f"{list(map(tuple, variables))!r})))")
+    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'bench')!r}); import {module}; "
+            f"print(json.dumps({module}.{call}))")
     proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, env=env, capture_output=True,
                           text=True)
     if proc.returncode:
         sys.exit(f"benchmark run failed ({root}):\n{proc.stderr[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def measure(root, n, steps, variables, cwd):
+    """one_run in a fresh process (its own package on PYTHONPATH) in cwd."""
+    return in_child(root, "callbacks", f"one_run({str(root)!r}, {n}, {steps}, "
+                    f"{list(map(tuple, variables))!r})", cwd)
 
 
 def main(argv=None):

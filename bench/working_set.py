@@ -14,8 +14,6 @@ tries per step with contacts, µs of the step each way. Exits 1 if the histories
 """
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -24,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))  # callbacks.py, beside this script
+from callbacks import in_child, run_input  # noqa: E402
 WINDOW = 100
 
 
@@ -32,7 +32,6 @@ def run(n, steps, variables, through):
     the step) a step. through: resolve each step through working sets (else as always, the
     working set only counted)."""
     sys.path.insert(0, str(ROOT))
-    from callbacks import run_input  # bench/ is on the path: this script's folder
     from lammps_agglom.engine import entry, working
     rows = []
     real_step = entry.step
@@ -65,14 +64,8 @@ def run(n, steps, variables, through):
 
 def child(n, steps, variables, through, cwd):
     """run() in a fresh process in cwd (its history.csv stays there); its rows."""
-    code = (f"import sys, json; sys.path.insert(0, {str(ROOT / 'bench')!r}); "
-            f"import working_set as b; print(json.dumps(b.run({n}, {steps}, "
-            f"{list(map(tuple, variables))!r}, {through}).tolist()))")
-    proc = subprocess.run([sys.executable, "-c", code], cwd=cwd, capture_output=True,
-                          text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
-    if proc.returncode:
-        sys.exit(f"benchmark run failed:\n{proc.stderr[-2000:]}")
-    return np.array(json.loads(proc.stdout.strip().splitlines()[-1]))
+    return np.array(in_child(ROOT, "working_set", f"run({n}, {steps}, "
+                             f"{list(map(tuple, variables))!r}, {through}).tolist()", cwd))
 
 
 def main(argv=None):
