@@ -24,7 +24,7 @@ import numpy as np
 
 from .jit import inline, kernel
 from .step import resolve_contacts
-from .tables import LOG_ON, drop_frame, frame_row
+from .tables import LOG_ON, clear_log, drop_frame, frame_row
 from .topology import _find
 
 # The arrays an event can write, by what they are indexed by, and their widths: what a rank
@@ -142,12 +142,7 @@ def resolve_own(t, contacts, m, nranks, rank, parent, label, p, broken, log, ws)
     for r in range(3):
         t.dL_img[r] = dL0[r]
     ints, floats = pack_share(t, code, nimp, count0, dlog, at)
-    for q in range(t.changes[0]):
-        t.logged[t.sphere_log[q]] = 0
-    for q in range(t.changes[1]):
-        t.logged[t.slot_log[q]] = 0
-    t.changes[0] = 0
-    t.changes[1] = 0
+    clear_log(t)
     return ints, floats, nisl, largest
 
 

@@ -97,7 +97,11 @@ LOG_ON = 2
 # Tables.changes[NEED]: in a working set (engine/working.py), 1 + the slot of a body held in
 # part (its head stored as -2 - head) whose members an event had to walk: the resolution stops
 # with ERR_NEED_BODY, and the working set is gathered again with that body whole. 0 otherwise.
-NEED = 3
+# Tables.changes[NEED_WHY]: which event needed it (NEED_MERGE: a merge in which it is the
+# smaller body; NEED_SCAN: a restructuring scan the bound did not rule out; NEED_SPLIT).
+NEED, NEED_WHY = 3, 4
+NEED_MERGE, NEED_SCAN, NEED_SPLIT = 1, 2, 3
+NEED_NAMES = ("merge", "scan", "split")  # by NEED_WHY - 1
 
 # Status of one impact (impacts.solve_impact)
 NOT_APPROACHING, REBOUND, ADHESION = 0, 1, 2
@@ -167,7 +171,7 @@ Tables = namedtuple("Tables", [
     "logged",   # (N,) uint8: LOGGED_SPHERE set when sphere s is in the log, LOGGED_SLOT slot s
     "sphere_log",  # (N,) INDEX the spheres whose per-sphere state (pos .. imgdelta) was written
     "slot_log",    # (N,) INDEX the slots whose record (size .. bond_ratio) was written
-    "changes",  # (4,) int64: spheres logged, slots logged, LOG_ON, NEED
+    "changes",  # (5,) int64: spheres logged, slots logged, LOG_ON, NEED, NEED_WHY
 ])
 
 
@@ -247,15 +251,17 @@ def empty_tables(n, max_bonds, box, mass_unit=1.0):
         mass_unit=np.array([float(mass_unit), 1.0 / float(mass_unit)]), audit=audit,
         scratch=np.full(n, -1, dtype=INDEX), search=np.zeros((n, 2), dtype=INDEX),
         logged=np.zeros(n, dtype=np.uint8), sphere_log=np.zeros(n, dtype=INDEX),
-        slot_log=np.zeros(n, dtype=INDEX), changes=np.zeros(4, dtype=np.int64))
+        slot_log=np.zeros(n, dtype=INDEX), changes=np.zeros(5, dtype=np.int64))
 
 
 @inline
-def held_in_part(t, a):
+def held_in_part(t, a, why):
     """Is slot a a body that these tables (a working set) hold in part? Then its members
-    cannot be walked: Tables.changes[NEED] is set to name it, and the caller stops."""
+    cannot be walked: Tables.changes[NEED] is set to name it and [NEED_WHY] to why (the event:
+    NEED_MERGE, NEED_SCAN or NEED_SPLIT), and the caller stops."""
     if t.head[a] < -1:
         t.changes[NEED] = a + 1
+        t.changes[NEED_WHY] = why
         return True
     return False
 
@@ -268,6 +274,18 @@ def _log(t, k, flag, rows, which):
         t.logged[k] |= flag
         rows[t.changes[which]] = k
         t.changes[which] += 1
+
+
+@kernel
+def clear_log(t):
+    """The change log emptied: the flags of its rows cleared (Tables.logged), its counts zero
+    (it stays on or off as it was)."""
+    for q in range(t.changes[0]):
+        t.logged[t.sphere_log[q]] = 0
+    for q in range(t.changes[1]):
+        t.logged[t.slot_log[q]] = 0
+    t.changes[0] = 0
+    t.changes[1] = 0
 
 
 @inline

@@ -22,9 +22,10 @@ from .flight import frame_of, omega_from_L, update_frame
 from .jit import inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
-from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, REIMAGED,
-                     NEED, RESTRUCTURE_SCANS, RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS,
-                     drop_frame, frame_row, held_in_part, log_slot, log_sphere)
+from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, NEED,
+                     NEED_MERGE, NEED_SCAN, NEED_SPLIT, NEED_WHY, REIMAGED, RESTRUCTURE_SCANS,
+                     RESTRUCTURE_SKIPPED, SMALLER_PARTS, SPLITS, drop_frame, frame_row,
+                     held_in_part, log_slot, log_sphere)
 
 # Round-off margins of the restructuring bound (docs/model.md section 10): a relative one on the bound
 # and on the threshold, and an absolute one, in units of the magnitudes the velocity change is
@@ -111,7 +112,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
     else:
         keep = B
         other = A
-    if held_in_part(t, other):  # a working set without its members: nothing written yet
+    if held_in_part(t, other, NEED_MERGE):  # a working set without its members: nothing written
         return -1
     log_slot(t, keep)
     log_slot(t, other)
@@ -372,6 +373,7 @@ def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i,
                 continue
         if head_b[o] < -1:  # held in part by a working set (tables.held_in_part)
             t.changes[NEED] = a + 1
+            t.changes[NEED_WHY] = NEED_SCAN
             return 0
         t.count[RESTRUCTURE_SCANS] += 1
         t.count[MEMBERS_VISITED] += size_b[o]
@@ -587,7 +589,7 @@ def split(t, a, brk, nbrk, wk):
     every other part takes its smallest tag (the part that stays finds it by walking its
     members, as likely as the id's sphere is to leave).
     wk: WORK_TOPOLOGY doubles of scratch."""
-    if held_in_part(t, a):  # a working set without its members (tables.held_in_part)
+    if held_in_part(t, a, NEED_SPLIT):  # a working set without its members (tables.held_in_part)
         return 1
     kbr = 0  # bonds of slot a that broke: a cut can add one part at most
     for q in range(nbrk):

@@ -14,7 +14,7 @@ floating-point operations in the same order, so the same bits (tests/engine/test
     members_of   the working set of a step's touching pairs: its spheres, by tag - 1, sorted,
                  and the bodies it holds in part
     gather       the working set's tables from a rank's tables
-    scatter      their state written back
+    scatter      their state written back; scatter_logged: only the rows its events wrote
     WorkingSet   a run's resolutions through working sets: entry.resolve's StepResult, and
                  the tries and spheres held
 
@@ -35,7 +35,8 @@ same state (docs/engine.md, The working set).
 import numpy as np
 
 from .jit import inline, kernel
-from .tables import AUDIT_ON, ERR_NEED_BODY, NEED, drop_frame, empty_tables, frame_row
+from .tables import (AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED, NEED_NAMES, NEED_WHY, as_ref,
+                     clear_log, drop_frame, empty_tables, frame_row)
 
 
 @kernel
@@ -46,18 +47,20 @@ def members_of(t, contacts, m, whole_up_to, whole):
     sorted array of slots: bodies an earlier try needed whole); else in part: the sphere of
     its id (its slot), its tail (a merge appends to it) and its spheres in the pairs.
     t.scratch marks the aggregates and spheres met (kept at -1 between uses)."""
+    # the arrays read inside branches, taken before them (tables.frame_row)
+    scratch, agg, size, head, nxt, tail = t.scratch, t.agg, t.size, t.head, t.nxt, t.tail
     slots = np.empty(2 * m, dtype=np.int64)
     nslots = 0
     total = 0
     for q in range(m):
         for e in range(2):
-            a = t.agg[contacts[q, e]]
-            if t.scratch[a] < 0:
-                t.scratch[a] = 0
+            a = agg[contacts[q, e]]
+            if scratch[a] < 0:
+                scratch[a] = 0
                 slots[nslots] = a
                 nslots += 1
-                if t.size[a] <= whole_up_to or _listed(whole, a):
-                    total += t.size[a]
+                if size[a] <= whole_up_to or _listed(whole, a):
+                    total += size[a]
                 else:
                     total += 2
     spheres = np.empty(total + 2 * m, dtype=np.int64)
@@ -66,38 +69,38 @@ def members_of(t, contacts, m, whole_up_to, whole):
     k = 0
     for u in range(nslots):
         a = slots[u]
-        if t.size[a] <= whole_up_to or _listed(whole, a):
-            t.scratch[a] = -1
-            s = t.head[a]
+        if size[a] <= whole_up_to or _listed(whole, a):
+            scratch[a] = -1
+            s = head[a]
             while s >= 0:
                 spheres[k] = s
                 k += 1
-                s = t.nxt[s]
+                s = nxt[s]
         else:
             partial[npart] = a
             npart += 1
             spheres[k] = a
             k += 1
-            b = t.tail[a]
+            b = tail[a]
             if b != a:
-                t.scratch[b] = 0
+                scratch[b] = 0
                 spheres[k] = b
                 k += 1
     # a held-in-part body's spheres in the pairs: those not listed yet (scratch still -1)
     for q in range(m):
         for e in range(2):
             s = contacts[q, e]
-            if t.scratch[s] < 0 and t.scratch[t.agg[s]] == 0:
-                t.scratch[s] = 0
+            if scratch[s] < 0 and scratch[agg[s]] == 0:
+                scratch[s] = 0
                 spheres[k] = s
                 k += 1
     for u in range(npart):
         a = partial[u]
-        t.scratch[a] = -1
-        t.scratch[t.tail[a]] = -1
+        scratch[a] = -1
+        scratch[tail[a]] = -1
     for q in range(m):
         for e in range(2):
-            t.scratch[contacts[q, e]] = -1
+            scratch[contacts[q, e]] = -1
     out = spheres[:k].copy()
     out.sort()
     held = partial[:npart].copy()
@@ -113,12 +116,13 @@ def _listed(sorted_slots, a):
 
 
 @inline
-def _to_set(t, s):
-    """Index s of the source tables as an index of the working set: t.scratch holds the
-    map (-1 outside the set); -1 stays -1, a sphere outside the set is encoded -2 - s."""
+def _to_set(scratch, s):
+    """Index s of the source tables as an index of the working set: scratch (the source's
+    Tables.scratch) holds the map (-1 outside the set); -1 stays -1, a sphere outside the set
+    is encoded -2 - s."""
     if s < 0:
         return s
-    k = t.scratch[s]
+    k = scratch[s]
     if k >= 0:
         return k
     return -2 - s
@@ -135,39 +139,60 @@ def _from_set(spheres, k):
 
 
 @inline
-def _index(t, spheres, v, into_set):
-    """Index v of one side's tables as an index of the other's (_to_set or _from_set)."""
+def _index(scratch, spheres, v, into_set):
+    """Index v of one side's tables as an index of the other's (_to_set or _from_set).
+    Given the map's array, not the Tables: an inlined helper handed the Tables inside a
+    branch made numba count references to all of its arrays at every call (300 against
+    13 ns a call, measured)."""
     if into_set:
-        return _to_set(t, v)
+        return _to_set(scratch, v)
     return _from_set(spheres, v)
 
 
 @kernel
-def _move(src, dst, spheres, into_set):
-    """Every field of the working set's spheres and of their slots, from src into dst: the
-    source tables into the working set's (into_set; src.scratch holds the map meanwhile), or
-    back. A slot's frame goes by slot: the row dst gives it (tables.frame_row), or none
-    (tables.drop_frame, nothing for the fresh tables of a working set)."""
-    n = spheres.shape[0]
+def _move(src, dst, spheres, into_set, sphere_rows, slot_rows, contacts, local):
+    """Fields of the working set's spheres and slots, from src into dst: the source tables
+    into the working set's (into_set; src.scratch holds the map meanwhile, and the pairs
+    `contacts` (tag - 1) are written into `local` in its indices), or back. sphere_rows: the
+    set's indices whose per-sphere fields go (pos .. imgdelta, tables.Tables), slot_rows: those
+    whose slot record goes (size .. bond_ratio, and the frame by slot: the row dst gives it,
+    tables.frame_row, or none, tables.drop_frame); all of them, or the change log's rows
+    (scatter_logged). Then the counters, dL_img and the audit (_copy_globals)."""
     K = src.bonds.shape[1]
+    # Inside a branch, an inlined helper handed the Tables tuple makes numba count the
+    # references of all its arrays at every call (docs/engine.md, Kernels): the branches below
+    # read arrays taken before them, and the frame pool's helpers get a TablesRef.
+    scratch = src.scratch
+    sQ, sP, sc, sG, sh = src.Q, src.P, src.c, src.G, src.h
+    dQ, dP, dc, dG, dh = dst.Q, dst.P, dst.c, dst.G, dst.h
+    pool = as_ref(dst)
     if into_set:
-        for k in range(n):
-            src.scratch[spheres[k]] = k
-    for k in range(n):
+        for k in range(spheres.shape[0]):
+            scratch[spheres[k]] = k
+    for q in range(sphere_rows.shape[0]):
+        k = sphere_rows[q]
         i = spheres[k] if into_set else k
         o = k if into_set else spheres[k]
         dst.rad[o] = src.rad[i]
         dst.mass[o] = src.mass[i]
         dst.nbond[o] = src.nbond[i]
-        dst.agg[o] = _index(src, spheres, src.agg[i], into_set)
-        dst.nxt[o] = _index(src, spheres, src.nxt[i], into_set)
-        dst.prv[o] = _index(src, spheres, src.prv[i], into_set)
+        dst.agg[o] = _index(scratch, spheres, src.agg[i], into_set)
+        dst.nxt[o] = _index(scratch, spheres, src.nxt[i], into_set)
+        dst.prv[o] = _index(scratch, spheres, src.prv[i], into_set)
         for b in range(K):
-            dst.bonds[o, b] = _index(src, spheres, src.bonds[i, b], into_set)
-        # the slot of the same index (aggregate id + 1, or unused)
+            dst.bonds[o, b] = _index(scratch, spheres, src.bonds[i, b], into_set)
+        for r in range(3):
+            dst.pos[o, r] = src.pos[i, r]
+            dst.off[o, r] = src.off[i, r]
+            dst.imgdelta[o, r] = src.imgdelta[i, r]
+    for q in range(slot_rows.shape[0]):
+        # the slot of the same index (aggregate id - 1, or unused)
+        k = slot_rows[q]
+        i = spheres[k] if into_set else k
+        o = k if into_set else spheres[k]
         dst.size[o] = src.size[i]
-        dst.head[o] = _index(src, spheres, src.head[i], into_set)
-        dst.tail[o] = _index(src, spheres, src.tail[i], into_set)
+        dst.head[o] = _index(scratch, spheres, src.head[i], into_set)
+        dst.tail[o] = _index(scratch, spheres, src.tail[i], into_set)
         dst.Mq[o, 0] = src.Mq[i, 0]
         dst.Mq[o, 1] = src.Mq[i, 1]
         dst.M[o] = src.M[i]
@@ -175,9 +200,6 @@ def _move(src, dst, spheres, into_set):
         dst.reach[o] = src.reach[i]
         dst.bond_ratio[o] = src.bond_ratio[i]
         for r in range(3):
-            dst.pos[o, r] = src.pos[i, r]
-            dst.off[o, r] = src.off[i, r]
-            dst.imgdelta[o, r] = src.imgdelta[i, r]
             dst.X[o, r] = src.X[i, r]
             dst.V[o, r] = src.V[i, r]
             dst.W[o, r] = src.W[i, r]
@@ -185,25 +207,23 @@ def _move(src, dst, spheres, into_set):
             dst.Ib[o, r] = src.Ib[i, r]
         f = src.frame[i]
         if f >= 0:
-            _copy_frame(src, f, dst, frame_row(dst, o))
+            g = frame_row(pool, o)
+            for r in range(3):
+                dc[g, r] = sc[f, r]
+                dh[g, r] = sh[f, r]
+                for c in range(3):
+                    dQ[g, r, c] = sQ[f, r, c]
+                    dP[g, r, c] = sP[f, r, c]
+                    dG[g, r, c] = sG[f, r, c]
         else:
-            drop_frame(dst, o)
+            drop_frame(pool, o)
     if into_set:
-        for k in range(n):
-            src.scratch[spheres[k]] = -1
+        for q in range(contacts.shape[0]):
+            local[q, 0] = scratch[contacts[q, 0]]
+            local[q, 1] = scratch[contacts[q, 1]]
+        for k in range(spheres.shape[0]):
+            scratch[spheres[k]] = -1
     _copy_globals(src, dst)
-
-
-@inline
-def _copy_frame(src, f, dst, g):
-    """Frame pool row f of src into row g of dst (Q, P, c, G, h)."""
-    for r in range(3):
-        dst.c[g, r] = src.c[f, r]
-        dst.h[g, r] = src.h[f, r]
-        for c in range(3):
-            dst.Q[g, r, c] = src.Q[f, r, c]
-            dst.P[g, r, c] = src.P[f, r, c]
-            dst.G[g, r, c] = src.G[f, r, c]
 
 
 @inline
@@ -218,37 +238,73 @@ def _copy_globals(src, dst):
         dst.audit[i] = src.audit[i]
 
 
-@kernel
-def _to_contacts(t, spheres, contacts, m, out):
-    """contacts[:m] (tag - 1) as working-set indices, into out (m, 2)."""
-    for k in range(spheres.shape[0]):
-        t.scratch[spheres[k]] = k
-    for q in range(m):
-        out[q, 0] = t.scratch[contacts[q, 0]]
-        out[q, 1] = t.scratch[contacts[q, 1]]
-    for k in range(spheres.shape[0]):
-        t.scratch[spheres[k]] = -1
-
-
-def gather(t, spheres, contacts, partial=None):
+def gather(t, spheres, contacts, partial=None, into=None):
     """(tables of the working set `spheres` (members_of's), contacts in its indices) from the
     tables t: every field of its spheres and of their slots, their frames by slot, the
     counters, dL_img and the audit. The slots `partial` (members_of's) are held in part: their
-    head is stored as -2 - head, which tables.held_in_part reads."""
-    w = empty_tables(len(spheres), t.bonds.shape[1], t.box, t.mass_unit[0])
-    w.mass_unit[:] = t.mass_unit
-    _move(t, w, spheres, True)
-    if partial is not None and len(partial):
-        w.head[np.searchsorted(spheres, partial)] = -2 - t.head[partial]
+    head is stored as -2 - head, which tables.held_in_part reads.
+    into: tables to fill instead of new ones (capacity(spheres, partial) rows at least, their
+    change log clear): the set takes their first len(spheres) rows, and the rows after them
+    are not reachable from those (no index points there)."""
+    npart = 0 if partial is None else len(partial)
+    if into is None:
+        w = empty_tables(capacity(spheres, partial), t.bonds.shape[1], t.box, t.mass_unit[0])
+        w.mass_unit[:] = t.mass_unit
+    else:
+        w = into
+        if len(w.rad) < capacity(spheres, partial):
+            raise ValueError("working.gather: `into` has too few rows for this working set")
+    _reset(w, len(spheres))
     local = np.empty((len(contacts), 2), dtype=np.int64)
-    if len(contacts):
-        _to_contacts(t, spheres, contacts, len(contacts), local)
+    every = np.arange(len(spheres), dtype=np.int64)
+    _move(t, w, spheres, True, every, every, contacts, local)
+    if npart:
+        w.head[np.searchsorted(spheres, partial)] = -2 - t.head[partial]
     return w, local
+
+
+def capacity(spheres, partial):
+    """Rows a working set's tables need: one a sphere, and a frame pool of rows // 2 + 1
+    (tables.empty_tables) that holds every body in the set. A body held whole has two spheres
+    or more there, but one held in part may have just one (its id sphere), and its split or
+    merge cannot happen in the set: len(spheres) + len(partial) rows give the frames room."""
+    return len(spheres) + (0 if partial is None else len(partial))
+
+
+@kernel
+def _reset(w, n):
+    """Tables w made ready to take a working set of n spheres in their first rows: no frame
+    pool row in use (the set's bodies take rows again), the rows after the set's unused slots
+    (size 0: what a loop over all slots, such as the totals the kernels take after a step,
+    passes over), the change log's counts, NEED and NEED_WHY zero (its flags are cleared after
+    each try, tables.clear_log)."""
+    for k in range(n):
+        w.frame[k] = -1
+    for k in range(n, w.size.shape[0]):
+        w.size[k] = 0
+    w.frames[0] = 0
+    w.frames[1] = 0
+    for i in range(w.changes.shape[0]):
+        w.changes[i] = 0
 
 
 def scatter(w, spheres, t):
     """The working set's state (gather's tables w, after its events) written back into t."""
-    _move(w, t, spheres, False)
+    none = np.zeros((0, 2), dtype=np.int64)
+    every = np.arange(len(spheres), dtype=np.int64)
+    _move(w, t, spheres, False, every, every, none, none)
+
+
+def scatter_logged(w, spheres, t):
+    """scatter for a working set whose events ran with the change log on (Tables.changes
+    LOG_ON; the kernels entry.divides admits, whose log islands.py relies on to be every row
+    written): only the logged spheres and slots are written back, with the counters, dL_img
+    and the audit. Returns the rows written (spheres, slots)."""
+    ns, nsl = int(w.changes[0]), int(w.changes[1])
+    none = np.zeros((0, 2), dtype=np.int64)
+    _move(w, t, spheres, False, w.sphere_log[:ns].astype(np.int64),
+          w.slot_log[:nsl].astype(np.int64), none, none)
+    return ns, nsl
 
 
 WHOLE_UP_TO = 64  # bodies of at most this many spheres are held whole
@@ -263,11 +319,32 @@ class WorkingSet:
                  bookkeeping audit
     steps, held, tries   steps resolved, spheres their working sets held (the last try's),
                  and tries (a try that needed a body held in part is followed by another)
+    written      rows written back (spheres and slots: the change log's where the kernel
+                 keeps one, scatter_logged; else every row held)
+    stops        the stopped tries by the event that needed a body whole (tables.NEED_NAMES:
+                 merge, scan, split)
     """
 
     def __init__(self, whole_up_to=WHOLE_UP_TO):
         self.whole_up_to = int(whole_up_to)
-        self.steps = self.held = self.tries = 0
+        self.steps = self.held = self.tries = self.written = 0
+        self.stops = dict.fromkeys(NEED_NAMES, 0)
+        self._w = self._sub = self._of = None  # the set's tables and their Work, kept
+
+    def _tables(self, tables, need, work, p):
+        """The working set's tables (at least `need` rows, capacity) and a Work of the run's
+        kernel over them: kept between tries and steps, so that neither their allocation nor
+        their pages' first touch is paid each try; made again, twice as large, when a set
+        outgrows them, or for other tables or parameters."""
+        of = (id(tables), work.kind, p.tobytes())
+        if self._w is None or len(self._w.rad) < need or self._of != of:
+            from . import entry
+            rows = max(need, 2 * len(self._w.rad) if self._w is not None else 0)
+            w = empty_tables(rows, tables.bonds.shape[1], tables.box, tables.mass_unit[0])
+            w.mass_unit[:] = tables.mass_unit
+            self._w, self._of = w, of
+            self._sub = entry.Work(w, p, work.kind == entry.CHECKED)
+        return self._w, self._sub
 
     def resolve(self, tables, contacts, work, p):
         """entry.resolve on a step's touching pairs `contacts`, through a working set:
@@ -286,21 +363,37 @@ class WorkingSet:
         whole = np.zeros(0, dtype=np.int64)
         while True:
             spheres, partial = members_of(tables, contacts, len(contacts), up_to, whole)
-            w, local = gather(tables, spheres, contacts, partial)
-            sub = entry.Work(w, p, work.kind == entry.CHECKED, work.energy)
+            w, sub = self._tables(tables, capacity(spheres, partial), work, p)
+            w, local = gather(tables, spheres, contacts, partial, into=w)
+            sub.energy[:] = work.energy
+            logged = entry.divides(w, sub)  # its events log the rows they write
+            w.changes[LOG_ON] = 1 if logged else 0
             got = entry.resolve(w, local, sub, p)
             self.tries += 1
             if got.code != ERR_NEED_BODY:
                 break
-            whole = np.sort(np.append(whole, spheres[w.changes[NEED] - 1]))
+            slot = spheres[w.changes[NEED] - 1]
+            if slot in whole or slot not in partial:  # each retry must hold one more body whole
+                raise RuntimeError(f"working set: a try needed slot {slot} whole, which it held"
+                                   " whole already")
+            self.stops[NEED_NAMES[w.changes[NEED_WHY] - 1]] += 1
+            whole = np.sort(np.append(whole, slot))
+            # a stopped try may leave restructuring's marks (a scan before the stop): cleared
+            sub.broken[:len(spheres)] = False
+            clear_log(w)
         self.steps += 1
         self.held += len(spheres)
         work.energy[:] = sub.energy
-        scatter(w, spheres, tables)
+        if logged:
+            self.written += sum(scatter_logged(w, spheres, tables))
+        else:
+            scatter(w, spheres, tables)
+            self.written += 2 * len(spheres)
+        clear_log(w)
         if got.code != entry.OK or got.impacts == 0:
             return got
         P, ke, mt = kinetic_totals(tables)
         return got._replace(P=P, ke=ke, mass=mt)
 
 
-__all__ = ["members_of", "gather", "scatter", "WorkingSet", "WHOLE_UP_TO"]
+__all__ = ["members_of", "gather", "scatter", "scatter_logged", "WorkingSet", "WHOLE_UP_TO"]

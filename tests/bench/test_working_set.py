@@ -23,3 +23,7 @@ def test_a_run_through_working_sets_writes_the_same_history(tmp_path):
     assert late["largest"] > 10 * WHOLE_UP_TO  # a giant, held in part
     assert late["held"] < late["largest"]
     assert any(w["tries"] > 1.0 for w in got["windows"])  # some tries needed a body whole
+    assert sum(got["stops"].values()) > 0  # and were counted by the event that stopped them
+    # written back: the rows logged, a sphere's and a slot's at most for each sphere held
+    assert any(w["written"] > 0 for w in got["windows"])
+    assert all(w["written"] <= 2 * w["held"] for w in got["windows"])

@@ -138,7 +138,9 @@ def test_the_packing_covers_every_field_an_event_writes():
     arrays is sent."""
     t = tables_of([_tree(np.random.default_rng(1), 5)])
     n = len(t.rad)
-    width = {f: (a.size // n) for f, a in state.by_slot(t).items() if a.shape[:1] == (n,)}
+    # per sphere or per slot: N rows (changes has a fixed length, which can equal N)
+    width = {f: (a.size // n) for f, a in state.by_slot(t).items()
+             if a.shape[:1] == (n,) and f != "changes"}
     sent = dict(SPHERE_INTS + SPHERE_FLOATS + SLOT_INTS + SLOT_FLOATS)
     sent["bonds"] = t.bonds.shape[1]
     assert set(width) - set(sent) == {"rad", "mass"} | set(WORK) - {"changes"}

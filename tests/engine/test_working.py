@@ -51,8 +51,12 @@ def test_resolution_through_the_working_set_is_resolve(kind, Qh, whole_up_to):
         if f not in WORK:
             assert np.array_equal(want_t[f], got_u[f]), (kind, f)
     assert 0 < sets.held < whole  # the working sets held some spheres, not all
+    # every stopped try is counted once, by the event that stopped it
+    assert sum(sets.stops.values()) == sets.tries - sets.steps
     if whole_up_to == 1:  # bodies were held in part, and some tries needed one whole
         assert partial > 0 and sets.tries > sets.steps
+        if kind == entry.LITERAL and Qh == 6.0:  # busy steps: merges, scans and splits
+            assert all(n > 0 for n in sets.stops.values()), sets.stops
 
 
 def test_indices_outside_the_working_set_round_trip():
@@ -76,3 +80,19 @@ def test_indices_outside_the_working_set_round_trip():
     working.scatter(w, spheres, t)
     for f, a in state.by_slot(before).items():
         assert np.array_equal(a, state.by_slot(t)[f]), f
+
+
+def test_a_try_that_needs_a_body_held_whole_already_raises(monkeypatch):
+    """Each retry holds one more body whole; one that needed a body it held whole already would
+    repeat itself for ever: it raises instead. Here members_of forgets the bodies needed whole."""
+    real = working.members_of
+    monkeypatch.setattr(working, "members_of",
+                        lambda t, c, m, up_to, whole: real(t, c, m, up_to, whole[:0]))
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    work.reserve(len(cand))
+    sets = working.WorkingSet(1)
+    with pytest.raises(RuntimeError, match="held whole already"):
+        for _ in range(NSTEPS):
+            advance(t, dt)
+            sets.resolve(t, entry.touching(t, work, cand).copy(), work, p)
