@@ -25,17 +25,16 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "bench"))  # callbacks.py, beside this script
-sys.path.insert(0, str(ROOT))
 from callbacks import in_child, run_input  # noqa: E402
-from lammps_agglom.engine.tables import NEED_NAMES  # noqa: E402
 WINDOW = 100
 SECONDS = 5  # the column of a row (run's) that holds the step's seconds
 
 
 def run(n, steps, variables, through):
-    """One run in this process; rows (pairs, spheres held, largest aggregate, tries, seconds of
-    the step) a step. through: resolve each step through working sets (else as always, the
-    working set only counted)."""
+    """One run in this process: {"rows": a row a step (pairs, spheres held, largest aggregate,
+    tries, rows written back, seconds of the step), "stops": WorkingSet.stops}. through:
+    resolve each step through working sets (else as always, the working set only counted)."""
+    sys.path.insert(0, str(ROOT))
     from lammps_agglom.engine import entry, working
     rows = []
     real_step = entry.step
@@ -64,15 +63,14 @@ def run(n, steps, variables, through):
         return res
     entry.step = step  # fix.py calls entry.step by this name
     run_input(ROOT, n, steps, variables).close()
-    stops = [sets.stops[k] for k in sorted(sets.stops)]
-    rows.append([-1] * (len(rows[0]) - len(stops)) + stops)  # the last row: the stops
-    return np.array(rows)
+    return dict(rows=rows, stops=sets.stops)
 
 
 def child(n, steps, variables, through, cwd):
-    """run() in a fresh process in cwd (its history.csv stays there); its rows."""
-    return np.array(in_child(ROOT, "working_set", f"run({n}, {steps}, "
-                             f"{list(map(tuple, variables))!r}, {through}).tolist()", cwd))
+    """run() in a fresh process in cwd (its history.csv stays there): (rows, stops)."""
+    got = in_child(ROOT, "working_set", f"run({n}, {steps}, "
+                   f"{list(map(tuple, variables))!r}, {through})", cwd)
+    return np.array(got["rows"]), got["stops"]
 
 
 def main(argv=None):
@@ -90,9 +88,7 @@ def main(argv=None):
             for through in (False, True):
                 cwd = Path(tmp, f"{through}-{r}")
                 cwd.mkdir()
-                rows = child(a.size, a.steps, a.var, through, cwd)
-                stops = dict(zip(sorted(NEED_NAMES), rows[-1, -len(NEED_NAMES):].astype(int)))
-                rows = rows[:-1]
+                rows, stops = child(a.size, a.steps, a.var, through, cwd)
                 if through not in best or rows[:, SECONDS].sum() < best[through][:, SECONDS].sum():
                     best[through] = rows
                     if through:
