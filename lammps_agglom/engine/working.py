@@ -35,8 +35,9 @@ same state (docs/engine.md, The working set).
 import numpy as np
 
 from .jit import inline, kernel
+from .flight import kinetic_totals
 from .tables import (AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED, NEED_NAMES, NEED_WHY, as_ref,
-                     clear_log, drop_frame, empty_tables, frame_row)
+                     clear_log, drop_frame, empty_tables, frame_row, tables_of)
 
 
 @kernel
@@ -151,21 +152,24 @@ def _index(scratch, spheres, v, into_set):
 
 @kernel
 def _move(src, dst, spheres, into_set, sphere_rows, slot_rows, contacts, local):
-    """Fields of the working set's spheres and slots, from src into dst: the source tables
-    into the working set's (into_set; src.scratch holds the map meanwhile, and the pairs
-    `contacts` (tag - 1) are written into `local` in its indices), or back. sphere_rows: the
-    set's indices whose per-sphere fields go (pos .. imgdelta, tables.Tables), slot_rows: those
-    whose slot record goes (size .. bond_ratio, and the frame by slot: the row dst gives it,
-    tables.frame_row, or none, tables.drop_frame); all of them, or the change log's rows
-    (scatter_logged). Then the counters, dL_img and the audit (_copy_globals)."""
-    K = src.bonds.shape[1]
-    # Inside a branch, an inlined helper handed the Tables tuple makes numba count the
-    # references of all its arrays at every call (docs/engine.md, Kernels): the branches below
-    # read arrays taken before them, and the frame pool's helpers get a TablesRef.
-    scratch = src.scratch
-    sQ, sP, sc, sG, sh = src.Q, src.P, src.c, src.G, src.h
-    dQ, dP, dc, dG, dh = dst.Q, dst.P, dst.c, dst.G, dst.h
-    pool = as_ref(dst)
+    """Fields of the working set's spheres and slots, from src into dst (both TablesRef): the
+    source tables into the working set's (into_set; src.scratch holds the map meanwhile, and
+    the pairs `contacts` (tag - 1) are written into `local` in its indices), or back.
+    sphere_rows: the set's indices whose per-sphere fields go (pos .. imgdelta,
+    tables.Tables), slot_rows: those whose slot record goes (size .. bond_ratio, and the frame
+    by slot: the row dst gives it, tables.frame_row, or none, tables.drop_frame); all of them,
+    or the change log's rows (scatter_logged). Then the counters, dL_img and the audit
+    (_copy_globals)."""
+    # The loops read the arrays of Tables tuples (tables_of: from registers; through the
+    # reference each read reloads the array). Inside a branch, an inlined helper handed a
+    # Tables tuple makes numba count the references of all its arrays at every call
+    # (docs/engine.md, Kernels): the index helper gets the map's array, the frame pool's
+    # helpers the reference.
+    s, d = tables_of(src), tables_of(dst)
+    K = s.bonds.shape[1]
+    scratch = s.scratch
+    sQ, sP, sc, sG, sh = s.Q, s.P, s.c, s.G, s.h
+    dQ, dP, dc, dG, dh = d.Q, d.P, d.c, d.G, d.h
     if into_set:
         for k in range(spheres.shape[0]):
             scratch[spheres[k]] = k
@@ -173,41 +177,41 @@ def _move(src, dst, spheres, into_set, sphere_rows, slot_rows, contacts, local):
         k = sphere_rows[q]
         i = spheres[k] if into_set else k
         o = k if into_set else spheres[k]
-        dst.rad[o] = src.rad[i]
-        dst.mass[o] = src.mass[i]
-        dst.nbond[o] = src.nbond[i]
-        dst.agg[o] = _index(scratch, spheres, src.agg[i], into_set)
-        dst.nxt[o] = _index(scratch, spheres, src.nxt[i], into_set)
-        dst.prv[o] = _index(scratch, spheres, src.prv[i], into_set)
+        d.rad[o] = s.rad[i]
+        d.mass[o] = s.mass[i]
+        d.nbond[o] = s.nbond[i]
+        d.agg[o] = _index(scratch, spheres, s.agg[i], into_set)
+        d.nxt[o] = _index(scratch, spheres, s.nxt[i], into_set)
+        d.prv[o] = _index(scratch, spheres, s.prv[i], into_set)
         for b in range(K):
-            dst.bonds[o, b] = _index(scratch, spheres, src.bonds[i, b], into_set)
+            d.bonds[o, b] = _index(scratch, spheres, s.bonds[i, b], into_set)
         for r in range(3):
-            dst.pos[o, r] = src.pos[i, r]
-            dst.off[o, r] = src.off[i, r]
-            dst.imgdelta[o, r] = src.imgdelta[i, r]
+            d.pos[o, r] = s.pos[i, r]
+            d.off[o, r] = s.off[i, r]
+            d.imgdelta[o, r] = s.imgdelta[i, r]
     for q in range(slot_rows.shape[0]):
         # the slot of the same index (aggregate id - 1, or unused)
         k = slot_rows[q]
         i = spheres[k] if into_set else k
         o = k if into_set else spheres[k]
-        dst.size[o] = src.size[i]
-        dst.head[o] = _index(scratch, spheres, src.head[i], into_set)
-        dst.tail[o] = _index(scratch, spheres, src.tail[i], into_set)
-        dst.Mq[o, 0] = src.Mq[i, 0]
-        dst.Mq[o, 1] = src.Mq[i, 1]
-        dst.M[o] = src.M[i]
-        dst.plain[o] = src.plain[i]
-        dst.reach[o] = src.reach[i]
-        dst.bond_ratio[o] = src.bond_ratio[i]
+        d.size[o] = s.size[i]
+        d.head[o] = _index(scratch, spheres, s.head[i], into_set)
+        d.tail[o] = _index(scratch, spheres, s.tail[i], into_set)
+        d.Mq[o, 0] = s.Mq[i, 0]
+        d.Mq[o, 1] = s.Mq[i, 1]
+        d.M[o] = s.M[i]
+        d.plain[o] = s.plain[i]
+        d.reach[o] = s.reach[i]
+        d.bond_ratio[o] = s.bond_ratio[i]
         for r in range(3):
-            dst.X[o, r] = src.X[i, r]
-            dst.V[o, r] = src.V[i, r]
-            dst.W[o, r] = src.W[i, r]
-            dst.L[o, r] = src.L[i, r]
-            dst.Ib[o, r] = src.Ib[i, r]
-        f = src.frame[i]
+            d.X[o, r] = s.X[i, r]
+            d.V[o, r] = s.V[i, r]
+            d.W[o, r] = s.W[i, r]
+            d.L[o, r] = s.L[i, r]
+            d.Ib[o, r] = s.Ib[i, r]
+        f = s.frame[i]
         if f >= 0:
-            g = frame_row(pool, o)
+            g = frame_row(dst, o)
             for r in range(3):
                 dc[g, r] = sc[f, r]
                 dh[g, r] = sh[f, r]
@@ -216,14 +220,14 @@ def _move(src, dst, spheres, into_set, sphere_rows, slot_rows, contacts, local):
                     dP[g, r, c] = sP[f, r, c]
                     dG[g, r, c] = sG[f, r, c]
         else:
-            drop_frame(pool, o)
+            drop_frame(dst, o)
     if into_set:
         for q in range(contacts.shape[0]):
             local[q, 0] = scratch[contacts[q, 0]]
             local[q, 1] = scratch[contacts[q, 1]]
         for k in range(spheres.shape[0]):
             scratch[spheres[k]] = -1
-    _copy_globals(src, dst)
+    _copy_globals(s, d)
 
 
 @inline
@@ -238,6 +242,22 @@ def _copy_globals(src, dst):
         dst.audit[i] = src.audit[i]
 
 
+@kernel
+def _gather(src, dst, spheres, partial, contacts, local):
+    """gather's copy, src and dst TablesRef (one call: each Tables handed to a kernel from
+    Python costs about 8 us to unbox, a reference 1 us): dst reset (_reset), every field of
+    the set's spheres and slots moved in (_move), the heads of the slots `partial` stored as
+    -2 - head (tables.held_in_part)."""
+    n = spheres.shape[0]
+    _reset(dst, n)
+    every = np.arange(n)
+    _move(src, dst, spheres, True, every, every, contacts, local)
+    head, source_head = dst.head, src.head
+    for u in range(partial.shape[0]):
+        a = partial[u]
+        head[np.searchsorted(spheres, a)] = -2 - source_head[a]
+
+
 def gather(t, spheres, contacts, partial=None, into=None):
     """(tables of the working set `spheres` (members_of's), contacts in its indices) from the
     tables t: every field of its spheres and of their slots, their frames by slot, the
@@ -246,7 +266,7 @@ def gather(t, spheres, contacts, partial=None, into=None):
     into: tables to fill instead of new ones (capacity(spheres, partial) rows at least, their
     change log clear): the set takes their first len(spheres) rows, and the rows after them
     are not reachable from those (no index points there)."""
-    npart = 0 if partial is None else len(partial)
+    partial = np.zeros(0, dtype=np.int64) if partial is None else partial
     if into is None:
         w = empty_tables(capacity(spheres, partial), t.bonds.shape[1], t.box, t.mass_unit[0])
         w.mass_unit[:] = t.mass_unit
@@ -254,12 +274,8 @@ def gather(t, spheres, contacts, partial=None, into=None):
         w = into
         if len(w.rad) < capacity(spheres, partial):
             raise ValueError("working.gather: `into` has too few rows for this working set")
-    _reset(w, len(spheres))
     local = np.empty((len(contacts), 2), dtype=np.int64)
-    every = np.arange(len(spheres), dtype=np.int64)
-    _move(t, w, spheres, True, every, every, contacts, local)
-    if npart:
-        w.head[np.searchsorted(spheres, partial)] = -2 - t.head[partial]
+    _gather(as_ref(t), as_ref(w), spheres, partial, contacts, local)
     return w, local
 
 
@@ -271,43 +287,60 @@ def capacity(spheres, partial):
     return len(spheres) + (0 if partial is None else len(partial))
 
 
-@kernel
+@inline
 def _reset(w, n):
     """Tables w made ready to take a working set of n spheres in their first rows: no frame
     pool row in use (the set's bodies take rows again), the rows after the set's unused slots
     (size 0: what a loop over all slots, such as the totals the kernels take after a step,
     passes over), the change log's counts, NEED and NEED_WHY zero (its flags are cleared after
     each try, tables.clear_log)."""
+    frame, size, changes = w.frame, w.size, w.changes
     for k in range(n):
-        w.frame[k] = -1
-    for k in range(n, w.size.shape[0]):
-        w.size[k] = 0
+        frame[k] = -1
+    for k in range(n, size.shape[0]):
+        size[k] = 0
     w.frames[0] = 0
     w.frames[1] = 0
-    for i in range(w.changes.shape[0]):
-        w.changes[i] = 0
+    for i in range(changes.shape[0]):
+        changes[i] = 0
 
 
 def scatter(w, spheres, t):
     """The working set's state (gather's tables w, after its events) written back into t."""
     none = np.zeros((0, 2), dtype=np.int64)
     every = np.arange(len(spheres), dtype=np.int64)
-    _move(w, t, spheres, False, every, every, none, none)
+    _move(as_ref(w), as_ref(t), spheres, False, every, every, none, none)
+
+
+@kernel
+def _scatter_logged(w, t, spheres):
+    """scatter_logged, w and t TablesRef: the logged rows moved back, the log cleared
+    (tables.clear_log); (spheres, slots) written."""
+    ns, nsl = w.changes[0], w.changes[1]
+    none = np.zeros((0, 2), dtype=np.int64)
+    _move(w, t, spheres, False, w.sphere_log[:ns].astype(np.int64),
+          w.slot_log[:nsl].astype(np.int64), none, none)
+    clear_log(w)
+    return ns, nsl
 
 
 def scatter_logged(w, spheres, t):
     """scatter for a working set whose events ran with the change log on (Tables.changes
     LOG_ON; the kernels entry.divides admits, whose log islands.py relies on to be every row
     written): only the logged spheres and slots are written back, with the counters, dL_img
-    and the audit. Returns the rows written (spheres, slots)."""
-    ns, nsl = int(w.changes[0]), int(w.changes[1])
-    none = np.zeros((0, 2), dtype=np.int64)
-    _move(w, t, spheres, False, w.sphere_log[:ns].astype(np.int64),
-          w.slot_log[:nsl].astype(np.int64), none, none)
-    return ns, nsl
+    and the audit, and the log is emptied. Returns the rows written (spheres, slots)."""
+    ns, nsl = _scatter_logged(as_ref(w), as_ref(t), spheres)
+    return int(ns), int(nsl)
+
+
+@kernel
+def _totals(tr):
+    """flight.kinetic_totals of the tables behind the reference tr."""
+    return kinetic_totals(tables_of(tr))
 
 
 WHOLE_UP_TO = 64  # bodies of at most this many spheres are held whole
+KEPT_ROWS = 4096  # a set's kept tables are made smaller only above this many rows
 
 
 class WorkingSet:
@@ -329,42 +362,49 @@ class WorkingSet:
         self.whole_up_to = int(whole_up_to)
         self.steps = self.held = self.tries = self.written = 0
         self.stops = dict.fromkeys(NEED_NAMES, 0)
-        self._w = self._sub = self._of = None  # the set's tables and their Work, kept
+        # the set's tables, the same behind one reference, and a Work over them: kept
+        self._w = self._wref = self._sub = self._of = None
 
     def _tables(self, tables, need, work, p):
-        """The working set's tables (at least `need` rows, capacity) and a Work of the run's
-        kernel over them: kept between tries and steps, so that neither their allocation nor
-        their pages' first touch is paid each try; made again, twice as large, when a set
-        outgrows them, or for other tables or parameters."""
+        """The working set's tables (at least `need` rows, capacity), their TablesRef and a
+        Work of the run's kernel over them: kept between tries and steps, so that neither their
+        allocation nor their pages' first touch is paid each try; made again, twice as large,
+        when a set outgrows them, or for other tables or parameters, and at twice the set when
+        they have eight times its rows and more than KEPT_ROWS (the kernels' totals pass over
+        every row: a set's tables sized by an early peak would cost that pass each step)."""
         of = (id(tables), work.kind, p.tobytes())
-        if self._w is None or len(self._w.rad) < need or self._of != of:
+        rows = 0 if self._w is None else len(self._w.rad)
+        if rows < need or self._of != of or (rows > 8 * need and rows > KEPT_ROWS):
             from . import entry
-            rows = max(need, 2 * len(self._w.rad) if self._w is not None else 0)
+            rows = max(need, 2 * rows) if rows < need else 2 * need
             w = empty_tables(rows, tables.bonds.shape[1], tables.box, tables.mass_unit[0])
             w.mass_unit[:] = tables.mass_unit
-            self._w, self._of = w, of
+            self._w, self._wref, self._of = w, as_ref(w), of
             self._sub = entry.Work(w, p, work.kind == entry.CHECKED)
-        return self._w, self._sub
+        return self._w, self._wref, self._sub
 
     def resolve(self, tables, contacts, work, p):
         """entry.resolve on a step's touching pairs `contacts`, through a working set:
         gathered from `tables`, resolved by a Work of the same kernel, written back, and the
         step's totals taken over all of `tables`. A try whose events need a body held in part
         (ERR_NEED_BODY) wrote nothing back: the set is gathered again with that body whole.
-        The same StepResult and tables as entry.resolve, bit for bit (frames by slot)."""
+        The same StepResult and tables as entry.resolve, bit for bit (frames by slot).
+        The kernels are handed the tables behind references (work.ref, where `work` was made
+        from `tables`), not the Tables: 1 against 8 us a call."""
         from . import entry  # entry imports the kernels; none of them imports this module
-        from .flight import kinetic_totals
         contacts = np.ascontiguousarray(contacts, dtype=np.int64)
         if len(contacts) == 0:
             return entry.StepResult(entry.OK, 0, np.zeros(3), 0.0, 0.0, 0)
+        tref = work.ref if tables is work.tables else as_ref(tables)
         up_to = self.whole_up_to
         if work.kind != entry.LITERAL or tables.audit[AUDIT_ON] != 0.0:
             up_to = len(tables.rad)
         whole = np.zeros(0, dtype=np.int64)
+        local = np.empty((len(contacts), 2), dtype=np.int64)
         while True:
-            spheres, partial = members_of(tables, contacts, len(contacts), up_to, whole)
-            w, sub = self._tables(tables, capacity(spheres, partial), work, p)
-            w, local = gather(tables, spheres, contacts, partial, into=w)
+            spheres, partial = members_of(tref, contacts, len(contacts), up_to, whole)
+            w, wref, sub = self._tables(tables, capacity(spheres, partial), work, p)
+            _gather(tref, wref, spheres, partial, contacts, local)
             sub.energy[:] = work.energy
             logged = entry.divides(w, sub)  # its events log the rows they write
             w.changes[LOG_ON] = 1 if logged else 0
@@ -373,26 +413,29 @@ class WorkingSet:
             if got.code != ERR_NEED_BODY:
                 break
             slot = spheres[w.changes[NEED] - 1]
-            if slot in whole or slot not in partial:  # each retry must hold one more body whole
+            # each retry must hold one more body whole: a try that names a body it held whole
+            # (members_of not holding what `whole` lists) would repeat itself for ever
+            if slot in whole or slot not in partial:
                 raise RuntimeError(f"working set: a try needed slot {slot} whole, which it held"
                                    " whole already")
             self.stops[NEED_NAMES[w.changes[NEED_WHY] - 1]] += 1
             whole = np.sort(np.append(whole, slot))
             # a stopped try may leave restructuring's marks (a scan before the stop): cleared
             sub.broken[:len(spheres)] = False
-            clear_log(w)
+            clear_log(wref)
         self.steps += 1
         self.held += len(spheres)
         work.energy[:] = sub.energy
         if logged:
-            self.written += sum(scatter_logged(w, spheres, tables))
+            self.written += sum(_scatter_logged(wref, tref, spheres))
         else:
-            scatter(w, spheres, tables)
+            every = np.arange(len(spheres), dtype=np.int64)
+            _move(wref, tref, spheres, False, every, every, local[:0], local[:0])
             self.written += 2 * len(spheres)
-        clear_log(w)
+        clear_log(wref)
         if got.code != entry.OK or got.impacts == 0:
             return got
-        P, ke, mt = kinetic_totals(tables)
+        P, ke, mt = _totals(tref)
         return got._replace(P=P, ke=ke, mass=mt)
 
 
