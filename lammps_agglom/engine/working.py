@@ -15,6 +15,8 @@ floating-point operations in the same order, so the same bits (tests/engine/test
                  and the bodies it holds in part
     gather       the working set's tables from a rank's tables
     scatter      their state written back; scatter_logged: only the rows its events wrote
+    rank_set     the rows of a rank's tables (its own and ghost spheres, every body's id
+                 sphere), on which free flight and the touching test run unchanged
     WorkingSet   a run's resolutions through working sets: entry.resolve's StepResult, and
                  the tries and spheres held
 
@@ -279,6 +281,26 @@ def gather(t, spheres, contacts, partial=None, into=None):
     return w, local
 
 
+def rank_set(t, spheres):
+    """The rows of one rank's tables in the decomposed engine (issue 19, stage 1), from the
+    replicated tables t: (the spheres `spheres` (tag - 1: a rank's owned and ghost atoms)
+    and the id sphere of every body, sorted; the bodies that these hold in part, sorted).
+    gather(t, rows, no_pairs, partial) gives the rank's tables: every body's record, frame
+    and id row, and the rows of its own spheres. Free flight (flight.advance)
+    and the touching test (contacts.touching) run on them unchanged and give the replicated
+    tables' values on those rows, bit for bit: flight places each member from its body's
+    frame row by row and rotates every body from its record, and touching reads the two
+    spheres and their aggregates' ids (tests/engine/test_rank_tables.py). A transitional
+    builder: it reads the replicated tables (O(N_s)); the decomposed engine builds the same
+    rows from LAMMPS's per-atom arrays and the bodies' records."""
+    size = t.size
+    bodies = np.flatnonzero(size >= 2)
+    rows = np.union1d(np.asarray(spheres, dtype=np.int64), bodies)
+    held = np.bincount(t.agg[rows], minlength=len(size))
+    partial = bodies[held[bodies] < size[bodies]]
+    return rows, partial.astype(np.int64)
+
+
 def capacity(spheres, partial):
     """Rows a working set's tables need: one a sphere, and a frame pool of rows // 2 + 1
     (tables.empty_tables) that holds every body in the set. A body held whole has two spheres
@@ -439,4 +461,5 @@ class WorkingSet:
         return got._replace(P=P, ke=ke, mass=mt)
 
 
-__all__ = ["members_of", "gather", "scatter", "scatter_logged", "WorkingSet", "WHOLE_UP_TO"]
+__all__ = ["members_of", "gather", "scatter", "scatter_logged", "rank_set", "WorkingSet",
+           "WHOLE_UP_TO"]
