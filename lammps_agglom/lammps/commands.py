@@ -297,12 +297,16 @@ def finish(ptr):
 
 def _interrupt_restart(lmp, r, step):
     """Every rank: the restart of an interrupted run at its last step. LAMMPS wrote it at
-    this step's end when that was a restart step (r.pending holds its sidecar); otherwise it
-    is written now like the periodic ones (to .part, committed by rank 0 in finish). Its
-    sidecar's history ends before the final row finish appends, so that a resumed history
-    is the uninterrupted one. Returns rank 0's error of the snapshot, or None."""
+    this step's end when that was a restart step (rank 0's r.pending holds its sidecar);
+    otherwise it is written now like the periodic ones (to .part, committed by rank 0 in
+    finish). Its sidecar's history ends before the final row finish appends, so that a
+    resumed history is the uninterrupted one. Returns rank 0's error of the snapshot, or
+    None."""
     err = None
-    if r.pending is None or r.pending["step"] != step:
+    every = r.opts.restart_every
+    # decided from the step, the same on every rank: write_restart is collective, and only
+    # rank 0 holds r.pending (a rank-0-only test once left rank 1 alone in write_restart)
+    if not (every and step % every == 0):
         if r.rank == 0:
             try:
                 r.pending = restart.snapshot(r, step)

@@ -137,7 +137,9 @@ def fault_point(where, r, lmp):
     """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises
     on that rank at that step, so that tests can check that a Python exception on one rank
     ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
-    ranks: the tables are replicated) before the flight, for the non-finite checks."""
+    ranks: the tables are replicated) before the flight, for the non-finite checks;
+    AGGLOM_FAULT=signal:<rank>:<step> notes a SIGTERM on that rank there, as its handler
+    would (lammps/run.py _on_signal), so that a test can stop a run at a chosen step."""
     spec = r.fault  # Run reads AGGLOM_FAULT once
     if spec:
         w, rk, step = spec.split(":")
@@ -145,6 +147,9 @@ def fault_point(where, r, lmp):
             return
         if w == "nan" and where == "move":
             r.tables.V[r.tables.agg[0]] = np.nan
+        elif w == "signal" and where == "post_force":
+            if int(rk) == r.rank and r.signal is None:
+                r.signal = "SIGTERM"
         elif w == where and int(rk) == r.rank:
             raise RuntimeError(f"fault injected by AGGLOM_FAULT={spec}")
 

@@ -90,6 +90,24 @@ def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step(uninterrupted, t
     assert (tmp_path / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
 
 
+@pytest.mark.mpi
+@pytest.mark.parametrize("at", [500, 730])
+def test_a_stop_at_a_chosen_step_on_one_rank_stops_every_rank_there(uninterrupted, tmp_path, at):
+    """A SIGTERM noted on rank 1 alone at step `at` (AGGLOM_FAULT=signal:1:<at>, as its handler
+    would note it). At 500, a restart step, LAMMPS has written that step's restart on every
+    rank and no rank writes it again: write_restart is collective, and a rank alone in it
+    once crossed rank 0's next collective (CI: a TypeError in finish). At 730 every rank
+    writes it in finish."""
+    ref_dir, ref = uninterrupted
+    proc = subprocess.run(lmp_command("agglom.in", SCENE, 2), cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300, env=lmp_env(AGGLOM_FAULT=f"signal:1:{at}"))
+    step, restart = assert_interrupted(tmp_path, proc.stdout + proc.stderr, "SIGTERM")
+    assert step == at and proc.returncode == 143
+    _, s = run_lmp(tmp_path, "agglom.in", dict(SCENE, resume=restart), np=2)
+    assert (tmp_path / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
+    assert results_of(s, NOT_RESULTS) == results_of(ref, NOT_RESULTS)
+
+
 def test_restarts_off_an_interrupt_still_writes_one(uninterrupted, tmp_path):
     """Without -var restart_every the interrupted run still leaves a restart to resume from."""
     ref_dir, ref = uninterrupted
