@@ -15,10 +15,6 @@ floating-point operations in the same order, so the same bits (tests/engine/test
                  and the bodies it holds in part
     gather       the working set's tables from a rank's tables
     scatter      their state written back; scatter_logged: only the rows its events wrote
-    rank_set     the rows of a rank's tables (its own and ghost spheres, every body's id
-                 sphere), on which free flight and the touching test run unchanged
-    fill_from_ranks, scatter_to_rank   a step's set filled from the ranks' tables, and its
-                 logged rows written back into each (numpy, transitional)
     WorkingSet   a run's resolutions through working sets: entry.resolve's StepResult, and
                  the tries and spheres held
 
@@ -27,8 +23,8 @@ encoded as -2 - s and come back unchanged, so that every field round-trips bit f
 event reads them (an unused slot's fields are not read). The frame pool's rows are each
 tables' own: a frame is carried by slot, never by row (tables.FRAME_POOL).
 
-Today the source is a rank's replicated tables; the decomposed engine gathers the same rows
-from the ranks that hold them. Small bodies are held whole; a large one (WorkingSet.whole_up_to)
+Today the source is a rank's replicated tables; the decomposed engine fills the same rows
+from the ranks that hold them (engine/ranks.py). Small bodies are held whole; a large one (WorkingSet.whole_up_to)
 only in part, its record and the spheres the events read without walking it: a giant in
 contact is not copied each step. An event that must walk a body held in part (its
 restructuring scan when the bound does not rule it out, a split, a merge in which it is the
@@ -283,127 +279,6 @@ def gather(t, spheres, contacts, partial=None, into=None):
     return w, local
 
 
-def rank_set(t, spheres):
-    """The rows of one rank's tables in the decomposed engine (issue 19, stage 1), from the
-    replicated tables t: (the spheres `spheres` (tag - 1: a rank's owned and ghost atoms)
-    and the id sphere of every body, sorted; the bodies that these hold in part, sorted).
-    gather(t, rows, no_pairs, partial) gives the rank's tables: every body's record, frame
-    and id row, and the rows of its own spheres. Free flight (flight.advance)
-    and the touching test (contacts.touching) run on them unchanged and give the replicated
-    tables' values on those rows, bit for bit: flight places each member from its body's
-    frame row by row and rotates every body from its record, and touching reads the two
-    spheres and their aggregates' ids (tests/engine/test_rank_tables.py). A transitional
-    builder: it reads the replicated tables (O(N_s)); the decomposed engine builds the same
-    rows from LAMMPS's per-atom arrays and the bodies' records."""
-    size = t.size
-    bodies = np.flatnonzero(size >= 2)
-    rows = np.union1d(np.asarray(spheres, dtype=np.int64), bodies)
-    held = np.bincount(t.agg[rows], minlength=len(size))
-    partial = bodies[held[bodies] < size[bodies]]
-    return rows, partial.astype(np.int64)
-
-
-# The fields a set's rows carry between a rank's tables and the set (fill_from_ranks,
-# scatter_to_rank): per sphere and per slot, those whose values are indices (translated
-# through tags) and the rest; and a body's frame, by slot. _move copies the same fields
-# (tests/engine/test_rank_tables.py compares the two).
-SPHERE_VALUES = ("pos", "rad", "mass", "off", "nbond", "imgdelta")
-SPHERE_INDICES = ("agg", "nxt", "prv", "bonds")
-SLOT_VALUES = ("size", "Mq", "M", "X", "V", "W", "L", "Ib", "plain", "reach", "bond_ratio")
-SLOT_INDICES = ("head", "tail")
-FRAME_FIELDS = ("Q", "P", "c", "G", "h")
-
-
-def as_tags(v, rows):
-    """Indices of tables whose rows are the spheres `rows` (tag - 1, sorted) as tag - 1:
-    -1 stays -1, and an index outside them (-2 - s) is s."""
-    v = np.asarray(v, dtype=np.int64)
-    tags = np.where(v >= 0, rows[np.clip(v, 0, max(len(rows) - 1, 0))], -2 - v)
-    return np.where(v == -1, -1, tags)
-
-
-def as_rows(tags, rows):
-    """tag - 1 as indices of tables whose rows are `rows` (sorted): -1 stays -1, a tag not
-    among them is encoded -2 - s."""
-    k = np.clip(np.searchsorted(rows, tags), 0, max(len(rows) - 1, 0))
-    inside = (tags >= 0) & (rows[k] == tags)
-    return np.where(inside, k, np.where(tags >= 0, -2 - tags, -1))
-
-
-def fill_from_ranks(ranks, owned, spheres, partial, contacts):
-    """The working set `spheres`, `partial` of the pairs `contacts` (members_of's, tag - 1)
-    filled from the ranks' tables instead of from replicated ones: ranks, a (rows, tables)
-    per rank (rank_set's rows, gather's tables); owned, per rank a bool over its rows (the
-    spheres it owns). Each sphere of the set comes from the rank that owns it, with its
-    slot's record and frame; indices are translated through tags (as_tags, as_rows), and a
-    body held in part gets its head as -2 - head. The counters, dL_img and the audit come
-    from the first rank. Returns (tables, contacts in the set's indices): gather's from the
-    replicated tables, field for field (tests/engine/test_rank_tables.py). numpy: a
-    transitional form of the decomposed engine's fill, which receives packed rows."""
-    from .tables import frame_row
-    like = ranks[0][1]
-    n = len(spheres)
-    w = empty_tables(capacity(spheres, partial), like.bonds.shape[1], like.box,
-                     like.mass_unit[0])
-    w.mass_unit[:] = like.mass_unit
-    w.size[n:] = 0
-    for (rows, r), mine in zip(ranks, owned):
-        src = np.flatnonzero(mine & np.isin(rows, spheres))
-        dst = np.searchsorted(spheres, rows[src])
-        for f in SPHERE_VALUES + SLOT_VALUES:
-            getattr(w, f)[dst] = getattr(r, f)[src]
-        for f in SPHERE_INDICES + SLOT_INDICES:
-            getattr(w, f)[dst] = as_rows(as_tags(getattr(r, f)[src], rows), spheres)
-        for i, k in zip(src, dst):
-            w.frame[k] = -1
-            if r.frame[i] >= 0:
-                g = frame_row(w, k)
-                for f in FRAME_FIELDS:
-                    getattr(w, f)[g] = getattr(r, f)[r.frame[i]]
-        for a in partial:
-            j = np.searchsorted(rows, a)
-            if j < len(rows) and rows[j] == a and mine[j]:
-                w.head[np.searchsorted(spheres, a)] = -2 - as_tags([r.head[j]], rows)[0]
-    w.count[:] = like.count
-    w.dL_img[:] = like.dL_img
-    w.audit[:] = like.audit
-    return w, np.searchsorted(spheres, contacts)
-
-
-def scatter_to_rank(w, spheres, rows, r):
-    """The rows a set's events logged (w after them, its change log on) written into one
-    rank's tables r (rows: their spheres, tag - 1) where the rank has the row, indices
-    translated through tags. Returns the slots of bodies the set holds whose row the rank
-    lacks: a merge of free spheres or a split makes a body whose id sphere may be on no row
-    of a rank, and every rank holds every body's record (rank_set), so a rank's rows must
-    take new ones (issue 19, stage 1: not done)."""
-    from .tables import drop_frame, frame_row
-    lacking = []
-    for log, count, values, indices, slots in (
-            (w.sphere_log, w.changes[0], SPHERE_VALUES, SPHERE_INDICES, False),
-            (w.slot_log, w.changes[1], SLOT_VALUES, SLOT_INDICES, True)):
-        k = log[:int(count)].astype(np.int64)
-        tags = spheres[k]
-        j = np.clip(np.searchsorted(rows, tags), 0, len(rows) - 1)
-        has = rows[j] == tags
-        if slots:
-            lacking += [int(a) for a in tags[~has & (w.size[k] > 0)]]
-        k, j = k[has], j[has]
-        for f in values:
-            getattr(r, f)[j] = getattr(w, f)[k]
-        for f in indices:
-            getattr(r, f)[j] = as_rows(as_tags(getattr(w, f)[k], spheres), rows)
-        if slots:
-            for kk, jj in zip(k, j):
-                if w.frame[kk] >= 0:
-                    g = frame_row(r, jj)
-                    for f in FRAME_FIELDS:
-                        getattr(r, f)[g] = getattr(w, f)[w.frame[kk]]
-                else:
-                    drop_frame(r, jj)
-    return lacking
-
-
 def capacity(spheres, partial):
     """Rows a working set's tables need: one a sphere, and a frame pool of rows // 2 + 1
     (tables.empty_tables) that holds every body in the set. A body held whole has two spheres
@@ -432,9 +307,15 @@ def _reset(w, n):
 
 def scatter(w, spheres, t):
     """The working set's state (gather's tables w, after its events) written back into t."""
+    _scatter(as_ref(w), as_ref(t), spheres)
+
+
+def _scatter(wref, tref, spheres):
+    """scatter, w and t TablesRef. Returns the rows written (spheres and slots)."""
     none = np.zeros((0, 2), dtype=np.int64)
     every = np.arange(len(spheres), dtype=np.int64)
-    _move(as_ref(w), as_ref(t), spheres, False, every, every, none, none)
+    _move(wref, tref, spheres, False, every, every, none, none)
+    return 2 * len(spheres)
 
 
 @kernel
@@ -554,9 +435,7 @@ class WorkingSet:
         if logged:
             self.written += sum(_scatter_logged(wref, tref, spheres))
         else:
-            every = np.arange(len(spheres), dtype=np.int64)
-            _move(wref, tref, spheres, False, every, every, local[:0], local[:0])
-            self.written += 2 * len(spheres)
+            self.written += _scatter(wref, tref, spheres)
         clear_log(wref)
         if got.code != entry.OK or got.impacts == 0:
             return got
@@ -564,5 +443,5 @@ class WorkingSet:
         return got._replace(P=P, ke=ke, mass=mt)
 
 
-__all__ = ["members_of", "gather", "scatter", "scatter_logged", "rank_set", "fill_from_ranks",
-           "scatter_to_rank", "WorkingSet", "WHOLE_UP_TO"]
+__all__ = ["members_of", "gather", "scatter", "scatter_logged", "capacity", "WorkingSet",
+           "WHOLE_UP_TO"]

@@ -1,0 +1,250 @@
+"""A rank's tables in the decomposed engine (issue 19, stage 1), and a step's working set
+filled from them and written back into them. numpy and transitional: the decomposed engine is
+to build a rank's rows from LAMMPS's per-atom arrays and the bodies' records, and to receive a
+set's rows packed instead of reading the other ranks' tables.
+
+    rank_set         the rows of a rank's tables (its own and ghost spheres and every body's
+                     id sphere), from the replicated tables
+    RankTables       one rank's tables carried from step to step: rows taken from another
+                     rank (ghosts), a set's logged rows written back, new bodies' id rows
+                     taken as their events make them, rows no longer needed dropped
+    fill_from_ranks  a step's working set filled from the ranks' tables: gather's from the
+                     replicated tables, field for field
+    as_tags, as_rows an index of a rank's (or a set's) tables as tag - 1, and back
+
+Free flight (flight.advance) and the touching test (contacts.touching) run on a rank's tables
+unchanged and give the replicated tables' values on its rows, bit for bit: flight rotates
+every body from its record and places each member from its body's frame row by row, never
+walking a member list, and the touching test reads the two spheres and their aggregates' id
+rows (tests/engine/test_ranks.py).
+
+Index fields of a rank's tables (SPHERE_INDICES, SLOT_INDICES) hold the row where the rank
+holds that sphere, and -2 - s where it does not; -1 stays -1 (as_rows). Rows are in the order
+they were taken, not in tag order: flight and the touching test are order-free, touching
+pairs are merged by tag (entry.merged_pairs), and only a working set needs tag order, which
+fill_from_ranks gives it through the tags.
+"""
+import numpy as np
+
+from .tables import FRAME_POOL, Tables, drop_frame, empty_tables, frame_row
+from .working import gather
+
+# The fields a set's rows carry between a rank's tables and the set: per sphere and per slot,
+# those whose values are indices (translated through tags) and the rest; and a body's frame,
+# by slot. working._move copies the same fields (tests/engine/test_ranks.py compares the two).
+SPHERE_VALUES = ("pos", "rad", "mass", "off", "nbond", "imgdelta")
+SPHERE_INDICES = ("agg", "nxt", "prv", "bonds")
+SLOT_VALUES = ("size", "Mq", "M", "X", "V", "W", "L", "Ib", "plain", "reach", "bond_ratio")
+SLOT_INDICES = ("head", "tail")
+FRAME_FIELDS = FRAME_POOL
+# Tables' fields by what they are sized by, for RankTables' growth: a row (sphere or slot, and
+# the work arrays by row), a frame pool row, neither (copied whole)
+ROW_FIELDS = (SPHERE_VALUES + SPHERE_INDICES + SLOT_VALUES + SLOT_INDICES
+              + ("frame", "scratch", "search", "logged", "sphere_log", "slot_log"))
+POOL_FIELDS = FRAME_POOL + ("frame_free",)
+WHOLE_FIELDS = tuple(f for f in Tables._fields if f not in ROW_FIELDS + POOL_FIELDS)
+
+_NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
+
+
+def rank_set(t, spheres):
+    """The rows of one rank's tables, from the replicated tables t: (the spheres `spheres`
+    (tag - 1: a rank's owned and ghost atoms) and the id sphere of every body, sorted; the
+    bodies that these hold in part, sorted). gather(t, rows, no_pairs, partial) gives the
+    rank's tables: every body's record, frame and id row, and the rows of its own spheres. A
+    transitional builder: it reads the replicated tables (O(N_s))."""
+    size = t.size
+    bodies = np.flatnonzero(size >= 2)
+    rows = np.union1d(np.asarray(spheres, dtype=np.int64), bodies)
+    held = np.bincount(t.agg[rows], minlength=len(size))
+    partial = bodies[held[bodies] < size[bodies]]
+    return rows, partial.astype(np.int64)
+
+
+def as_tags(v, rows):
+    """Indices of tables whose rows are the spheres `rows` (tag - 1, in any order) as
+    tag - 1: -1 stays -1, and an index outside them (-2 - s) is s."""
+    v = np.asarray(v, dtype=np.int64)
+    tags = np.where(v >= 0, rows[np.clip(v, 0, max(len(rows) - 1, 0))], -2 - v)
+    return np.where(v == -1, -1, tags)
+
+
+def as_rows(tags, rows):
+    """tag - 1 as indices of tables whose rows are `rows` (in any order): -1 stays -1, a tag
+    not among them is encoded -2 - s."""
+    tags = np.asarray(tags, dtype=np.int64)
+    outside = np.where(tags >= 0, -2 - tags, -1)
+    if len(rows) == 0:
+        return outside
+    order = np.argsort(rows, kind="stable")
+    k = np.clip(np.searchsorted(rows[order], tags), 0, len(rows) - 1)
+    inside = (tags >= 0) & (rows[order[k]] == tags)
+    return np.where(inside, order[k], outside)
+
+
+def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True):
+    """Rows i of tables src (whose rows are the spheres src_rows) into rows j of dst (rows
+    dst_rows): the per-sphere fields (spheres), the slot's record and its frame by slot
+    (slots), indices translated through tags."""
+    groups = ([(SPHERE_VALUES, SPHERE_INDICES)] if spheres else []) + \
+        ([(SLOT_VALUES, SLOT_INDICES)] if slots else [])
+    for values, indices in groups:
+        for f in values:
+            getattr(dst, f)[j] = getattr(src, f)[i]
+        for f in indices:
+            getattr(dst, f)[j] = as_rows(as_tags(getattr(src, f)[i], src_rows), dst_rows)
+    if slots:
+        for ii, jj in zip(i, j):
+            if src.frame[ii] >= 0:
+                g = frame_row(dst, jj)
+                for f in FRAME_FIELDS:
+                    getattr(dst, f)[g] = getattr(src, f)[src.frame[ii]]
+            else:
+                drop_frame(dst, jj)
+
+
+class RankTables:
+    """One rank's tables, carried from step to step.
+
+    rows     (n,) int64: the sphere (tag - 1) of each row, in the order the rows were taken.
+             They hold the rank's own and ghost spheres and every body's id sphere: every
+             body's record is on every rank, as stage 1 allows
+    tables   Tables of at least n rows. The rows past n are as gather or empty_tables leave
+             them, a free sphere at rest (flight moves it by nothing, its bound is 0); index
+             fields as as_rows gives them (the module's docstring)
+    taken    rows taken after the first: ghosts (take) and new bodies' id rows (write)
+    """
+
+    def __init__(self, t, spheres):
+        """From the replicated tables t, with the rows rank_set gives for `spheres` (a
+        transitional start: the decomposed engine builds them from LAMMPS's arrays)."""
+        rows, partial = rank_set(t, spheres)
+        self.rows = rows
+        self.tables = gather(t, rows, _NO_PAIRS, partial)[0]
+        self.taken = 0
+        self._recode()  # the heads of the bodies held in part as the rows give them
+
+    def __len__(self):
+        return len(self.rows)
+
+    def take(self, tags, src):
+        """The spheres `tags` (tag - 1) that this rank lacks, copied from the rank tables src
+        that hold them (their owner's: what LAMMPS's ghost exchange and the engine's
+        per-atom values bring): their per-sphere fields, their slots' records and frames.
+        Returns how many rows were taken."""
+        tags = np.unique(np.asarray(tags, dtype=np.int64))
+        tags = tags[as_rows(tags, self.rows) < 0]
+        i = as_rows(tags, src.rows)
+        if np.any(i < 0):
+            raise ValueError("RankTables.take: a sphere that the source tables do not hold")
+        j = self._append(tags, int(np.count_nonzero(src.tables.frame[i] >= 0)))
+        _copy_rows(src.tables, src.rows, i, self.tables, self.rows, j)
+        self._recode()
+        return len(tags)
+
+    def write(self, w, spheres):
+        """A working set's rows that its events logged (w after them, with its change log on;
+        spheres: the set's, tag - 1) written into these tables where they hold the row,
+        indices translated through tags. A body the set made (a merge of free spheres, a
+        split) whose id row the rank lacks is taken first, whole from the set: every rank
+        holds every body's record. Returns how many rows were taken."""
+        ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
+        ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
+        new = ka[(as_rows(spheres[ka], self.rows) < 0) & (w.size[ka] >= 2)]
+        # room for a frame for every logged body: one the rank holds as a free sphere may
+        # have become a body's id
+        j = self._append(spheres[new], int(np.count_nonzero(w.frame[ka] >= 0)))
+        if len(new):
+            _copy_rows(w, spheres, new, self.tables, self.rows, j)
+            self._recode()
+        for k, sph in ((ks, True), (ka, False)):
+            j = as_rows(spheres[k], self.rows)
+            has = j >= 0
+            _copy_rows(w, spheres, k[has], self.tables, self.rows, j[has], spheres=sph,
+                       slots=not sph)
+        return len(new)
+
+    def keep(self, spheres):
+        """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
+        LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in their
+        order, in tables made again at twice their rows: ghosts that no candidate needs any
+        more are dropped. Returns how many rows were dropped."""
+        t, n = self.tables, len(self.rows)
+        keep = np.flatnonzero((t.size[:n] >= 2) | np.isin(self.rows, spheres))
+        rows = self.rows[keep]
+        g = empty_tables(2 * len(rows), t.bonds.shape[1], t.box, t.mass_unit[0])
+        _copy_rows(t, self.rows, keep, g, rows, np.arange(len(rows)))
+        for f in ("count", "dL_img", "mass_unit", "audit"):
+            getattr(g, f)[:] = getattr(t, f)
+        g.size[len(rows):] = 0
+        self.rows, self.tables = rows, g
+        return n - len(rows)
+
+    def _append(self, tags, frames):
+        """Rows for the spheres `tags` after the last, the tables grown to hold them and
+        `frames` more frames (tables.frame_row: a row given back, or the next new one).
+        Returns the new rows."""
+        n, m = len(self.rows), len(tags)
+        t = self.tables
+        cap, pool = len(t.rad), len(t.Q)
+        if n + m > cap or t.frames[0] + frames > pool:
+            self.tables = _grown(t, max(2 * cap, n + m, 2 * (int(t.frames[0]) + frames)))
+        self.rows = np.concatenate([self.rows, tags])
+        self.taken += m
+        return np.arange(n, n + m)
+
+    def _recode(self):
+        """Every index field of the rows in use as as_rows gives it for the rows now held: an
+        index encoded -2 - s before s was taken becomes s's row."""
+        n, t = len(self.rows), self.tables
+        for f in SPHERE_INDICES + SLOT_INDICES:
+            a = getattr(t, f)
+            a[:n] = as_rows(as_tags(a[:n], self.rows), self.rows)
+
+
+def _grown(t, cap):
+    """Tables of `cap` rows holding t's rows and frame pool rows unchanged; the rows past
+    t's a free sphere at rest (size 0), as gather leaves unused rows."""
+    g = empty_tables(cap, t.bonds.shape[1], t.box, t.mass_unit[0])
+    n, pool = len(t.rad), len(t.Q)
+    for f in ROW_FIELDS:
+        getattr(g, f)[:n] = getattr(t, f)
+    for f in POOL_FIELDS:
+        getattr(g, f)[:pool] = getattr(t, f)
+    for f in WHOLE_FIELDS:
+        getattr(g, f)[...] = getattr(t, f)
+    g.size[n:] = 0
+    return g
+
+
+def fill_from_ranks(ranks, owned, spheres, partial, contacts):
+    """The working set `spheres`, `partial` of the pairs `contacts` (working.members_of's,
+    tag - 1) filled from the ranks' tables instead of from replicated ones: ranks, the
+    RankTables of each rank; owned, per rank a bool over its rows (the spheres it owns). Each
+    sphere of the set comes from the rank that owns it, with its slot's record and frame;
+    indices are translated through tags, and a body held in part gets its head as -2 - head.
+    The counters, dL_img and the audit come from the first rank. Returns (tables, contacts
+    in the set's indices): gather's from the replicated tables, field for field
+    (tests/engine/test_ranks.py)."""
+    like = ranks[0].tables
+    n = len(spheres)
+    w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
+    w.mass_unit[:] = like.mass_unit
+    w.size[n:] = 0
+    for rank, mine in zip(ranks, owned):
+        rows, r = rank.rows, rank.tables
+        at = as_rows(rows, spheres)
+        src = np.flatnonzero(mine & (at >= 0))
+        _copy_rows(r, rows, src, w, spheres, at[src])
+        j = as_rows(partial, rows)
+        for a, i in zip(partial, j):
+            if i >= 0 and mine[i]:
+                w.head[as_rows([a], spheres)[0]] = -2 - as_tags([r.head[i]], rows)[0]
+    w.count[:] = like.count
+    w.dL_img[:] = like.dL_img
+    w.audit[:] = like.audit
+    return w, np.searchsorted(spheres, contacts)
+
+
+__all__ = ["rank_set", "RankTables", "fill_from_ranks", "as_tags", "as_rows",
+           "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -1,0 +1,247 @@
+"""A rank's tables in the decomposed engine (engine/ranks.py; issue 19, stage 1): the rows of
+its own and ghost spheres and of every body's id sphere. Free flight and the touching test on
+them give the replicated tables' values, bit for bit; a step's working set filled from them
+(fill_from_ranks) is gather's from the replicated tables, and its rows written back
+(RankTables.write) leave each rank's tables as the replicated resolution leaves the
+replicated ones, also when the tables are carried from step to step, taking ghosts from their
+owners and new bodies' id rows from the set. Over busy steps with merges, splits and bodies
+that span the ranks: three "ranks", each owning a slab of the box, with the candidate pairs of
+the spheres it owns. No LAMMPS."""
+import numpy as np
+import pytest
+
+from lammps_agglom.engine import entry, ranks as rk, state, working
+from lammps_agglom.engine.contacts import near_pairs, touching
+from lammps_agglom.engine.flight import advance
+from lammps_agglom.engine.tables import LOG_ON, Tables
+
+from helpers import busy_tables
+from test_entry import NSTEPS
+
+RANKS = 3
+REBUILD = 10  # steps between the reneighbourings of the carried tables' test
+RECORD = ("size", "M", "X", "V", "W", "L", "Ib", "plain")  # a slot's record (bodies' rows)
+FRAME = ("Q", "G", "h")  # a body's frame, by slot (pool rows are each tables' own)
+FIELDS = rk.SPHERE_VALUES + rk.SPHERE_INDICES + rk.SLOT_VALUES + rk.SLOT_INDICES
+
+
+def owners(t):
+    """The rank that owns each sphere: its slab of the box along x (wrapped)."""
+    L = t.box[0]
+    return np.minimum((np.mod(t.pos[:, 0], L) / L * RANKS).astype(np.int64), RANKS - 1)
+
+
+def rank_tables(t, pairs, owner):
+    """Each rank's RankTables, the bool over its rows of the spheres it owns, its candidates
+    (the near pairs `pairs` whose first sphere it owns: LAMMPS's neighbor list of owned atoms,
+    newton on; their other spheres are its ghosts), and the bodies held in part, summed."""
+    ranks, owned, cands, partial = [], [], [], 0
+    for r in range(RANKS):
+        mine = pairs[owner[pairs[:, 0]] == r]
+        spheres = np.union1d(np.flatnonzero(owner == r), mine[:, 1])
+        partial += len(rk.rank_set(t, spheres)[1])
+        ranks.append(rk.RankTables(t, spheres))
+        owned.append(owner[ranks[-1].rows] == r)
+        cands.append(mine)
+    return ranks, owned, cands, partial
+
+
+def assert_rank_is_replicated(rank, t, where):
+    """Every row the rank holds as the replicated tables hold that sphere and slot (index
+    fields as as_rows gives them for the rank's rows; an unused slot's fields are not read;
+    a plain frame keeps Q alone, Tables.plain), and every body's record."""
+    rows, r = rank.rows, rank.tables
+    n = len(rows)
+    for f in rk.SPHERE_VALUES:
+        assert np.array_equal(getattr(r, f)[:n], getattr(t, f)[rows]), (where, f)
+    for f in rk.SPHERE_INDICES:
+        assert np.array_equal(getattr(r, f)[:n], rk.as_rows(getattr(t, f)[rows], rows)), \
+            (where, f)
+    live = t.size[rows] > 0
+    for f in rk.SLOT_VALUES:
+        assert np.array_equal(getattr(r, f)[:n][live], getattr(t, f)[rows][live]), (where, f)
+    for f in rk.SLOT_INDICES:
+        assert np.array_equal(getattr(r, f)[:n][live],
+                              rk.as_rows(getattr(t, f)[rows], rows)[live]), (where, f)
+    bodies = np.flatnonzero(t.size[rows] >= 2)
+    assert set(rows[bodies]) == set(np.flatnonzero(t.size >= 2)), where  # every body
+    for f in rk.FRAME_FIELDS:
+        b = bodies if f == "Q" else bodies[~t.plain[rows[bodies]]]
+        assert np.array_equal(getattr(r, f)[r.frame[b]], getattr(t, f)[t.frame[rows[b]]]), \
+            (where, f)
+
+
+def step_pairs(t, cand, near):
+    """The near pairs of the replicated tables (a rank's candidates are among them) and
+    their touching pairs."""
+    pairs = near[:near_pairs(t, cand, 2.0 * t.rad.max(), near)].copy()
+    out = np.zeros_like(pairs)
+    return pairs, out[:touching(t, pairs, out)].copy()
+
+
+def test_flight_and_touching_on_a_ranks_tables_are_the_replicated_ones():
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    work.reserve(len(cand))
+    near = np.zeros_like(cand)
+    crossing = held_in_part = 0
+    for _ in range(NSTEPS):
+        owner = owners(t)
+        pairs, _ = step_pairs(t, cand, near)
+        tables, _, by_rank, partial = rank_tables(t, pairs, owner)
+        held_in_part += partial
+        crossing += int((owner[pairs[:, 0]] != owner[pairs[:, 1]]).sum())
+        want_moved = advance(t, dt)
+        moved = [advance(rank.tables, dt) for rank in tables]
+        assert max(moved) == want_moved  # the bound the near-pair lists rely on, reduced
+        found = []
+        for rank, mine in zip(tables, by_rank):
+            rows, w = rank.rows, rank.tables
+            n = len(rows)
+            assert np.array_equal(w.pos[:n], t.pos[rows])
+            bodies = np.flatnonzero(w.size[:n] >= 2)
+            slots = rows[bodies]
+            assert set(slots) == set(np.flatnonzero(t.size >= 2))  # every body, replicated
+            for f in RECORD:
+                assert np.array_equal(getattr(w, f)[bodies], getattr(t, f)[slots]), f
+            for f in FRAME:
+                assert np.array_equal(getattr(w, f)[w.frame[bodies]],
+                                      getattr(t, f)[t.frame[slots]]), f
+            local = rk.as_rows(mine, rows)
+            out = np.zeros_like(local)
+            m = touching(w, local, out)
+            found.append(rows[out[:m]])
+        out = np.zeros_like(pairs)
+        want = out[:touching(t, pairs, out)]  # on the candidates the ranks were given
+        assert np.array_equal(entry.merged_pairs(found, len(t.rad)), want)
+        entry.resolve(t, want.copy(), work, p)  # the replicated step goes on
+    assert crossing > 0 and held_in_part > 0  # pairs and bodies spanned the ranks
+    assert t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
+
+
+def busy_steps(whole_up_to):
+    """The busy steps with touching pairs, one after another: (step, tables, parameters, Work,
+    touching pairs, the working set (members_of: spheres, bodies held in part), rank_tables'
+    ranks and owned). The caller resolves each step on the replicated tables."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    for step in range(NSTEPS):
+        advance(t, dt)
+        pairs, contacts = step_pairs(t, cand, near)
+        if len(contacts):
+            spheres, partial = working.members_of(t, contacts, len(contacts), whole_up_to,
+                                                  np.zeros(0, dtype=np.int64))
+            ranks, owned, _, _ = rank_tables(t, pairs, owners(t))
+            yield step, t, p, work, contacts, spheres, partial, ranks, owned
+
+
+@pytest.mark.parametrize("whole_up_to", [working.WHOLE_UP_TO, 1])
+def test_the_set_filled_from_the_ranks_is_gathers(whole_up_to):
+    """whole_up_to 1: every body in the pairs held in part (its head encoded, its members
+    elsewhere)."""
+    steps = held_in_part = 0
+    for _, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(whole_up_to):
+        want, want_local = working.gather(t, spheres, contacts, partial)
+        got, local = rk.fill_from_ranks(ranks, owned, spheres, partial, contacts)
+        n = len(spheres)
+        assert np.array_equal(local, want_local)
+        for f in FIELDS:
+            assert np.array_equal(getattr(got, f)[:n], getattr(want, f)[:n]), f
+        has = want.frame[:n] >= 0
+        assert np.array_equal(got.frame[:n] >= 0, has)
+        for f in rk.FRAME_FIELDS:
+            assert np.array_equal(getattr(got, f)[got.frame[:n][has]],
+                                  getattr(want, f)[want.frame[:n][has]]), f
+        steps += 1
+        held_in_part += len(partial)
+        entry.resolve(t, contacts, work, p)
+    assert steps > NSTEPS // 2 and (held_in_part > 0) == (whole_up_to == 1)
+
+
+def resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks, owned):
+    """The step's set filled from the ranks' tables, resolved with its change log on and
+    written back into each rank, beside the replicated tables' resolution of the same pairs.
+    Returns (impacts, rows the ranks took)."""
+    w, local = rk.fill_from_ranks(ranks, owned, spheres, partial, contacts)
+    w.changes[LOG_ON] = 1
+    got = entry.resolve(w, local, entry.Work(w, p), p)
+    want = entry.resolve(t, contacts, work, p)
+    assert (got.code, got.impacts) == (want.code, want.impacts)
+    return want.impacts, sum(rank.write(w, spheres) for rank in ranks)
+
+
+def test_the_sets_rows_written_back_leave_each_rank_as_the_replicated_resolution():
+    """Every body held whole (a retry would gather again: WorkingSet). A body the set makes
+    whose id sphere a rank does not hold is taken by the rank, whole from the set."""
+    taken = impacts = 0
+    for step, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(10 ** 9):
+        done, took = resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks, owned)
+        impacts += done
+        taken += took
+        for rank in ranks:
+            assert_rank_is_replicated(rank, t, step)
+    assert impacts > 50 and t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
+    assert taken > 0  # new bodies whose id row a rank did not hold
+
+
+def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones():
+    """The ranks' tables made once and carried over the busy steps: each rank owns the
+    spheres of its slab at the start (no migration), takes the ghosts its candidates need from
+    their owners' tables, flies its rows, finds its touching pairs, fills the step's set with
+    the others and writes the set's rows back. Only the set's selection (members_of) still
+    reads the replicated tables, which resolve the same steps beside them. Every REBUILD
+    steps a reneighbouring drops the ghosts no candidate needs (RankTables.keep)."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    owner = owners(t)
+    ranks = [rk.RankTables(t, np.flatnonzero(owner == r)) for r in range(RANKS)]
+    first = [len(rank) for rank in ranks]
+    ghosts = bodies = impacts = dropped = 0
+    for step in range(NSTEPS):
+        pairs, _ = step_pairs(t, cand, near)
+        mine = [pairs[owner[pairs[:, 0]] == r] for r in range(RANKS)]
+        for r, rank in enumerate(ranks):
+            rebuild = step % REBUILD == REBUILD - 1
+            need = np.union1d(np.flatnonzero(owner == r), mine[r][:, 1])
+            if rebuild:  # a reneighbouring: only the rows still needed
+                dropped += rank.keep(need)
+                assert_rank_is_replicated(rank, t, (step, r))
+            for o in range(RANKS):  # the ghosts this rank lacks, from their owner
+                other = mine[r][owner[mine[r][:, 1]] == o, 1]
+                ghosts += rank.take(other, ranks[o]) if o != r else 0
+            if rebuild:
+                assert set(rank.rows) == set(need) | set(np.flatnonzero(t.size >= 2))
+        want_moved = advance(t, dt)
+        assert max(advance(rank.tables, dt) for rank in ranks) == want_moved
+        found = []
+        for rank, pr in zip(ranks, mine):
+            local = rk.as_rows(pr, rank.rows)
+            assert np.all(local >= 0)  # every candidate's spheres on the rank
+            out = np.zeros_like(local)
+            found.append(rank.rows[out[:touching(rank.tables, local, out)]])
+        out = np.zeros_like(pairs)
+        contacts = out[:touching(t, pairs, out)].copy()
+        assert np.array_equal(entry.merged_pairs(found, len(t.rad)), contacts)
+        if len(contacts):
+            spheres, partial = working.members_of(t, contacts, len(contacts), 10 ** 9,
+                                                  np.zeros(0, dtype=np.int64))
+            owned = [owner[rank.rows] == r for r, rank in enumerate(ranks)]
+            done, took = resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks,
+                                               owned)
+            impacts += done
+            bodies += took
+        for r, rank in enumerate(ranks):
+            assert_rank_is_replicated(rank, t, (step, r))
+    assert impacts > 50 and t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
+    assert ghosts > 0 and bodies > 0 and dropped > 0  # rows taken of both kinds, and dropped
+    assert sum(len(rank) for rank in ranks) == sum(first) + ghosts + bodies - dropped
+
+
+def test_tables_fields_are_each_in_one_size_group():
+    """RankTables grows tables by these groups: every field of Tables in exactly one."""
+    groups = rk.ROW_FIELDS + rk.POOL_FIELDS + rk.WHOLE_FIELDS
+    assert sorted(groups) == sorted(Tables._fields)
+    assert set(rk.WHOLE_FIELDS) == {"count", "dL_img", "box", "mass_unit", "audit", "changes",
+                                    "frames"}
