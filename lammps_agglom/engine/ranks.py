@@ -8,8 +8,12 @@ set's rows packed instead of reading the other ranks' tables.
     RankTables       one rank's tables carried from step to step: rows taken from another
                      rank (ghosts), a set's logged rows written back, new bodies' id rows
                      taken as their events make them, rows no longer needed dropped
+    own_members      the spheres of a step's working set that a rank owns, selected from its
+                     own tables: the union over the ranks is working.members_of's
     fill_from_ranks  a step's working set filled from the ranks' tables: gather's from the
                      replicated tables, field for field
+    resolve_on_ranks a step resolved through a set the ranks select and fill, with
+                     WorkingSet's tries, and written back into every rank
     as_tags, as_rows an index of a rank's (or a set's) tables as tag - 1, and back
 
 Free flight (flight.advance) and the touching test (contacts.touching) run on a rank's tables
@@ -217,6 +221,71 @@ def _grown(t, cap):
     return g
 
 
+def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
+    """The spheres of a step's working set that this rank owns, from its own tables:
+    working.members_of's selection made by each rank for its spheres (the union over the
+    ranks is members_of's, and each sphere has one owner). contacts: the step's touching pairs
+    (tag - 1, merged), aggs: their spheres' aggregates (slots; what the gathered pairs carry
+    from the ranks that found them); mine: the bool over the rank's rows of the spheres it
+    owns; whole_up_to and whole (sorted slots) as members_of's. A body named by the pairs is
+    held whole when it has at most whole_up_to spheres or is in `whole`: the rank reads its
+    size from the body's record, which every rank holds (a slot without a row here is a free
+    sphere). Held whole, the rank gives the members it owns, found by their aggregate, not by
+    walking the member list, which crosses ranks; held in part, those it owns of its id
+    sphere, its tail and its spheres in the pairs. Returns (the rank's spheres, sorted; the
+    slots held in part, sorted: the same on every rank)."""
+    rows, t = rank.rows, rank.tables
+    named = np.unique(np.asarray(aggs, dtype=np.int64))
+    j = as_rows(named, rows)
+    size = np.where(j >= 0, t.size[np.maximum(j, 0)], 1)
+    held_whole = (size <= whole_up_to) | np.isin(named, whole)
+    partial = named[~held_whole]
+    my = np.flatnonzero(mine)
+    tags = rows[my]
+    picked = tags[np.isin(as_tags(t.agg[my], rows), named[held_whole])]
+    contacts = np.asarray(contacts, dtype=np.int64).ravel()
+    reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows)], rows),
+                            contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
+    return np.union1d(picked, reads[np.isin(reads, tags)]), partial
+
+
+def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to):
+    """A step's touching pairs resolved through a working set that the ranks select
+    (own_members) and fill (fill_from_ranks), with its change log on, and written back into
+    every rank (RankTables.write): WorkingSet.resolve's tries, with each try's selection made
+    by the ranks. work: the run's entry.Work (its kernel and the energy check's totals, which
+    go on from the set's); whole_up_to as WorkingSet's (every body whole under the other
+    rules and the audit). A try whose events need a body held in part is followed by one that
+    holds it whole. Returns (the set's StepResult, its totals aside; tries; rows the ranks
+    took)."""
+    from . import entry
+    from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
+    if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
+        whole_up_to = np.iinfo(np.int64).max
+    whole = np.zeros(0, dtype=np.int64)
+    tries = 0
+    while True:
+        picks = [own_members(rank, mine, contacts, aggs, whole_up_to, whole)
+                 for rank, mine in zip(ranks, owned)]
+        spheres = np.sort(np.concatenate([s for s, _ in picks]))
+        partial = picks[0][1]
+        w, local = fill_from_ranks(ranks, owned, spheres, partial, contacts)
+        w.changes[LOG_ON] = 1
+        sub = entry.Work(w, p, work.kind == entry.CHECKED)
+        sub.energy[:] = work.energy
+        got = entry.resolve(w, local, sub, p)
+        tries += 1
+        if got.code != ERR_NEED_BODY:
+            break
+        slot = spheres[w.changes[NEED] - 1]
+        if slot in whole or slot not in partial:  # as WorkingSet.resolve: no endless retry
+            raise RuntimeError(f"resolve_on_ranks: a try needed slot {slot} whole, which it "
+                               "held whole already")
+        whole = np.sort(np.append(whole, slot))
+    work.energy[:] = sub.energy
+    return got, tries, sum(rank.write(w, spheres) for rank in ranks)
+
+
 def fill_from_ranks(ranks, owned, spheres, partial, contacts):
     """The working set `spheres`, `partial` of the pairs `contacts` (working.members_of's,
     tag - 1) filled from the ranks' tables instead of from replicated ones: ranks, the
@@ -246,5 +315,6 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
     return w, np.searchsorted(spheres, contacts)
 
 
-__all__ = ["rank_set", "RankTables", "fill_from_ranks", "as_tags", "as_rows",
+__all__ = ["rank_set", "RankTables", "own_members", "resolve_on_ranks", "fill_from_ranks",
+           "as_tags", "as_rows",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -138,10 +138,15 @@ def busy_steps(whole_up_to):
 
 @pytest.mark.parametrize("whole_up_to", [working.WHOLE_UP_TO, 1])
 def test_the_set_filled_from_the_ranks_is_gathers(whole_up_to):
-    """whole_up_to 1: every body in the pairs held in part (its head encoded, its members
-    elsewhere)."""
+    """The ranks' own selections (own_members) together are members_of's set, and the set
+    filled from the ranks is gather's. whole_up_to 1: every body in the pairs held in part
+    (its head encoded, its members elsewhere)."""
     steps = held_in_part = 0
     for _, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(whole_up_to):
+        picks = [rk.own_members(rank, mine, contacts, t.agg[contacts], whole_up_to,
+                                np.zeros(0, dtype=np.int64)) for rank, mine in zip(ranks, owned)]
+        assert np.array_equal(np.sort(np.concatenate([s for s, _ in picks])), spheres)
+        assert all(np.array_equal(held, partial) for _, held in picks)
         want, want_local = working.gather(t, spheres, contacts, partial)
         got, local = rk.fill_from_ranks(ranks, owned, spheres, partial, contacts)
         n = len(spheres)
@@ -185,20 +190,32 @@ def test_the_sets_rows_written_back_leave_each_rank_as_the_replicated_resolution
     assert taken > 0  # new bodies whose id row a rank did not hold
 
 
-def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones():
+def aggs_of(ranks, owner, contacts):
+    """The aggregates (slots) of the touching pairs' spheres, each read on the rank that owns
+    the sphere (what the gathered pairs are to carry)."""
+    out = np.empty_like(contacts)
+    for r, rank in enumerate(ranks):
+        at = owner[contacts] == r
+        out[at] = rk.as_tags(rank.tables.agg[rk.as_rows(contacts[at], rank.rows)], rank.rows)
+    return out
+
+
+@pytest.mark.parametrize("whole_up_to", [10 ** 9, 1])
+def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to):
     """The ranks' tables made once and carried over the busy steps: each rank owns the
     spheres of its slab at the start (no migration), takes the ghosts its candidates need from
-    their owners' tables, flies its rows, finds its touching pairs, fills the step's set with
-    the others and writes the set's rows back. Only the set's selection (members_of) still
-    reads the replicated tables, which resolve the same steps beside them. Every REBUILD
-    steps a reneighbouring drops the ghosts no candidate needs (RankTables.keep)."""
+    their owners' tables, flies its rows, finds its touching pairs, and the step is resolved
+    through a set that the ranks select and fill (resolve_on_ranks), written back into each;
+    the replicated tables resolve the same steps beside them. Every REBUILD steps a
+    reneighbouring drops the ghosts no candidate needs (RankTables.keep). whole_up_to 1: every
+    body is held in part first, and a try that needs one whole is followed by another."""
     t, p, cand, dt = busy_tables(Qh=6.0)
-    work = entry.Work(t, p)
+    work, rank_work = entry.Work(t, p), entry.Work(t, p)  # the replicated run's, the ranks'
     near = np.zeros_like(cand)
     owner = owners(t)
     ranks = [rk.RankTables(t, np.flatnonzero(owner == r)) for r in range(RANKS)]
     first = [len(rank) for rank in ranks]
-    ghosts = bodies = impacts = dropped = 0
+    ghosts = bodies = impacts = dropped = tries = resolved = 0
     for step in range(NSTEPS):
         pairs, _ = step_pairs(t, cand, near)
         mine = [pairs[owner[pairs[:, 0]] == r] for r in range(RANKS)]
@@ -225,17 +242,22 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones():
         contacts = out[:touching(t, pairs, out)].copy()
         assert np.array_equal(entry.merged_pairs(found, len(t.rad)), contacts)
         if len(contacts):
-            spheres, partial = working.members_of(t, contacts, len(contacts), 10 ** 9,
-                                                  np.zeros(0, dtype=np.int64))
+            aggs = aggs_of(ranks, owner, contacts)
+            assert np.array_equal(aggs, t.agg[contacts])
             owned = [owner[rank.rows] == r for r, rank in enumerate(ranks)]
-            done, took = resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks,
-                                               owned)
-            impacts += done
+            got, n, took = rk.resolve_on_ranks(ranks, owned, contacts, aggs, rank_work, p,
+                                               whole_up_to)
+            want = entry.resolve(t, contacts, work, p)
+            assert (got.code, got.impacts) == (want.code, want.impacts)
+            impacts += want.impacts
             bodies += took
+            tries += n
+            resolved += 1
         for r, rank in enumerate(ranks):
             assert_rank_is_replicated(rank, t, (step, r))
     assert impacts > 50 and t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
     assert ghosts > 0 and bodies > 0 and dropped > 0  # rows taken of both kinds, and dropped
+    assert (tries > resolved) == (whole_up_to == 1)  # tries that needed a body whole
     assert sum(len(rank) for rank in ranks) == sum(first) + ghosts + bodies - dropped
 
 
