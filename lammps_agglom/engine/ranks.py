@@ -10,8 +10,10 @@ set's rows packed instead of reading the other ranks' tables.
                      taken as their events make them, rows no longer needed dropped
     own_members      the spheres of a step's working set that a rank owns, selected from its
                      own tables: the union over the ranks is working.members_of's
-    fill_from_ranks  a step's working set filled from the ranks' tables: gather's from the
-                     replicated tables, field for field
+    pack_rows, set_from_packed   a rank's rows of a step's set packed for one allgatherv
+                     (indices as tags), and the set's tables made from every rank's
+    fill_from_ranks  a step's working set filled from the ranks' packed rows: gather's from
+                     the replicated tables, field for field
     resolve_on_ranks a step resolved through a set the ranks select and fill, with
                      WorkingSet's tries, and written back into every rank
     as_tags, as_rows an index of a rank's (or a set's) tables as tag - 1, and back
@@ -257,19 +259,21 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to):
     go on from the set's); whole_up_to as WorkingSet's (every body whole under the other
     rules and the audit). A try whose events need a body held in part is followed by one that
     holds it whole. Returns (the set's StepResult, its totals aside; tries; rows the ranks
-    took)."""
+    took; bytes of the rows packed over the tries, packed_bytes)."""
     from . import entry
     from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
     if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
         whole_up_to = np.iinfo(np.int64).max
     whole = np.zeros(0, dtype=np.int64)
-    tries = 0
+    tries = sent = 0
     while True:
         picks = [own_members(rank, mine, contacts, aggs, whole_up_to, whole)
                  for rank, mine in zip(ranks, owned)]
         spheres = np.sort(np.concatenate([s for s, _ in picks]))
         partial = picks[0][1]
-        w, local = fill_from_ranks(ranks, owned, spheres, partial, contacts)
+        packs = []
+        w, local = fill_from_ranks(ranks, owned, spheres, partial, contacts, packs)
+        sent += packed_bytes(packs)
         w.changes[LOG_ON] = 1
         sub = entry.Work(w, p, work.kind == entry.CHECKED)
         sub.energy[:] = work.energy
@@ -283,38 +287,127 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to):
                                "held whole already")
         whole = np.sort(np.append(whole, slot))
     work.energy[:] = sub.energy
-    return got, tries, sum(rank.write(w, spheres) for rank in ranks)
+    return got, tries, sum(rank.write(w, spheres) for rank in ranks), sent
 
 
-def fill_from_ranks(ranks, owned, spheres, partial, contacts):
-    """The working set `spheres`, `partial` of the pairs `contacts` (working.members_of's,
-    tag - 1) filled from the ranks' tables instead of from replicated ones: ranks, the
-    RankTables of each rank; owned, per rank a bool over its rows (the spheres it owns). Each
-    sphere of the set comes from the rank that owns it, with its slot's record and frame;
-    indices are translated through tags, and a body held in part gets its head as -2 - head.
-    The counters, dL_img and the audit come from the first rank. Returns (tables, contacts
-    in the set's indices): gather's from the replicated tables, field for field
-    (tests/engine/test_ranks.py)."""
-    like = ranks[0].tables
+def _columns(like):
+    """The packed layout of a set's row (pack_rows), from tables `like`: (the integer
+    columns, the float columns, the frame's float columns), each a list of (field, width);
+    the integer columns start with the tag and end with the frame flag. Index fields travel
+    as tags, Mq's two words as int64 bit patterns, plain as 0 or 1."""
+    width = lambda f: int(np.prod(getattr(like, f).shape[1:], dtype=np.int64))
+    values = SPHERE_VALUES + SLOT_VALUES
+    ints = [(f, width(f)) for f in SPHERE_INDICES + SLOT_INDICES] + \
+        [(f, width(f)) for f in values if getattr(like, f).dtype.kind != "f"]
+    floats = [(f, width(f)) for f in values if getattr(like, f).dtype.kind == "f"]
+    return [("tag", 1)] + ints + [("frame", 1)], floats, [(f, width(f)) for f in FRAME_FIELDS]
+
+
+def pack_rows(rank, tags):
+    """The rows of the spheres `tags` (tag - 1, rows the rank holds: the spheres of a step's
+    set it owns) packed for the set's one allgatherv: (ints (n, columns) int64, floats
+    (n, columns) float64, frames (bodies, columns) float64, the frames of the rows whose frame
+    flag is set, in their order). Each row carries its sphere's fields and its slot's record,
+    indices as tags (_columns)."""
+    rows, t = rank.rows, rank.tables
+    tags = np.asarray(tags, dtype=np.int64)
+    i = as_rows(tags, rows)
+    n = len(tags)
+    icols, fcols, framecols = _columns(t)
+    has = t.frame[i] >= 0
+    ints = []
+    for f, width in icols:
+        if f == "tag":
+            v = tags
+        elif f == "frame":
+            v = has
+        elif f in SPHERE_INDICES + SLOT_INDICES:
+            v = as_tags(getattr(t, f)[i], rows)
+        elif f == "Mq":
+            v = t.Mq[i].view(np.int64)
+        else:
+            v = getattr(t, f)[i]
+        ints.append(np.asarray(v).reshape(n, width).astype(np.int64))
+    floats = [getattr(t, f)[i].reshape(n, width) for f, width in fcols]
+    nf = int(has.sum())
+    frames = [getattr(t, f)[t.frame[i[has]]].reshape(nf, width) for f, width in framecols]
+    return (np.hstack(ints), np.hstack(floats).astype(np.float64),
+            np.hstack(frames).astype(np.float64))
+
+
+def packed_bytes(packs):
+    """The bytes of packed rows (pack_rows' triples)."""
+    return sum(a.nbytes for pack in packs for a in pack)
+
+
+def set_from_packed(packs, spheres, partial, like):
+    """The working set's tables from the packed rows of every rank (pack_rows; together one
+    row for each of `spheres`, tag - 1, sorted): the bodies `partial` held in part get their
+    head as -2 - head (tables.held_in_part). The counters, dL_img and the audit come from the
+    tables `like` (a rank's)."""
+    ints = np.vstack([pk[0] for pk in packs])
+    floats = np.vstack([pk[1] for pk in packs])
+    frames = np.vstack([pk[2] for pk in packs])
     n = len(spheres)
     w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
     w.mass_unit[:] = like.mass_unit
     w.size[n:] = 0
-    for rank, mine in zip(ranks, owned):
-        rows, r = rank.rows, rank.tables
-        at = as_rows(rows, spheres)
-        src = np.flatnonzero(mine & (at >= 0))
-        _copy_rows(r, rows, src, w, spheres, at[src])
-        j = as_rows(partial, rows)
-        for a, i in zip(partial, j):
-            if i >= 0 and mine[i]:
-                w.head[as_rows([a], spheres)[0]] = -2 - as_tags([r.head[i]], rows)[0]
+    k = as_rows(ints[:, 0], spheres)
+    if len(k) != n or np.any(k < 0) or len(np.unique(k)) != n:
+        raise ValueError("set_from_packed: the packed rows are not the set's spheres, once each")
+    icols, fcols, framecols = _columns(like)
+    c = 0
+    for f, width in icols:
+        v = ints[:, c:c + width]
+        c += width
+        if f in ("tag", "frame"):
+            continue
+        a = getattr(w, f)
+        if f in SPHERE_INDICES + SLOT_INDICES:
+            v = as_rows(v, spheres)
+        elif f == "Mq":
+            v = np.ascontiguousarray(v).view(np.uint64)
+        a[k] = v.reshape((len(k),) + a.shape[1:]).astype(a.dtype)
+    c = 0
+    for f, width in fcols:
+        a = getattr(w, f)
+        a[k] = floats[:, c:c + width].reshape((len(k),) + a.shape[1:])
+        c += width
+    has = np.flatnonzero(ints[:, -1] != 0)
+    for q, kk in enumerate(k[has]):
+        g = frame_row(w, kk)
+        c = 0
+        for f, width in framecols:
+            a = getattr(w, f)
+            a[g] = frames[q, c:c + width].reshape(a.shape[1:])
+            c += width
+    held = as_rows(partial, spheres)
+    w.head[held] = -2 - as_tags(w.head[held], spheres)
     w.count[:] = like.count
     w.dL_img[:] = like.dL_img
     w.audit[:] = like.audit
+    return w
+
+
+def fill_from_ranks(ranks, owned, spheres, partial, contacts, packs=None):
+    """The working set `spheres`, `partial` of the pairs `contacts` (working.members_of's,
+    tag - 1) filled from the ranks' tables instead of from replicated ones: ranks, the
+    RankTables of each rank; owned, per rank a bool over its rows (the spheres it owns). Each
+    rank packs the rows it owns of the set (pack_rows: its spheres, their slots' records and
+    frames, indices as tags), and the set is made from all of them (set_from_packed): what one
+    allgatherv gives every rank. packs: a list that is given the packed rows. The counters,
+    dL_img and the audit come from the first rank. Returns (tables, contacts in the set's
+    indices): gather's from the replicated tables, field for field
+    (tests/engine/test_ranks.py)."""
+    got = [pack_rows(rank, rank.rows[mine & (as_rows(rank.rows, spheres) >= 0)])
+           for rank, mine in zip(ranks, owned)]
+    if packs is not None:
+        packs.extend(got)
+    w = set_from_packed(got, spheres, partial, ranks[0].tables)
     return w, np.searchsorted(spheres, contacts)
 
 
 __all__ = ["rank_set", "RankTables", "own_members", "resolve_on_ranks", "fill_from_ranks",
+           "pack_rows", "set_from_packed", "packed_bytes",
            "as_tags", "as_rows",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -245,7 +245,7 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
             aggs = aggs_of(ranks, owner, contacts)
             assert np.array_equal(aggs, t.agg[contacts])
             owned = [owner[rank.rows] == r for r, rank in enumerate(ranks)]
-            got, n, took = rk.resolve_on_ranks(ranks, owned, contacts, aggs, rank_work, p,
+            got, n, took, _ = rk.resolve_on_ranks(ranks, owned, contacts, aggs, rank_work, p,
                                                whole_up_to)
             want = entry.resolve(t, contacts, work, p)
             assert (got.code, got.impacts) == (want.code, want.impacts)
