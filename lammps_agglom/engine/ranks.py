@@ -251,15 +251,19 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     return np.union1d(picked, reads[np.isin(reads, tags)]), partial
 
 
-def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to):
+def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgather=None):
     """A step's touching pairs resolved through a working set that the ranks select
-    (own_members) and fill (fill_from_ranks), with its change log on, and written back into
-    every rank (RankTables.write): WorkingSet.resolve's tries, with each try's selection made
-    by the ranks. work: the run's entry.Work (its kernel and the energy check's totals, which
-    go on from the set's); whole_up_to as WorkingSet's (every body whole under the other
-    rules and the audit). A try whose events need a body held in part is followed by one that
-    holds it whole. Returns (the set's StepResult, its totals aside; tries; rows the ranks
-    took; bytes of the rows packed over the tries, packed_bytes)."""
+    (own_members), pack (pack_rows) and make (set_from_packed), with its change log on, and
+    written back into every rank (RankTables.write): WorkingSet.resolve's tries, with each
+    try's selection made by the ranks. ranks, owned: the RankTables this process holds and
+    the bool over each one's rows of its own spheres; allgather: None when the process holds
+    every rank (the packs are all here), or a collective that gives every process the list of
+    each one's packs (mpi4py's comm.allgather): each try is then one collective round, and
+    every process resolves the same set. work: the run's entry.Work (its kernel and the energy
+    check's totals, which go on from the set's); whole_up_to as WorkingSet's (every body whole
+    under the other rules and the audit). A try whose events need a body held in part is
+    followed by one that holds it whole. Returns (the set's StepResult, its totals aside;
+    tries; rows the ranks here took; bytes they packed over the tries, packed_bytes)."""
     from . import entry
     from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
     if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
@@ -269,15 +273,16 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to):
     while True:
         picks = [own_members(rank, mine, contacts, aggs, whole_up_to, whole)
                  for rank, mine in zip(ranks, owned)]
-        spheres = np.sort(np.concatenate([s for s, _ in picks]))
-        partial = picks[0][1]
-        packs = []
-        w, local = fill_from_ranks(ranks, owned, spheres, partial, contacts, packs)
-        sent += packed_bytes(packs)
+        here = [pack_rows(rank, s) for rank, (s, _) in zip(ranks, picks)]
+        sent += packed_bytes(here)
+        packs = here if allgather is None else [pk for got in allgather(here) for pk in got]
+        partial = picks[0][1]  # the same on every rank
+        spheres = np.sort(np.concatenate([pk[0][:, 0] for pk in packs]))
+        w = set_from_packed(packs, spheres, partial, ranks[0].tables)
         w.changes[LOG_ON] = 1
         sub = entry.Work(w, p, work.kind == entry.CHECKED)
         sub.energy[:] = work.energy
-        got = entry.resolve(w, local, sub, p)
+        got = entry.resolve(w, np.searchsorted(spheres, contacts), sub, p)
         tries += 1
         if got.code != ERR_NEED_BODY:
             break
@@ -389,21 +394,17 @@ def set_from_packed(packs, spheres, partial, like):
     return w
 
 
-def fill_from_ranks(ranks, owned, spheres, partial, contacts, packs=None):
+def fill_from_ranks(ranks, owned, spheres, partial, contacts):
     """The working set `spheres`, `partial` of the pairs `contacts` (working.members_of's,
     tag - 1) filled from the ranks' tables instead of from replicated ones: ranks, the
     RankTables of each rank; owned, per rank a bool over its rows (the spheres it owns). Each
-    rank packs the rows it owns of the set (pack_rows: its spheres, their slots' records and
-    frames, indices as tags), and the set is made from all of them (set_from_packed): what one
-    allgatherv gives every rank. packs: a list that is given the packed rows. The counters,
-    dL_img and the audit come from the first rank. Returns (tables, contacts in the set's
+    rank packs the rows it owns of the set (pack_rows), and the set is made from all of them
+    (set_from_packed), as resolve_on_ranks makes it. Returns (tables, contacts in the set's
     indices): gather's from the replicated tables, field for field
     (tests/engine/test_ranks.py)."""
-    got = [pack_rows(rank, rank.rows[mine & (as_rows(rank.rows, spheres) >= 0)])
-           for rank, mine in zip(ranks, owned)]
-    if packs is not None:
-        packs.extend(got)
-    w = set_from_packed(got, spheres, partial, ranks[0].tables)
+    packs = [pack_rows(rank, rank.rows[mine & (as_rows(rank.rows, spheres) >= 0)])
+             for rank, mine in zip(ranks, owned)]
+    w = set_from_packed(packs, spheres, partial, ranks[0].tables)
     return w, np.searchsorted(spheres, contacts)
 
 

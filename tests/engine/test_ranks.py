@@ -7,9 +7,15 @@ replicated ones, also when the tables are carried from step to step, taking ghos
 owners and new bodies' id rows from the set. Over busy steps with merges, splits and bodies
 that span the ranks: three "ranks", each owning a slab of the box, with the candidate pairs of
 the spheres it owns. No LAMMPS."""
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
+from lammps_agglom import launch
 from lammps_agglom.engine import entry, ranks as rk, state, working
 from lammps_agglom.engine.contacts import near_pairs, touching
 from lammps_agglom.engine.flight import advance
@@ -267,3 +273,51 @@ def test_tables_fields_are_each_in_one_size_group():
     assert sorted(groups) == sorted(Tables._fields)
     assert set(rk.WHOLE_FIELDS) == {"count", "dL_img", "box", "mass_unit", "audit", "changes",
                                     "frames"}
+
+
+# Each process of `mpirun -np RANKS` holds one rank's tables (made each step from the
+# replicated tables, which every process also resolves, for the comparison) and resolves the
+# step through resolve_on_ranks with comm.allgather: the packs cross processes.
+MPI_SCRIPT = r"""
+import json, sys
+sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
+import numpy as np
+from mpi4py import MPI
+import test_ranks as T
+from lammps_agglom.engine import entry, ranks as rk
+comm = MPI.COMM_WORLD
+r, whole_up_to = comm.rank, int(sys.argv[2])
+steps = tries = sent = taken = impacts = 0
+rank_work = None
+for step, t, p, work, contacts, spheres, partial, ranks, owned in T.busy_steps(whole_up_to):
+    rank_work = rank_work or entry.Work(t, p)
+    got, n, took, b = rk.resolve_on_ranks([ranks[r]], [owned[r]], contacts, t.agg[contacts],
+                                          rank_work, p, whole_up_to, comm.allgather)
+    want = entry.resolve(t, contacts, work, p)
+    assert (got.code, got.impacts) == (want.code, want.impacts), step
+    T.assert_rank_is_replicated(ranks[r], t, step)
+    steps, tries, sent, taken, impacts = (steps + 1, tries + n, sent + b, taken + took,
+                                          impacts + want.impacts)
+out = comm.gather(dict(steps=steps, tries=tries, sent=sent, taken=taken, impacts=impacts))
+if r == 0:
+    print(json.dumps(out))
+"""
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("whole_up_to", [working.WHOLE_UP_TO, 1])
+def test_a_step_resolved_by_ranks_in_separate_processes(tmp_path, whole_up_to):
+    """Under mpirun, one rank a process: the same steps, tries and impacts on every rank, and
+    every rank's tables as the replicated resolution leaves them (asserted in each process).
+    whole_up_to 1: the retries are collective rounds that every process takes together."""
+    tests = Path(__file__).resolve().parents[1]
+    cmd = launch.mpirun([sys.executable, "-c", MPI_SCRIPT, tests, whole_up_to], RANKS)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=launch.env(),
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert len(got) == RANKS
+    assert len({(g["steps"], g["tries"], g["impacts"]) for g in got}) == 1
+    assert got[0]["steps"] > NSTEPS // 2 and got[0]["impacts"] > 50
+    assert all(g["sent"] > 0 for g in got)
+    assert (got[0]["tries"] > got[0]["steps"]) == (whole_up_to == 1)
