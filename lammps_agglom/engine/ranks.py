@@ -134,17 +134,27 @@ class RankTables:
         return len(self.rows)
 
     def take(self, tags, src):
-        """The spheres `tags` (tag - 1) that this rank lacks, copied from the rank tables src
-        that hold them (their owner's: what LAMMPS's ghost exchange and the engine's
-        per-atom values bring): their per-sphere fields, their slots' records and frames.
-        Returns how many rows were taken."""
+        """The spheres `tags` (tag - 1) that this rank lacks, from the rank tables src that
+        hold them (their owner's), packed and taken as take_packed takes them. Returns how
+        many rows were taken."""
         tags = np.unique(np.asarray(tags, dtype=np.int64))
         tags = tags[as_rows(tags, self.rows) < 0]
-        i = as_rows(tags, src.rows)
-        if np.any(i < 0):
+        if np.any(as_rows(tags, src.rows) < 0):
             raise ValueError("RankTables.take: a sphere that the source tables do not hold")
-        j = self._append(tags, int(np.count_nonzero(src.tables.frame[i] >= 0)))
-        _copy_rows(src.tables, src.rows, i, self.tables, self.rows, j)
+        return self.take_packed([pack_rows(src, tags)])
+
+    def take_packed(self, packs):
+        """Rows packed by other ranks (pack_rows' triples, of spheres this rank lacks: what
+        LAMMPS's ghost exchange and the engine's per-atom values are to bring) taken as new
+        rows: their per-sphere fields, their slots' records and frames. Returns how many
+        rows were taken."""
+        tags = np.concatenate([pk[0][:, 0] for pk in packs]) if packs else np.zeros(0, int)
+        if len(tags) == 0:
+            return 0
+        if len(np.unique(tags)) != len(tags) or np.any(as_rows(tags, self.rows) >= 0):
+            raise ValueError("RankTables.take_packed: rows of spheres held already, or twice")
+        self._append(tags, sum(int(np.count_nonzero(pk[0][:, -1])) for pk in packs))
+        _unpack(packs, self.tables, self.rows)
         self._recode()
         return len(tags)
 
@@ -345,22 +355,17 @@ def packed_bytes(packs):
     return sum(a.nbytes for pack in packs for a in pack)
 
 
-def set_from_packed(packs, spheres, partial, like):
-    """The working set's tables from the packed rows of every rank (pack_rows; together one
-    row for each of `spheres`, tag - 1, sorted): the bodies `partial` held in part get their
-    head as -2 - head (tables.held_in_part). The counters, dL_img and the audit come from the
-    tables `like` (a rank's)."""
+def _unpack(packs, w, rows):
+    """Packed rows (pack_rows' triples) written into tables w, whose rows are the spheres
+    `rows` (tag - 1), each at its sphere's row, indices translated to w's (as_rows). Returns
+    the rows written, in the packs' order."""
     ints = np.vstack([pk[0] for pk in packs])
     floats = np.vstack([pk[1] for pk in packs])
     frames = np.vstack([pk[2] for pk in packs])
-    n = len(spheres)
-    w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
-    w.mass_unit[:] = like.mass_unit
-    w.size[n:] = 0
-    k = as_rows(ints[:, 0], spheres)
-    if len(k) != n or np.any(k < 0) or len(np.unique(k)) != n:
-        raise ValueError("set_from_packed: the packed rows are not the set's spheres, once each")
-    icols, fcols, framecols = _columns(like)
+    k = as_rows(ints[:, 0], rows)
+    if np.any(k < 0):
+        raise ValueError("ranks: packed rows of spheres that the tables have no row for")
+    icols, fcols, framecols = _columns(w)
     c = 0
     for f, width in icols:
         v = ints[:, c:c + width]
@@ -369,7 +374,7 @@ def set_from_packed(packs, spheres, partial, like):
             continue
         a = getattr(w, f)
         if f in SPHERE_INDICES + SLOT_INDICES:
-            v = as_rows(v, spheres)
+            v = as_rows(v, rows)
         elif f == "Mq":
             v = np.ascontiguousarray(v).view(np.uint64)
         a[k] = v.reshape((len(k),) + a.shape[1:]).astype(a.dtype)
@@ -378,7 +383,9 @@ def set_from_packed(packs, spheres, partial, like):
         a = getattr(w, f)
         a[k] = floats[:, c:c + width].reshape((len(k),) + a.shape[1:])
         c += width
-    has = np.flatnonzero(ints[:, -1] != 0)
+    has = ints[:, -1] != 0
+    for kk in k[~has]:
+        drop_frame(w, kk)
     for q, kk in enumerate(k[has]):
         g = frame_row(w, kk)
         c = 0
@@ -386,6 +393,21 @@ def set_from_packed(packs, spheres, partial, like):
             a = getattr(w, f)
             a[g] = frames[q, c:c + width].reshape(a.shape[1:])
             c += width
+    return k
+
+
+def set_from_packed(packs, spheres, partial, like):
+    """The working set's tables from the packed rows of every rank (pack_rows; together one
+    row for each of `spheres`, tag - 1, sorted): the bodies `partial` held in part get their
+    head as -2 - head (tables.held_in_part). The counters, dL_img and the audit come from the
+    tables `like` (a rank's)."""
+    n = len(spheres)
+    w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
+    w.mass_unit[:] = like.mass_unit
+    w.size[n:] = 0
+    k = _unpack(packs, w, spheres)
+    if len(k) != n or len(np.unique(k)) != n:
+        raise ValueError("set_from_packed: the packed rows are not the set's spheres, once each")
     held = as_rows(partial, spheres)
     w.head[held] = -2 - as_tags(w.head[held], spheres)
     w.count[:] = like.count

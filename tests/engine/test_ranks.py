@@ -275,30 +275,59 @@ def test_tables_fields_are_each_in_one_size_group():
                                     "frames"}
 
 
-# Each process of `mpirun -np RANKS` holds one rank's tables (made each step from the
-# replicated tables, which every process also resolves, for the comparison) and resolves the
-# step through resolve_on_ranks with comm.allgather: the packs cross processes.
-MPI_SCRIPT = r"""
+# The carried tables across processes: each process holds only its own rank's tables from
+# step 0 on; it asks the owners for the ghosts its candidates need (alltoall: what LAMMPS's
+# ghost exchange is to bring), flies its rows, finds its touching pairs, gathers all ranks'
+# pairs with their spheres' aggregates, and resolves the step through resolve_on_ranks. The
+# candidates and the comparison come from the replicated tables, which every process resolves.
+MPI_CARRIED = r"""
 import json, sys
 sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
 import numpy as np
 from mpi4py import MPI
 import test_ranks as T
 from lammps_agglom.engine import entry, ranks as rk
+from lammps_agglom.engine.contacts import touching
+from lammps_agglom.engine.flight import advance
 comm = MPI.COMM_WORLD
 r, whole_up_to = comm.rank, int(sys.argv[2])
-steps = tries = sent = taken = impacts = 0
-rank_work = None
-for step, t, p, work, contacts, spheres, partial, ranks, owned in T.busy_steps(whole_up_to):
-    rank_work = rank_work or entry.Work(t, p)
-    got, n, took, b = rk.resolve_on_ranks([ranks[r]], [owned[r]], contacts, t.agg[contacts],
-                                          rank_work, p, whole_up_to, comm.allgather)
-    want = entry.resolve(t, contacts, work, p)
-    assert (got.code, got.impacts) == (want.code, want.impacts), step
-    T.assert_rank_is_replicated(ranks[r], t, step)
-    steps, tries, sent, taken, impacts = (steps + 1, tries + n, sent + b, taken + took,
-                                          impacts + want.impacts)
-out = comm.gather(dict(steps=steps, tries=tries, sent=sent, taken=taken, impacts=impacts))
+t, p, cand, dt = T.busy_tables(Qh=6.0)
+work, rank_work = entry.Work(t, p), entry.Work(t, p)
+near = np.zeros_like(cand)
+owner = T.owners(t)
+rank = rk.RankTables(t, np.flatnonzero(owner == r))
+steps = tries = sent = ghosts = impacts = 0
+for step in range(T.NSTEPS):
+    pairs, _ = T.step_pairs(t, cand, near)
+    mine = pairs[owner[pairs[:, 0]] == r]
+    need = np.union1d(np.flatnonzero(owner == r), mine[:, 1])
+    if step % T.REBUILD == T.REBUILD - 1:
+        rank.keep(need)
+    lacking = need[rk.as_rows(need, rank.rows) < 0]
+    asked = comm.alltoall([lacking[owner[lacking] == o] for o in range(comm.size)])
+    packs = comm.alltoall([rk.pack_rows(rank, tags) for tags in asked])
+    ghosts += rank.take_packed([pk for pk in packs if len(pk[0])])
+    assert comm.allreduce(advance(rank.tables, dt), op=MPI.MAX) == advance(t, dt)
+    local = rk.as_rows(mine, rank.rows)
+    out = np.zeros_like(local)
+    found = rank.rows[out[:touching(rank.tables, local, out)]]
+    ends = found.ravel()
+    aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows)], rank.rows)
+    got = comm.allgather((found, np.column_stack([ends, aggs_here])))
+    contacts = entry.merged_pairs([f for f, _ in got], len(t.rad))
+    out = np.zeros_like(pairs)
+    assert np.array_equal(contacts, out[:touching(t, pairs, out)]), step
+    if len(contacts):
+        known = np.vstack([a for _, a in got])
+        aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
+        res, n, took, b = rk.resolve_on_ranks([rank], [owner[rank.rows] == r], contacts, aggs,
+                                              rank_work, p, whole_up_to, comm.allgather)
+        want = entry.resolve(t, contacts, work, p)
+        assert (res.code, res.impacts) == (want.code, want.impacts), step
+        steps, tries, sent, impacts = steps + 1, tries + n, sent + b, impacts + want.impacts
+    T.assert_rank_is_replicated(rank, t, (step, r))
+out = comm.gather(dict(steps=steps, tries=tries, sent=sent, ghosts=ghosts, impacts=impacts,
+                       rows=len(rank)))
 if r == 0:
     print(json.dumps(out))
 """
@@ -306,12 +335,13 @@ if r == 0:
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("whole_up_to", [working.WHOLE_UP_TO, 1])
-def test_a_step_resolved_by_ranks_in_separate_processes(tmp_path, whole_up_to):
-    """Under mpirun, one rank a process: the same steps, tries and impacts on every rank, and
-    every rank's tables as the replicated resolution leaves them (asserted in each process).
-    whole_up_to 1: the retries are collective rounds that every process takes together."""
+def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to):
+    """Under mpirun, one rank a process, each holding only its own rank's tables after step 0:
+    every process's tables stay as the replicated resolution leaves them (asserted in each
+    process), with the same steps, tries and impacts on every process. whole_up_to 1: the
+    retries are collective rounds that every process takes together."""
     tests = Path(__file__).resolve().parents[1]
-    cmd = launch.mpirun([sys.executable, "-c", MPI_SCRIPT, tests, whole_up_to], RANKS)
+    cmd = launch.mpirun([sys.executable, "-c", MPI_CARRIED, tests, whole_up_to], RANKS)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=launch.env(),
                           cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -319,5 +349,5 @@ def test_a_step_resolved_by_ranks_in_separate_processes(tmp_path, whole_up_to):
     assert len(got) == RANKS
     assert len({(g["steps"], g["tries"], g["impacts"]) for g in got}) == 1
     assert got[0]["steps"] > NSTEPS // 2 and got[0]["impacts"] > 50
-    assert all(g["sent"] > 0 for g in got)
+    assert all(g["ghosts"] > 0 and g["sent"] > 0 for g in got)
     assert (got[0]["tries"] > got[0]["steps"]) == (whole_up_to == 1)
