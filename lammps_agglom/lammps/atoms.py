@@ -7,7 +7,7 @@ from ..engine import state as kstate
 from ..engine.contacts import candidate_pairs
 from ..engine.exchange import decode_images, write_atoms
 from ..formats import RESTART_BODIES, RESTART_FILE
-from .lib import AgglomError, comm_of
+from .lib import AgglomError, comm_of, gather_rows
 from .wiring import OLD_RECORD_FIXES, PAIRS_COMPUTE, per_atom_fixes
 
 FIX_PROPERTY = "agglom"          # fix property/atom ID holding the durable per-atom state
@@ -121,7 +121,7 @@ def tables_from_lammps(lmp, max_bonds, box, records=None):
     comm = comm_of(lmp) if lmp.extract_setting("world_size") > 1 else None
     got = [np.ascontiguousarray(arr[k][:nlocal]) for k in keys]
     if comm is not None:
-        got = [_gather_rows(comm, a) for a in got]
+        got = [gather_rows(comm, a) for a in got]
     tag, rad, mass, agg, off, bonds, nxt, pos, vel, omega = got
     if records is None:
         return kstate.tables_from_atoms(tag, pos, rad, mass, agg, off, bonds, None, box,
@@ -152,20 +152,3 @@ def rebuild_candidates(lmp, run):
     run.work.reserve(len(cand))
     run.near.new_candidates(len(cand))
     run.rebuilds += 1
-
-
-def _gather_rows(comm, local):
-    """Every rank's rows of `local` (an (m_k, ...) array of one dtype, C order), in rank order,
-    as one array on every rank. Counted in rows (an MPI type of one row's bytes), so that
-    MPI's int counts hold 2^31 rows a rank, not 2^31 bytes."""
-    from mpi4py import MPI
-    row = local.dtype.itemsize * int(np.prod(local.shape[1:], dtype=np.int64))
-    counts = np.array(comm.allgather(len(local)), dtype=np.int64)
-    out = np.empty((int(counts.sum()),) + local.shape[1:], dtype=local.dtype)
-    displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    rowtype = MPI.BYTE.Create_contiguous(row).Commit()
-    try:
-        comm.Allgatherv([local, len(local), rowtype], [out, counts, displs, rowtype])
-    finally:
-        rowtype.Free()
-    return out

@@ -1,5 +1,6 @@
-"""LAMMPS access shared by the layer: the handle of a pointer, the communicator, -var text,
-and the one way a failure outside the time loop ends the input."""
+"""LAMMPS access shared by the layer: the handle of a pointer, the communicator and the
+gathers of arrays over it, -var text, and the one way a failure outside the time loop ends
+the input."""
 from __future__ import annotations
 
 import contextlib
@@ -53,6 +54,36 @@ def comm_of(lmp):
         return comm if comm is not None else MPI.COMM_WORLD
     except Exception:  # mpi4py missing: serial only
         return None
+
+
+def gather_rows(comm, local):
+    """Every rank's rows of `local` (an (m_k, ...) array of one dtype, C order), in rank order,
+    as one array on every rank. Counted in rows (an MPI type of one row's bytes), so that
+    MPI's int counts hold 2^31 rows a rank, not 2^31 bytes."""
+    from mpi4py import MPI
+    import numpy as np
+    row = local.dtype.itemsize * int(np.prod(local.shape[1:], dtype=np.int64))
+    counts = np.array(comm.allgather(len(local)), dtype=np.int64)
+    out = np.empty((int(counts.sum()),) + local.shape[1:], dtype=local.dtype)
+    displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rowtype = MPI.BYTE.Create_contiguous(row).Commit()
+    try:
+        comm.Allgatherv([local, len(local), rowtype], [out, counts, displs, rowtype])
+    finally:
+        rowtype.Free()
+    return out
+
+
+def pack_gather(comm):
+    """The collective engine/ranks.py resolve_on_ranks takes (`allgather`): this process's
+    packed rows of a set (pack_rows' triples) joined, and every process's gathered as arrays
+    (gather_rows: Allgatherv, no pickling), as one pack."""
+    import numpy as np
+
+    def allgather(here):
+        joined = [np.ascontiguousarray(np.vstack([pk[i] for pk in here])) for i in range(3)]
+        return [[tuple(gather_rows(comm, a) for a in joined)]]
+    return allgather
 
 
 def rank(lmp):

@@ -278,8 +278,9 @@ def test_tables_fields_are_each_in_one_size_group():
 # The carried tables across processes: each process holds only its own rank's tables from
 # step 0 on; it asks the owners for the ghosts its candidates need (alltoall: what LAMMPS's
 # ghost exchange is to bring), flies its rows, finds its touching pairs, gathers all ranks'
-# pairs with their spheres' aggregates, and resolves the step through resolve_on_ranks. The
-# candidates and the comparison come from the replicated tables, which every process resolves.
+# pairs with their spheres' aggregates, and resolves the step through resolve_on_ranks (the
+# set's packed rows gathered by Allgatherv, lammps/lib.py pack_gather). The candidates and
+# the comparison come from the replicated tables, which every process resolves.
 MPI_CARRIED = r"""
 import json, sys
 sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
@@ -289,6 +290,7 @@ import test_ranks as T
 from lammps_agglom.engine import entry, ranks as rk
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.flight import advance
+from lammps_agglom.lammps.lib import pack_gather
 comm = MPI.COMM_WORLD
 r, whole_up_to = comm.rank, int(sys.argv[2])
 t, p, cand, dt = T.busy_tables(Qh=6.0)
@@ -321,7 +323,7 @@ for step in range(T.NSTEPS):
         known = np.vstack([a for _, a in got])
         aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
         res, n, took, b = rk.resolve_on_ranks([rank], [owner[rank.rows] == r], contacts, aggs,
-                                              rank_work, p, whole_up_to, comm.allgather)
+                                              rank_work, p, whole_up_to, pack_gather(comm))
         want = entry.resolve(t, contacts, work, p)
         assert (res.code, res.impacts) == (want.code, want.impacts), step
         steps, tries, sent, impacts = steps + 1, tries + n, sent + b, impacts + want.impacts
