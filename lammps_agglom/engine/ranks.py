@@ -1,7 +1,7 @@
 """A rank's tables in the decomposed engine (issue 19, stage 1), and a step's working set
-filled from them and written back into them. numpy and transitional: the decomposed engine is
-to build a rank's rows from LAMMPS's per-atom arrays and the bodies' records, and to receive a
-set's rows packed instead of reading the other ranks' tables.
+selected, packed and made from them and written back into them. numpy and transitional, not
+on the run's path: a rank's first rows come from the replicated tables here (RankTables), and
+the decomposed engine is to build them from LAMMPS's per-atom arrays and the bodies' records.
 
     rank_set         the rows of a rank's tables (its own and ghost spheres and every body's
                      id sphere), from the replicated tables
