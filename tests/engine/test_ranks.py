@@ -287,7 +287,7 @@ sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
 import numpy as np
 from mpi4py import MPI
 import test_ranks as T
-from lammps_agglom.engine import entry, ranks as rk
+from lammps_agglom.engine import entry, ranks as rk, totals
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.lammps.lib import pack_gather
@@ -328,6 +328,14 @@ for step in range(T.NSTEPS):
         assert (res.code, res.impacts) == (want.code, want.impacts), step
         steps, tries, sent, impacts = steps + 1, tries + n, sent + b, impacts + want.impacts
     T.assert_rank_is_replicated(rank, t, (step, r))
+    # the step's totals: each rank's own live slots summed exactly, the sums added over ranks
+    own = np.flatnonzero((owner[rank.rows] == r) & (rank.tables.size[:len(rank)] > 0))
+    part = totals.partial_totals(rank.tables, own)
+    added = np.empty_like(part)
+    comm.Allreduce(part, added, op=MPI.SUM)
+    want = totals.totals_of(totals.partial_totals(t, np.flatnonzero(t.size > 0)))
+    got = totals.totals_of(added)
+    assert np.array_equal(got[0], want[0]) and got[1:] == want[1:], step
 out = comm.gather(dict(steps=steps, tries=tries, sent=sent, ghosts=ghosts, impacts=impacts,
                        rows=len(rank)))
 if r == 0:
@@ -340,7 +348,8 @@ if r == 0:
 def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to):
     """Under mpirun, one rank a process, each holding only its own rank's tables after step 0:
     every process's tables stay as the replicated resolution leaves them (asserted in each
-    process), with the same steps, tries and impacts on every process. whole_up_to 1: the
+    process), with the same steps, tries and impacts on every process, and the step's exact
+    totals (engine/totals.py) added over the processes are those of the replicated tables. whole_up_to 1: the
     retries are collective rounds that every process takes together."""
     tests = Path(__file__).resolve().parents[1]
     cmd = launch.mpirun([sys.executable, "-c", MPI_CARRIED, tests, whole_up_to], RANKS)

@@ -1,0 +1,78 @@
+"""A step's totals (momentum, kinetic energy, mass) as exact sums, the same double in whatever
+order and whatever partition over ranks the terms are summed (issue 19: once no table holds
+every slot, no rank can sum them in slot order as flight.kinetic_totals does).
+
+Every double is an integer multiple of 2^-OFFSET (2^-1126 leaves room for the trailing zeros
+of a subnormal's 53-bit integer mantissa). A sum is kept as NLIMBS int64 limbs of LIMB_BITS
+bits each, Σ limb_i 2^(LIMB_BITS i - OFFSET), every term adding at most 2^32 to each of
+three limbs: integer additions, so the limbs of any partition add up (an allreduce SUM) to
+the same integers, which `rounded` turns into the correctly rounded double of the exact sum
+(math.fsum's result). The limbs hold 2^30 terms before they could overflow.
+
+The terms are those of flight._sums, each computed in the same operations: a slot's
+momentum M V, its kinetic energy 0.5 M |V|^2 + 0.5 L . W (docs/model.md section 2) and its
+mass M. Only the order of the additions differs, so the exact sum differs from the slot-order
+sum by that sum's round-off (tests/engine/test_totals.py measures it).
+"""
+import numpy as np
+
+LIMB_BITS = 32
+OFFSET = 1126
+NLIMBS = (1024 - 53 + OFFSET) // LIMB_BITS + 3
+_MASK = (1 << LIMB_BITS) - 1
+NTOTALS = 5  # P (3 components), kinetic energy, mass
+
+
+def accumulate(x):
+    """The exact sum of the finite doubles x as (NLIMBS,) int64 limbs."""
+    x = np.asarray(x, dtype=np.float64).ravel()
+    if not np.all(np.isfinite(x)):
+        raise ValueError("totals.accumulate: a term is not finite")
+    m, e = np.frexp(np.abs(x))
+    M = np.ldexp(m, 53).astype(np.int64)  # x = ±M 2^(e - 53), M < 2^53, exactly
+    E = (e.astype(np.int64) - 53 + OFFSET)
+    limb, shift = E // LIMB_BITS, E % LIMB_BITS
+    sign = np.where(x < 0, -1, 1).astype(np.int64)
+    out = np.zeros(NLIMBS, dtype=np.int64)
+    # M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
+    # fits an int64 and is split at the limb boundary
+    for part, base in ((M & _MASK, limb), (M >> LIMB_BITS, limb + 1)):
+        v = part << shift
+        np.add.at(out, base, sign * (v & _MASK))
+        np.add.at(out, base + 1, sign * (v >> LIMB_BITS))
+    return out
+
+
+def rounded(limbs):
+    """The correctly rounded double of the sum the limbs hold (Python's integer division
+    rounds correctly)."""
+    value = 0
+    for i in range(len(limbs) - 1, -1, -1):
+        value = (value << LIMB_BITS) + int(limbs[i])
+    return value / (1 << OFFSET)
+
+
+def slot_terms(t, slots):
+    """(NTOTALS, n) the terms of the slots `slots` of tables t (live slots: size > 0), as
+    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M."""
+    M, V, W, L = t.M[slots], t.V[slots], t.W[slots], t.L[slots]
+    v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
+    ke = 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
+    return np.vstack([M * V[:, 0], M * V[:, 1], M * V[:, 2], ke, M])
+
+
+def partial_totals(t, slots):
+    """(NTOTALS, NLIMBS) int64: the exact sums of slot_terms over `slots`, to be added over
+    the ranks (each slot on one of them) and turned into totals by totals_of."""
+    terms = slot_terms(t, np.asarray(slots, dtype=np.int64))
+    return np.vstack([accumulate(row) for row in terms])
+
+
+def totals_of(limbs):
+    """(P (3,), kinetic energy, mass) from the added partial_totals: flight.kinetic_totals'
+    quantities, each the correctly rounded exact sum of its terms."""
+    v = [rounded(row) for row in limbs]
+    return np.array(v[:3]), v[3], v[4]
+
+
+__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "totals_of", "NLIMBS"]

@@ -1,0 +1,63 @@
+"""The step's totals as exact sums (engine/totals.py): the correctly rounded exact sum
+(math.fsum's), the same double whatever the order and the partition of the terms; against
+flight.kinetic_totals' slot-order sums, the difference is that sum's round-off."""
+import math
+
+import numpy as np
+import pytest
+
+from lammps_agglom.engine import totals
+from lammps_agglom.engine.flight import kinetic_totals
+
+from helpers import busy_tables
+
+
+def wide_doubles(rng, n):
+    """Doubles of both signs over the whole exponent range, with zeros and subnormals."""
+    x = rng.standard_normal(n) * np.exp2(rng.integers(-1070, 1000, n).astype(float))
+    x[rng.random(n) < 0.05] = 0.0
+    x[:3] = [5e-324, -2.5e-322, 1.5e-310]
+    return x
+
+
+@pytest.mark.parametrize("scale", ["wide", "narrow"])
+def test_the_sum_is_the_correctly_rounded_exact_sum_in_any_order_and_partition(scale):
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        x = wide_doubles(rng, 500) if scale == "wide" else rng.standard_normal(2000)
+        want = math.fsum(x)
+        assert totals.rounded(totals.accumulate(x)) == want
+        cut = np.sort(rng.integers(0, len(x), 3))
+        order = rng.permutation(len(x))
+        parts = [totals.accumulate(p) for p in np.split(x[order], cut)]
+        assert totals.rounded(np.sum(parts, axis=0)) == want
+
+
+def test_cancellation_is_exact():
+    x = np.array([1e300, 1.0, -1e300, 2.0 ** -1000, 3.0])
+    assert totals.rounded(totals.accumulate(x)) == 4.0 + 2.0 ** -1000 == math.fsum(x)
+
+
+def test_the_totals_of_a_busy_scene_split_over_ranks():
+    """The terms are kinetic_totals': added one by one in slot order they give its totals bit
+    for bit. The exact totals of all slots equal the sum of three ranks' partial totals, bit
+    for bit, and differ from the slot-order sums within those sums' round-off bound,
+    (n - 1) 2^-53 sum |term|."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    t.V[:] *= np.random.default_rng(3).standard_normal(t.V.shape)  # terms of both signs
+    live = np.flatnonzero(t.size > 0)
+    terms = totals.slot_terms(t, live)
+    Pk, kek, mtk = kinetic_totals(t)
+    in_order = [0.0] * totals.NTOTALS
+    for row in terms.T:
+        in_order = [a + b for a, b in zip(in_order, row)]
+    assert in_order == [*Pk, kek, mtk]
+    P, ke, mt = totals.totals_of(totals.partial_totals(t, live))
+    parts = [totals.partial_totals(t, live[r::3]) for r in range(3)]
+    P3, ke3, mt3 = totals.totals_of(np.sum(parts, axis=0))
+    assert np.array_equal(P, P3) and ke == ke3 and mt == mt3
+    exact = [*P, ke, mt]
+    for q, row in enumerate(terms):
+        assert exact[q] == math.fsum(row)
+        bound = (len(row) - 1) * 2.0 ** -53 * math.fsum(np.abs(row))
+        assert abs(exact[q] - in_order[q]) <= bound, q
