@@ -33,7 +33,7 @@ fill_from_ranks gives it through the tags.
 import numpy as np
 
 from .tables import FRAME_POOL, Tables, drop_frame, empty_tables, frame_row
-from .working import gather
+from .working import bonds_in_tag_order, gather
 
 # The fields a set's rows carry between a rank's tables and the set: per sphere and per slot,
 # those whose values are indices (translated through tags) and the rest; and a body's frame,
@@ -302,6 +302,7 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
                                "held whole already")
         whole = np.sort(np.append(whole, slot))
     work.energy[:] = sub.energy
+    bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
     return got, tries, sum(rank.write(w, spheres) for rank in ranks), sent
 
 

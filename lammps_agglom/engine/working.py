@@ -279,6 +279,26 @@ def gather(t, spheres, contacts, partial=None, into=None):
     return w, local
 
 
+def bonds_in_tag_order(w, spheres, rows):
+    """The bond lists of the rows `rows` of a working set w (whose rows are the spheres
+    `spheres`, tag - 1, sorted) put in increasing tag order, the order tables keep them in
+    (topology.insert_bond), before they are written back. insert_bond orders a list by index,
+    which in a set is the tag order only among the spheres the set holds: a sphere of a body
+    held in part keeps partners outside the set, encoded -2 - s, which sort before every row,
+    so a bond a merge adds to it may land before a partner of a smaller tag. Which bonds a
+    list holds is the same; only their order needs this (every walk of a list in order is of
+    a body held whole, whose partners are all in the set)."""
+    rows = np.asarray(rows, dtype=np.int64)
+    rows = rows[w.nbond[rows] > 1]
+    if len(rows) == 0:
+        return
+    b = w.bonds[rows].astype(np.int64)
+    key = np.where(b >= 0, spheres[np.clip(b, 0, len(spheres) - 1)], -2 - b)
+    key[b == -1] = np.iinfo(np.int64).max  # the unused slots stay last
+    w.bonds[rows] = np.take_along_axis(w.bonds[rows], np.argsort(key, axis=1, kind="stable"),
+                                       axis=1)
+
+
 def capacity(spheres, partial):
     """Rows a working set's tables need: one a sphere, and a frame pool of rows // 2 + 1
     (tables.empty_tables) that holds every body in the set. A body held whole has two spheres
@@ -432,6 +452,8 @@ class WorkingSet:
         self.steps += 1
         self.held += len(spheres)
         work.energy[:] = sub.energy
+        bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])] if logged
+                           else np.arange(len(spheres)))
         if logged:
             self.written += sum(_scatter_logged(wref, tref, spheres))
         else:
@@ -444,4 +466,5 @@ class WorkingSet:
 
 
 __all__ = ["members_of", "gather", "scatter", "scatter_logged", "capacity", "WorkingSet",
+           "bonds_in_tag_order",
            "WHOLE_UP_TO"]

@@ -18,7 +18,7 @@ from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
 from ..engine.tables import AUDIT_ON, REIMAGED
 from ..material import material_of
-from . import output, restart
+from . import check_ranks, output, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
 from .lib import AgglomError, comm_of, lmp_of, os_error_text, rank, say
@@ -71,6 +71,8 @@ class AgglomFix:
                 r.atoms = atom_views(self.lmp)
             moved, finite = entry.fly(r.tables, r.work, r.dt, *r.atoms)
             r.near.moved(moved)
+            r.moved = moved
+            check_ranks.fly(r)
             if not finite:
                 nonfinite_positions(r, self.lmp)
         except Exception as exc:
@@ -139,7 +141,9 @@ def fault_point(where, r, lmp):
     ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
     ranks: the tables are replicated) before the flight, for the non-finite checks;
     AGGLOM_FAULT=signal:<rank>:<step> notes a SIGTERM on that rank there, as its handler
-    would (lammps/run.py _on_signal), so that a test can stop a run at a chosen step."""
+    would (lammps/run.py _on_signal), so that a test can stop a run at a chosen step;
+    AGGLOM_FAULT=decomposed:<rank>:<step> changes one velocity of that rank's decomposed
+    tables by one ulp (with AGGLOM_CHECK_DECOMPOSED=1), which the check must find."""
     spec = r.fault  # Run reads AGGLOM_FAULT once
     if spec:
         w, rk, step = spec.split(":")
@@ -150,6 +154,9 @@ def fault_point(where, r, lmp):
         elif w == "signal" and where == "post_force":
             if int(rk) == r.rank and r.signal is None:
                 r.signal = "SIGTERM"
+        elif w == "decomposed" and where == "post_force":
+            if int(rk) == r.rank and r.decomposed is not None:
+                check_ranks.perturb(r)
         elif w == where and int(rk) == r.rank:
             raise RuntimeError(f"fault injected by AGGLOM_FAULT={spec}")
 
@@ -210,13 +217,17 @@ def post_force(ptr, vflag=0):
         r.failed_seen = True
         return
     err, r.pending_error = r.pending_error, None
-    contacts = None
+    contacts = near = None
     try:
         refresh_candidates(lmp, r)
         if err is None:
             fault_point("post_force", r, lmp)  # a rank that fails here still joins the gather
             if r.nranks > 1:  # this rank's touching pairs, from its own candidates
-                contacts = entry.touching(r.tables, r.work, r.near.pairs(r.tables, r.cand))
+                near = r.near.pairs(r.tables, r.cand)
+                if r.decomposed_on:
+                    near = near.copy()  # the decomposed check's candidates, after the gather
+                    check_ranks.start(lmp, r)  # local: before the replicated tables resolve
+                contacts = entry.touching(r.tables, r.work, near)
     except Exception as exc:
         err = err or error_text(exc)
     if r.nranks > 1:
@@ -249,9 +260,18 @@ def post_force(ptr, vflag=0):
                 r.islands.add(shares)
             except Exception as exc:
                 err = error_text(exc)
+    checked = None
+    if err is None and r.decomposed_on and r.nranks > 1:
+        # every rank agreed on no error so far: the decomposed check's collectives
+        try:
+            checked = check_ranks.step(lmp, r, near)
+        except Exception as exc:
+            err = error_text(exc)
     if err is None:
         try:
-            _post_force(lmp, r, contacts, res)
+            res = _post_force(lmp, r, contacts, res)
+            if checked is not None:
+                check_ranks.compare(r, checked, contacts, res)
         except Exception as exc:
             err = error_text(exc)
     err = agree(r, err)
@@ -285,13 +305,15 @@ def refresh_candidates(lmp, r):
     if r.cand is None or nbuild != r.nbuild:
         rebuild_candidates(lmp, r)
         r.nbuild = nbuild
+        r.rebuilt = True  # the decomposed check's reneighbouring (check_ranks.step)
         r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
 
 
 def _post_force(lmp, r, contacts=None, res=None):
     """The step's contacts resolved and its outputs; contacts: the touching pairs of all
     ranks, merged (np > 1), or None: the candidates are this one rank's, all of them; res:
-    the StepResult of a resolution divided by islands (post_force), or None."""
+    the StepResult of a resolution divided by islands (post_force), or None. Returns the
+    step's StepResult."""
     t = r.tables
     opts = r.opts
     if r.pending is not None and r.rank == 0:
@@ -312,6 +334,8 @@ def _post_force(lmp, r, contacts=None, res=None):
         if t.count[REIMAGED] != r.reimaged_seen:
             entry.apply_image_changes(t, r.work, lmp.numpy.extract_atom("id"),
                                       lmp.numpy.extract_atom("image"), lmp.extract_global("nlocal"))
+            if r.decomposed is not None:  # the decomposed check compares its own with them
+                r.images_applied = check_ranks.image_changes(t)
             t.imgdelta[:] = 0
             r.reimaged_seen = t.count[REIMAGED]
         r.ke = res.ke - 0.5 * np.dot(res.P, res.P) / res.mass
@@ -335,6 +359,7 @@ def _post_force(lmp, r, contacts=None, res=None):
             r.pending = restart.snapshot(r, step)
     if step % opts.thermo_every == 0:
         output.progress(r, step)  # a line beside the thermo row, never inside it
+    return res
 
 
 # thermo columns (python-style variables) and the stop test (fix halt)

@@ -138,6 +138,10 @@ def summary(run, step):
         # the bookkeeping audit (engine/audit.py): records audited, exact checks failed, the
         # largest relative deviations from the records rebuilt from their members
         out["record_audit"] = {name: float(v) for name, v in zip(AUDIT_NAMES[1:], t.audit[1:])}
+    if run.decomposed is not None:
+        # AGGLOM_CHECK_DECOMPOSED=1 (engine/decomposed.py): rank 0's figures of the decomposed
+        # engine that ran beside the replicated tables, every step checked against them
+        out["decomposed_check"] = run.decomposed.figures()
     if opts.check_energy:
         en = run.work.energy  # the energy check's totals (engine/entry.py Work)
         out.update(energy_checked_impacts=int(en[0]), energy_rises=int(en[1]),

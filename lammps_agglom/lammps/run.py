@@ -15,6 +15,8 @@ import os
 import signal
 import sys
 
+from ..engine.decomposed import DECOMPOSED_ENV
+
 _current = None  # the live Run of this process, or None
 
 
@@ -86,6 +88,13 @@ class Run:
         self.rebuilds = 0
         self.fallbacks = 0
         self.islands = IslandTally()  # the resolutions divided by islands (np > 1)
+        # np > 1 with AGGLOM_CHECK_DECOMPOSED=1: the decomposed engine's rank tables run
+        # beside the replicated ones and checked each step (engine/decomposed.py RankEngine)
+        self.decomposed = None
+        self.decomposed_on = os.environ.get(DECOMPOSED_ENV, "0") == "1"
+        self.rebuilt = False         # LAMMPS reneighboured since the decomposed check last saw it
+        self.moved = 0.0             # the replicated flight's bound on the distance moved
+        self.images_applied = None   # the image changes passed on this step, for the check
         self.obs = None              # observables cache (output.observables)
         self.max_size = 0            # the largest aggregate seen at a history row (rank 0)
         self.progress_at = None      # (wall, step) of the last progress line (output.progress)

@@ -17,6 +17,7 @@ import pytest
 
 from lammps_agglom import launch
 from lammps_agglom.engine import entry, ranks as rk, state, working
+from lammps_agglom.engine.decomposed import differences
 from lammps_agglom.engine.contacts import near_pairs, touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.engine.tables import LOG_ON, Tables
@@ -53,28 +54,10 @@ def rank_tables(t, pairs, owner):
 
 
 def assert_rank_is_replicated(rank, t, where):
-    """Every row the rank holds as the replicated tables hold that sphere and slot (index
-    fields as as_rows gives them for the rank's rows; an unused slot's fields are not read;
-    a plain frame keeps Q alone, Tables.plain), and every body's record."""
-    rows, r = rank.rows, rank.tables
-    n = len(rows)
-    for f in rk.SPHERE_VALUES:
-        assert np.array_equal(getattr(r, f)[:n], getattr(t, f)[rows]), (where, f)
-    for f in rk.SPHERE_INDICES:
-        assert np.array_equal(getattr(r, f)[:n], rk.as_rows(getattr(t, f)[rows], rows)), \
-            (where, f)
-    live = t.size[rows] > 0
-    for f in rk.SLOT_VALUES:
-        assert np.array_equal(getattr(r, f)[:n][live], getattr(t, f)[rows][live]), (where, f)
-    for f in rk.SLOT_INDICES:
-        assert np.array_equal(getattr(r, f)[:n][live],
-                              rk.as_rows(getattr(t, f)[rows], rows)[live]), (where, f)
-    bodies = np.flatnonzero(t.size[rows] >= 2)
-    assert set(rows[bodies]) == set(np.flatnonzero(t.size >= 2)), where  # every body
-    for f in rk.FRAME_FIELDS:
-        b = bodies if f == "Q" else bodies[~t.plain[rows[bodies]]]
-        assert np.array_equal(getattr(r, f)[r.frame[b]], getattr(t, f)[t.frame[rows[b]]]), \
-            (where, f)
+    """Every row the rank holds as the replicated tables hold that sphere and slot, and every
+    body's record (engine/decomposed.py differences, which the run's check uses too)."""
+    bad = differences(rank, t)
+    assert not bad, (where, bad)
 
 
 def step_pairs(t, cand, near):

@@ -96,3 +96,25 @@ def test_a_try_that_needs_a_body_held_whole_already_raises(monkeypatch):
         for _ in range(NSTEPS):
             advance(t, dt)
             sets.resolve(t, entry.touching(t, work, cand).copy(), work, p)
+
+
+def test_bond_lists_written_back_are_in_tag_order():
+    """A sphere of a body held in part keeps partners outside the set (encoded -2 - s), which
+    sort before every row: a bond a merge adds by index (topology.insert_bond) can land before
+    a partner of a smaller tag. bonds_in_tag_order puts each list in the tables' order again
+    before the write-back: by tag, the unused slots last. (The decomposed check of an np 2
+    run, tests/lammps/test_decomposed.py, met such a list at its step 185 before it.)"""
+    from lammps_agglom.engine.tables import empty_tables
+    spheres = np.array([2, 6, 8, 11])  # the set's rows, tag - 1, sorted
+    w = empty_tables(4, 4, np.ones(3))
+    w.bonds[:] = -1
+    # row 1 (sphere 6): partner 9 outside the set, then row 0 (sphere 2) added by a merge
+    w.bonds[1, :2], w.nbond[1] = [-2 - 9, 0], 2
+    # row 3 (sphere 11): outside partners 30 and 1, and row 2 (sphere 8)
+    w.bonds[3, :3], w.nbond[3] = [-2 - 30, -2 - 1, 2], 3
+    # row 2 (sphere 8): already in order
+    w.bonds[2, :2], w.nbond[2] = [0, 3], 2
+    working.bonds_in_tag_order(w, spheres, np.array([1, 2, 3]))
+    assert w.bonds[1].tolist() == [0, -2 - 9, -1, -1]          # tags 2, 9
+    assert w.bonds[3].tolist() == [-2 - 1, 2, -2 - 30, -1]     # tags 1, 8, 30
+    assert w.bonds[2].tolist() == [0, 3, -1, -1]

@@ -1,0 +1,201 @@
+"""One rank's part of the decomposed engine (issue 19, stage 1), run beside the replicated
+tables in an np > 1 run and checked against them at every step: the rank's tables carried
+under LAMMPS's own decomposition (its owned and ghost atoms, its migration at each
+reneighbouring, its neighbor list's candidates), each step flown, its touching pairs found
+and the step resolved through resolve_on_ranks, with every process holding only its own
+rank's tables. The check is what stands between the carried tables and the run's path:
+every row they hold, the bound on the distance moved, the touching pairs of all ranks and
+the step's impacts must be the replicated tables', bit for bit (docs/engine.md, "The
+decomposed engine checked in the run").
+
+    DECOMPOSED_ENV   =1 in a run's environment turns the check on (np > 1)
+    RankEngine       the rank's tables and its calls: start, reneighbour, fly, step,
+                     differences; the figures of the summary's `decomposed_check` block
+    differences      the fields in which a rank's tables differ from the replicated tables
+
+The collectives are mpi4py's on the communicator given; the packed rows of a step's set go
+through the `pack_allgather` given (lammps/lib.py pack_gather: Allgatherv, no pickling).
+"""
+import numpy as np
+
+from . import ranks as rk
+from . import totals as exact
+from .contacts import touching
+from .flight import advance
+from .working import WHOLE_UP_TO
+
+DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
+
+
+class RankEngine:
+    """One rank's tables (ranks.RankTables) carried through a LAMMPS run, and what they cost.
+
+    comm            the run's mpi4py communicator; pack_allgather: the packs' collective
+    work            an entry.Work of the run's kernel: its kind and the energy check's totals
+    rank            the RankTables (None before start)
+    own             (sorted) the spheres (tag - 1) this rank owns as of LAMMPS's last
+                    reneighbouring: its local atoms
+    moved           the bound on the distance this rank's rows moved in the step's flight
+                    (None: no flight since the start or the last step)
+    Figures (this rank's): steps, resolved (steps with touching pairs), tries, ghosts (rows
+    taken at reneighbourings), new_bodies (id rows taken from sets), rows_max, packed
+    (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
+    (rows this rank packed for others at reneighbourings), ke_rel_max and mass_rel_max (the
+    largest relative difference of the exact totals from the replicated slot-order ones).
+    """
+
+    def __init__(self, comm, pack_allgather, work, whole_up_to=WHOLE_UP_TO):
+        self.comm, self.pack_allgather, self.work = comm, pack_allgather, work
+        self.whole_up_to = int(whole_up_to)
+        self.rank = None
+        self.own = np.zeros(0, dtype=np.int64)
+        self.moved = None
+        self.steps = self.resolved = self.tries = self.ghosts = self.new_bodies = 0
+        self.rows_max = self.packed = self.packed_max = self.asked = 0
+        self.ke_rel_max = self.mass_rel_max = 0.0
+        self.exact = None  # the last step's exact totals (P, ke, mass)
+
+    def start(self, t, own, ghosts):
+        """The first rows, from the replicated tables t (transitional: own and ghost spheres,
+        tag - 1, and every body's id sphere)."""
+        self.own = np.unique(np.asarray(own, dtype=np.int64))
+        self.rank = rk.RankTables(t, np.union1d(self.own, np.asarray(ghosts, dtype=np.int64)))
+        self.rows_max = max(self.rows_max, len(self.rank))
+
+    def reneighbour(self, own, ghosts):
+        """After LAMMPS's reneighbouring (collective): the spheres this rank now owns and its
+        ghosts (tag - 1). The rows it lacks are asked of the rank that owned each sphere
+        before (it holds the row, current: every rank writes every set's rows it holds),
+        one allgather of the asks and one alltoall of the packed rows; then the rows no
+        sphere needs any more are dropped (RankTables.keep). Returns the rows taken."""
+        own = np.unique(np.asarray(own, dtype=np.int64))
+        need = np.union1d(own, np.asarray(ghosts, dtype=np.int64))
+        lacking = need[rk.as_rows(need, self.rank.rows) < 0]
+        asks = self.comm.allgather(lacking)
+        answers = [rk.pack_rows(self.rank, a[np.isin(a, self.own)]) for a in asks]
+        self.asked += sum(len(pk[0]) for q, pk in enumerate(answers) if q != self.comm.rank)
+        packs = [pk for pk in self.comm.alltoall(answers) if len(pk[0])]
+        got = sum(len(pk[0]) for pk in packs)
+        if got != len(lacking):
+            raise RuntimeError(f"decomposed check: {len(lacking) - got} of the rows a rank "
+                               "lacked after a reneighbouring had no owner to give them")
+        self.rank.take_packed(packs)
+        self.rank.keep(need)
+        self.own = own
+        self.ghosts += got
+        self.rows_max = max(self.rows_max, len(self.rank))
+        return got
+
+    def fly(self, dt):
+        """Free flight of every row over dt (s), as the replicated flight (flight.advance);
+        this rank's bound on the distance moved is kept for step's reduction."""
+        self.moved = advance(self.rank.tables, dt)
+
+    def flown(self):
+        """Whether the rows have flown since the last step (not at the step they started)."""
+        return self.moved is not None
+
+    def step(self, pairs, p):
+        """The step (collective): the bound on the distance moved reduced over the ranks, the
+        touching pairs among this rank's candidate `pairs` (tag - 1, rows it holds) found in
+        its tables, every rank's gathered with their spheres' aggregates and merged, and
+        resolved through resolve_on_ranks (every rank resolves the same set), then the exact
+        totals of the live slots, each summed by the rank that owns its id sphere and added
+        over the ranks (totals.py), under the packed parameters p. Returns (moved (None where the rows have not flown since they started), contacts (tag - 1), the set's StepResult or None,
+        (P, ke, mass) exact, the image-flag changes of the rank's own spheres: (tag - 1,
+        (k, 3) changes) in row order)."""
+        from . import entry
+        from mpi4py import MPI
+        rank, comm = self.rank, self.comm
+        moved = comm.allreduce(-1.0 if self.moved is None else self.moved, op=MPI.MAX)
+        moved = None if moved < 0.0 else moved
+        self.moved = None
+        local = rk.as_rows(np.asarray(pairs, dtype=np.int64), rank.rows)
+        if np.any(local < 0):
+            raise RuntimeError("decomposed check: a candidate pair names a sphere the rank "
+                               "holds no row of")
+        out = np.zeros_like(local)
+        found = rank.rows[out[:touching(rank.tables, local, out)]]
+        ends = found.ravel()
+        aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows)], rank.rows)
+        got = comm.allgather((found, np.column_stack([ends, aggs_here])))
+        contacts = entry.merged_pairs([f for f, _ in got], 0)
+        res = None
+        self.steps += 1
+        if len(contacts):
+            known = np.vstack([a for _, a in got])
+            aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
+            mine = np.isin(rank.rows, self.own)
+            res, tries, took, sent = rk.resolve_on_ranks(
+                [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to, self.pack_allgather)
+            self.resolved += 1
+            self.tries += tries
+            self.new_bodies += took
+            self.packed += sent
+            self.packed_max = max(self.packed_max, sent)
+            self.rows_max = max(self.rows_max, len(rank))
+        n = len(rank)
+        own = np.isin(rank.rows, self.own)
+        # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
+        # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
+        # clears the replicated tables'
+        moved_img = np.flatnonzero(own & np.any(rank.tables.imgdelta[:n] != 0, axis=1))
+        images = (rank.rows[moved_img], rank.tables.imgdelta[moved_img].copy())
+        rank.tables.imgdelta[:n] = 0
+        live = np.flatnonzero(own & (rank.tables.size[:n] > 0))
+        part = exact.partial_totals(rank.tables, live)
+        added = np.empty_like(part)
+        comm.Allreduce(part, added, op=MPI.SUM)
+        self.exact = exact.totals_of(added)
+        return moved, contacts, res, self.exact, images
+
+    def compare_totals(self, P, ke, mass):
+        """The replicated slot-order totals of the step (flight.kinetic_totals) against the
+        exact ones: their relative difference kept (the figures)."""
+        _, eke, emass = self.exact
+        self.ke_rel_max = max(self.ke_rel_max, abs(eke - ke) / abs(ke) if ke else 0.0)
+        self.mass_rel_max = max(self.mass_rel_max, abs(emass - mass) / mass if mass else 0.0)
+
+    def figures(self):
+        """The summary's `decomposed_check` block (this rank's figures)."""
+        return dict(steps=self.steps, resolved_steps=self.resolved, tries=self.tries,
+                    ghosts_taken=self.ghosts, new_body_rows=self.new_bodies,
+                    rows_asked_by_others=self.asked, rows_max=self.rows_max,
+                    rows=len(self.rank) if self.rank is not None else 0,
+                    packed_bytes=self.packed, packed_bytes_max=self.packed_max,
+                    ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max)
+
+
+def differences(rank, t):
+    """The fields in which the rank's tables differ from the replicated tables t on the rows
+    the rank holds (index fields as as_rows gives them for its rows; an unused slot's fields
+    are not compared; a plain frame keeps Q alone, Tables.plain), and whether it holds every
+    body: a list of names, empty when they agree bit for bit."""
+    rows, r = rank.rows, rank.tables
+    n = len(rows)
+    bad = []
+    for f in rk.SPHERE_VALUES:
+        if not np.array_equal(getattr(r, f)[:n], getattr(t, f)[rows]):
+            bad.append(f)
+    for f in rk.SPHERE_INDICES:
+        if not np.array_equal(getattr(r, f)[:n], rk.as_rows(getattr(t, f)[rows], rows)):
+            bad.append(f)
+    live = t.size[rows] > 0
+    for f in rk.SLOT_VALUES:
+        if not np.array_equal(getattr(r, f)[:n][live], getattr(t, f)[rows][live]):
+            bad.append(f)
+    for f in rk.SLOT_INDICES:
+        if not np.array_equal(getattr(r, f)[:n][live],
+                              rk.as_rows(getattr(t, f)[rows], rows)[live]):
+            bad.append(f)
+    bodies = np.flatnonzero(t.size[rows] >= 2)
+    if len(bodies) != int(np.count_nonzero(t.size >= 2)):
+        bad.append("bodies held")
+    for f in rk.FRAME_FIELDS:
+        b = bodies if f == "Q" else bodies[~t.plain[rows[bodies]]]
+        if not np.array_equal(getattr(r, f)[r.frame[b]], getattr(t, f)[t.frame[rows[b]]]):
+            bad.append(f)
+    return bad
+
+
+__all__ = ["DECOMPOSED_ENV", "RankEngine", "differences"]
