@@ -41,7 +41,8 @@ class RankEngine:
     taken at reneighbourings), new_bodies (id rows taken from sets), rows_max, packed
     (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
     (rows this rank packed for others at reneighbourings), ke_rel_max and mass_rel_max (the
-    largest relative difference of the exact totals from the replicated slot-order ones).
+    largest relative difference of the exact totals from the replicated slot-order ones),
+    printed_checked (steps whose slot-order totals gathered on rank 0 were compared).
     """
 
     def __init__(self, comm, pack_allgather, work, whole_up_to=WHOLE_UP_TO):
@@ -53,6 +54,7 @@ class RankEngine:
         self.steps = self.resolved = self.tries = self.ghosts = self.new_bodies = 0
         self.rows_max = self.packed = self.packed_max = self.asked = 0
         self.ke_rel_max = self.mass_rel_max = 0.0
+        self.printed_checked = 0  # steps whose gathered slot-order totals were compared
         self.exact = None  # the last step's exact totals (P, ke, mass)
 
     def start(self, t, own, ghosts):
@@ -103,7 +105,9 @@ class RankEngine:
         totals of the live slots, each summed by the rank that owns its id sphere and added
         over the ranks (totals.py), under the packed parameters p. Returns (moved (None where the rows have not flown since they started), contacts (tag - 1), the set's StepResult or None,
         (P, ke, mass) exact, the image-flag changes of the rank's own spheres: (tag - 1,
-        (k, 3) changes) in row order)."""
+        (k, 3) changes) in row order, and at a step with touching pairs the slot-order
+        totals of every rank's live slots added on rank 0 (totals.slot_order_sums), else
+        None)."""
         from . import entry
         from mpi4py import MPI
         rank, comm = self.rank, self.comm
@@ -147,7 +151,16 @@ class RankEngine:
         added = np.empty_like(part)
         comm.Allreduce(part, added, op=MPI.SUM)
         self.exact = exact.totals_of(added)
-        return moved, contacts, res, self.exact, images
+        printed = None
+        if len(contacts):
+            # the printed totals' way (docs/engine.md, Decisions): every rank's live slots and
+            # their terms to rank 0, added there in slot order
+            got = comm.gather((rank.rows[live], exact.slot_terms(rank.tables, live)), root=0)
+            if comm.rank == 0:
+                printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
+                                                np.hstack([x for _, x in got]))
+            printed = comm.bcast(printed, root=0)
+        return moved, contacts, res, self.exact, images, printed
 
     def compare_totals(self, P, ke, mass):
         """The replicated slot-order totals of the step (flight.kinetic_totals) against the
@@ -163,7 +176,8 @@ class RankEngine:
                     rows_asked_by_others=self.asked, rows_max=self.rows_max,
                     rows=len(self.rank) if self.rank is not None else 0,
                     packed_bytes=self.packed, packed_bytes_max=self.packed_max,
-                    ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max)
+                    ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max,
+                    slot_order_totals_checked=self.printed_checked)
 
 
 def differences(rank, t):

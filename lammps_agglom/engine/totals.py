@@ -68,6 +68,20 @@ def partial_totals(t, slots):
     return np.vstack([accumulate(row) for row in terms])
 
 
+def slot_order_sums(slots, terms):
+    """(P (3,), kinetic energy, mass): the terms (slot_terms' rows, (NTOTALS, n)) of the live
+    slots `slots` (in any order: every rank's, gathered where a value is printed) added one
+    after another from zero in increasing slot order, as flight.kinetic_totals adds them: its
+    values bit for bit, whatever partition the terms came from (np.cumsum adds in sequence;
+    a sum would add pairwise)."""
+    slots = np.asarray(slots, dtype=np.int64)
+    if len(slots) == 0:
+        return np.zeros(3), 0.0, 0.0
+    order = np.argsort(slots, kind="stable")
+    v = np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
+    return v[:3].copy(), float(v[3]), float(v[4])
+
+
 def totals_of(limbs):
     """(P (3,), kinetic energy, mass) from the added partial_totals: flight.kinetic_totals'
     quantities, each the correctly rounded exact sum of its terms."""
@@ -75,4 +89,5 @@ def totals_of(limbs):
     return np.array(v[:3]), v[3], v[4]
 
 
-__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "totals_of", "NLIMBS"]
+__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "totals_of",
+           "slot_order_sums", "NLIMBS"]

@@ -59,11 +59,12 @@ def step(lmp, r, pairs):
 
 def compare(r, got, contacts, res):
     """After the replicated resolution of the step: its bound, touching pairs (contacts,
-    merged, tag - 1), impacts (res, its StepResult) and every row the rank holds must be the
-    decomposed engine's (got, step's return), bit for bit; the exact totals' difference from
-    the slot-order ones is kept. Raises on a difference, naming it."""
+    merged, tag - 1), impacts (res, its StepResult), its totals (the slot-order sums of every
+    rank's live slots gathered on rank 0) and every row the rank holds must be the decomposed
+    engine's (got, step's return), bit for bit; the exact totals' difference from the
+    slot-order ones is kept. Raises on a difference, naming it."""
     d = r.decomposed
-    moved, mine, sub, _, images = got
+    moved, mine, sub, _, images, printed = got
     want_images, r.images_applied = r.images_applied, None
     if want_images is None:
         want_images = image_changes(r.tables)  # none pending: the step made no image change
@@ -79,6 +80,11 @@ def compare(r, got, contacts, res):
         bad.append(f"touching pairs ({len(mine)} against {len(want)})")
     if res is not None and sub is not None and (sub.code, sub.impacts) != (res.code, res.impacts):
         bad.append(f"impacts {sub.impacts} against {res.impacts}")
+    if res is not None and res.impacts and printed is not None:
+        P, ke, mass = printed
+        if not (np.array_equal(P, res.P) and ke == res.ke and mass == res.mass):
+            bad.append("slot-order totals gathered on rank 0")
+        d.printed_checked += 1
     bad += differences(d.rank, r.tables)
     if bad:
         step = r.fix.lmp.extract_global("ntimestep")

@@ -61,3 +61,20 @@ def test_the_totals_of_a_busy_scene_split_over_ranks():
         assert exact[q] == math.fsum(row)
         bound = (len(row) - 1) * 2.0 ** -53 * math.fsum(np.abs(row))
         assert abs(exact[q] - in_order[q]) <= bound, q
+
+
+def test_slot_order_sums_from_any_partition_are_kinetic_totals():
+    """The printed totals of the decomposed engine (docs/engine.md, Decisions): the live slots'
+    terms from three "ranks", gathered in any order, added in slot order: kinetic_totals'
+    values bit for bit."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    t.V[:] *= np.random.default_rng(5).standard_normal(t.V.shape)
+    live = np.flatnonzero(t.size > 0)
+    Pk, kek, mtk = kinetic_totals(t)
+    order = np.random.default_rng(6).permutation(len(live))
+    parts = [live[order][r::3] for r in range(3)]
+    slots = np.concatenate(parts)
+    terms = np.hstack([totals.slot_terms(t, s) for s in parts])
+    P, ke, mt = totals.slot_order_sums(slots, terms)
+    assert np.array_equal(P, Pk) and ke == kek and mt == mtk
+    assert totals.slot_order_sums(np.zeros(0, dtype=np.int64), np.zeros((5, 0)))[1] == 0.0

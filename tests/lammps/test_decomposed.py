@@ -42,7 +42,10 @@ def test_the_decomposed_engine_reproduces_the_replicated_run(lmp_run, monkeypatc
     assert d["ghosts_taken"] > 0 and d["rows_asked_by_others"] > 0
     assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere
     assert d["packed_bytes"] > 0
-    # the exact totals against the slot-order ones: their round-off only
+    # the totals as printed (every rank's live slots added on rank 0 in slot order) are the
+    # replicated ones bit for bit at every step with impacts; the exact totals differ from them
+    # by the slot-order sum's round-off only
+    assert d["slot_order_totals_checked"] > d["steps"] // 2
     assert 0.0 <= d["ke_rel_diff_max"] < 1e-12 and 0.0 <= d["mass_rel_diff_max"] < 1e-12
 
 
