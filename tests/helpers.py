@@ -280,6 +280,21 @@ def results_of(summary, not_results):
     return out
 
 
+GOLDEN = ROOT / "tests" / "data" / "golden"
+
+
+def golden_scenes():
+    """{name: its -var values} of tests/data/golden/scenes.txt, in the file's order."""
+    out = {}
+    for line in (GOLDEN / "scenes.txt").read_text().splitlines():
+        if not line.strip():
+            continue
+        name, *args = line.split()
+        assert all(args[k] == "-var" for k in range(0, len(args), 3)), line
+        out[name] = {args[k + 1]: args[k + 2] for k in range(0, len(args), 3)}
+    return out
+
+
 def assert_recorded_summary(got, want, not_results=("wall_seconds", "ranks")):
     """Every key of a recorded summary `want` has its value in `got` (but the keys in
     not_results); new keys are allowed, in the `scene` block too (tests/data/golden/README.md)."""

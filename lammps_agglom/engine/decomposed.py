@@ -55,7 +55,7 @@ class RankEngine:
         self.rows_max = self.packed = self.packed_max = self.asked = 0
         self.ke_rel_max = self.mass_rel_max = 0.0
         self.printed_checked = 0  # steps whose gathered slot-order totals were compared
-        self.exact = None  # the last step's exact totals (P, ke, mass)
+        self.exact = None  # the exact totals (P, ke, mass) of the last step with touching pairs
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
@@ -93,21 +93,17 @@ class RankEngine:
         this rank's bound on the distance moved is kept for step's reduction."""
         self.moved = advance(self.rank.tables, dt)
 
-    def flown(self):
-        """Whether the rows have flown since the last step (not at the step they started)."""
-        return self.moved is not None
-
     def step(self, pairs, p):
         """The step (collective): the bound on the distance moved reduced over the ranks, the
         touching pairs among this rank's candidate `pairs` (tag - 1, rows it holds) found in
         its tables, every rank's gathered with their spheres' aggregates and merged, and
-        resolved through resolve_on_ranks (every rank resolves the same set), then the exact
-        totals of the live slots, each summed by the rank that owns its id sphere and added
-        over the ranks (totals.py), under the packed parameters p. Returns (moved (None where the rows have not flown since they started), contacts (tag - 1), the set's StepResult or None,
-        (P, ke, mass) exact, the image-flag changes of the rank's own spheres: (tag - 1,
-        (k, 3) changes) in row order, and at a step with touching pairs the slot-order
-        totals of every rank's live slots added on rank 0 (totals.slot_order_sums), else
-        None)."""
+        resolved through resolve_on_ranks (every rank resolves the same set) under the packed
+        parameters p; at such a step also the totals of the live slots: exact (totals.py, each
+        slot summed by the rank that owns its id sphere and added over the ranks; kept as
+        self.exact) and in slot order on rank 0 (totals.slot_order_sums), as they are to be
+        printed. Returns (moved, None where the rows have not flown since they started;
+        contacts, tag - 1; the set's StepResult or None; the image-flag changes of the rank's
+        own spheres, (tag - 1, (k, 3) changes) in row order; the slot-order totals or None)."""
         from . import entry
         from mpi4py import MPI
         rank, comm = self.rank, self.comm
@@ -124,9 +120,11 @@ class RankEngine:
         aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows)], rank.rows)
         got = comm.allgather((found, np.column_stack([ends, aggs_here])))
         contacts = entry.merged_pairs([f for f, _ in got], 0)
-        res = None
         self.steps += 1
-        if len(contacts):
+        t = rank.tables
+        res, printed = None, None
+        images = (np.zeros(0, dtype=np.int64), t.imgdelta[:0].copy())
+        if len(contacts):  # only a step with touching pairs changes rows, images and totals
             known = np.vstack([a for _, a in got])
             aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
             mine = np.isin(rank.rows, self.own)
@@ -138,29 +136,27 @@ class RankEngine:
             self.packed += sent
             self.packed_max = max(self.packed_max, sent)
             self.rows_max = max(self.rows_max, len(rank))
-        n = len(rank)
-        own = np.isin(rank.rows, self.own)
-        # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
-        # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
-        # clears the replicated tables'
-        moved_img = np.flatnonzero(own & np.any(rank.tables.imgdelta[:n] != 0, axis=1))
-        images = (rank.rows[moved_img], rank.tables.imgdelta[moved_img].copy())
-        rank.tables.imgdelta[:n] = 0
-        live = np.flatnonzero(own & (rank.tables.size[:n] > 0))
-        part = exact.partial_totals(rank.tables, live)
-        added = np.empty_like(part)
-        comm.Allreduce(part, added, op=MPI.SUM)
-        self.exact = exact.totals_of(added)
-        printed = None
-        if len(contacts):
+            t, n = rank.tables, len(rank)  # the write-back may have grown the tables
+            own = np.isin(rank.rows, self.own)
+            # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
+            # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
+            # clears the replicated tables'
+            moved_img = np.flatnonzero(own & np.any(t.imgdelta[:n] != 0, axis=1))
+            images = (rank.rows[moved_img], t.imgdelta[moved_img].copy())
+            t.imgdelta[:n] = 0
+            live = np.flatnonzero(own & (t.size[:n] > 0))
+            part = exact.partial_totals(t, live)
+            added = np.empty_like(part)
+            comm.Allreduce(part, added, op=MPI.SUM)
+            self.exact = exact.totals_of(added)
             # the printed totals' way (docs/engine.md, Decisions): every rank's live slots and
             # their terms to rank 0, added there in slot order
-            got = comm.gather((rank.rows[live], exact.slot_terms(rank.tables, live)), root=0)
+            got = comm.gather((rank.rows[live], exact.slot_terms(t, live)), root=0)
             if comm.rank == 0:
                 printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
                                                 np.hstack([x for _, x in got]))
             printed = comm.bcast(printed, root=0)
-        return moved, contacts, res, self.exact, images, printed
+        return moved, contacts, res, images, printed
 
     def compare_totals(self, P, ke, mass):
         """The replicated slot-order totals of the step (flight.kinetic_totals) against the

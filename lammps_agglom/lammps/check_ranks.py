@@ -64,7 +64,7 @@ def compare(r, got, contacts, res):
     engine's (got, step's return), bit for bit; the exact totals' difference from the
     slot-order ones is kept. Raises on a difference, naming it."""
     d = r.decomposed
-    moved, mine, sub, _, images, printed = got
+    moved, mine, sub, images, printed = got
     want_images, r.images_applied = r.images_applied, None
     if want_images is None:
         want_images = image_changes(r.tables)  # none pending: the step made no image change

@@ -8,21 +8,12 @@ import json
 
 import pytest
 
-from helpers import ROOT, assert_recorded_summary
+from helpers import GOLDEN, assert_recorded_summary, golden_scenes
 
-GOLDEN = ROOT / "tests" / "data" / "golden"
-SCENES = [line.split() for line in (GOLDEN / "scenes.txt").read_text().splitlines() if line.strip()]
+SCENES = golden_scenes()
 NOT_RESULTS = {"wall_seconds", "ranks"}
 
 pytestmark = pytest.mark.lammps
-
-
-def _vars(args):
-    out = {}
-    for k in range(0, len(args), 3):
-        assert args[k] == "-var", args
-        out[args[k + 1]] = args[k + 2]
-    return out
 
 
 def _thermo(text):
@@ -39,9 +30,9 @@ def _thermo(text):
 
 
 @pytest.mark.parametrize("np_", [1, pytest.param(2, marks=pytest.mark.mpi)])
-@pytest.mark.parametrize("scene", SCENES, ids=[s[0] for s in SCENES])
-def test_outputs_are_byte_identical_to_the_recorded_ones(lmp_run, scene, np_):
-    name, variables = scene[0], _vars(scene[1:])
+@pytest.mark.parametrize("name", list(SCENES))
+def test_outputs_are_byte_identical_to_the_recorded_ones(lmp_run, name, np_):
+    variables = SCENES[name]
     _, summary = lmp_run("agglom.in", variables, np=np_)
     history = (lmp_run.dir / "history.csv").read_bytes()
     assert history == (GOLDEN / f"{name}.history.csv").read_bytes()

@@ -12,17 +12,11 @@ import pytest
 
 from lammps_agglom.engine.decomposed import DECOMPOSED_ENV
 
-from helpers import ROOT, assert_recorded_summary
+from helpers import GOLDEN, assert_recorded_summary, golden_scenes
 
-GOLDEN = ROOT / "tests" / "data" / "golden"
-SCENES = {line.split()[0]: line.split()[1:]
-          for line in (GOLDEN / "scenes.txt").read_text().splitlines() if line.strip()}
+SCENES = golden_scenes()
 
 pytestmark = [pytest.mark.lammps, pytest.mark.mpi]
-
-
-def _vars(args):
-    return {args[k + 1]: args[k + 2] for k in range(0, len(args), 3)}
 
 
 @pytest.mark.parametrize("name,np_", [("qh6", 4), ("default", 2), ("restructure_step", 2)])
@@ -30,7 +24,7 @@ def test_the_decomposed_engine_reproduces_the_replicated_run(lmp_run, monkeypatc
     """qh6 at np 4 grows a giant that spans every rank; restructure_step is a reading (every
     body held whole in the sets)."""
     monkeypatch.setenv(DECOMPOSED_ENV, "1")
-    _, s = lmp_run("agglom.in", _vars(SCENES[name]), np=np_)
+    _, s = lmp_run("agglom.in", SCENES[name], np=np_)
     assert (lmp_run.dir / "history.csv").read_bytes() == \
         (GOLDEN / f"{name}.history.csv").read_bytes()
     want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
@@ -54,7 +48,7 @@ def test_a_difference_stops_the_run_with_one_error_line(lmp_run, monkeypatch):
     hook): the check finds it at that step and the run ends with its ERROR line."""
     monkeypatch.setenv(DECOMPOSED_ENV, "1")
     monkeypatch.setenv("AGGLOM_FAULT", "decomposed:1:40")
-    proc, _ = lmp_run("agglom.in", _vars(SCENES["default"]), np=2, check=False)
+    proc, _ = lmp_run("agglom.in", SCENES["default"], np=2, check=False)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
     assert len(lines) == 1, proc.stdout[-3000:]
     assert "decomposed check at step 40" in lines[0] and " V" in lines[0], lines[0]

@@ -17,11 +17,10 @@ from pathlib import Path
 
 import pytest
 
-from helpers import assert_recorded_summary, restart_files, results_of, signal_mid_run
+from helpers import GOLDEN, assert_recorded_summary, restart_files, results_of, signal_mid_run
 from lammps_agglom import launch
 
 ROOT = Path(__file__).resolve().parents[2]
-GOLDEN = ROOT / "tests" / "data" / "golden"
 BIN = Path(sys.prefix) / "bin"
 API = ["-var", "Qo", "5", "-var", "Ns", "400", "-var", "seed", "11", "-var", "steps", "2000"]
 # time, layout, a perf counter, the machine; near_pairs (in `skipped`): the near-pair lists are

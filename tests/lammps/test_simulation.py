@@ -8,10 +8,9 @@ import sys
 
 import pytest
 
-from helpers import ROOT, assert_recorded_summary, run_lmp
+from helpers import GOLDEN, assert_recorded_summary, run_lmp
 from lammps_agglom import launch
 
-GOLDEN = ROOT / "tests" / "data" / "golden"
 API = dict(Qo=5, Ns=400, seed=11, steps=2000)   # the README's example (golden scene "api")
 NOT_RESULTS = {"wall_seconds", "ranks", "memory"}  # memory: the machine's
 
