@@ -47,10 +47,17 @@ def aggregate_stats(agg_ids) -> AggregateStats:
     return AggregateStats(Q_a=Q_a, Q_b=Q_b, n_aggregates=int(sizes.size), sizes=sizes)
 
 
-def aggregate_fractions(agg_ids=None, sizes=None):
+def aggregate_fractions(agg_ids=None, sizes=None, bodies=None, n_s=None):
     """(Q_a, Q_b, number of aggregates) as aggregate_stats gives them, without sorting the
     sizes: what a history row or a thermo column needs, O(N). Give the per-sphere ids, or the
-    aggregate sizes directly (any order; zeros, e.g. the engine's unused slots, are ignored)."""
+    aggregate sizes directly (any order; zeros, e.g. the engine's unused slots, are ignored),
+    or the sizes of the aggregates of >= 2 spheres (`bodies`, any order) and the number of
+    spheres n_s: the same values from the same integers, in O(bodies)."""
+    if bodies is not None:
+        bodies = np.asarray(bodies)
+        n_a = int(bodies.sum())
+        largest = int(bodies.max()) if len(bodies) else 1
+        return n_a / n_s, (largest / n_s if largest >= 2 else 0.0), len(bodies) + n_s - n_a
     if sizes is None:
         n_s, sizes = _sizes(agg_ids)
         Q_a, Q_b = _fractions(n_s, sizes, sizes.max())

@@ -21,10 +21,16 @@ import numpy as np
 from . import ranks as rk
 from . import totals as exact
 from .contacts import touching
+from .exchange import fly as fly_and_write
+from .exchange import write_atoms
 from .flight import advance
+from .tables import NEAR_PAIRS_LEFT_OUT
 from .working import WHOLE_UP_TO
 
 DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
+# =1 in an np > 1 run: the decomposed engine carries the run (lammps/rank_driver.py) and no
+# rank keeps the replicated tables after the first flight
+DECOMPOSED_RUN_ENV = "AGGLOM_DECOMPOSED"
 
 
 class RankEngine:
@@ -45,8 +51,9 @@ class RankEngine:
     printed_checked (steps whose slot-order totals gathered on rank 0 were compared).
     """
 
-    def __init__(self, comm, pack_allgather, work, whole_up_to=WHOLE_UP_TO):
+    def __init__(self, comm, pack_allgather, work, n_spheres, whole_up_to=WHOLE_UP_TO):
         self.comm, self.pack_allgather, self.work = comm, pack_allgather, work
+        self.n_spheres = int(n_spheres)  # N_s of the scene: the free spheres' count
         self.whole_up_to = int(whole_up_to)
         self.rank = None
         self.own = np.zeros(0, dtype=np.int64)
@@ -91,29 +98,148 @@ class RankEngine:
     def fly(self, dt):
         """Free flight of every row over dt (s), as the replicated flight (flight.advance);
         this rank's bound on the distance moved is kept for step's reduction."""
-        self.moved = advance(self.rank.tables, dt)
+        t = self.rank.tables
+        self.moved = advance(t, dt)
+        self._count_free_rotations(t)
 
-    def step(self, pairs, p):
+    def fly_local(self, dt, x, rowtag, image, nlocal):
+        """initial_integrate on the run's path: fly (every row) and the local atoms' x written
+        from their rows (exchange.fly; rowtag: local_rows'). Returns (this rank's bound on the
+        distance moved, m; whether every x written is finite)."""
+        t = self.rank.tables
+        self.moved, finite = fly_and_write(t, dt, x, rowtag, image, nlocal)
+        self._count_free_rotations(t)
+        return self.moved, finite
+
+    def _count_free_rotations(self, t):
+        rk.count_free_rotations(t, self.n_spheres)
+
+    def local_rows(self, tags, dtype):
+        """The row of each of LAMMPS's local atoms (tags, 1-based) plus one, in `dtype` (the
+        tag array's): what the kernels that index by tag - 1 (exchange.fly, write_atoms)
+        take as tags to reach the rows (valid until the next reneighbouring)."""
+        rows = rk.as_rows(np.asarray(tags, dtype=np.int64) - 1, self.rank.rows)
+        if np.any(rows < 0):
+            raise RuntimeError("decomposed engine: a local atom the rank holds no row of")
+        return (rows + 1).astype(dtype)
+
+    def write_atoms(self, rowtag, nlocal, v, omega, agg, off, bonds, nxt):
+        """The durable per-atom state of the local atoms (rowtag: local_rows') into LAMMPS's
+        arrays, as atoms.write_back writes it from replicated tables: exchange.write_atoms
+        from the rows, its indices (aggregate id, bond partners, member-list order) then
+        turned into tags."""
+        rows, t = self.rank.rows, self.rank.tables
+        write_atoms(t, rowtag, nlocal, v, omega, agg, off, bonds)
+        agg[:nlocal] = rk.as_tags(agg[:nlocal].astype(np.int64) - 1, rows) + 1
+        b = bonds[:nlocal].astype(np.int64) - 1
+        bonds[:nlocal] = np.where(b >= 0, rk.as_tags(b, rows) + 1, 0)
+        nxt[:nlocal] = rk.as_tags(t.nxt[rowtag[:nlocal].astype(np.int64) - 1], rows) + 1
+
+    def live_own(self):
+        """The rows of the live slots this rank owns (the slot of an aggregate is its id
+        sphere's row, and its owner the id sphere's)."""
+        t, n = self.rank.tables, len(self.rank)
+        return np.flatnonzero(np.isin(self.rank.rows, self.own) & (t.size[:n] > 0))
+
+    def body_sizes(self):
+        """The sizes of every body (aggregate of >= 2 spheres): every rank holds every body's
+        record, so no message."""
+        t, n = self.rank.tables, len(self.rank)
+        return t.size[:n][t.size[:n] >= 2]
+
+    def counts(self):
+        """The event and skip counters (tables.count): the same on every rank."""
+        return self.rank.tables.count
+
+    def dL_img(self):
+        return self.rank.tables.dL_img
+
+    def totals(self):
+        """(collective) flight.totals' five values of every live slot, bit for bit, on rank 0
+        (the live slots' terms gathered there and added in slot order: transient I/O of a
+        summary); None on the other ranks."""
+        live = self.live_own()
+        got = self.comm.gather((self.rank.rows[live],
+                                exact.slot_terms(self.rank.tables, live, angular=True)), root=0)
+        if self.comm.rank != 0:
+            return None
+        return exact.slot_order_totals(np.concatenate([s for s, _ in got]),
+                                       np.hstack([x for _, x in got]))
+
+    def largest_sizes(self, k=10):
+        """The k largest aggregates' sizes, largest first, free spheres as aggregates of one
+        (stats.aggregate_stats' sizes[:k])."""
+        bodies = np.sort(self.body_sizes())[::-1][:k]
+        free = self.n_spheres - int(self.body_sizes().sum())
+        return np.concatenate([bodies, np.ones(min(free, k - len(bodies)), dtype=bodies.dtype)])
+
+    def records(self):
+        """(collective) Every aggregate's record (state.body_record's columns, free spheres
+        too) in increasing aggregate id, on rank 0, for a restart's bodies file: each rank's
+        live slots sent there by their owner (transient I/O); None on the other ranks."""
+        from .state import body_record
+        live = self.live_own()
+        got = self.comm.gather((self.rank.rows[live], body_record(self.rank.tables, live)),
+                               root=0)
+        if self.comm.rank != 0:
+            return None
+        slots = np.concatenate([s for s, _ in got])
+        return np.vstack([x for _, x in got])[np.argsort(slots, kind="stable")]
+
+    def nonfinite(self):
+        """(collective) The non-finite values of the live rigid state (output.nonfinite's
+        count), each live slot counted by its owner."""
+        t = self.rank.tables
+        live = self.live_own()
+        bad = sum(int(np.count_nonzero(~np.isfinite(a[live]))) for a in (t.X, t.V, t.W, t.L))
+        f = t.frame[live]
+        bad += int(np.count_nonzero(~np.isfinite(t.Q[f[f >= 0]])))
+        return self.comm.allreduce(bad)
+
+    def reduce_moved(self):
+        """(collective) The bound on the distance any sphere moved in the step's flight, the
+        largest of every rank's (m; each sphere is some rank's own row, so it is the
+        replicated flight's bound bit for bit), or None where no rank has flown since the
+        start or the last step."""
+        from mpi4py import MPI
+        moved = self.comm.allreduce(-1.0 if self.moved is None else self.moved, op=MPI.MAX)
+        self.moved = None
+        return None if moved < 0.0 else moved
+
+    def rows_of(self, tags):
+        """Tag - 1 (candidate pairs, any shape) as rows of the rank's tables; every one must
+        be held (LAMMPS's owned and ghost atoms are, after reneighbour)."""
+        rows = rk.as_rows(np.asarray(tags, dtype=np.int64), self.rank.rows)
+        if np.any(rows < 0):
+            raise RuntimeError("decomposed engine: a candidate pair names a sphere the rank "
+                               "holds no row of")
+        return rows
+
+    def step(self, pairs, p, local=False):
         """The step (collective): the bound on the distance moved reduced over the ranks, the
         touching pairs among this rank's candidate `pairs` (tag - 1, rows it holds) found in
         its tables, every rank's gathered with their spheres' aggregates and merged, and
         resolved through resolve_on_ranks (every rank resolves the same set) under the packed
-        parameters p; at such a step also the totals of the live slots: exact (totals.py, each
-        slot summed by the rank that owns its id sphere and added over the ranks; kept as
-        self.exact) and in slot order on rank 0 (totals.slot_order_sums), as they are to be
-        printed. Returns (moved, None where the rows have not flown since they started;
+        parameters p (local: the pairs are rows of the rank's tables, rows_of's, and the
+        caller reduced the bound, reduce_moved, before it picked them); at such a step also
+        the totals of the live slots: exact (totals.py, each slot summed by the rank that owns
+        its id sphere and added over the ranks; kept as self.exact) and in slot order on rank
+        0 (totals.slot_order_sums), as they are to be printed. Returns (moved, None where the rows have not flown since they started;
         contacts, tag - 1; the set's StepResult or None; the image-flag changes of the rank's
         own spheres, (tag - 1, (k, 3) changes) in row order; the slot-order totals or None)."""
         from . import entry
         from mpi4py import MPI
         rank, comm = self.rank, self.comm
-        moved = comm.allreduce(-1.0 if self.moved is None else self.moved, op=MPI.MAX)
-        moved = None if moved < 0.0 else moved
-        self.moved = None
-        local = rk.as_rows(np.asarray(pairs, dtype=np.int64), rank.rows)
-        if np.any(local < 0):
-            raise RuntimeError("decomposed check: a candidate pair names a sphere the rank "
-                               "holds no row of")
+        if local:  # the run's path: pairs are rows, and the bound was reduced before
+            moved = None
+        else:
+            moved = self.reduce_moved()
+            local = rk.as_rows(np.asarray(pairs, dtype=np.int64), rank.rows)
+            if np.any(local < 0):
+                raise RuntimeError("decomposed check: a candidate pair names a sphere the "
+                                   "rank holds no row of")
+            pairs = local
+        local = np.asarray(pairs, dtype=np.int64)
         out = np.zeros_like(local)
         found = rank.rows[out[:touching(rank.tables, local, out)]]
         ends = found.ravel()
@@ -198,6 +324,13 @@ def differences(rank, t):
         if not np.array_equal(getattr(r, f)[:n][live],
                               rk.as_rows(getattr(t, f)[rows], rows)[live]):
             bad.append(f)
+    # the counters but the near-pair list's (the driver's, counted into whichever tables it
+    # flushes to) and the angular momentum moved by re-imaging
+    counted = np.arange(len(t.count)) != NEAR_PAIRS_LEFT_OUT
+    if not np.array_equal(r.count[counted], t.count[counted]):
+        bad.append("count")
+    if not np.array_equal(r.dL_img, t.dL_img):
+        bad.append("dL_img")
     bodies = np.flatnonzero(t.size[rows] >= 2)
     if len(bodies) != int(np.count_nonzero(t.size >= 2)):
         bad.append("bodies held")
@@ -208,4 +341,4 @@ def differences(rank, t):
     return bad
 
 
-__all__ = ["DECOMPOSED_ENV", "RankEngine", "differences"]
+__all__ = ["DECOMPOSED_ENV", "DECOMPOSED_RUN_ENV", "RankEngine", "differences"]

@@ -79,6 +79,17 @@ def apply_image_changes(t, tag, image, nlocal):
             image[k] = encode_image(ix + d0, iy + d1, iz + d2)
 
 
+def add_image_changes(image, k, deltas):
+    """The image-flag changes deltas ((m, 3) int) added to LAMMPS's encoded flags of the
+    local atoms k (m,): the decomposed engine's own spheres' changes (numpy: a merge's
+    spheres only, at the steps that re-imaged some)."""
+    if len(k) == 0:
+        return
+    d = decode_images(np.ascontiguousarray(image[k])) + np.asarray(deltas, dtype=np.int64)
+    image[k] = (((d[:, 2] + IMGMAX) << IMG2BITS) | ((d[:, 1] + IMGMAX) << IMGBITS)
+                | (d[:, 0] + IMGMAX)).astype(image.dtype)
+
+
 @kernel
 def write_atoms(t, tag, nlocal, v, omega, agg, off, bonds):
     """Durable per-atom copy for dumps, restarts and data files: velocity v = V + W x (c - X),

@@ -32,7 +32,8 @@ fill_from_ranks gives it through the tags.
 """
 import numpy as np
 
-from .tables import FRAME_POOL, Tables, drop_frame, empty_tables, frame_row
+from .tables import (FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, drop_frame, empty_tables,
+                     frame_row)
 from .working import bonds_in_tag_order, gather
 
 # The fields a set's rows carry between a rank's tables and the set: per sphere and per slot,
@@ -163,7 +164,8 @@ class RankTables:
         spheres: the set's, tag - 1) written into these tables where they hold the row,
         indices translated through tags. A body the set made (a merge of free spheres, a
         split) whose id row the rank lacks is taken first, whole from the set: every rank
-        holds every body's record. Returns how many rows were taken."""
+        holds every body's record. The set's counters, dL_img and audit replace the rank's.
+        Returns how many rows were taken."""
         ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
         ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
         new = ka[(as_rows(spheres[ka], self.rows) < 0) & (w.size[ka] >= 2)]
@@ -178,6 +180,10 @@ class RankTables:
             has = j >= 0
             _copy_rows(w, spheres, k[has], self.tables, self.rows, j[has], spheres=sph,
                        slots=not sph)
+        # what is not per row, as the working set writes it back (working._copy_globals):
+        # every rank resolved the same set, so the counters and dL_img stay the same on all
+        for f in ("count", "dL_img", "audit"):
+            getattr(self.tables, f)[:] = getattr(w, f)
         return len(new)
 
     def keep(self, spheres):
@@ -216,6 +222,14 @@ class RankTables:
         for f in SPHERE_INDICES + SLOT_INDICES:
             a = getattr(t, f)
             a[:n] = as_rows(as_tags(a[:n], self.rows), self.rows)
+
+
+def count_free_rotations(t, n_spheres):
+    """After a flight of a rank's tables t (flight.advance): it counted the free spheres whose
+    rotation it skipped as the rows outside the bodies (tables.SKIPS); the scene's are its
+    n_spheres less the bodies' members, which every rank holds. Corrects the count to the
+    replicated flight's, the same on every rank."""
+    t.count[FREE_SPHERE_ROTATIONS] += n_spheres - len(t.agg)
 
 
 def _grown(t, cap):
@@ -431,7 +445,7 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
     return w, np.searchsorted(spheres, contacts)
 
 
-__all__ = ["rank_set", "RankTables", "own_members", "resolve_on_ranks", "fill_from_ranks",
+__all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks", "fill_from_ranks",
            "pack_rows", "set_from_packed", "packed_bytes",
            "as_tags", "as_rows",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

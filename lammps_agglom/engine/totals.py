@@ -52,13 +52,22 @@ def rounded(limbs):
     return value / (1 << OFFSET)
 
 
-def slot_terms(t, slots):
+def slot_terms(t, slots, angular=False):
     """(NTOTALS, n) the terms of the slots `slots` of tables t (live slots: size > 0), as
-    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M."""
+    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M; with angular
+    (NTOTALS + 4 rows) also the angular momentum about the origin, M X x V + L (3 rows), and
+    the momentum scale's M |V| (flight.totals')."""
     M, V, W, L = t.M[slots], t.V[slots], t.W[slots], t.L[slots]
     v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
     ke = 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
-    return np.vstack([M * V[:, 0], M * V[:, 1], M * V[:, 2], ke, M])
+    rows = [M * V[:, 0], M * V[:, 1], M * V[:, 2], ke, M]
+    if angular:
+        X = t.X[slots]
+        rows += [M * (X[:, 1] * V[:, 2] - X[:, 2] * V[:, 1]) + L[:, 0],
+                 M * (X[:, 2] * V[:, 0] - X[:, 0] * V[:, 2]) + L[:, 1],
+                 M * (X[:, 0] * V[:, 1] - X[:, 1] * V[:, 0]) + L[:, 2],
+                 M * np.sqrt(v2)]
+    return np.vstack(rows)
 
 
 def partial_totals(t, slots):
@@ -82,6 +91,18 @@ def slot_order_sums(slots, terms):
     return v[:3].copy(), float(v[3]), float(v[4])
 
 
+def slot_order_totals(slots, terms):
+    """(P (3,), angular momentum about the origin (3,), kinetic energy, mass, momentum scale):
+    flight.totals' values bit for bit from the terms of slot_terms(..., angular=True) of the
+    live slots `slots` (any order, any partition), added in increasing slot order."""
+    slots = np.asarray(slots, dtype=np.int64)
+    if len(slots) == 0:
+        return np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0
+    order = np.argsort(slots, kind="stable")
+    v = np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
+    return v[:3].copy(), v[5:8].copy(), float(v[3]), float(v[4]), float(v[8])
+
+
 def totals_of(limbs):
     """(P (3,), kinetic energy, mass) from the added partial_totals: flight.kinetic_totals'
     quantities, each the correctly rounded exact sum of its terms."""
@@ -90,4 +111,4 @@ def totals_of(limbs):
 
 
 __all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "totals_of",
-           "slot_order_sums", "NLIMBS"]
+           "slot_order_sums", "slot_order_totals", "NLIMBS"]

@@ -90,7 +90,12 @@ def write_back(t, arr, nlocal):
 
 
 def sync_atoms(lmp, run):
-    """Write the durable per-atom state of the local atoms (dump, restart, end of run)."""
+    """Write the durable per-atom state of the local atoms (dump, restart, end of run): from
+    the replicated tables, or in a decomposed run from the rank's (lammps/rank_driver.py)."""
+    if run.tables is None:
+        from .rank_driver import sync_atoms as from_rank
+        from_rank(lmp, run)
+        return
     nlocal = lmp.extract_global("nlocal")
     write_back(run.tables, atom_arrays(lmp, nlocal, run.opts.max_bonds), nlocal)
 
@@ -146,7 +151,7 @@ def rebuild_candidates(lmp, run):
             dtype=np.float64)
     else:
         local = np.zeros((0, 2))
-    cand = candidate_pairs(local, len(run.tables.rad))
+    cand = candidate_pairs(local, run.scene.N_s)
     del local
     run.cand = cand
     run.work.reserve(len(cand))

@@ -40,7 +40,8 @@ def start(lmp, r):
     step the rank's tables from the replicated ones, with LAMMPS's owned and ghost atoms."""
     if r.decomposed is None:
         r.decomposed = RankEngine(r.comm, pack_gather(r.comm),
-                                  entry.Work(r.tables, r.params, r.opts.check_energy))
+                                  entry.Work(r.tables, r.params, r.opts.check_energy),
+                                  len(r.tables.rad))
         r.decomposed.start(r.tables, *_tags(lmp))
         r.rebuilt = False
 

@@ -12,7 +12,7 @@ from ..engine import state as kstate
 from ..formats import RESTART_FILE, RESTART_PART, dump_columns_text
 from ..options import OptionError, RunOptions, specs
 from ..scene import generate, scene_of
-from . import checks, lock, output, restart
+from . import checks, lock, output, rank_driver, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, sync_atoms
 from .fix import error_text
@@ -271,11 +271,12 @@ def finish(ptr):
         lmp.command(f"write_dump all custom {r.opts.dump_file} {dump_columns_text()} "
                     "modify sort id append yes")
     r.memory_peak = _node_peak(lmp, r)
+    final = rank_driver.final(r)  # collective in a decomposed run
     if r.rank == 0 and err is None:
         try:
             restart.commit_restart(r)
             output.history_row(r, step)
-            r.summary = output.summary(r, step)
+            r.summary = output.summary(r, step, final)
             output.write_summary(r, r.summary)
         except Exception as exc:
             err = error_text(exc)
@@ -307,9 +308,10 @@ def _interrupt_restart(lmp, r, step):
     # decided from the step, the same on every rank: write_restart is collective, and only
     # rank 0 holds r.pending (a rank-0-only test once left rank 1 alone in write_restart)
     if not (every and step % every == 0):
+        records = rank_driver.records(r)  # collective in a decomposed run
         if r.rank == 0:
             try:
-                r.pending = restart.snapshot(r, step)
+                r.pending = restart.snapshot(r, step, records)
             except Exception as exc:
                 err = error_text(exc)
         lmp.command(f"write_restart {RESTART_FILE}.{step}{RESTART_PART}")

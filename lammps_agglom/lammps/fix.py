@@ -16,9 +16,9 @@ from ..engine import entry
 from ..engine import params as kparams
 from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
-from ..engine.tables import AUDIT_ON, REIMAGED
+from ..engine.tables import AUDIT_ON, REIMAGED, empty_tables
 from ..material import material_of
-from . import check_ranks, output, restart
+from . import check_ranks, output, rank_driver, restart
 from . import run as runs
 from .atoms import atom_views, rebuild_candidates, sync_atoms
 from .lib import AgglomError, comm_of, lmp_of, os_error_text, rank, say
@@ -66,13 +66,21 @@ class AgglomFix:
         if r.failed:
             return
         try:
-            fault_point("move", r, self.lmp)
-            if r.atoms is None:
-                r.atoms = atom_views(self.lmp)
-            moved, finite = entry.fly(r.tables, r.work, r.dt, *r.atoms)
-            r.near.moved(moved)
-            r.moved = moved
-            check_ranks.fly(r)
+            if r.decomposed_run:
+                # the decomposed engine carries the run (lammps/rank_driver.py): its collective
+                # reneighbouring after a new `run` comes first, on every rank
+                if r.decomposed is None:
+                    rank_driver.start(self.lmp, r)
+                fault_point("move", r, self.lmp)
+                _, finite = rank_driver.fly(self.lmp, r)  # the bound: reduced in post_force
+            else:
+                fault_point("move", r, self.lmp)
+                if r.atoms is None:
+                    r.atoms = atom_views(self.lmp)
+                moved, finite = entry.fly(r.tables, r.work, r.dt, *r.atoms)
+                r.near.moved(moved)
+                r.moved = moved
+                check_ranks.fly(r)
             if not finite:
                 nonfinite_positions(r, self.lmp)
         except Exception as exc:
@@ -89,9 +97,9 @@ def init_run(lmp, r):
     the first, the engine's work (entry.Work), the reference totals and history.csv."""
     if r is None:
         raise AgglomError("agglom_setup was not run: use inputs/agglom.in as the template")
-    if r.tables is None:
+    if r.tables is None and r.decomposed is None:
         raise AgglomError("no scene: run agglom_scene before the first run")
-    t = r.tables
+    t = r.engine_tables()
     opts = r.opts
     r.dt = lmp.extract_global("dt")
     r.params = kparams.pack_params(material_of(opts), opts.stress_factor,
@@ -99,16 +107,23 @@ def init_run(lmp, r):
     r.comm = comm_of(lmp)
     r.rank = lmp.extract_setting("world_rank")
     r.nranks = lmp.extract_setting("world_size")
+    if r.decomposed_run and r.nranks == 1:
+        r.decomposed_run = False  # one rank: the replicated tables are the rank's tables
+    if r.decomposed_run:
+        rank_driver.refuse(r)
     if r.work is None:
         # once: the kernel follows from the readings, options of the whole run; a resumed
-        # run's energy check goes on from its restart's totals
-        r.work = entry.Work(t, r.params, opts.check_energy,
-                            None if r.resume is None else r.resume["energy"])
+        # run's energy check goes on from its restart's totals. The decomposed engine's sets
+        # make their own scratch: its Work holds the kernel and the energy check's totals only
+        energy = None if r.resume is None else r.resume["energy"]
+        r.work = entry.Work(empty_tables(2, opts.max_bonds, t.box) if r.decomposed_run else t,
+                            r.params, opts.check_energy, energy)
     r.cand = None
     if r.near is not None:  # the previous `run`'s list: its count into the tables first
         r.near.flush(t)
     r.near = entry.NearPairs(NEAR_MARGIN * r.rmax)
     r.atoms = None  # set up may have moved the atoms in LAMMPS's arrays
+    r.renew = r.decomposed is not None  # and between the ranks: the rank tables follow them
     r.reimaged_seen = t.count[REIMAGED]
     t.audit[AUDIT_ON] = 1.0 if os.environ.get(AUDIT_ENV, "0") == "1" else 0.0
     if r.P0 is None:
@@ -150,7 +165,10 @@ def fault_point(where, r, lmp):
         if int(step) != lmp.extract_global("ntimestep"):
             return
         if w == "nan" and where == "move":
-            r.tables.V[r.tables.agg[0]] = np.nan
+            if r.tables is not None:
+                r.tables.V[r.tables.agg[0]] = np.nan
+            else:  # the decomposed run: the first live slot each rank owns
+                r.decomposed.rank.tables.V[r.decomposed.live_own()[:1]] = np.nan
         elif w == "signal" and where == "post_force":
             if int(rk) == r.rank and r.signal is None:
                 r.signal = "SIGTERM"
@@ -217,6 +235,9 @@ def post_force(ptr, vflag=0):
         r.failed_seen = True
         return
     err, r.pending_error = r.pending_error, None
+    if r.decomposed_run:
+        _post_force_ranks(lmp, r, err)
+        return
     contacts = near = None
     try:
         refresh_candidates(lmp, r)
@@ -282,12 +303,37 @@ def post_force(ptr, vflag=0):
         r.failed_seen = True
 
 
-def agree(r, err):
+def _post_force_ranks(lmp, r, err):
+    """post_force of a run the decomposed engine carries (lammps/rank_driver.py): the step's
+    errors so far agreed first, since its collectives then run on every rank; the step; its
+    outputs; the agreement of the step's end."""
+    try:
+        refresh_candidates(lmp, r)
+        if err is None:
+            fault_point("post_force", r, lmp)
+    except Exception as exc:
+        err = err or error_text(exc)
+    err = agree(r, err, signals=False)
+    if err is None:
+        try:
+            contacts, res = rank_driver.step(lmp, r)
+            _post_force(lmp, r, contacts, res)
+        except Exception as exc:
+            err = error_text(exc)
+    err = agree(r, err)
+    if err:
+        if r.rank == 0:
+            say(f"ERROR: {err}", r)
+        r.failed = err
+        r.failed_seen = True
+
+
+def agree(r, err, signals=True):
     """The step's error and stop signal, agreed over the ranks in the step's last allgather
     (its first, in post_force, carries the touching pairs): the first rank's error, and the
     first signal any rank received (r.interrupted, so that v_done and fix halt stop every
     rank at the end of this same step)."""
-    sig = r.signal
+    sig = r.signal if signals else None
     if r.nranks > 1:
         got = r.comm.allgather((err, sig))
         err = next((e for e, _ in got if e), None)
@@ -314,12 +360,14 @@ def _post_force(lmp, r, contacts=None, res=None):
     ranks, merged (np > 1), or None: the candidates are this one rank's, all of them; res:
     the StepResult of a resolution divided by islands (post_force), or None. Returns the
     step's StepResult."""
-    t = r.tables
+    t = r.engine_tables()
     opts = r.opts
     if r.pending is not None and r.rank == 0:
         restart.commit_restart(r)  # LAMMPS wrote and closed the previous step's restart file
     step = lmp.extract_global("ntimestep")
-    if res is None and contacts is None:
+    if r.decomposed_run:
+        pass  # rank_driver.step resolved the step and passed its image changes on
+    elif res is None and contacts is None:
         res = entry.step(t, r.near.pairs(t, r.cand), r.work, r.params)
     elif res is None:
         res = entry.resolve(t, contacts, r.work, r.params)
@@ -331,7 +379,7 @@ def _post_force(lmp, r, contacts=None, res=None):
         check_totals(r, res.P, res.ke, step)
         # only a merge re-images spheres, and it counts them (REIMAGED): image changes are
         # passed on after the steps that made some (clearing them is O(N))
-        if t.count[REIMAGED] != r.reimaged_seen:
+        if t.count[REIMAGED] != r.reimaged_seen and not r.decomposed_run:
             entry.apply_image_changes(t, r.work, lmp.numpy.extract_atom("id"),
                                       lmp.numpy.extract_atom("image"), lmp.extract_global("nlocal"))
             if r.decomposed is not None:  # the decomposed check compares its own with them
@@ -355,8 +403,9 @@ def _post_force(lmp, r, contacts=None, res=None):
         # LAMMPS writes restart.agglom.<step> at the end of this step: per-atom state first
         if not dumped:
             sync_atoms(lmp, r)
+        records = rank_driver.records(r)  # the decomposed run's, gathered on rank 0
         if r.rank == 0:
-            r.pending = restart.snapshot(r, step)
+            r.pending = restart.snapshot(r, step, records)
     if step % opts.thermo_every == 0:
         output.progress(r, step)  # a line beside the thermo row, never inside it
     return res

@@ -23,11 +23,15 @@ PROGRESS_SECONDS = 10.0
 
 def observables(run, step):
     """Live observables of the run, cached per step: T, Q_a, Q_b, aggregates, KE ratio..."""
-    t = run.tables
+    t = run.engine_tables()
     cache = run.obs
     if cache and cache["step"] == step and cache["impacts"] == t.count[IMPACTS]:
         return cache
-    Q_a, Q_b, n_agg = aggregate_fractions(sizes=t.size)  # the engine keeps the sizes
+    if run.tables is not None:
+        Q_a, Q_b, n_agg = aggregate_fractions(sizes=t.size)  # the engine keeps the sizes
+    else:  # the decomposed run: every rank holds every body's size
+        Q_a, Q_b, n_agg = aggregate_fractions(bodies=run.decomposed.body_sizes(),
+                                              n_s=run.scene.N_s)
     c = t.count
     d = run.scene.derived
     obs = dict(step=step, T=step * run.dt * d["V_o"] / d["d_o"], Q_a=Q_a,
@@ -53,11 +57,18 @@ def history_row(run, step):
     if run.last_hist == step:
         return
     run.last_hist = step
-    run.max_size = max(run.max_size, int(run.tables.size.max()))
+    run.max_size = max(run.max_size, largest_size(run))
     with writing(run.opts.history, "-var history"), open(run.opts.history, "a") as fh:
         # float(): numpy 2 writes repr(np.float64(x)) as "np.float64(x)"
         fh.write(",".join(repr(float(o[k])) if isinstance(o[k], float) else str(o[k])
                           for k in HISTORY_COLUMNS) + "\n")
+
+
+def largest_size(run):
+    """The largest aggregate's size (spheres)."""
+    if run.tables is not None:
+        return int(run.tables.size.max())
+    return int(run.decomposed.largest_sizes(1)[0])
 
 
 def scene_record(run):
@@ -69,8 +80,10 @@ def scene_record(run):
     for spec, key in opts.recorded():
         rec[key] = getattr(scene, spec.scene_field) if spec.scene_field else \
             getattr(opts, spec.name)
-    rad = run.tables.rad
-    rec.update(r_min=float(rad.min()), r_max=float(rad.max()))
+    if run.tables is not None:
+        rec.update(r_min=float(run.tables.rad.min()), r_max=float(run.tables.rad.max()))
+    else:  # the decomposed run keeps the range its first flight found
+        rec.update(r_min=run.radius_range[0], r_max=run.radius_range[1])
     return rec
 
 
@@ -96,12 +109,19 @@ def nonfinite(t):
                + np.count_nonzero(~np.isfinite(t.Q[t.frame[t.frame >= 0]])))
 
 
-def summary(run, step):
-    """The summary dict of the run at `step` (the keys of summary.json)."""
-    opts, scene, t = run.opts, run.scene, run.tables
+def summary(run, step, final=None):
+    """The summary dict of the run at `step` (the keys of summary.json). final: in a
+    decomposed run, rank_driver.final's (totals, non-finite count), gathered before (rank 0)."""
+    opts, scene, t = run.opts, run.scene, run.engine_tables()
     if run.near is not None:  # the near-pair list's count into t.count (contacts.NearPairs)
         run.near.flush(t)
-    P, Lt, ke, mt, _ = totals(t)
+    if run.tables is not None:
+        P, Lt, ke, mt, _ = totals(t)
+        bad = nonfinite(t)
+        largest = aggregate_stats(t.agg).sizes[:10]
+    else:
+        (P, Lt, ke, mt, _), bad = final
+        largest = run.decomposed.largest_sizes(10)
     o = observables(run, step)
     mom = float(np.linalg.norm(P - run.P0) / run.pscale) if run.pscale else 0.0
     ang = float(np.linalg.norm(Lt - t.dL_img - run.L0) / run.lscale) if run.lscale else 0.0
@@ -110,8 +130,8 @@ def summary(run, step):
                bonds_broken=o["bonds_broken"], aggregates=o["aggregates"], Q_a=o["Q_a"],
                Q_b=o["Q_b"], ke_ratio=o["ke_ratio"], momentum_drift=mom,
                angular_momentum_drift=ang, wall_seconds=run.wall_prev + time.time() - run.wall0,
-               nonfinite=nonfinite(t),
-               ranks=run.nranks, largest_aggregates=[int(s) for s in aggregate_stats(t.agg).sizes[:10]],
+               nonfinite=bad,
+               ranks=run.nranks, largest_aggregates=[int(s) for s in largest],
                candidate_rebuilds=run.rebuilds,
                readings=dict(opts.readings, stress_factor=opts.stress_factor,
                              bonds_tested=opts.bonds_tested,
@@ -139,9 +159,11 @@ def summary(run, step):
         # largest relative deviations from the records rebuilt from their members
         out["record_audit"] = {name: float(v) for name, v in zip(AUDIT_NAMES[1:], t.audit[1:])}
     if run.decomposed is not None:
-        # AGGLOM_CHECK_DECOMPOSED=1 (engine/decomposed.py): rank 0's figures of the decomposed
-        # engine that ran beside the replicated tables, every step checked against them
-        out["decomposed_check"] = run.decomposed.figures()
+        # engine/decomposed.py: rank 0's figures of the decomposed engine, with
+        # AGGLOM_CHECK_DECOMPOSED=1 run beside the replicated tables and every step checked
+        # against them, with AGGLOM_DECOMPOSED=1 the run's own
+        out["decomposed" if run.decomposed_run else "decomposed_check"] = \
+            run.decomposed.figures()
     if opts.check_energy:
         en = run.work.energy  # the energy check's totals (engine/entry.py Work)
         out.update(energy_checked_impacts=int(en[0]), energy_rises=int(en[1]),

@@ -104,12 +104,13 @@ def bodies_file(path):
 RECORDS_CHUNK = 1 << 15  # records a write builds at a time: 10 MB, whatever the aggregates
 
 
-def write_bodies(t, path):
+def write_bodies(t, path, records=None):
     """Every aggregate's record (state.body_record: X, V, W, L, Q, I, P, c, reach,
     bond_ratio; full precision), in increasing aggregate id, into the .npy file `path`
     (rank 0: the tables are whole there). Built RECORDS_CHUNK rows at a time, so that a
-    restart step's memory does not grow with the aggregates."""
-    slots = aggregate_slots(t)
+    restart step's memory does not grow with the aggregates; or the given `records`, rows in
+    that order (a decomposed run's, gathered)."""
+    slots = aggregate_slots(t) if records is None else np.arange(len(records))
     header = dict(descr=np.lib.format.dtype_to_descr(np.dtype("<f8")), fortran_order=False,
                   shape=(len(slots), BODY_FIELDS))
     try:
@@ -117,7 +118,8 @@ def write_bodies(t, path):
             with open(path, "wb") as fh:
                 np.lib.format.write_array_header_1_0(fh, header)
                 for a in range(0, len(slots), RECORDS_CHUNK):
-                    rec = body_record(t, slots[a:a + RECORDS_CHUNK])
+                    rec = (body_record(t, slots[a:a + RECORDS_CHUNK]) if records is None
+                           else records[a:a + RECORDS_CHUNK])
                     fh.write(np.ascontiguousarray(rec, dtype="<f8").tobytes())
                 fh.flush()
                 os.fsync(fh.fileno())
@@ -211,17 +213,18 @@ def atomic_write(path, text):
         raise
 
 
-def snapshot(run, step):
+def snapshot(run, step, records=None):
     """The run state that is not per-atom, at the end of `step` (rank 0), for the sidecar; the
     aggregates' records written now to the bodies file's .part (the tables move on before
-    LAMMPS has closed its restart file and commit_restart writes the sidecar)."""
-    t = run.tables
-    write_bodies(t, bodies_file(f"{RESTART_FILE}.{step}") + RESTART_PART)
+    LAMMPS has closed its restart file and commit_restart writes the sidecar). records: in a
+    decomposed run, every aggregate's record gathered on rank 0 (rank_driver.records)."""
+    t = run.engine_tables()
+    write_bodies(t, bodies_file(f"{RESTART_FILE}.{step}") + RESTART_PART, records)
     if run.near is not None:  # the near-pair count goes on from the restart
         run.near.flush(t)
     with open(run.opts.history) as fh:
         history = fh.read()
-    return dict(format=SIDECAR_FORMAT, step=int(step), natoms=int(len(t.rad)),
+    return dict(format=SIDECAR_FORMAT, step=int(step), natoms=int(run.scene.N_s),
                 scene=scene_id(run), count=[int(c) for c in t.count],
                 dL_img=[float(x) for x in t.dL_img], P0=[float(x) for x in run.P0],
                 L0=[float(x) for x in run.L0], ke0=float(run.ke0), mtot=float(run.mtot),

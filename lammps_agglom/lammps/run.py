@@ -15,7 +15,7 @@ import os
 import signal
 import sys
 
-from ..engine.decomposed import DECOMPOSED_ENV
+from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV
 
 _current = None  # the live Run of this process, or None
 
@@ -92,6 +92,14 @@ class Run:
         # beside the replicated ones and checked each step (engine/decomposed.py RankEngine)
         self.decomposed = None
         self.decomposed_on = os.environ.get(DECOMPOSED_ENV, "0") == "1"
+        # np > 1 with AGGLOM_DECOMPOSED=1: the decomposed engine carries the run
+        # (lammps/rank_driver.py); self.decomposed is then its RankEngine and self.tables None
+        # from the first flight on
+        self.decomposed_run = os.environ.get(DECOMPOSED_RUN_ENV, "0") == "1"
+        self.renew = False           # a new `run`: the rank tables follow LAMMPS's setup
+        self.local_rows = None       # the rank tables' row + 1 of each local atom
+        self.cand_rows = None        # the candidates as rows of the rank tables
+        self.radius_range = None     # (r_min, r_max) of the scene, m, once the tables are gone
         self.rebuilt = False         # LAMMPS reneighboured since the decomposed check last saw it
         self.moved = 0.0             # the replicated flight's bound on the distance moved
         self.images_applied = None   # the image changes passed on this step, for the check
@@ -112,6 +120,11 @@ class Run:
         self.memory_peak = None      # the sum of this node's ranks' largest resident sizes
         self._prev_signals = None
         self._frozen = False         # the heap is frozen for the garbage collector (below)
+
+    def engine_tables(self):
+        """The tables whose counters, dL_img and audit are the run's: the replicated tables,
+        or in a decomposed run the rank's (the same values on every rank)."""
+        return self.tables if self.tables is not None else self.decomposed.rank.tables
 
     # The excepthook is replaced only while a run is live: LAMMPS prints a Python error of a
     # callback through sys.excepthook, and an AgglomError is already one ERROR line.

@@ -221,6 +221,8 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
                 assert set(rank.rows) == set(need) | set(np.flatnonzero(t.size >= 2))
         want_moved = advance(t, dt)
         assert max(advance(rank.tables, dt) for rank in ranks) == want_moved
+        for rank in ranks:  # the skip's count as the replicated flight's
+            rk.count_free_rotations(rank.tables, len(t.rad))
         found = []
         for rank, pr in zip(ranks, mine):
             local = rk.as_rows(pr, rank.rows)
@@ -293,6 +295,7 @@ for step in range(T.NSTEPS):
     packs = comm.alltoall([rk.pack_rows(rank, tags) for tags in asked])
     ghosts += rank.take_packed([pk for pk in packs if len(pk[0])])
     assert comm.allreduce(advance(rank.tables, dt), op=MPI.MAX) == advance(t, dt)
+    rk.count_free_rotations(rank.tables, len(t.rad))
     local = rk.as_rows(mine, rank.rows)
     out = np.zeros_like(local)
     found = rank.rows[out[:touching(rank.tables, local, out)]]

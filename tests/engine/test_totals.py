@@ -78,3 +78,22 @@ def test_slot_order_sums_from_any_partition_are_kinetic_totals():
     P, ke, mt = totals.slot_order_sums(slots, terms)
     assert np.array_equal(P, Pk) and ke == kek and mt == mtk
     assert totals.slot_order_sums(np.zeros(0, dtype=np.int64), np.zeros((5, 0)))[1] == 0.0
+
+
+def test_slot_order_totals_from_any_partition_are_flight_totals():
+    """The summary's totals of the decomposed run: with the angular terms, the live slots'
+    terms from three "ranks" added in slot order are flight.totals' five values bit for bit
+    (momentum, angular momentum about the origin, kinetic energy, mass, momentum scale)."""
+    from lammps_agglom.engine.flight import totals as flight_totals
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    rng = np.random.default_rng(8)
+    t.V[:] *= rng.standard_normal(t.V.shape)
+    t.L[:] = rng.standard_normal(t.L.shape) * 1e-20
+    live = np.flatnonzero(t.size > 0)
+    order = rng.permutation(len(live))
+    parts = [live[order][r::3] for r in range(3)]
+    terms = np.hstack([totals.slot_terms(t, s, angular=True) for s in parts])
+    got = totals.slot_order_totals(np.concatenate(parts), terms)
+    want = flight_totals(t)
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    assert got[2:] == tuple(float(x) for x in want[2:])

@@ -1,0 +1,145 @@
+"""The decomposed engine on the run's path (AGGLOM_DECOMPOSED=1, np > 1; issue 19, stage 1):
+each process's engine/decomposed.py RankEngine carries the run, and no rank keeps the
+replicated tables after the run's first flight. This module moves LAMMPS's arrays to and
+from the rank's engine and decides nothing: lammps/fix.py calls it from its callbacks, in
+the same places as the replicated tables' calls.
+
+    start         the first flight of the run: the rank's tables from the replicated ones
+                  (LAMMPS's owned and ghost atoms), which are then dropped
+    fly           initial_integrate: flight of the rank's rows, local atoms' x written
+    step          post_force (collective): reneighbouring, near pairs, the step's resolution
+                  through the ranks, its image-flag changes into LAMMPS's flags
+    sync_atoms    the durable per-atom state of the local atoms (dumps, restarts, end of run)
+    records       a restart's aggregates' records, gathered on rank 0
+    refuse        what the decomposed run does not do yet, refused before the run
+    final         agglom_finish (collective): the summary's totals and non-finite count
+"""
+from __future__ import annotations
+
+import numpy as np
+
+import os
+
+from ..engine import entry
+from ..engine.audit import AUDIT_ENV
+from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
+from ..engine.exchange import add_image_changes
+from ..engine.tables import NEAR_PAIRS_LEFT_OUT
+from .atoms import atom_arrays, atom_views
+from .check_ranks import _tags
+from .lib import AgglomError, pack_gather
+
+
+def refuse(r):
+    """Before the run (every rank): what the decomposed run does not do yet refused with one
+    line: the bookkeeping audit (its running maxima read the replicated tables), the check
+    beside the replicated tables (there are none to check against) and the fix external
+    driver (pip path: not run with it yet)."""
+    for env, what in ((AUDIT_ENV, "the bookkeeping audit"),
+                      (DECOMPOSED_ENV, "the decomposed engine's check")):
+        if os.environ.get(env, "0") == "1":
+            raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 does not run with {env}=1 ({what}): "
+                              f"unset one of them")
+    if not r.from_input:
+        raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 runs on the fix python/move path (lmp -in "
+                          "inputs/agglom.in) only: unset it on the pip path")
+
+
+def start(lmp, r):
+    """initial_integrate of the run's first step, before the flight (local): the rank's tables
+    from the replicated ones, with LAMMPS's owned and ghost atoms; the replicated tables are
+    dropped (the scene's radii range is kept for the summary)."""
+    t = r.tables
+    r.radius_range = (float(t.rad.min()), float(t.rad.max()))
+    d = RankEngine(r.comm, pack_gather(r.comm), r.work, len(t.rad))
+    d.start(t, *_tags(lmp))
+    r.decomposed = d
+    r.tables = None
+    r.rebuilt = False
+    r.renew = False
+
+
+def fly(lmp, r):
+    """initial_integrate: the rank's rows flown and its local atoms' x written. Returns
+    (bound on the distance its rows moved, m; whether every x written is finite)."""
+    d = r.decomposed
+    if r.renew:
+        # a new `run` command: LAMMPS's setup may have moved atoms between the ranks (collective:
+        # every rank flies every step)
+        d.reneighbour(*_tags(lmp))
+        r.renew = False
+        r.atoms = None
+    if r.atoms is None:
+        r.atoms = atom_views(lmp)
+        tag, nlocal = r.atoms[1], r.atoms[3]
+        r.local_rows = d.local_rows(tag[:nlocal], tag.dtype)
+    x, _, image, nlocal = r.atoms
+    return d.fly_local(r.dt, x, r.local_rows, image, nlocal)
+
+
+def step(lmp, r):
+    """post_force, every rank (collective; every rank agreed that the step has no error): the
+    rank's tables carried through LAMMPS's reneighbouring, if it made one since the last step;
+    the bound on the distance moved reduced (the near-pair list's drift); this rank's near
+    pairs among its candidates; the step resolved through the ranks; the image-flag changes
+    of its own spheres into LAMMPS's flags. Returns (touching pairs, tag - 1; the step's
+    StepResult with the totals as printed: every rank's live slots added in slot order)."""
+    d = r.decomposed
+    if r.rebuilt:
+        d.reneighbour(*_tags(lmp))
+        r.cand_rows = d.rows_of(r.cand)
+        r.atoms = None
+        r.rebuilt = False
+    if r.atoms is None:
+        r.atoms = atom_views(lmp)
+        tag, nlocal = r.atoms[1], r.atoms[3]
+        r.local_rows = d.local_rows(tag[:nlocal], tag.dtype)
+    moved = d.reduce_moved()
+    if moved is not None:
+        r.near.moved(moved)
+        r.moved = moved
+    t = d.rank.tables
+    pairs = r.near.pairs(t, r.cand_rows)
+    _, contacts, res, images, printed = d.step(pairs, r.params, local=True)
+    # the candidates every rank's near-pair list left out, the same sum on every rank
+    d.counts()[NEAR_PAIRS_LEFT_OUT] += r.comm.allreduce(r.near.take())
+    if len(images[0]):
+        _, tag, image, nlocal = r.atoms
+        local = np.asarray(tag[:nlocal], dtype=np.int64) - 1
+        order = np.argsort(local)
+        k = order[np.searchsorted(local[order], images[0])]
+        add_image_changes(image, k, images[1])
+    if res is None:
+        res = entry.StepResult(entry.OK, 0, np.zeros(3), 0.0, 0.0, 0)
+    elif res.impacts and res.code == entry.OK:
+        P, ke, mass = printed
+        res = res._replace(P=P, ke=ke, mass=mass)
+    return contacts, res
+
+
+def sync_atoms(lmp, r):
+    """The durable per-atom state of the local atoms from the rank's rows (atoms.sync_atoms'
+    values: the replicated tables' write_back, bit for bit)."""
+    d = r.decomposed
+    nlocal = lmp.extract_global("nlocal")
+    arr = atom_arrays(lmp, nlocal, r.opts.max_bonds)
+    rowtag = d.local_rows(arr["tag"][:nlocal], arr["tag"].dtype)
+    d.write_atoms(rowtag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"], arr["bonds"],
+                  arr["nxt"])
+
+
+def records(r):
+    """A restart step, every rank (collective in a decomposed run): every aggregate's record
+    on rank 0 (RankEngine.records), None elsewhere and in a replicated run (the snapshot reads
+    the tables)."""
+    return r.decomposed.records() if r.tables is None else None
+
+
+def final(r):
+    """agglom_finish, every rank (collective in a decomposed run): (flight.totals' five values
+    on rank 0, None elsewhere; the non-finite values of the live rigid state); None in a
+    replicated run (the summary reads the tables)."""
+    if r.tables is not None:
+        return None
+    d = r.decomposed
+    return d.totals(), d.nonfinite()

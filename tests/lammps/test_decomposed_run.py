@@ -1,0 +1,117 @@
+"""The decomposed engine carrying the run (AGGLOM_DECOMPOSED=1; lammps/rank_driver.py; issue 19,
+stage 1): under mpirun each rank holds only its own rank's tables from the first flight on (no
+replicated tables), flies its rows and writes its local atoms' x, finds its touching pairs
+among its own candidates, resolves each step through the ranks' working sets, passes its
+spheres' image-flag changes on, and writes the outputs from its rows: history rows, thermo
+columns and the stop test from the totals as printed (every rank's live slots added in slot
+order on rank 0), the summary, dumps and restarts. They must be the replicated run's, byte
+for byte."""
+import json
+import shutil
+import subprocess
+
+import pytest
+
+from lammps_agglom.engine.decomposed import DECOMPOSED_RUN_ENV
+
+from helpers import (GOLDEN, assert_recorded_summary, golden_scenes, lmp_command, lmp_env,
+                     restart_files, results_of, run_lmp)
+
+SCENES = golden_scenes()
+
+pytestmark = [pytest.mark.lammps, pytest.mark.mpi]
+
+# not results of the run: its time, memory, how the ranks divided the work (the replicated
+# run's island tally, the decomposed engine's figures)
+NOT_RESULTS = {"wall_seconds", "memory", "islands", "decomposed"}
+
+
+@pytest.mark.parametrize("name,np_", [("qh6", 4), ("default", 2), ("restructure_step", 2),
+                                      ("contacts_prestep", 2)])
+def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, name, np_):
+    """qh6 at np 4 grows a giant that spans every rank; restructure_step is a reading (every
+    body held whole in the sets), contacts_prestep the prestep kernel."""
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    _, s = run_lmp(tmp_path, "agglom.in", SCENES[name], np=np_)
+    assert (tmp_path / "history.csv").read_bytes() == (GOLDEN / f"{name}.history.csv").read_bytes()
+    want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
+    assert_recorded_summary(s, want, {"wall_seconds", "ranks"})
+    d = s["decomposed"]
+    assert d["steps"] == s["steps"] and 0 < d["resolved_steps"] <= d["tries"]
+    assert d["ghosts_taken"] > 0 and d["rows_asked_by_others"] > 0
+    assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere
+    assert s["islands"]["divided_steps"] == 0  # no replicated resolution ran
+
+
+# sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
+# (tests/lammps/test_restart.py's scene)
+SCENE = dict(Ns=200, Qo=10, Qh=100, Tmax=5, seed=7, thermo_every=50)
+
+
+@pytest.fixture(scope="module")
+def replicated(tmp_path_factory):
+    """The replicated run at np 2, with restarts and a dump."""
+    d = tmp_path_factory.mktemp("replicated")
+    _, s = run_lmp(d, "agglom.in", dict(SCENE, restart_every=100, dump_every=50), np=2)
+    return d, s
+
+
+def test_the_decomposed_run_writes_the_replicated_runs_files(replicated, tmp_path, monkeypatch):
+    """Same summary (every key but time, memory and the ranks' figures), history, dump and
+    restarts (sidecars and bodies files) as the replicated run, byte for byte; its restart
+    resumed serially (replicated tables, rebuilt from it) ends as the replicated run."""
+    ref_dir, ref = replicated
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    _, s = run_lmp(tmp_path, "agglom.in", dict(SCENE, restart_every=100, dump_every=50), np=2)
+    assert results_of(s, NOT_RESULTS) == results_of(ref, NOT_RESULTS)
+    assert s["largest_aggregates"][0] >= 10 and s["bonds_broken"] > 0  # bodies span the ranks
+    for f in ("history.csv", "dump.agglom", "dump.agglom.json"):
+        assert (tmp_path / f).read_bytes() == (ref_dir / f).read_bytes(), f
+    last = (s["steps"] // 100) * 100
+    for k in (last - 100, last):
+        assert (tmp_path / f"restart.agglom.{k}.bodies").read_bytes() == \
+            (ref_dir / f"restart.agglom.{k}.bodies").read_bytes()
+        a, b = (json.loads((p / f"restart.agglom.{k}.json").read_text()) for p in (ref_dir, tmp_path))
+        for side in (a, b):
+            side.pop("wall_seconds")
+        assert a == b, k
+    # resumed at np 1 from the decomposed run's restart: the replicated run's history
+    resumed = tmp_path / "resumed"
+    resumed.mkdir()
+    for f in restart_files(f"restart.agglom.{last - 100}"):
+        shutil.copy(tmp_path / f, resumed / f)
+    shutil.copy(tmp_path / "history.csv", resumed / "history.csv")
+    monkeypatch.delenv(DECOMPOSED_RUN_ENV)
+    _, s1 = run_lmp(resumed, "agglom.in", dict(SCENE, restart_every=100,
+                                               resume=f"restart.agglom.{last - 100}"))
+    assert (resumed / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
+
+
+def test_an_interrupted_decomposed_run_resumes_to_the_same_history(replicated, tmp_path,
+                                                                     monkeypatch):
+    """A SIGTERM noted on rank 1 at step 150 (the test hook): every rank stops there, the
+    restart of that step is written from the rank tables, and the run resumed from it (the
+    decomposed run again, np 2) ends with the replicated run's history, byte for byte."""
+    ref_dir, ref = replicated
+    scene = dict(SCENE, restart_every=100)
+    proc = subprocess.run(lmp_command("agglom.in", scene, 2), cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300,
+                          env=lmp_env(AGGLOM_FAULT="signal:1:150", **{DECOMPOSED_RUN_ENV: "1"}))
+    assert proc.returncode == 143, proc.stdout[-3000:]
+    assert "interrupted at step 150" in proc.stdout and "Traceback" not in proc.stdout + proc.stderr
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    _, s = run_lmp(tmp_path, "agglom.in", dict(scene, resume="restart.agglom.150"), np=2)
+    assert (tmp_path / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
+    assert s["interrupted"] is None and s["impacts"] == ref["impacts"]
+
+
+def test_what_the_decomposed_run_does_not_do_yet_is_one_error_line(tmp_path, monkeypatch):
+    """The bookkeeping audit reads replicated tables: refused before the first step."""
+    from lammps_agglom.engine.audit import AUDIT_ENV
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    monkeypatch.setenv(AUDIT_ENV, "1")
+    proc, _ = run_lmp(tmp_path, "agglom.in", SCENES["default"], np=2, check=False)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
+    assert proc.returncode != 0 and len(lines) == 1, proc.stdout[-3000:]
+    assert f"{DECOMPOSED_RUN_ENV}=1 does not run with {AUDIT_ENV}=1" in lines[0]
+    assert "Traceback" not in proc.stdout + proc.stderr
