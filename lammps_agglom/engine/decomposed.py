@@ -48,7 +48,8 @@ class RankEngine:
     (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
     (rows this rank packed for others at reneighbourings), ke_rel_max and mass_rel_max (the
     largest relative difference of the exact totals from the replicated slot-order ones),
-    printed_checked (steps whose slot-order totals gathered on rank 0 were compared).
+    printed_checked (steps whose slot-order totals gathered on rank 0 were compared),
+    printed_gathers (printed_totals' gathers: the steps that printed a value after impacts).
     """
 
     def __init__(self, comm, pack_allgather, work, n_spheres, whole_up_to=WHOLE_UP_TO):
@@ -63,6 +64,18 @@ class RankEngine:
         self.ke_rel_max = self.mass_rel_max = 0.0
         self.printed_checked = 0  # steps whose gathered slot-order totals were compared
         self.exact = None  # the exact totals (P, ke, mass) of the last step with touching pairs
+        # The run's exact totals kept up to date without a sum over the slots (Decisions):
+        # the limbs of every live slot's terms as of the last step with impacts (None: a term
+        # was not finite; unset before the first step), and each body's kinetic-energy term
+        # then (flight changes only the bodies' W, so only their 0.5 L . W terms): tags in
+        # increasing order, terms, and their limbs
+        self.limbs = self._unset = object()
+        self.snap_tags = np.zeros(0, dtype=np.int64)
+        self.snap_ke = np.zeros(0)
+        self.snap_limbs = None
+        self.full_totals = True  # the check's way: both totals summed over the slots each step
+        self.impacted = False    # a step with impacts since the start (the snapshot is its)
+        self.printed_gathers = 0  # printed_totals' gathers
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
@@ -248,14 +261,21 @@ class RankEngine:
         contacts = entry.merged_pairs([f for f, _ in got], 0)
         self.steps += 1
         t = rank.tables
+        if self.limbs is self._unset:
+            self._start_totals()
         res, printed = None, None
         images = (np.zeros(0, dtype=np.int64), t.imgdelta[:0].copy())
         if len(contacts):  # only a step with touching pairs changes rows, images and totals
             known = np.vstack([a for _, a in got])
             aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
             mine = np.isin(rank.rows, self.own)
-            res, tries, took, sent = rk.resolve_on_ranks(
-                [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to, self.pack_allgather)
+            flown = self._flight_change()
+            res, tries, took, sent, change = rk.resolve_on_ranks(
+                [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to,
+                self.pack_allgather, with_totals=True)
+            if res.impacts and res.code == entry.OK:
+                self._advance_totals(flown, change)
+                self.impacted = True
             self.resolved += 1
             self.tries += tries
             self.new_bodies += took
@@ -270,6 +290,8 @@ class RankEngine:
             moved_img = np.flatnonzero(own & np.any(t.imgdelta[:n] != 0, axis=1))
             images = (rank.rows[moved_img], t.imgdelta[moved_img].copy())
             t.imgdelta[:n] = 0
+            if not self.full_totals:
+                return moved, contacts, res, images, None
             live = np.flatnonzero(own & (t.size[:n] > 0))
             part = exact.partial_totals(t, live)
             added = np.empty_like(part)
@@ -283,6 +305,95 @@ class RankEngine:
                                                 np.hstack([x for _, x in got]))
             printed = comm.bcast(printed, root=0)
         return moved, contacts, res, images, printed
+
+    def _start_totals(self):
+        """(collective, the first step) The exact totals of every live slot, each summed by
+        its owner and added over the ranks (one Allreduce), and the bodies' terms."""
+        from mpi4py import MPI
+        part = exact.limbs_of(exact.slot_terms(self.rank.tables, self.live_own()))
+        bad = self.comm.allreduce(part is None)
+        if bad:
+            self.limbs = None
+        else:
+            self.limbs = np.empty_like(part)
+            self.comm.Allreduce(part, self.limbs, op=MPI.SUM)
+        self._snapshot_bodies()
+
+    def _bodies_ke(self):
+        """(tags of the bodies in increasing order, their kinetic-energy terms now)."""
+        rows, t, n = self.rank.rows, self.rank.tables, len(self.rank)
+        b = np.flatnonzero(t.size[:n] >= 2)
+        b = b[np.argsort(rows[b])]
+        return rows[b], exact.slot_terms(t, b)[exact.KE]
+
+    def _snapshot_bodies(self):
+        self.snap_tags, self.snap_ke = self._bodies_ke()
+        self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
+
+    def _flight_change(self):
+        """The change of the exact totals since the last step with impacts that is not the
+        step's events: the bodies' kinetic-energy terms, which their rotation in flight
+        changes by round-off (their W), against the snapshot. The same on every rank (every
+        rank holds every body); None where a term is not finite."""
+        now = exact.limbs_of(self._bodies_ke()[1][None, :])
+        if now is None or self.snap_limbs is None:
+            return None
+        change = np.zeros((exact.NTOTALS, now.shape[1]), dtype=np.int64)
+        change[exact.KE] = now[0] - self.snap_limbs[0]
+        return change
+
+    def _advance_totals(self, flown, change):
+        """After a step with impacts: the exact totals moved on by the flight's and the set's
+        changes (integer limbs: exact), and the bodies' terms snapshot again."""
+        if self.limbs is None or flown is None or change is None:
+            self.limbs = None
+        else:
+            self.limbs = self.limbs + flown + change
+        self._snapshot_bodies()
+
+    def exact_totals(self):
+        """(P (3,), kinetic energy, mass) of the live slots as of the last step with impacts,
+        each the correctly rounded exact sum of its terms (NaN where a term was not finite):
+        the same on every rank, with no message."""
+        return exact.totals_of(self.limbs)
+
+    def above_for_sure(self, threshold):
+        """Is the kinetic energy as printed (printed_totals: KE - 0.5 |P|^2 / M of the
+        slot-order sums) above `threshold` (J), told from the exact totals alone? Each
+        slot-order total is within (n - 1) 2^-53 sum |terms| of the exact one (n live slots);
+        the kinetic-energy terms are positive and 0.5 |P|^2 / M <= KE (Cauchy-Schwarz), so a
+        margin of 16 n 2^-53 KE holds the difference of the two with room to spare."""
+        P, ke, mass = self.exact_totals()
+        sizes = self.body_sizes()
+        slots = len(sizes) + self.n_spheres - int(sizes.sum())
+        value = ke - 0.5 * np.dot(P, P) / mass
+        return bool(value > threshold + 16 * slots * 2.0 ** -53 * abs(ke))
+
+    def printed_totals(self):
+        """(collective) (P (3,), kinetic energy, mass) as the replicated tables print them
+        (flight.kinetic_totals at the last step with impacts, bit for bit), on every rank:
+        each rank's own free spheres' terms (unchanged since, by flight) sent to rank 0,
+        which adds the bodies' (their kinetic-energy terms as the snapshot holds them) and
+        sums all in slot order (totals.slot_order_sums). Transient: called where a value is
+        printed or the stop test needs it."""
+        self.printed_gathers += 1
+        rows, t, n = self.rank.rows, self.rank.tables, len(self.rank)
+        live = self.live_own()
+        free = live[t.size[live] == 1]
+        got = self.comm.gather((rows[free], exact.slot_terms(t, free)), root=0)
+        printed = None
+        if self.comm.rank == 0:
+            b = np.flatnonzero(t.size[:n] >= 2)
+            b = b[np.argsort(rows[b])]
+            if not np.array_equal(rows[b], self.snap_tags):
+                raise RuntimeError("decomposed engine: the bodies changed since the last step "
+                                   "with impacts")
+            terms = exact.slot_terms(t, b)
+            terms[exact.KE] = self.snap_ke
+            got.append((rows[b], terms))
+            printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
+                                            np.hstack([x for _, x in got]))
+        return self.comm.bcast(printed, root=0)
 
     def compare_totals(self, P, ke, mass):
         """The replicated slot-order totals of the step (flight.kinetic_totals) against the
@@ -299,7 +410,8 @@ class RankEngine:
                     rows=len(self.rank) if self.rank is not None else 0,
                     packed_bytes=self.packed, packed_bytes_max=self.packed_max,
                     ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max,
-                    slot_order_totals_checked=self.printed_checked)
+                    slot_order_totals_checked=self.printed_checked,
+                    printed_totals_gathered=self.printed_gathers)
 
 
 def differences(rank, t):

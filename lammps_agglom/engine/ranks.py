@@ -34,6 +34,7 @@ import numpy as np
 
 from .tables import (FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, drop_frame, empty_tables,
                      frame_row)
+from . import totals as exact
 from .working import bonds_in_tag_order, gather
 
 # The fields a set's rows carry between a rank's tables and the set: per sphere and per slot,
@@ -275,7 +276,8 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     return np.union1d(picked, reads[np.isin(reads, tags)]), partial
 
 
-def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgather=None):
+def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgather=None,
+                     with_totals=False):
     """A step's touching pairs resolved through a working set that the ranks select
     (own_members), pack (pack_rows) and make (set_from_packed), with its change log on, and
     written back into every rank (RankTables.write): WorkingSet.resolve's tries, with each
@@ -287,7 +289,11 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     check's totals, which go on from the set's); whole_up_to as WorkingSet's (every body whole
     under the other rules and the audit). A try whose events need a body held in part is
     followed by one that holds it whole. Returns (the set's StepResult, its totals aside;
-    tries; rows the ranks here took; bytes they packed over the tries, packed_bytes)."""
+    tries; rows the ranks here took; bytes they packed over the tries, packed_bytes); with
+    with_totals also the change the step made to the exact totals of the live slots
+    (totals.limbs_of's (NTOTALS, NLIMBS) limbs, the set's live slots after less before: the
+    slots outside it did not change; None where a term is not finite), the same on every
+    process."""
     from . import entry
     from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
     if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
@@ -306,6 +312,8 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
         w.changes[LOG_ON] = 1
         sub = entry.Work(w, p, work.kind == entry.CHECKED)
         sub.energy[:] = work.energy
+        if with_totals:  # the set's live slots as the try found them
+            before = exact.slot_terms(w, np.flatnonzero(w.size > 0))
         got = entry.resolve(w, np.searchsorted(spheres, contacts), sub, p)
         tries += 1
         if got.code != ERR_NEED_BODY:
@@ -317,7 +325,11 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
         whole = np.sort(np.append(whole, slot))
     work.energy[:] = sub.energy
     bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
-    return got, tries, sum(rank.write(w, spheres) for rank in ranks), sent
+    took = sum(rank.write(w, spheres) for rank in ranks)
+    if not with_totals:
+        return got, tries, took, sent
+    old, new = exact.limbs_of(before), exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    return got, tries, took, sent, (None if old is None or new is None else new - old)
 
 
 def _columns(like):

@@ -21,6 +21,7 @@ OFFSET = 1126
 NLIMBS = (1024 - 53 + OFFSET) // LIMB_BITS + 3
 _MASK = (1 << LIMB_BITS) - 1
 NTOTALS = 5  # P (3 components), kinetic energy, mass
+KE = 3       # the kinetic energy's row of slot_terms
 
 
 def accumulate(x):
@@ -73,8 +74,17 @@ def slot_terms(t, slots, angular=False):
 def partial_totals(t, slots):
     """(NTOTALS, NLIMBS) int64: the exact sums of slot_terms over `slots`, to be added over
     the ranks (each slot on one of them) and turned into totals by totals_of."""
-    terms = slot_terms(t, np.asarray(slots, dtype=np.int64))
-    return np.vstack([accumulate(row) for row in terms])
+    return limbs_of(slot_terms(t, np.asarray(slots, dtype=np.int64)))
+
+
+def limbs_of(terms):
+    """(rows, NLIMBS) int64: the exact sum of each row of terms (accumulate's), or None where
+    a term is not finite (the totals are then not finite: the driver's error)."""
+    terms = np.asarray(terms, dtype=np.float64)
+    if not np.all(np.isfinite(terms)):
+        return None
+    return np.vstack([accumulate(row) for row in terms]) if len(terms) else \
+        np.zeros((0, NLIMBS), dtype=np.int64)
 
 
 def slot_order_sums(slots, terms):
@@ -105,10 +115,13 @@ def slot_order_totals(slots, terms):
 
 def totals_of(limbs):
     """(P (3,), kinetic energy, mass) from the added partial_totals: flight.kinetic_totals'
-    quantities, each the correctly rounded exact sum of its terms."""
+    quantities, each the correctly rounded exact sum of its terms (NaN where limbs is None:
+    a term was not finite)."""
+    if limbs is None:
+        return np.full(3, np.nan), np.nan, np.nan
     v = [rounded(row) for row in limbs]
     return np.array(v[:3]), v[3], v[4]
 
 
-__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "totals_of",
+__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "limbs_of", "totals_of",
            "slot_order_sums", "slot_order_totals", "NLIMBS"]

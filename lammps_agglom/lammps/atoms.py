@@ -92,12 +92,15 @@ def write_back(t, arr, nlocal):
 def sync_atoms(lmp, run):
     """Write the durable per-atom state of the local atoms (dump, restart, end of run): from
     the replicated tables, or in a decomposed run from the rank's (lammps/rank_driver.py)."""
-    if run.tables is None:
-        from .rank_driver import sync_atoms as from_rank
-        from_rank(lmp, run)
-        return
     nlocal = lmp.extract_global("nlocal")
-    write_back(run.tables, atom_arrays(lmp, nlocal, run.opts.max_bonds), nlocal)
+    arr = atom_arrays(lmp, nlocal, run.opts.max_bonds)
+    if run.tables is not None:
+        write_back(run.tables, arr, nlocal)
+        return
+    d = run.decomposed  # the rank's rows: the replicated tables' write_back, bit for bit
+    rowtag = d.local_rows(arr["tag"][:nlocal], arr["tag"].dtype)
+    d.write_atoms(rowtag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"], arr["bonds"],
+                  arr["nxt"])
 
 
 def new_atoms(lmp, t, max_bonds):

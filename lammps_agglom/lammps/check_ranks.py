@@ -55,7 +55,9 @@ def step(lmp, r, pairs):
         d.reneighbour(*_tags(lmp))
     r.rebuilt = False
     d.work.energy[:] = r.work.energy
-    return d.step(pairs, r.params)
+    got = d.step(pairs, r.params)
+    # the decomposed run's printed totals (the snapshot's way), every step
+    return got + (d.printed_totals(),)
 
 
 def compare(r, got, contacts, res):
@@ -65,7 +67,7 @@ def compare(r, got, contacts, res):
     engine's (got, step's return), bit for bit; the exact totals' difference from the
     slot-order ones is kept. Raises on a difference, naming it."""
     d = r.decomposed
-    moved, mine, sub, images, printed = got
+    moved, mine, sub, images, printed, snapshot = got
     want_images, r.images_applied = r.images_applied, None
     if want_images is None:
         want_images = image_changes(r.tables)  # none pending: the step made no image change
@@ -86,6 +88,15 @@ def compare(r, got, contacts, res):
         if not (np.array_equal(P, res.P) and ke == res.ke and mass == res.mass):
             bad.append("slot-order totals gathered on rank 0")
         d.printed_checked += 1
+    if res is not None and res.impacts:
+        # the exact totals kept up to date from the flight's and the sets' changes are the
+        # exact sums over every live slot, bit for bit
+        inc, full = d.exact_totals(), d.exact
+        if not (np.array_equal(inc[0], full[0]) and inc[1:] == full[1:]):
+            bad.append("exact totals kept up to date")
+    P, ke, mass = snapshot
+    if d.impacted and ke - 0.5 * np.dot(P, P) / mass != r.ke:
+        bad.append("the kinetic energy as printed (bodies' terms of the last step with impacts)")
     bad += differences(d.rank, r.tables)
     if bad:
         step = r.fix.lmp.extract_global("ntimestep")

@@ -259,6 +259,7 @@ def finish(ptr):
         lmp.command("quit 1")
         return
     sync_atoms(lmp, r)
+    rank_driver.refresh_printed(r)  # collective in a decomposed run: r.ke as printed
     step = r.stop_step = lmp.extract_global("ntimestep")
     err = None
     if r.interrupted:

@@ -317,10 +317,13 @@ def _post_force_ranks(lmp, r, err):
     if err is None:
         try:
             contacts, res = rank_driver.step(lmp, r)
+            rank_driver.print_totals(r, lmp.extract_global("ntimestep"))
             _post_force(lmp, r, contacts, res)
         except Exception as exc:
             err = error_text(exc)
     err = agree(r, err)
+    if err is None and r.interrupted:
+        rank_driver.refresh_printed(r)  # the halted step's thermo row prints it
     if err:
         if r.rank == 0:
             say(f"ERROR: {err}", r)
@@ -386,7 +389,8 @@ def _post_force(lmp, r, contacts=None, res=None):
                 r.images_applied = check_ranks.image_changes(t)
             t.imgdelta[:] = 0
             r.reimaged_seen = t.count[REIMAGED]
-        r.ke = res.ke - 0.5 * np.dot(res.P, res.P) / res.mass
+        if not r.decomposed_run:  # rank_driver.step and print_totals set it
+            r.ke = res.ke - 0.5 * np.dot(res.P, res.P) / res.mass
     if t.audit[AUDIT_ON]:
         # the bookkeeping audit (engine/audit.py): every local atom's image flags against the
         # unwrapped centres, once the step's image changes have reached LAMMPS
@@ -414,7 +418,8 @@ def _post_force(lmp, r, contacts=None, res=None):
 # thermo columns (python-style variables) and the stop test (fix halt)
 def _obs():
     r = runs.current()
-    if r.tables is None or r.ke0 is None:  # a run that failed before its start: halted next
+    if (r.tables is None and r.decomposed is None) or r.ke0 is None:
+        # a run that failed before its start: halted next
         return dict(T=0.0, Q_a=0.0, Q_b=0.0, aggregates=0, ke_ratio=1.0, impacts=0)
     step = r.fix.lmp.extract_global("ntimestep") if r.fix else 0
     return output.observables(r, step)

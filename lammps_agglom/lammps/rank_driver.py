@@ -1,15 +1,17 @@
 """The decomposed engine on the run's path (AGGLOM_DECOMPOSED=1, np > 1; issue 19, stage 1):
 each process's engine/decomposed.py RankEngine carries the run, and no rank keeps the
 replicated tables after the run's first flight. This module moves LAMMPS's arrays to and
-from the rank's engine and decides nothing: lammps/fix.py calls it from its callbacks, in
-the same places as the replicated tables' calls.
+from the rank's engine, and picks the steps whose outputs need the printed totals;
+lammps/fix.py calls it from its callbacks, in the same places as the replicated tables'
+calls.
 
     start         the first flight of the run: the rank's tables from the replicated ones
                   (LAMMPS's owned and ghost atoms), which are then dropped
     fly           initial_integrate: flight of the rank's rows, local atoms' x written
     step          post_force (collective): reneighbouring, near pairs, the step's resolution
                   through the ranks, its image-flag changes into LAMMPS's flags
-    sync_atoms    the durable per-atom state of the local atoms (dumps, restarts, end of run)
+    print_totals, refresh_printed   the kinetic energy as printed, where it is printed or
+                  the stop test needs it (the exact one elsewhere)
     records       a restart's aggregates' records, gathered on rank 0
     refuse        what the decomposed run does not do yet, refused before the run
     final         agglom_finish (collective): the summary's totals and non-finite count
@@ -25,7 +27,7 @@ from ..engine.audit import AUDIT_ENV
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
 from ..engine.tables import NEAR_PAIRS_LEFT_OUT
-from .atoms import atom_arrays, atom_views
+from .atoms import atom_views
 from .check_ranks import _tags
 from .lib import AgglomError, pack_gather
 
@@ -52,6 +54,7 @@ def start(lmp, r):
     t = r.tables
     r.radius_range = (float(t.rad.min()), float(t.rad.max()))
     d = RankEngine(r.comm, pack_gather(r.comm), r.work, len(t.rad))
+    d.full_totals = False  # the exact totals kept up to date, the printed ones where printed
     d.start(t, *_tags(lmp))
     r.decomposed = d
     r.tables = None
@@ -83,7 +86,8 @@ def step(lmp, r):
     the bound on the distance moved reduced (the near-pair list's drift); this rank's near
     pairs among its candidates; the step resolved through the ranks; the image-flag changes
     of its own spheres into LAMMPS's flags. Returns (touching pairs, tag - 1; the step's
-    StepResult with the totals as printed: every rank's live slots added in slot order)."""
+    StepResult with the exact totals; r.ke their kinetic energy, to be replaced by the
+    printed one where print_totals needs it)."""
     d = r.decomposed
     if r.rebuilt:
         d.reneighbour(*_tags(lmp))
@@ -100,7 +104,7 @@ def step(lmp, r):
         r.moved = moved
     t = d.rank.tables
     pairs = r.near.pairs(t, r.cand_rows)
-    _, contacts, res, images, printed = d.step(pairs, r.params, local=True)
+    _, contacts, res, images, _ = d.step(pairs, r.params, local=True)
     # the candidates every rank's near-pair list left out, the same sum on every rank
     d.counts()[NEAR_PAIRS_LEFT_OUT] += r.comm.allreduce(r.near.take())
     if len(images[0]):
@@ -112,20 +116,38 @@ def step(lmp, r):
     if res is None:
         res = entry.StepResult(entry.OK, 0, np.zeros(3), 0.0, 0.0, 0)
     elif res.impacts and res.code == entry.OK:
-        P, ke, mass = printed
+        # the exact totals (for the finite check and the stop test); the printed ones are
+        # gathered only where a value is printed or the stop test needs them (print_totals)
+        P, ke, mass = d.exact_totals()
         res = res._replace(P=P, ke=ke, mass=mass)
+        r.ke = ke - 0.5 * np.dot(P, P) / mass
+        r.printed_stale = True
     return contacts, res
 
 
-def sync_atoms(lmp, r):
-    """The durable per-atom state of the local atoms from the rank's rows (atoms.sync_atoms'
-    values: the replicated tables' write_back, bit for bit)."""
-    d = r.decomposed
-    nlocal = lmp.extract_global("nlocal")
-    arr = atom_arrays(lmp, nlocal, r.opts.max_bonds)
-    rowtag = d.local_rows(arr["tag"][:nlocal], arr["tag"].dtype)
-    d.write_atoms(rowtag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"], arr["bonds"],
-                  arr["nxt"])
+def print_totals(r, step):
+    """post_force after step, every rank (collective where it gathers; decided from the step
+    and the exact totals, the same on every rank): the kinetic energy as printed
+    (RankEngine.printed_totals) taken where the step writes it (a history row, a thermo
+    row, a restart, the run's last step) or where the stop test could tell it from the exact
+    value: within the slot-order sum's error bound of the threshold, or below it. Elsewhere
+    r.ke is the exact value, on the same side of the threshold."""
+    if not r.printed_stale:
+        return
+    opts = r.opts
+    printed = ((step - r.step0) % r.hist_every == 0 or step % opts.thermo_every == 0
+               or (opts.restart_every and step % opts.restart_every == 0) or step >= r.nsteps)
+    if printed or not r.decomposed.above_for_sure(r.scene.Q_k * r.ke0):
+        refresh_printed(r)
+
+
+def refresh_printed(r):
+    """Every rank (collective in a decomposed run whose printed totals are stale): r.ke as the
+    replicated run prints it."""
+    if r.tables is None and r.printed_stale:
+        P, ke, mass = r.decomposed.printed_totals()
+        r.ke = ke - 0.5 * np.dot(P, P) / mass
+        r.printed_stale = False
 
 
 def records(r):
@@ -141,5 +163,6 @@ def final(r):
     replicated run (the summary reads the tables)."""
     if r.tables is not None:
         return None
+    refresh_printed(r)
     d = r.decomposed
     return d.totals(), d.nonfinite()

@@ -100,6 +100,7 @@ class Run:
         self.local_rows = None       # the rank tables' row + 1 of each local atom
         self.cand_rows = None        # the candidates as rows of the rank tables
         self.radius_range = None     # (r_min, r_max) of the scene, m, once the tables are gone
+        self.printed_stale = False   # r.ke is the exact value, not yet the printed one
         self.rebuilt = False         # LAMMPS reneighboured since the decomposed check last saw it
         self.moved = 0.0             # the replicated flight's bound on the distance moved
         self.images_applied = None   # the image changes passed on this step, for the check

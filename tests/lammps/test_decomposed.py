@@ -51,5 +51,8 @@ def test_a_difference_stops_the_run_with_one_error_line(lmp_run, monkeypatch):
     proc, _ = lmp_run("agglom.in", SCENES["default"], np=2, check=False)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
     assert len(lines) == 1, proc.stdout[-3000:]
-    assert "decomposed check at step 40" in lines[0] and " V" in lines[0], lines[0]
+    # it names what differs: the velocity, or where a merge's rounding absorbed the ulp, the
+    # exact totals kept up to date (their set's terms before the step held it)
+    assert "decomposed check at step 40" in lines[0], lines[0]
+    assert " V" in lines[0] or "exact totals kept up to date" in lines[0], lines[0]
     assert "Traceback" not in proc.stdout + proc.stderr

@@ -67,6 +67,7 @@ def test_the_decomposed_run_writes_the_replicated_runs_files(replicated, tmp_pat
     assert s["largest_aggregates"][0] >= 10 and s["bonds_broken"] > 0  # bodies span the ranks
     for f in ("history.csv", "dump.agglom", "dump.agglom.json"):
         assert (tmp_path / f).read_bytes() == (ref_dir / f).read_bytes(), f
+    assert thermo_rows(tmp_path / "log.lammps") == thermo_rows(ref_dir / "log.lammps")
     last = (s["steps"] // 100) * 100
     for k in (last - 100, last):
         assert (tmp_path / f"restart.agglom.{k}.bodies").read_bytes() == \
@@ -85,6 +86,33 @@ def test_the_decomposed_run_writes_the_replicated_runs_files(replicated, tmp_pat
     _, s1 = run_lmp(resumed, "agglom.in", dict(SCENE, restart_every=100,
                                                resume=f"restart.agglom.{last - 100}"))
     assert (resumed / "history.csv").read_bytes() == (ref_dir / "history.csv").read_bytes()
+
+
+def thermo_rows(log):
+    """The thermo rows of a LAMMPS log (between its header line and the loop time)."""
+    lines = log.read_text().splitlines()
+    start = next(i for i, line in enumerate(lines) if line.split()[:1] == ["Step"])
+    end = next(i for i, line in enumerate(lines) if line.startswith("Loop time"))
+    return lines[start:end]
+
+
+def test_the_stop_test_halts_at_the_replicated_step(tmp_path, monkeypatch):
+    """KE/KE0 <= Qk = 0.05 stops the run mid-way: the decomposed run's stop test (from the
+    exact totals, the printed ones gathered near the threshold) halts it at the replicated
+    run's step, with the same history, summary and thermo rows."""
+    scene = dict(SCENE, Qk=0.05)
+    (tmp_path / "r").mkdir()
+    (tmp_path / "d").mkdir()
+    _, ref = run_lmp(tmp_path / "r", "agglom.in", scene, np=2)
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    _, s = run_lmp(tmp_path / "d", "agglom.in", scene, np=2)
+    assert ref["ke_ratio"] <= 0.05 and ref["T"] < 4.0  # stopped by the test, not Tmax
+    assert results_of(s, NOT_RESULTS) == results_of(ref, NOT_RESULTS)
+    for f in ("history.csv",):
+        assert (tmp_path / "d" / f).read_bytes() == (tmp_path / "r" / f).read_bytes()
+    assert thermo_rows(tmp_path / "d" / "log.lammps") == thermo_rows(tmp_path / "r" / "log.lammps")
+    # the printed totals were gathered where printed and near the threshold, not every step
+    assert 0 < s["decomposed"]["printed_totals_gathered"] < s["steps"] // 2
 
 
 def test_an_interrupted_decomposed_run_resumes_to_the_same_history(replicated, tmp_path,
