@@ -1,17 +1,21 @@
-"""One rank's part of the decomposed engine (issue 19, stage 1), run beside the replicated
-tables in an np > 1 run and checked against them at every step: the rank's tables carried
+"""One rank's part of the decomposed engine (issue 19, stage 1): the rank's tables carried
 under LAMMPS's own decomposition (its owned and ghost atoms, its migration at each
 reneighbouring, its neighbor list's candidates), each step flown, its touching pairs found
 and the step resolved through resolve_on_ranks, with every process holding only its own
-rank's tables. The check is what stands between the carried tables and the run's path:
-every row they hold, the bound on the distance moved, the touching pairs of all ranks and
-the step's impacts must be the replicated tables', bit for bit (docs/engine.md, "The
-decomposed engine checked in the run").
+rank's tables. It runs either beside the replicated tables, checked against them at every
+step (every row it holds, the bound on the distance moved, the touching pairs of all ranks,
+the step's impacts, the counters and both totals must be the replicated tables', bit for
+bit: docs/engine.md, "The decomposed engine checked in the run"), or carrying the run
+itself (lammps/rank_driver.py), with the replicated tables gone.
 
-    DECOMPOSED_ENV   =1 in a run's environment turns the check on (np > 1)
-    RankEngine       the rank's tables and its calls: start, reneighbour, fly, step,
-                     differences; the figures of the summary's `decomposed_check` block
-    differences      the fields in which a rank's tables differ from the replicated tables
+    DECOMPOSED_ENV       =1 in a run's environment turns the check on (np > 1)
+    DECOMPOSED_RUN_ENV   =1 makes the decomposed engine carry the run (np > 1)
+    RankEngine           the rank's tables and its calls: start, reneighbour, fly and
+                         fly_local, step; the run's outputs from them (local_rows,
+                         write_atoms, body_sizes, largest_sizes, counts, exact_totals,
+                         printed_totals, above_for_sure, totals, records, nonfinite); the
+                         figures of the summary's `decomposed_check` / `decomposed` block
+    differences          the fields in which a rank's tables differ from the replicated ones
 
 The collectives are mpi4py's on the communicator given; the packed rows of a step's set go
 through the `pack_allgather` given (lammps/lib.py pack_gather: Allgatherv, no pickling).
@@ -43,6 +47,12 @@ class RankEngine:
                     reneighbouring: its local atoms
     moved           the bound on the distance this rank's rows moved in the step's flight
                     (None: no flight since the start or the last step)
+    full_totals     True (the check): at each step with touching pairs both totals summed
+                    over every live slot (exact: one Allreduce; printed: gathered on rank 0);
+                    False (the run's path): the exact totals kept up to date from each set's
+                    and the flight's changes (limbs), the printed ones gathered where needed
+                    (printed_totals, from the bodies' kinetic-energy terms of the last step
+                    with impacts: snap_tags, snap_ke)
     Figures (this rank's): steps, resolved (steps with touching pairs), tries, ghosts (rows
     taken at reneighbourings), new_bodies (id rows taken from sets), rows_max, packed
     (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
@@ -73,6 +83,7 @@ class RankEngine:
         self.snap_tags = np.zeros(0, dtype=np.int64)
         self.snap_ke = np.zeros(0)
         self.snap_limbs = None
+        self._rounded = None  # (limbs, exact_totals' values of them)
         self.full_totals = True  # the check's way: both totals summed over the slots each step
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
         self.printed_gathers = 0  # printed_totals' gathers
@@ -92,7 +103,7 @@ class RankEngine:
         sphere needs any more are dropped (RankTables.keep). Returns the rows taken."""
         own = np.unique(np.asarray(own, dtype=np.int64))
         need = np.union1d(own, np.asarray(ghosts, dtype=np.int64))
-        lacking = need[rk.as_rows(need, self.rank.rows) < 0]
+        lacking = need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0]
         asks = self.comm.allgather(lacking)
         answers = [rk.pack_rows(self.rank, a[np.isin(a, self.own)]) for a in asks]
         self.asked += sum(len(pk[0]) for q, pk in enumerate(answers) if q != self.comm.rank)
@@ -131,7 +142,7 @@ class RankEngine:
         """The row of each of LAMMPS's local atoms (tags, 1-based) plus one, in `dtype` (the
         tag array's): what the kernels that index by tag - 1 (exchange.fly, write_atoms)
         take as tags to reach the rows (valid until the next reneighbouring)."""
-        rows = rk.as_rows(np.asarray(tags, dtype=np.int64) - 1, self.rank.rows)
+        rows = rk.as_rows(np.asarray(tags, dtype=np.int64) - 1, self.rank.rows, self.rank.index)
         if np.any(rows < 0):
             raise RuntimeError("decomposed engine: a local atom the rank holds no row of")
         return (rows + 1).astype(dtype)
@@ -222,7 +233,7 @@ class RankEngine:
     def rows_of(self, tags):
         """Tag - 1 (candidate pairs, any shape) as rows of the rank's tables; every one must
         be held (LAMMPS's owned and ghost atoms are, after reneighbour)."""
-        rows = rk.as_rows(np.asarray(tags, dtype=np.int64), self.rank.rows)
+        rows = rk.as_rows(np.asarray(tags, dtype=np.int64), self.rank.rows, self.rank.index)
         if np.any(rows < 0):
             raise RuntimeError("decomposed engine: a candidate pair names a sphere the rank "
                                "holds no row of")
@@ -237,7 +248,10 @@ class RankEngine:
         caller reduced the bound, reduce_moved, before it picked them); at such a step also
         the totals of the live slots: exact (totals.py, each slot summed by the rank that owns
         its id sphere and added over the ranks; kept as self.exact) and in slot order on rank
-        0 (totals.slot_order_sums), as they are to be printed. Returns (moved, None where the rows have not flown since they started;
+        0 (totals.slot_order_sums), as they are to be printed, unless full_totals is off (the
+        run's path: the exact totals are then kept up to date from the step's changes, and
+        the printed ones gathered by printed_totals where needed). Returns (moved, None where
+        the rows have not flown since they started;
         contacts, tag - 1; the set's StepResult or None; the image-flag changes of the rank's
         own spheres, (tag - 1, (k, 3) changes) in row order; the slot-order totals or None)."""
         from . import entry
@@ -247,7 +261,7 @@ class RankEngine:
             moved = None
         else:
             moved = self.reduce_moved()
-            local = rk.as_rows(np.asarray(pairs, dtype=np.int64), rank.rows)
+            local = rk.as_rows(np.asarray(pairs, dtype=np.int64), rank.rows, rank.index)
             if np.any(local < 0):
                 raise RuntimeError("decomposed check: a candidate pair names a sphere the "
                                    "rank holds no row of")
@@ -256,7 +270,8 @@ class RankEngine:
         out = np.zeros_like(local)
         found = rank.rows[out[:touching(rank.tables, local, out)]]
         ends = found.ravel()
-        aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows)], rank.rows)
+        aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)],
+                               rank.rows)
         got = comm.allgather((found, np.column_stack([ends, aggs_here])))
         contacts = entry.merged_pairs([f for f, _ in got], 0)
         self.steps += 1
@@ -355,7 +370,9 @@ class RankEngine:
         """(P (3,), kinetic energy, mass) of the live slots as of the last step with impacts,
         each the correctly rounded exact sum of its terms (NaN where a term was not finite):
         the same on every rank, with no message."""
-        return exact.totals_of(self.limbs)
+        if self._rounded is None or self._rounded[0] is not self.limbs:
+            self._rounded = (self.limbs, exact.totals_of(self.limbs))
+        return self._rounded[1]
 
     def above_for_sure(self, threshold):
         """Is the kinetic energy as printed (printed_totals: KE - 0.5 |P|^2 / M of the

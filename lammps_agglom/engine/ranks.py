@@ -32,8 +32,7 @@ fill_from_ranks gives it through the tags.
 """
 import numpy as np
 
-from .tables import (FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, drop_frame, empty_tables,
-                     frame_row)
+from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
 from . import totals as exact
 from .working import bonds_in_tag_order, gather
 
@@ -77,38 +76,75 @@ def as_tags(v, rows):
     return np.where(v == -1, -1, tags)
 
 
-def as_rows(tags, rows):
+def row_index(rows):
+    """(np.argsort(rows), rows sorted): what as_rows looks tags up in."""
+    order = np.argsort(rows, kind="stable")
+    return order, rows[order]
+
+
+def as_rows(tags, rows, index=None):
     """tag - 1 as indices of tables whose rows are `rows` (in any order): -1 stays -1, a tag
-    not among them is encoded -2 - s."""
+    not among them is encoded -2 - s. index: row_index(rows), where the caller keeps it
+    (RankTables.index)."""
     tags = np.asarray(tags, dtype=np.int64)
     outside = np.where(tags >= 0, -2 - tags, -1)
     if len(rows) == 0:
         return outside
-    order = np.argsort(rows, kind="stable")
-    k = np.clip(np.searchsorted(rows[order], tags), 0, len(rows) - 1)
-    inside = (tags >= 0) & (rows[order[k]] == tags)
+    order, srt = row_index(rows) if index is None else index
+    k = np.clip(np.searchsorted(srt, tags), 0, len(rows) - 1)
+    inside = (tags >= 0) & (srt[k] == tags)
     return np.where(inside, order[k], outside)
 
 
-def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True):
+def _frame_rows(t, slots):
+    """tables.frame_row for each of the distinct slots `slots` (numpy, in their order: the
+    same pool rows as one call after another). Returns their frame pool rows."""
+    f = t.frame[slots].copy()
+    need = np.flatnonzero(f < 0)
+    free = int(t.frames[1])
+    take = min(free, len(need))
+    f[need[:take]] = t.frame_free[free - take:free][::-1]
+    t.frames[1] = free - take
+    rest = need[take:]
+    f[rest] = int(t.frames[0]) + np.arange(len(rest))
+    t.frames[0] += len(rest)
+    t.frame[slots] = f
+    return f
+
+
+def _drop_frames(t, slots):
+    """tables.drop_frame for each of the distinct slots `slots` (numpy, in their order)."""
+    f = t.frame[slots]
+    has = f >= 0
+    g = f[has]
+    m = int(t.frames[1])
+    t.frame_free[m:m + len(g)] = g
+    t.frames[1] = m + len(g)
+    t.frame[slots[has]] = -1
+
+
+def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True, dst_index=None):
     """Rows i of tables src (whose rows are the spheres src_rows) into rows j of dst (rows
-    dst_rows): the per-sphere fields (spheres), the slot's record and its frame by slot
-    (slots), indices translated through tags."""
+    dst_rows, dst_index their row_index where the caller keeps it): the per-sphere fields
+    (spheres), the slot's record and its frame by slot (slots), indices translated through
+    tags."""
+    if dst_index is None:
+        dst_index = row_index(dst_rows)
     groups = ([(SPHERE_VALUES, SPHERE_INDICES)] if spheres else []) + \
         ([(SLOT_VALUES, SLOT_INDICES)] if slots else [])
     for values, indices in groups:
         for f in values:
             getattr(dst, f)[j] = getattr(src, f)[i]
         for f in indices:
-            getattr(dst, f)[j] = as_rows(as_tags(getattr(src, f)[i], src_rows), dst_rows)
+            getattr(dst, f)[j] = as_rows(as_tags(getattr(src, f)[i], src_rows), dst_rows,
+                                         dst_index)
     if slots:
-        for ii, jj in zip(i, j):
-            if src.frame[ii] >= 0:
-                g = frame_row(dst, jj)
-                for f in FRAME_FIELDS:
-                    getattr(dst, f)[g] = getattr(src, f)[src.frame[ii]]
-            else:
-                drop_frame(dst, jj)
+        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
+        has = src.frame[i] >= 0
+        _drop_frames(dst, j[~has])
+        g = _frame_rows(dst, j[has])
+        for f in FRAME_FIELDS:
+            getattr(dst, f)[g] = getattr(src, f)[src.frame[i[has]]]
 
 
 class RankTables:
@@ -135,13 +171,29 @@ class RankTables:
     def __len__(self):
         return len(self.rows)
 
+    @property
+    def rows(self):
+        return self._rows
+
+    @rows.setter
+    def rows(self, rows):
+        self._rows = rows
+        self._index = None
+
+    @property
+    def index(self):
+        """row_index(rows), kept until the rows change (as_rows' lookups)."""
+        if self._index is None:
+            self._index = row_index(self._rows)
+        return self._index
+
     def take(self, tags, src):
         """The spheres `tags` (tag - 1) that this rank lacks, from the rank tables src that
         hold them (their owner's), packed and taken as take_packed takes them. Returns how
         many rows were taken."""
         tags = np.unique(np.asarray(tags, dtype=np.int64))
-        tags = tags[as_rows(tags, self.rows) < 0]
-        if np.any(as_rows(tags, src.rows) < 0):
+        tags = tags[as_rows(tags, self.rows, self.index) < 0]
+        if np.any(as_rows(tags, src.rows, src.index) < 0):
             raise ValueError("RankTables.take: a sphere that the source tables do not hold")
         return self.take_packed([pack_rows(src, tags)])
 
@@ -153,10 +205,10 @@ class RankTables:
         tags = np.concatenate([pk[0][:, 0] for pk in packs]) if packs else np.zeros(0, int)
         if len(tags) == 0:
             return 0
-        if len(np.unique(tags)) != len(tags) or np.any(as_rows(tags, self.rows) >= 0):
+        if len(np.unique(tags)) != len(tags) or np.any(as_rows(tags, self.rows, self.index) >= 0):
             raise ValueError("RankTables.take_packed: rows of spheres held already, or twice")
         self._append(tags, sum(int(np.count_nonzero(pk[0][:, -1])) for pk in packs))
-        _unpack(packs, self.tables, self.rows)
+        _unpack(packs, self.tables, self.rows, self.index)
         self._recode()
         return len(tags)
 
@@ -169,18 +221,18 @@ class RankTables:
         Returns how many rows were taken."""
         ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
         ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
-        new = ka[(as_rows(spheres[ka], self.rows) < 0) & (w.size[ka] >= 2)]
+        new = ka[(as_rows(spheres[ka], self.rows, self.index) < 0) & (w.size[ka] >= 2)]
         # room for a frame for every logged body: one the rank holds as a free sphere may
         # have become a body's id
         j = self._append(spheres[new], int(np.count_nonzero(w.frame[ka] >= 0)))
         if len(new):
-            _copy_rows(w, spheres, new, self.tables, self.rows, j)
+            _copy_rows(w, spheres, new, self.tables, self.rows, j, dst_index=self.index)
             self._recode()
         for k, sph in ((ks, True), (ka, False)):
-            j = as_rows(spheres[k], self.rows)
+            j = as_rows(spheres[k], self.rows, self.index)
             has = j >= 0
             _copy_rows(w, spheres, k[has], self.tables, self.rows, j[has], spheres=sph,
-                       slots=not sph)
+                       slots=not sph, dst_index=self.index)
         # what is not per row, as the working set writes it back (working._copy_globals):
         # every rank resolved the same set, so the counters and dL_img stay the same on all
         for f in ("count", "dL_img", "audit"):
@@ -221,8 +273,12 @@ class RankTables:
         index encoded -2 - s before s was taken becomes s's row."""
         n, t = len(self.rows), self.tables
         for f in SPHERE_INDICES + SLOT_INDICES:
-            a = getattr(t, f)
-            a[:n] = as_rows(as_tags(a[:n], self.rows), self.rows)
+            # rows are only appended between recodes, so an index of a held row stays right:
+            # only the encoded ones (-2 - s) are looked up
+            a = getattr(t, f)[:n]
+            out = a < -1
+            if np.any(out):
+                a[out] = as_rows(-2 - a[out], self.rows, self.index)
 
 
 def count_free_rotations(t, n_spheres):
@@ -263,7 +319,7 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     slots held in part, sorted: the same on every rank)."""
     rows, t = rank.rows, rank.tables
     named = np.unique(np.asarray(aggs, dtype=np.int64))
-    j = as_rows(named, rows)
+    j = as_rows(named, rows, rank.index)
     size = np.where(j >= 0, t.size[np.maximum(j, 0)], 1)
     held_whole = (size <= whole_up_to) | np.isin(named, whole)
     partial = named[~held_whole]
@@ -271,7 +327,7 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     tags = rows[my]
     picked = tags[np.isin(as_tags(t.agg[my], rows), named[held_whole])]
     contacts = np.asarray(contacts, dtype=np.int64).ravel()
-    reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows)], rows),
+    reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows, rank.index)], rows),
                             contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
     return np.union1d(picked, reads[np.isin(reads, tags)]), partial
 
@@ -328,7 +384,8 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     took = sum(rank.write(w, spheres) for rank in ranks)
     if not with_totals:
         return got, tries, took, sent
-    old, new = exact.limbs_of(before), exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    after = exact.slot_terms(w, np.flatnonzero(w.size > 0))
+    old, new = exact.limbs_of(before), exact.limbs_of(after)
     return got, tries, took, sent, (None if old is None or new is None else new - old)
 
 
@@ -353,7 +410,7 @@ def pack_rows(rank, tags):
     indices as tags (_columns)."""
     rows, t = rank.rows, rank.tables
     tags = np.asarray(tags, dtype=np.int64)
-    i = as_rows(tags, rows)
+    i = as_rows(tags, rows, rank.index)
     n = len(tags)
     icols, fcols, framecols = _columns(t)
     has = t.frame[i] >= 0
@@ -382,14 +439,16 @@ def packed_bytes(packs):
     return sum(a.nbytes for pack in packs for a in pack)
 
 
-def _unpack(packs, w, rows):
+def _unpack(packs, w, rows, index=None):
     """Packed rows (pack_rows' triples) written into tables w, whose rows are the spheres
     `rows` (tag - 1), each at its sphere's row, indices translated to w's (as_rows). Returns
     the rows written, in the packs' order."""
     ints = np.vstack([pk[0] for pk in packs])
     floats = np.vstack([pk[1] for pk in packs])
     frames = np.vstack([pk[2] for pk in packs])
-    k = as_rows(ints[:, 0], rows)
+    if index is None:
+        index = row_index(rows)
+    k = as_rows(ints[:, 0], rows, index)
     if np.any(k < 0):
         raise ValueError("ranks: packed rows of spheres that the tables have no row for")
     icols, fcols, framecols = _columns(w)
@@ -401,7 +460,7 @@ def _unpack(packs, w, rows):
             continue
         a = getattr(w, f)
         if f in SPHERE_INDICES + SLOT_INDICES:
-            v = as_rows(v, rows)
+            v = as_rows(v, rows, index)
         elif f == "Mq":
             v = np.ascontiguousarray(v).view(np.uint64)
         a[k] = v.reshape((len(k),) + a.shape[1:]).astype(a.dtype)
@@ -411,15 +470,13 @@ def _unpack(packs, w, rows):
         a[k] = floats[:, c:c + width].reshape((len(k),) + a.shape[1:])
         c += width
     has = ints[:, -1] != 0
-    for kk in k[~has]:
-        drop_frame(w, kk)
-    for q, kk in enumerate(k[has]):
-        g = frame_row(w, kk)
-        c = 0
-        for f, width in framecols:
-            a = getattr(w, f)
-            a[g] = frames[q, c:c + width].reshape(a.shape[1:])
-            c += width
+    _drop_frames(w, k[~has])
+    g = _frame_rows(w, k[has])
+    c = 0
+    for f, width in framecols:
+        a = getattr(w, f)
+        a[g] = frames[:, c:c + width].reshape((len(g),) + a.shape[1:])
+        c += width
     return k
 
 
@@ -432,7 +489,7 @@ def set_from_packed(packs, spheres, partial, like):
     w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
     w.mass_unit[:] = like.mass_unit
     w.size[n:] = 0
-    k = _unpack(packs, w, spheres)
+    k = _unpack(packs, w, spheres, (np.arange(n), spheres))  # spheres: sorted
     if len(k) != n or len(np.unique(k)) != n:
         raise ValueError("set_from_packed: the packed rows are not the set's spheres, once each")
     held = as_rows(partial, spheres)
@@ -457,7 +514,8 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
     return w, np.searchsorted(spheres, contacts)
 
 
-__all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks", "fill_from_ranks",
+__all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
+           "fill_from_ranks", "row_index",
            "pack_rows", "set_from_packed", "packed_bytes",
            "as_tags", "as_rows",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -72,7 +72,8 @@ def test_the_decomposed_run_writes_the_replicated_runs_files(replicated, tmp_pat
     for k in (last - 100, last):
         assert (tmp_path / f"restart.agglom.{k}.bodies").read_bytes() == \
             (ref_dir / f"restart.agglom.{k}.bodies").read_bytes()
-        a, b = (json.loads((p / f"restart.agglom.{k}.json").read_text()) for p in (ref_dir, tmp_path))
+        a, b = (json.loads((p / f"restart.agglom.{k}.json").read_text())
+                for p in (ref_dir, tmp_path))
         for side in (a, b):
             side.pop("wall_seconds")
         assert a == b, k
