@@ -151,9 +151,9 @@ def error_text(exc):
 
 
 def fault_point(where, r, lmp):
-    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force) raises
-    on that rank at that step, so that tests can check that a Python exception on one rank
-    ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
+    """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force;
+    ranks_step: inside a decomposed run's collectives) raises on that rank at that step, so
+    that tests can check that a Python exception on one rank ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
     ranks: the tables are replicated) before the flight, for the non-finite checks;
     AGGLOM_FAULT=signal:<rank>:<step> notes a SIGTERM on that rank there, as its handler
     would (lammps/run.py _on_signal), so that a test can stop a run at a chosen step;
@@ -315,10 +315,19 @@ def _post_force_ranks(lmp, r, err):
         err = err or error_text(exc)
     err = agree(r, err, signals=False)
     if err is None:
+        step = lmp.extract_global("ntimestep")
         try:
+            # the step's collectives, on every rank: an error here on one rank alone would
+            # leave the others waiting in the next one, so it ends every rank at once
+            fault_point("ranks_step", r, lmp)
             contacts, res = rank_driver.step(lmp, r)
-            rank_driver.print_totals(r, lmp.extract_global("ntimestep"))
-            _post_force(lmp, r, contacts, res)
+            rank_driver.print_totals(r, step)
+            every = r.opts.restart_every
+            records = rank_driver.records(r) if every and step % every == 0 else None
+        except Exception as exc:
+            rank_driver.abort(r, error_text(exc))
+        try:
+            _post_force(lmp, r, contacts, res, records)
         except Exception as exc:
             err = error_text(exc)
     err = agree(r, err)
@@ -358,11 +367,13 @@ def refresh_candidates(lmp, r):
         r.atoms = None  # the atoms may have moved in LAMMPS's arrays: views fetched again
 
 
-def _post_force(lmp, r, contacts=None, res=None):
+def _post_force(lmp, r, contacts=None, res=None, records=None):
     """The step's contacts resolved and its outputs; contacts: the touching pairs of all
     ranks, merged (np > 1), or None: the candidates are this one rank's, all of them; res:
-    the StepResult of a resolution divided by islands (post_force), or None. Returns the
-    step's StepResult."""
+    the StepResult of a resolution divided by islands (post_force), or None; records: at a
+    restart step of a decomposed run, every aggregate's record on rank 0 (gathered before:
+    nothing here is collective, so that an error of rank 0's alone leaves no rank waiting).
+    Returns the step's StepResult."""
     t = r.engine_tables()
     opts = r.opts
     if r.pending is not None and r.rank == 0:
@@ -407,7 +418,6 @@ def _post_force(lmp, r, contacts=None, res=None):
         # LAMMPS writes restart.agglom.<step> at the end of this step: per-atom state first
         if not dumped:
             sync_atoms(lmp, r)
-        records = rank_driver.records(r)  # the decomposed run's, gathered on rank 0
         if r.rank == 0:
             r.pending = restart.snapshot(r, step, records)
     if step % opts.thermo_every == 0:

@@ -13,6 +13,7 @@ calls.
     print_totals, refresh_printed   the kinetic energy as printed, where it is printed or
                   the stop test needs it (the exact one elsewhere)
     records       a restart's aggregates' records, gathered on rank 0
+    abort         an error inside the step's collectives: one ERROR line, every rank ended
     refuse        what the decomposed run does not do yet, refused before the run
     final         agglom_finish (collective): the summary's totals and non-finite count
 """
@@ -29,7 +30,7 @@ from ..engine.exchange import add_image_changes
 from ..engine.tables import NEAR_PAIRS_LEFT_OUT
 from .atoms import atom_views
 from .check_ranks import _tags
-from .lib import AgglomError, pack_gather
+from .lib import AgglomError, pack_gather, say
 
 
 def refuse(r):
@@ -148,6 +149,15 @@ def refresh_printed(r):
         P, ke, mass = r.decomposed.printed_totals()
         r.ke = ke - 0.5 * np.dot(P, P) / mass
         r.printed_stale = False
+
+
+def abort(r, err):
+    """An error inside the step's collectives on this rank: the others may be waiting in one
+    already, so its ERROR line is printed here and every rank ends at once (MPI Abort, exit
+    1). The files written before stay (the history rows are flushed as written)."""
+    say(f"ERROR: {err} (on rank {r.rank}, inside the decomposed engine's step: every rank "
+        "ends here)", r)
+    r.comm.Abort(1)
 
 
 def records(r):

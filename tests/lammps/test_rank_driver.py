@@ -144,3 +144,19 @@ def test_what_the_decomposed_run_does_not_do_yet_is_one_error_line(tmp_path, mon
     assert proc.returncode != 0 and len(lines) == 1, proc.stdout[-3000:]
     assert f"{DECOMPOSED_RUN_ENV}=1 does not run with {AUDIT_ENV}=1" in lines[0]
     assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_an_error_inside_the_steps_collectives_on_one_rank_ends_every_rank(tmp_path,
+                                                                          monkeypatch):
+    """An exception on rank 1 alone inside the decomposed step (the test hook, step 40): rank 0
+    is already in a collective, so the run ends at once with rank 1's one ERROR line and exit
+    status 1, not a hang; the history rows written before stay."""
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    monkeypatch.setenv("AGGLOM_FAULT", "ranks_step:1:40")
+    proc, _ = run_lmp(tmp_path, "agglom.in", SCENES["default"], np=2, check=False, timeout=120)
+    lines = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
+    assert proc.returncode != 0 and len(lines) == 1, proc.stdout[-3000:]
+    assert "AGGLOM_FAULT=ranks_step:1:40" in lines[0] and "on rank 1" in lines[0], lines[0]
+    assert "Traceback" not in proc.stdout + proc.stderr
+    rows = (tmp_path / "history.csv").read_text().splitlines()
+    assert len(rows) > 2 and int(rows[-1].split(",")[0]) < 40
