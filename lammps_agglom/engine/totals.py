@@ -14,7 +14,11 @@ momentum M V, its kinetic energy 0.5 M |V|^2 + 0.5 L . W (docs/model.md section 
 mass M. Only the order of the additions differs, so the exact sum differs from the slot-order
 sum by that sum's round-off (tests/engine/test_totals.py measures it).
 """
+import math
+
 import numpy as np
+
+from .jit import kernel
 
 LIMB_BITS = 32
 OFFSET = 1126
@@ -78,13 +82,40 @@ def partial_totals(t, slots):
 
 
 def limbs_of(terms):
-    """(rows, NLIMBS) int64: the exact sum of each row of terms (accumulate's), or None where
-    a term is not finite (the totals are then not finite: the driver's error)."""
-    terms = np.asarray(terms, dtype=np.float64)
+    """(rows, NLIMBS) int64: the exact sum of each row of terms (accumulate's limbs, bit for
+    bit, from one compiled pass: _add_rows), or None where a term is not finite (the totals
+    are then not finite: the driver's error)."""
+    terms = np.ascontiguousarray(terms, dtype=np.float64)
+    if terms.ndim != 2:
+        raise ValueError("totals.limbs_of: terms must be (rows, n)")
     if not np.all(np.isfinite(terms)):
         return None
-    return np.vstack([accumulate(row) for row in terms]) if len(terms) else \
-        np.zeros((0, NLIMBS), dtype=np.int64)
+    out = np.zeros((terms.shape[0], NLIMBS), dtype=np.int64)
+    _add_rows(terms, out)
+    return out
+
+
+@kernel
+def _add_rows(terms, out):
+    """accumulate's additions for each row of terms into the row's limbs of out, term by
+    term (integer additions: the order changes no limb's value)."""
+    for r in range(terms.shape[0]):
+        for k in range(terms.shape[1]):
+            x = terms[r, k]
+            if x == 0.0:
+                continue
+            m, e = math.frexp(abs(x))
+            M = np.int64(math.ldexp(m, 53))  # x = +-M 2^(e - 53), M < 2^53, exactly
+            E = e - 53 + OFFSET
+            limb = E // LIMB_BITS
+            shift = E % LIMB_BITS
+            sign = np.int64(-1) if x < 0.0 else np.int64(1)
+            lo = (M & _MASK) << shift
+            hi = (M >> LIMB_BITS) << shift
+            out[r, limb] += sign * (lo & _MASK)
+            out[r, limb + 1] += sign * (lo >> LIMB_BITS)
+            out[r, limb + 1] += sign * (hi & _MASK)
+            out[r, limb + 2] += sign * (hi >> LIMB_BITS)
 
 
 def slot_order_sums(slots, terms):

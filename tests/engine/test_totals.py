@@ -97,3 +97,18 @@ def test_slot_order_totals_from_any_partition_are_flight_totals():
     want = flight_totals(t)
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
     assert got[2:] == tuple(float(x) for x in want[2:])
+
+
+def test_the_compiled_limbs_are_accumulates():
+    """limbs_of (one compiled pass over rows of terms) gives accumulate's limbs bit for bit,
+    over the whole exponent range, zeros and subnormals, and None where a term is not
+    finite."""
+    rng = np.random.default_rng(11)
+    rows = np.vstack([wide_doubles(rng, 400), rng.standard_normal(400)])
+    got = totals.limbs_of(rows)
+    assert np.array_equal(got, np.vstack([totals.accumulate(r) for r in rows]))
+    assert totals.rounded(got[0]) == math.fsum(rows[0])
+    bad = rows.copy()
+    bad[1, 7] = np.inf
+    assert totals.limbs_of(bad) is None
+    assert totals.limbs_of(np.zeros((2, 0))).shape == (2, totals.NLIMBS)
