@@ -153,8 +153,10 @@ def error_text(exc):
 def fault_point(where, r, lmp):
     """Test hook: AGGLOM_FAULT=<where>:<rank>:<step> (where: init, move, post_force;
     ranks_step: inside a decomposed run's collectives) raises on that rank at that step, so
-    that tests can check that a Python exception on one rank ends every rank cleanly; AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all
-    ranks: the tables are replicated) before the flight, for the non-finite checks;
+    that tests can check that a Python exception on one rank ends every rank cleanly;
+    AGGLOM_FAULT=nan:<rank>:<step> makes a speed NaN there (all ranks: the tables are
+    replicated; in a decomposed run each rank's first own live slot) before the flight, for
+    the non-finite checks;
     AGGLOM_FAULT=signal:<rank>:<step> notes a SIGTERM on that rank there, as its handler
     would (lammps/run.py _on_signal), so that a test can stop a run at a chosen step;
     AGGLOM_FAULT=decomposed:<rank>:<step> changes one velocity of that rank's decomposed

@@ -63,6 +63,15 @@ def start(lmp, r):
     r.renew = False
 
 
+def _local_atoms(lmp, r):
+    """LAMMPS's arrays of the local atoms and each one's row (RankEngine.local_rows), fetched
+    again after a reneighbouring (r.atoms None): atoms move in LAMMPS's arrays only then."""
+    if r.atoms is None:
+        r.atoms = atom_views(lmp)
+        tag, nlocal = r.atoms[1], r.atoms[3]
+        r.local_rows = r.decomposed.local_rows(tag[:nlocal], tag.dtype)
+
+
 def fly(lmp, r):
     """initial_integrate: the rank's rows flown and its local atoms' x written. Returns
     (bound on the distance its rows moved, m; whether every x written is finite)."""
@@ -73,10 +82,7 @@ def fly(lmp, r):
         d.reneighbour(*_tags(lmp))
         r.renew = False
         r.atoms = None
-    if r.atoms is None:
-        r.atoms = atom_views(lmp)
-        tag, nlocal = r.atoms[1], r.atoms[3]
-        r.local_rows = d.local_rows(tag[:nlocal], tag.dtype)
+    _local_atoms(lmp, r)
     x, _, image, nlocal = r.atoms
     return d.fly_local(r.dt, x, r.local_rows, image, nlocal)
 
@@ -95,10 +101,7 @@ def step(lmp, r):
         r.cand_rows = d.rows_of(r.cand)
         r.atoms = None
         r.rebuilt = False
-    if r.atoms is None:
-        r.atoms = atom_views(lmp)
-        tag, nlocal = r.atoms[1], r.atoms[3]
-        r.local_rows = d.local_rows(tag[:nlocal], tag.dtype)
+    _local_atoms(lmp, r)
     moved = d.reduce_moved()
     if moved is not None:
         r.near.moved(moved)
