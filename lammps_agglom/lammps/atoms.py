@@ -22,6 +22,15 @@ def atom_views(lmp):
             lmp.extract_global("nlocal"))
 
 
+def owned_and_ghosts(lmp):
+    """(own, ghosts) as tag - 1: LAMMPS's local and ghost atoms (the decomposed engine's)."""
+    nlocal, nghost = lmp.extract_global("nlocal"), lmp.extract_global("nghost")
+    # the numpy view is sized nlocal unless told: the ghosts follow the local atoms
+    tag = lmp.numpy.extract_atom("id", nelem=nlocal + nghost)
+    tag = np.asarray(tag[:nlocal + nghost], dtype=np.int64) - 1
+    return tag[:nlocal], tag[nlocal:]
+
+
 def atom_arrays(lmp, nlocal, max_bonds):
     from lammps import LAMMPS_DOUBLE_2D
     npy = lmp.numpy

@@ -11,16 +11,8 @@ import numpy as np
 
 from ..engine import entry
 from ..engine.decomposed import RankEngine, differences
+from .atoms import owned_and_ghosts
 from .lib import pack_gather
-
-
-def _tags(lmp):
-    """(own, ghosts) as tag - 1: LAMMPS's local and ghost atoms."""
-    nlocal, nghost = lmp.extract_global("nlocal"), lmp.extract_global("nghost")
-    # the numpy view is sized nlocal unless told: the ghosts follow the local atoms
-    tag = lmp.numpy.extract_atom("id", nelem=nlocal + nghost)
-    tag = np.asarray(tag[:nlocal + nghost], dtype=np.int64) - 1
-    return tag[:nlocal], tag[nlocal:]
 
 
 def image_changes(t):
@@ -42,7 +34,7 @@ def start(lmp, r):
         r.decomposed = RankEngine(r.comm, pack_gather(r.comm),
                                   entry.Work(r.tables, r.params, r.opts.check_energy),
                                   len(r.tables.rad))
-        r.decomposed.start(r.tables, *_tags(lmp))
+        r.decomposed.start(r.tables, *owned_and_ghosts(lmp))
         r.rebuilt = False
 
 
@@ -52,7 +44,7 @@ def step(lmp, r, pairs):
     rank's candidate pairs of the step (tag - 1). Returns what compare checks."""
     d = r.decomposed
     if r.rebuilt:
-        d.reneighbour(*_tags(lmp))
+        d.reneighbour(*owned_and_ghosts(lmp))
     r.rebuilt = False
     d.work.energy[:] = r.work.energy
     got = d.step(pairs, r.params)

@@ -19,17 +19,16 @@ calls.
 """
 from __future__ import annotations
 
-import numpy as np
-
 import os
+
+import numpy as np
 
 from ..engine import entry
 from ..engine.audit import AUDIT_ENV
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
 from ..engine.tables import NEAR_PAIRS_LEFT_OUT
-from .atoms import atom_views
-from .check_ranks import _tags
+from .atoms import atom_views, owned_and_ghosts
 from .lib import AgglomError, pack_gather, say
 
 
@@ -56,7 +55,7 @@ def start(lmp, r):
     r.radius_range = (float(t.rad.min()), float(t.rad.max()))
     d = RankEngine(r.comm, pack_gather(r.comm), r.work, len(t.rad))
     d.full_totals = False  # the exact totals kept up to date, the printed ones where printed
-    d.start(t, *_tags(lmp))
+    d.start(t, *owned_and_ghosts(lmp))
     r.decomposed = d
     r.tables = None
     r.rebuilt = False
@@ -79,7 +78,7 @@ def fly(lmp, r):
     if r.renew:
         # a new `run` command: LAMMPS's setup may have moved atoms between the ranks (collective:
         # every rank flies every step)
-        d.reneighbour(*_tags(lmp))
+        d.reneighbour(*owned_and_ghosts(lmp))
         r.renew = False
         r.atoms = None
     _local_atoms(lmp, r)
@@ -97,7 +96,7 @@ def step(lmp, r):
     printed one where print_totals needs it)."""
     d = r.decomposed
     if r.rebuilt:
-        d.reneighbour(*_tags(lmp))
+        d.reneighbour(*owned_and_ghosts(lmp))
         r.cand_rows = d.rows_of(r.cand)
         r.atoms = None
         r.rebuilt = False
