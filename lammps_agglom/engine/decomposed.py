@@ -35,6 +35,9 @@ DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
 # =1 in an np > 1 run: the decomposed engine carries the run (lammps/rank_driver.py) and no
 # rank keeps the replicated tables after the first flight
 DECOMPOSED_RUN_ENV = "AGGLOM_DECOMPOSED"
+# a reneighbouring drops the rows no sphere needs any more only when they are more than this
+# share of the rank's rows (RankTables.keep: it makes the tables again, O(rows))
+KEEP_SLACK = 0.1
 
 
 class RankEngine:
@@ -68,6 +71,7 @@ class RankEngine:
         self.whole_up_to = int(whole_up_to)
         self.rank = None
         self.own = np.zeros(0, dtype=np.int64)
+        self._mine = None  # (the rows it is of, own_mask)
         self.moved = None
         self.steps = self.resolved = self.tries = self.ghosts = self.new_bodies = 0
         self.rows_max = self.packed = self.packed_max = self.asked = 0
@@ -83,6 +87,7 @@ class RankEngine:
         self.snap_tags = np.zeros(0, dtype=np.int64)
         self.snap_ke = np.zeros(0)
         self.snap_limbs = None
+        self.snap_members = 0  # the bodies' members then
         self._rounded = None  # (limbs, exact_totals' values of them)
         self.full_totals = True  # the check's way: both totals summed over the slots each step
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
@@ -100,7 +105,8 @@ class RankEngine:
         ghosts (tag - 1). The rows it lacks are asked of the rank that owned each sphere
         before (it holds the row, current: every rank writes every set's rows it holds),
         one allgather of the asks and one alltoall of the packed rows; then the rows no
-        sphere needs any more are dropped (RankTables.keep). Returns the rows taken."""
+        sphere needs any more are dropped once they are more than KEEP_SLACK of the rows
+        (RankTables.keep). Returns the rows taken."""
         own = np.unique(np.asarray(own, dtype=np.int64))
         need = np.union1d(own, np.asarray(ghosts, dtype=np.int64))
         lacking = need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0]
@@ -113,8 +119,9 @@ class RankEngine:
             raise RuntimeError(f"decomposed check: {len(lacking) - got} of the rows a rank "
                                "lacked after a reneighbouring had no owner to give them")
         self.rank.take_packed(packs)
-        self.rank.keep(need)
+        self.rank.keep(need, KEEP_SLACK)
         self.own = own
+        self._mine = None
         self.ghosts += got
         self.rows_max = max(self.rows_max, len(self.rank))
         return got
@@ -159,11 +166,20 @@ class RankEngine:
         bonds[:nlocal] = np.where(b >= 0, rk.as_tags(b, rows) + 1, 0)
         nxt[:nlocal] = rk.as_tags(t.nxt[rowtag[:nlocal].astype(np.int64) - 1], rows) + 1
 
+    def own_mask(self):
+        """The bool over the rank's rows of the spheres it owns, kept until the rows change
+        (reneighbour; a set's write-back only appends rows of spheres the rank does not own,
+        step)."""
+        rows = self.rank.rows
+        if self._mine is None or self._mine[0] is not rows:
+            self._mine = (rows, np.isin(rows, self.own))
+        return self._mine[1]
+
     def live_own(self):
         """The rows of the live slots this rank owns (the slot of an aggregate is its id
         sphere's row, and its owner the id sphere's)."""
         t, n = self.rank.tables, len(self.rank)
-        return np.flatnonzero(np.isin(self.rank.rows, self.own) & (t.size[:n] > 0))
+        return np.flatnonzero(self.own_mask() & (t.size[:n] > 0))
 
     def body_sizes(self):
         """The sizes of every body (aggregate of >= 2 spheres): every rank holds every body's
@@ -193,8 +209,9 @@ class RankEngine:
     def largest_sizes(self, k=10):
         """The k largest aggregates' sizes, largest first, free spheres as aggregates of one
         (stats.aggregate_stats' sizes[:k])."""
-        bodies = np.sort(self.body_sizes())[::-1][:k]
-        free = self.n_spheres - int(self.body_sizes().sum())
+        sizes = self.body_sizes()
+        bodies = np.sort(sizes)[::-1][:k]
+        free = self.n_spheres - int(sizes.sum())
         return np.concatenate([bodies, np.ones(min(free, k - len(bodies)), dtype=bodies.dtype)])
 
     def records(self):
@@ -239,13 +256,15 @@ class RankEngine:
                                "holds no row of")
         return rows
 
-    def step(self, pairs, p, local=False):
+    def step(self, pairs, p, local=False, left_out=0):
         """The step (collective): the bound on the distance moved reduced over the ranks, the
         touching pairs among this rank's candidate `pairs` (tag - 1, rows it holds) found in
         its tables, every rank's gathered with their spheres' aggregates and merged, and
         resolved through resolve_on_ranks (every rank resolves the same set) under the packed
         parameters p (local: the pairs are rows of the rank's tables, rows_of's, and the
-        caller reduced the bound, reduce_moved, before it picked them); at such a step also
+        caller reduced the bound, reduce_moved, before it picked them; left_out: the
+        candidates this rank's near-pair list left out, gathered with the pairs and their sum
+        over the ranks counted, tables.NEAR_PAIRS_LEFT_OUT); at a step with touching pairs also
         the totals of the live slots: exact (totals.py, each slot summed by the rank that owns
         its id sphere and added over the ranks; kept as self.exact) and in slot order on rank
         0 (totals.slot_order_sums), as they are to be printed, unless full_totals is off (the
@@ -272,18 +291,19 @@ class RankEngine:
         ends = found.ravel()
         aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)],
                                rank.rows)
-        got = comm.allgather((found, np.column_stack([ends, aggs_here])))
-        contacts = entry.merged_pairs([f for f, _ in got], 0)
+        got = comm.allgather((found, np.column_stack([ends, aggs_here]), int(left_out)))
+        contacts = entry.merged_pairs([f for f, _, _ in got], 0)
         self.steps += 1
         t = rank.tables
+        t.count[NEAR_PAIRS_LEFT_OUT] += sum(n for _, _, n in got)
         if self.limbs is self._unset:
             self._start_totals()
         res, printed = None, None
         images = (np.zeros(0, dtype=np.int64), t.imgdelta[:0].copy())
         if len(contacts):  # only a step with touching pairs changes rows, images and totals
-            known = np.vstack([a for _, a in got])
+            known = np.vstack([a for _, a, _ in got])
             aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
-            mine = np.isin(rank.rows, self.own)
+            mine = self.own_mask()
             flown = self._flight_change()
             res, tries, took, sent, change = rk.resolve_on_ranks(
                 [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to,
@@ -298,7 +318,9 @@ class RankEngine:
             self.packed_max = max(self.packed_max, sent)
             self.rows_max = max(self.rows_max, len(rank))
             t, n = rank.tables, len(rank)  # the write-back may have grown the tables
-            own = np.isin(rank.rows, self.own)
+            # rows it took are new bodies' id rows the rank lacked: none is its own sphere
+            own = np.concatenate([mine, np.zeros(n - len(mine), dtype=bool)])
+            self._mine = (rank.rows, own)
             # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
             # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
             # clears the replicated tables'
@@ -334,15 +356,20 @@ class RankEngine:
             self.comm.Allreduce(part, self.limbs, op=MPI.SUM)
         self._snapshot_bodies()
 
-    def _bodies_ke(self):
-        """(tags of the bodies in increasing order, their kinetic-energy terms now)."""
+    def _bodies_in_tag_order(self):
+        """The rows of every body (aggregate of >= 2 spheres), in increasing tag."""
         rows, t, n = self.rank.rows, self.rank.tables, len(self.rank)
         b = np.flatnonzero(t.size[:n] >= 2)
-        b = b[np.argsort(rows[b])]
-        return rows[b], exact.slot_terms(t, b)[exact.KE]
+        return b[np.argsort(rows[b])]
+
+    def _bodies_ke(self):
+        """(tags of the bodies in increasing order, their kinetic-energy terms now)."""
+        b = self._bodies_in_tag_order()
+        return self.rank.rows[b], exact.slot_terms(self.rank.tables, b)[exact.KE]
 
     def _snapshot_bodies(self):
         self.snap_tags, self.snap_ke = self._bodies_ke()
+        self.snap_members = int(self.body_sizes().sum())
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
 
     def _flight_change(self):
@@ -381,8 +408,7 @@ class RankEngine:
         the kinetic-energy terms are positive and 0.5 |P|^2 / M <= KE (Cauchy-Schwarz), so a
         margin of 16 n 2^-53 KE holds the difference of the two with room to spare."""
         P, ke, mass = self.exact_totals()
-        sizes = self.body_sizes()
-        slots = len(sizes) + self.n_spheres - int(sizes.sum())
+        slots = len(self.snap_tags) + self.n_spheres - self.snap_members
         value = ke - 0.5 * np.dot(P, P) / mass
         return bool(value > threshold + 16 * slots * 2.0 ** -53 * abs(ke))
 
@@ -394,14 +420,13 @@ class RankEngine:
         sums all in slot order (totals.slot_order_sums). Transient: called where a value is
         printed or the stop test needs it."""
         self.printed_gathers += 1
-        rows, t, n = self.rank.rows, self.rank.tables, len(self.rank)
+        rows, t = self.rank.rows, self.rank.tables
         live = self.live_own()
         free = live[t.size[live] == 1]
         got = self.comm.gather((rows[free], exact.slot_terms(t, free)), root=0)
         printed = None
         if self.comm.rank == 0:
-            b = np.flatnonzero(t.size[:n] >= 2)
-            b = b[np.argsort(rows[b])]
+            b = self._bodies_in_tag_order()
             if not np.array_equal(rows[b], self.snap_tags):
                 raise RuntimeError("decomposed engine: the bodies changed since the last step "
                                    "with impacts")

@@ -72,7 +72,8 @@ class Work:
     kept between its `run` commands: the readings do not change between them.
 
     tables   the run's tables; ref: the same arrays behind one TablesRef, what the per-step
-             calls hand the kernels
+             calls hand the kernels. None for a run without replicated tables (the decomposed
+             engine's sets make their own Work): then only kind and energy are used
     kind     the kernel of the run's steps (LITERAL, READING, PRESTEP or CHECKED)
     buf      (M, 2) int64, the touching pairs of a step; reserve() gives it the candidates' rows
     broken   (N,) bool, restructuring's scratch (False between steps)
@@ -87,9 +88,9 @@ class Work:
                  "energy", "parent", "label")
 
     def __init__(self, tables, p, check_energy=False, energy=None):
-        n = len(tables.rad)
+        n = 0 if tables is None else len(tables.rad)
         self.tables = tables
-        self.ref = as_ref(tables)
+        self.ref = None if tables is None else as_ref(tables)
         self.kind = kernel_of(p, check_energy)
         self.buf = np.zeros((0, 2), dtype=np.int64)
         self.broken = np.zeros(n, dtype=np.bool_)

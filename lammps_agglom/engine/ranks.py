@@ -1,7 +1,9 @@
 """A rank's tables in the decomposed engine (issue 19, stage 1), and a step's working set
-selected, packed and made from them and written back into them. numpy and transitional, not
-on the run's path: a rank's first rows come from the replicated tables here (RankTables), and
-the decomposed engine is to build them from LAMMPS's per-atom arrays and the bodies' records.
+selected, packed and made from them and written back into them: numpy around compiled
+copies (a row's fields gathered into and scattered from packed matrices, _gather_columns and
+_scatter_columns; the lookups of tags among a rank's rows, as_rows). A rank's first rows come
+from the replicated tables here (RankTables: transitional), and the decomposed engine is to
+build them from LAMMPS's per-atom arrays and the bodies' records.
 
     rank_set         the rows of a rank's tables (its own and ghost spheres and every body's
                      id sphere), from the replicated tables
@@ -30,8 +32,12 @@ they were taken, not in tag order: flight and the touching test are order-free, 
 pairs are merged by tag (entry.merged_pairs), and only a working set needs tag order, which
 fill_from_ranks gives it through the tags.
 """
-import numpy as np
+import functools
 
+import numpy as np
+from numba import literal_unroll
+
+from .jit import kernel
 from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
 from . import totals as exact
 from .working import bonds_in_tag_order, gather
@@ -72,14 +78,30 @@ def as_tags(v, rows):
     """Indices of tables whose rows are the spheres `rows` (tag - 1, in any order) as
     tag - 1: -1 stays -1, and an index outside them (-2 - s) is s."""
     v = np.asarray(v, dtype=np.int64)
-    tags = np.where(v >= 0, rows[np.clip(v, 0, max(len(rows) - 1, 0))], -2 - v)
-    return np.where(v == -1, -1, tags)
+    out = np.empty(v.shape, dtype=np.int64)
+    _tags_of(np.ascontiguousarray(v).reshape(-1), np.ascontiguousarray(rows, dtype=np.int64),
+             out.reshape(-1))
+    return out
 
 
 def row_index(rows):
-    """(np.argsort(rows), rows sorted): what as_rows looks tags up in."""
+    """What as_rows looks tags up in: (np.argsort(rows), rows sorted, bucket starts: the
+    sorted rows cut into len(rows) buckets of equal tag range, so that a lookup bisects one
+    bucket, about one row for tags spread over their range, not all of them)."""
     order = np.argsort(rows, kind="stable")
-    return order, rows[order]
+    return order, *_buckets(np.asarray(rows, dtype=np.int64)[order])
+
+
+def sorted_index(srt):
+    """row_index of rows that are sorted already."""
+    return np.arange(len(srt)), *_buckets(np.asarray(srt, dtype=np.int64))
+
+
+def _buckets(srt):
+    starts = np.empty(len(srt) + 2, dtype=np.int64)
+    if len(srt):
+        _bucket_starts(srt, starts)
+    return srt, starts
 
 
 def as_rows(tags, rows, index=None):
@@ -87,13 +109,60 @@ def as_rows(tags, rows, index=None):
     not among them is encoded -2 - s. index: row_index(rows), where the caller keeps it
     (RankTables.index)."""
     tags = np.asarray(tags, dtype=np.int64)
-    outside = np.where(tags >= 0, -2 - tags, -1)
-    if len(rows) == 0:
-        return outside
-    order, srt = row_index(rows) if index is None else index
-    k = np.clip(np.searchsorted(srt, tags), 0, len(rows) - 1)
-    inside = (tags >= 0) & (srt[k] == tags)
-    return np.where(inside, order[k], outside)
+    order, srt, starts = row_index(np.asarray(rows, dtype=np.int64)) if index is None else index
+    out = np.empty(tags.shape, dtype=np.int64)
+    _rows_of(np.ascontiguousarray(tags).reshape(-1), order, srt, starts, out.reshape(-1))
+    return out
+
+
+@kernel
+def _tags_of(v, rows, out):
+    """as_tags of v (flat) into out."""
+    for k in range(len(v)):
+        i = v[k]
+        out[k] = rows[i] if i >= 0 else (-1 if i == -1 else -2 - i)
+
+
+@kernel
+def _bucket_starts(srt, starts):
+    """starts[b], b = 0..n: the first of the sorted rows srt (n > 0) in bucket b or later,
+    bucket (s - srt[0]) n // (srt[-1] - srt[0] + 1); starts[n + 1] = n."""
+    n = len(srt)
+    lo, span = srt[0], srt[n - 1] - srt[0] + 1
+    b = 0
+    for k in range(n):
+        bk = (srt[k] - lo) * n // span
+        while b <= bk:
+            starts[b] = k
+            b += 1
+    while b <= n + 1:
+        starts[b] = n
+        b += 1
+
+
+@kernel
+def _rows_of(tags, order, srt, starts, out):
+    """as_rows of tags (flat) into out: each tag's bucket (_bucket_starts) bisected in srt
+    (the rows sorted; order, their rows)."""
+    n = len(srt)
+    for k in range(len(tags)):
+        s = tags[k]
+        if s < 0:
+            out[k] = -1
+            continue
+        out[k] = -2 - s
+        if n == 0 or s < srt[0] or s > srt[n - 1]:
+            continue
+        b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
+        lo, hi = starts[b], starts[b + 1]
+        while lo < hi:
+            mid = (lo + hi) >> 1
+            if srt[mid] < s:
+                lo = mid + 1
+            else:
+                hi = mid
+        if lo < n and srt[lo] == s:
+            out[k] = order[lo]
 
 
 def _frame_rows(t, slots):
@@ -127,24 +196,37 @@ def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True, dst
     """Rows i of tables src (whose rows are the spheres src_rows) into rows j of dst (rows
     dst_rows, dst_index their row_index where the caller keeps it): the per-sphere fields
     (spheres), the slot's record and its frame by slot (slots), indices translated through
-    tags."""
+    tags: packed as pack_rows packs them and unpacked as _unpack does."""
+    i = np.asarray(i, dtype=np.int64)
     if dst_index is None:
         dst_index = row_index(dst_rows)
-    groups = ([(SPHERE_VALUES, SPHERE_INDICES)] if spheres else []) + \
-        ([(SLOT_VALUES, SLOT_INDICES)] if slots else [])
-    for values, indices in groups:
-        for f in values:
-            getattr(dst, f)[j] = getattr(src, f)[i]
-        for f in indices:
-            getattr(dst, f)[j] = as_rows(as_tags(getattr(src, f)[i], src_rows), dst_rows,
-                                         dst_index)
-    if slots:
-        i, j = np.asarray(i, dtype=np.int64), np.asarray(j, dtype=np.int64)
-        has = src.frame[i] >= 0
-        _drop_frames(dst, j[~has])
-        g = _frame_rows(dst, j[has])
-        for f in FRAME_FIELDS:
-            getattr(dst, f)[g] = getattr(src, f)[src.frame[i[has]]]
+    ints, floats, frames = _pack(src, src_rows, i, src_rows[i], spheres, slots, rows_out=None)
+    # the index fields from src's rows to dst's through one lookup of each src row that they
+    # name (at most len(src_rows)), not one of every index
+    nidx = _width(_layout(src.bonds.shape[1], spheres, slots)[0])
+    block = np.ascontiguousarray(ints[:, 1:1 + nidx])
+    named = np.zeros(len(src_rows), dtype=np.bool_)
+    named[block[block >= 0]] = True
+    named = np.flatnonzero(named)
+    to_dst = np.full(len(src_rows), -1, dtype=np.int64)
+    to_dst[named] = as_rows(src_rows[named], dst_rows, dst_index)
+    out = np.empty_like(block)
+    _via_rows(block.reshape(-1), to_dst, out.reshape(-1))
+    outside = out < -1  # encoded in src (-2 - s): looked up in dst
+    out[outside] = as_rows(-2 - out[outside], dst_rows, dst_index)
+    ints[:, 1:1 + nidx] = out
+    _unpack_at(ints, floats, frames, dst, dst_rows, dst_index, np.asarray(j, dtype=np.int64),
+               spheres, slots, translated=True)
+
+
+@kernel
+def _via_rows(v, to_dst, out):
+    """Indices v (flat) of a source's rows through to_dst (each source row's index in the
+    destination) into out: -1 stays -1, and one encoded outside the source (-2 - s) stays
+    as it is, for the caller to look up."""
+    for k in range(len(v)):
+        x = v[k]
+        out[k] = to_dst[x] if x >= 0 else x
 
 
 class RankTables:
@@ -239,13 +321,18 @@ class RankTables:
             getattr(self.tables, f)[:] = getattr(w, f)
         return len(new)
 
-    def keep(self, spheres):
+    def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
         LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in their
         order, in tables made again at twice their rows: ghosts that no candidate needs any
-        more are dropped. Returns how many rows were dropped."""
+        more are dropped. slack: the rows are dropped only when more than this share of them
+        could be (the tables are made again at O(rows) cost; a row held beyond need is kept
+        current as every row is, by flight and by every set's write-back, so holding it
+        changes no value). Returns how many rows were dropped."""
         t, n = self.tables, len(self.rows)
         keep = np.flatnonzero((t.size[:n] >= 2) | np.isin(self.rows, spheres))
+        if n - len(keep) <= slack * n:
+            return 0
         rows = self.rows[keep]
         g = empty_tables(2 * len(rows), t.bonds.shape[1], t.box, t.mass_unit[0])
         _copy_rows(t, self.rows, keep, g, rows, np.arange(len(rows)))
@@ -317,19 +404,37 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     walking the member list, which crosses ranks; held in part, those it owns of its id
     sphere, its tail and its spheres in the pairs. Returns (the rank's spheres, sorted; the
     slots held in part, sorted: the same on every rank)."""
-    rows, t = rank.rows, rank.tables
+    rows, t, n = rank.rows, rank.tables, len(rank)
     named = np.unique(np.asarray(aggs, dtype=np.int64))
     j = as_rows(named, rows, rank.index)
     size = np.where(j >= 0, t.size[np.maximum(j, 0)], 1)
     held_whole = (size <= whole_up_to) | np.isin(named, whole)
     partial = named[~held_whole]
-    my = np.flatnonzero(mine)
-    tags = rows[my]
-    picked = tags[np.isin(as_tags(t.agg[my], rows), named[held_whole])]
+    # the bodies held whole that have a row here (a free sphere without one is no sphere of
+    # this rank's), and the rank's spheres whose aggregate is one of them: one compiled pass
+    flag = np.zeros(n, dtype=np.bool_)
+    jw = j[held_whole]
+    flag[jw[jw >= 0]] = True
+    picked = np.empty(n, dtype=np.int64)
+    picked = rows[picked[:_owned_members(t.agg, mine, flag, n, picked)]]
     contacts = np.asarray(contacts, dtype=np.int64).ravel()
     reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows, rank.index)], rows),
                             contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
-    return np.union1d(picked, reads[np.isin(reads, tags)]), partial
+    k = as_rows(reads, rows, rank.index)
+    return np.union1d(picked, reads[k >= 0][mine[k[k >= 0]]]), partial
+
+
+@kernel
+def _owned_members(agg, mine, flag, n, out):
+    """The rows i < n with mine[i] whose aggregate's row agg[i] is flagged, into out, in
+    order. Returns how many."""
+    c = 0
+    for i in range(n):
+        a = agg[i]
+        if mine[i] and a >= 0 and flag[a]:
+            out[c] = i
+            c += 1
+    return c
 
 
 def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgather=None,
@@ -389,17 +494,126 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     return got, tries, took, sent, (None if old is None or new is None else new - old)
 
 
-def _columns(like):
-    """The packed layout of a set's row (pack_rows), from tables `like`: (the integer
-    columns, the float columns, the frame's float columns), each a list of (field, width);
-    the integer columns start with the tag and end with the frame flag. Index fields travel
-    as tags, Mq's two words as int64 bit patterns, plain as 0 or 1."""
+@functools.lru_cache(maxsize=None)
+def _layout(max_bonds, spheres=True, slots=True):
+    """The packed layout of a row (pack_rows) of tables with max_bonds bonds a sphere (no
+    other width varies), for its per-sphere fields (spheres) and its slot's record and frame
+    (slots): (index fields, the other integer fields, float fields, frame fields), each a
+    tuple of (field, width). The integer columns are the tag, the index fields (as tags), the
+    other integer fields (Mq's two words as int64 bit patterns, plain as 0 or 1) and, with
+    slots, the frame flag; the float columns the float fields."""
+    like = empty_tables(1, max_bonds, np.ones(3))
     width = lambda f: int(np.prod(getattr(like, f).shape[1:], dtype=np.int64))
-    values = SPHERE_VALUES + SLOT_VALUES
-    ints = [(f, width(f)) for f in SPHERE_INDICES + SLOT_INDICES] + \
-        [(f, width(f)) for f in values if getattr(like, f).dtype.kind != "f"]
-    floats = [(f, width(f)) for f in values if getattr(like, f).dtype.kind == "f"]
-    return [("tag", 1)] + ints + [("frame", 1)], floats, [(f, width(f)) for f in FRAME_FIELDS]
+    values = (SPHERE_VALUES if spheres else ()) + (SLOT_VALUES if slots else ())
+    indices = (SPHERE_INDICES if spheres else ()) + (SLOT_INDICES if slots else ())
+    kind = lambda f: getattr(like, f).dtype.kind
+    return (tuple((f, width(f)) for f in indices),
+            tuple((f, width(f)) for f in values if kind(f) != "f"),
+            tuple((f, width(f)) for f in values if kind(f) == "f"),
+            tuple((f, width(f)) for f in FRAME_FIELDS) if slots else ())
+
+
+def _views(t, fields):
+    """The tables' arrays of `fields` ((field, width) pairs) as (rows, width) views of the
+    same memory, the kernels' types: Mq's words as int64, plain's bools as bytes."""
+    out = []
+    for f, width in fields:
+        a = getattr(t, f)
+        if f == "Mq":
+            a = a.view(np.int64)
+        elif a.dtype == np.bool_:
+            a = a.view(np.uint8)
+        out.append(a.reshape(len(a), width))
+    return tuple(out)
+
+
+def _width(fields):
+    return sum(width for _, width in fields)
+
+
+_BLOCK = 256  # rows a copy pass takes at a time: the packed block stays in cache across fields
+
+
+def _gather_columns(fields, i, out, c):
+    """Rows i of each array of the tuple `fields` ((rows, width) each) side by side into out
+    from column c on."""
+    _copy_columns(fields, i, out, c, True)
+
+
+def _scatter_columns(fields, k, src, c):
+    """_gather_columns undone: the columns of src from c on into rows k of each array of
+    `fields`."""
+    _copy_columns(fields, k, src, c, False)
+
+
+@kernel
+def _copy_columns(fields, rows, packed, c, into_packed):
+    """Between rows `rows` of each array of `fields` and the columns of packed from c on, one
+    field after another, _BLOCK rows at a time (into_packed: from the fields to packed)."""
+    for r0 in range(0, len(rows), _BLOCK):
+        r1 = min(r0 + _BLOCK, len(rows))
+        col = c
+        for a in literal_unroll(fields):
+            w = a.shape[1]
+            for r in range(r0, r1):
+                s = rows[r]
+                for q in range(w):
+                    if into_packed:
+                        packed[r, col + q] = a[s, q]
+                    else:
+                        a[s, q] = packed[r, col + q]
+            col += w
+
+
+def _pack(t, rows, i, tags, spheres=True, slots=True, rows_out=True):
+    """Rows i of tables t (whose rows are the spheres `rows`) packed as pack_rows packs them,
+    tags their spheres' tag - 1; the fields of _layout(spheres, slots). rows_out None: the
+    index fields stay t's indices (the caller translates them)."""
+    idx, ints, floats, frames = _layout(t.bonds.shape[1], spheres, slots)
+    n, nidx = len(i), _width(idx)
+    packed = np.empty((n, 1 + nidx + _width(ints) + (1 if slots else 0)), dtype=np.int64)
+    packed[:, 0] = tags
+    if n:
+        _gather_columns(_views(t, idx), i, packed, 1)
+        if rows_out is not None:
+            packed[:, 1:1 + nidx] = as_tags(packed[:, 1:1 + nidx], rows)
+        _gather_columns(_views(t, ints), i, packed, 1 + nidx)
+    f = np.empty((n, _width(floats)))
+    if n and floats:
+        _gather_columns(_views(t, floats), i, f, 0)
+    if not slots:
+        return packed, f, np.zeros((0, 0))
+    has = t.frame[i] >= 0
+    packed[:, -1] = has
+    g = t.frame[i[has]].astype(np.int64)
+    framed = np.empty((len(g), _width(frames)))
+    if len(g):
+        _gather_columns(_views(t, frames), g, framed, 0)
+    return packed, f, framed
+
+
+def _unpack_at(packed, floats, frames, w, rows, index, k, spheres=True, slots=True,
+               translated=False):
+    """Rows packed by _pack (the fields of _layout(spheres, slots)) written into rows k of
+    tables w, whose rows are the spheres `rows` (index: their row_index), indices translated
+    to w's (as_rows; translated: they are w's already); with slots each row's frame taken or
+    given back (the frame flag)."""
+    idx, ints, fl, fr = _layout(w.bonds.shape[1], spheres, slots)
+    nidx = _width(idx)
+    if len(k) == 0:
+        return
+    block = packed[:, 1:1 + nidx]
+    _scatter_columns(_views(w, idx), k, block if translated else as_rows(block, rows, index),
+                     0)
+    _scatter_columns(_views(w, ints), k, packed, 1 + nidx)
+    if fl:
+        _scatter_columns(_views(w, fl), k, floats, 0)
+    if slots:
+        has = packed[:, -1] != 0
+        _drop_frames(w, k[~has])
+        g = _frame_rows(w, k[has]).astype(np.int64)
+        if len(g):
+            _scatter_columns(_views(w, fr), g, frames, 0)
 
 
 def pack_rows(rank, tags):
@@ -407,31 +621,9 @@ def pack_rows(rank, tags):
     set it owns) packed for the set's one allgatherv: (ints (n, columns) int64, floats
     (n, columns) float64, frames (bodies, columns) float64, the frames of the rows whose frame
     flag is set, in their order). Each row carries its sphere's fields and its slot's record,
-    indices as tags (_columns)."""
-    rows, t = rank.rows, rank.tables
+    indices as tags (_layout), copied by compiled passes (_gather_columns)."""
     tags = np.asarray(tags, dtype=np.int64)
-    i = as_rows(tags, rows, rank.index)
-    n = len(tags)
-    icols, fcols, framecols = _columns(t)
-    has = t.frame[i] >= 0
-    ints = []
-    for f, width in icols:
-        if f == "tag":
-            v = tags
-        elif f == "frame":
-            v = has
-        elif f in SPHERE_INDICES + SLOT_INDICES:
-            v = as_tags(getattr(t, f)[i], rows)
-        elif f == "Mq":
-            v = t.Mq[i].view(np.int64)
-        else:
-            v = getattr(t, f)[i]
-        ints.append(np.asarray(v).reshape(n, width).astype(np.int64))
-    floats = [getattr(t, f)[i].reshape(n, width) for f, width in fcols]
-    nf = int(has.sum())
-    frames = [getattr(t, f)[t.frame[i[has]]].reshape(nf, width) for f, width in framecols]
-    return (np.hstack(ints), np.hstack(floats).astype(np.float64),
-            np.hstack(frames).astype(np.float64))
+    return _pack(rank.tables, rank.rows, as_rows(tags, rank.rows, rank.index), tags)
 
 
 def packed_bytes(packs):
@@ -451,32 +643,7 @@ def _unpack(packs, w, rows, index=None):
     k = as_rows(ints[:, 0], rows, index)
     if np.any(k < 0):
         raise ValueError("ranks: packed rows of spheres that the tables have no row for")
-    icols, fcols, framecols = _columns(w)
-    c = 0
-    for f, width in icols:
-        v = ints[:, c:c + width]
-        c += width
-        if f in ("tag", "frame"):
-            continue
-        a = getattr(w, f)
-        if f in SPHERE_INDICES + SLOT_INDICES:
-            v = as_rows(v, rows, index)
-        elif f == "Mq":
-            v = np.ascontiguousarray(v).view(np.uint64)
-        a[k] = v.reshape((len(k),) + a.shape[1:]).astype(a.dtype)
-    c = 0
-    for f, width in fcols:
-        a = getattr(w, f)
-        a[k] = floats[:, c:c + width].reshape((len(k),) + a.shape[1:])
-        c += width
-    has = ints[:, -1] != 0
-    _drop_frames(w, k[~has])
-    g = _frame_rows(w, k[has])
-    c = 0
-    for f, width in framecols:
-        a = getattr(w, f)
-        a[g] = frames[:, c:c + width].reshape((len(g),) + a.shape[1:])
-        c += width
+    _unpack_at(ints, floats, frames, w, rows, index, k)
     return k
 
 
@@ -489,7 +656,7 @@ def set_from_packed(packs, spheres, partial, like):
     w = empty_tables(n + len(partial), like.bonds.shape[1], like.box, like.mass_unit[0])
     w.mass_unit[:] = like.mass_unit
     w.size[n:] = 0
-    k = _unpack(packs, w, spheres, (np.arange(n), spheres))  # spheres: sorted
+    k = _unpack(packs, w, spheres, sorted_index(spheres))
     if len(k) != n or len(np.unique(k)) != n:
         raise ValueError("set_from_packed: the packed rows are not the set's spheres, once each")
     held = as_rows(partial, spheres)

@@ -28,26 +28,6 @@ NTOTALS = 5  # P (3 components), kinetic energy, mass
 KE = 3       # the kinetic energy's row of slot_terms
 
 
-def accumulate(x):
-    """The exact sum of the finite doubles x as (NLIMBS,) int64 limbs."""
-    x = np.asarray(x, dtype=np.float64).ravel()
-    if not np.all(np.isfinite(x)):
-        raise ValueError("totals.accumulate: a term is not finite")
-    m, e = np.frexp(np.abs(x))
-    M = np.ldexp(m, 53).astype(np.int64)  # x = ±M 2^(e - 53), M < 2^53, exactly
-    E = (e.astype(np.int64) - 53 + OFFSET)
-    limb, shift = E // LIMB_BITS, E % LIMB_BITS
-    sign = np.where(x < 0, -1, 1).astype(np.int64)
-    out = np.zeros(NLIMBS, dtype=np.int64)
-    # M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
-    # fits an int64 and is split at the limb boundary
-    for part, base in ((M & _MASK, limb), (M >> LIMB_BITS, limb + 1)):
-        v = part << shift
-        np.add.at(out, base, sign * (v & _MASK))
-        np.add.at(out, base + 1, sign * (v >> LIMB_BITS))
-    return out
-
-
 def rounded(limbs):
     """The correctly rounded double of the sum the limbs hold (Python's integer division
     rounds correctly)."""
@@ -82,9 +62,9 @@ def partial_totals(t, slots):
 
 
 def limbs_of(terms):
-    """(rows, NLIMBS) int64: the exact sum of each row of terms (accumulate's limbs, bit for
-    bit, from one compiled pass: _add_rows), or None where a term is not finite (the totals
-    are then not finite: the driver's error)."""
+    """(rows, NLIMBS) int64: the exact sum of each row of terms (one compiled pass:
+    _add_rows), or None where a term is not finite (the totals are then not finite: the
+    driver's error)."""
     terms = np.ascontiguousarray(terms, dtype=np.float64)
     if terms.ndim != 2:
         raise ValueError("totals.limbs_of: terms must be (rows, n)")
@@ -97,8 +77,10 @@ def limbs_of(terms):
 
 @kernel
 def _add_rows(terms, out):
-    """accumulate's additions for each row of terms into the row's limbs of out, term by
-    term (integer additions: the order changes no limb's value)."""
+    """Each row of terms added into the row's limbs of out, term by term (integer additions:
+    the order changes no limb's value). A finite x is +-M 2^(e - 53) with M < 2^53, exactly;
+    M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
+    fits an int64 and is split at the limb boundary."""
     for r in range(terms.shape[0]):
         for k in range(terms.shape[1]):
             x = terms[r, k]
@@ -118,17 +100,25 @@ def _add_rows(terms, out):
             out[r, limb + 2] += sign * (hi >> LIMB_BITS)
 
 
-def slot_order_sums(slots, terms):
-    """(P (3,), kinetic energy, mass): the terms (slot_terms' rows, (NTOTALS, n)) of the live
-    slots `slots` (in any order: every rank's, gathered where a value is printed) added one
-    after another from zero in increasing slot order, as flight.kinetic_totals adds them: its
-    values bit for bit, whatever partition the terms came from (np.cumsum adds in sequence;
-    a sum would add pairwise)."""
+def _in_slot_order(slots, terms):
+    """The last partial sums of each row of terms (rows, n) over the slots `slots` (any
+    order) added one after another from zero in increasing slot order (np.cumsum adds in
+    sequence; a sum would add pairwise), or None where there are no slots."""
     slots = np.asarray(slots, dtype=np.int64)
     if len(slots) == 0:
-        return np.zeros(3), 0.0, 0.0
+        return None
     order = np.argsort(slots, kind="stable")
-    v = np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
+    return np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
+
+
+def slot_order_sums(slots, terms):
+    """(P (3,), kinetic energy, mass): the terms (slot_terms' rows, (NTOTALS, n)) of the live
+    slots `slots` (in any order: every rank's, gathered where a value is printed) added in
+    increasing slot order, as flight.kinetic_totals adds them: its values bit for bit,
+    whatever partition the terms came from."""
+    v = _in_slot_order(slots, terms)
+    if v is None:
+        return np.zeros(3), 0.0, 0.0
     return v[:3].copy(), float(v[3]), float(v[4])
 
 
@@ -136,11 +126,9 @@ def slot_order_totals(slots, terms):
     """(P (3,), angular momentum about the origin (3,), kinetic energy, mass, momentum scale):
     flight.totals' values bit for bit from the terms of slot_terms(..., angular=True) of the
     live slots `slots` (any order, any partition), added in increasing slot order."""
-    slots = np.asarray(slots, dtype=np.int64)
-    if len(slots) == 0:
+    v = _in_slot_order(slots, terms)
+    if v is None:
         return np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0
-    order = np.argsort(slots, kind="stable")
-    v = np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
     return v[:3].copy(), v[5:8].copy(), float(v[3]), float(v[4]), float(v[8])
 
 
@@ -154,5 +142,5 @@ def totals_of(limbs):
     return np.array(v[:3]), v[3], v[4]
 
 
-__all__ = ["accumulate", "rounded", "slot_terms", "partial_totals", "limbs_of", "totals_of",
+__all__ = ["rounded", "slot_terms", "partial_totals", "limbs_of", "totals_of",
            "slot_order_sums", "slot_order_totals", "NLIMBS"]

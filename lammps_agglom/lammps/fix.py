@@ -16,7 +16,7 @@ from ..engine import entry
 from ..engine import params as kparams
 from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
-from ..engine.tables import AUDIT_ON, REIMAGED, empty_tables
+from ..engine.tables import AUDIT_ON, REIMAGED
 from ..material import material_of
 from . import check_ranks, output, rank_driver, restart
 from . import run as runs
@@ -116,8 +116,8 @@ def init_run(lmp, r):
         # run's energy check goes on from its restart's totals. The decomposed engine's sets
         # make their own scratch: its Work holds the kernel and the energy check's totals only
         energy = None if r.resume is None else r.resume["energy"]
-        r.work = entry.Work(empty_tables(2, opts.max_bonds, t.box) if r.decomposed_run else t,
-                            r.params, opts.check_energy, energy)
+        r.work = entry.Work(None if r.decomposed_run else t, r.params, opts.check_energy,
+                            energy)
     r.cand = None
     if r.near is not None:  # the previous `run`'s list: its count into the tables first
         r.near.flush(t)

@@ -27,7 +27,6 @@ from ..engine import entry
 from ..engine.audit import AUDIT_ENV
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
-from ..engine.tables import NEAR_PAIRS_LEFT_OUT
 from .atoms import atom_views, owned_and_ghosts
 from .lib import AgglomError, pack_gather, say
 
@@ -107,9 +106,7 @@ def step(lmp, r):
         r.moved = moved
     t = d.rank.tables
     pairs = r.near.pairs(t, r.cand_rows)
-    _, contacts, res, images, _ = d.step(pairs, r.params, local=True)
-    # the candidates every rank's near-pair list left out, the same sum on every rank
-    d.counts()[NEAR_PAIRS_LEFT_OUT] += r.comm.allreduce(r.near.take())
+    _, contacts, res, images, _ = d.step(pairs, r.params, local=True, left_out=r.near.take())
     if len(images[0]):
         _, tag, image, nlocal = r.atoms
         local = np.asarray(tag[:nlocal], dtype=np.int64) - 1

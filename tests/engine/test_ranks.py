@@ -252,6 +252,36 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
     assert sum(len(rank) for rank in ranks) == sum(first) + ghosts + bodies - dropped
 
 
+def test_tags_are_looked_up_among_rows_in_any_order_as_a_sorted_search_gives_them():
+    """as_rows (a compiled bisection within one bucket of the sorted rows, row_index) against
+    a plain search of the sorted rows: rows in any order or sorted (sorted_index), one row,
+    none, tags outside the rows' range, -1; and as_tags undoes it."""
+    def searched(tags, rows):
+        order = np.argsort(rows, kind="stable")
+        srt = rows[order]
+        outside = np.where(tags >= 0, -2 - tags, -1)
+        if len(rows) == 0:
+            return outside
+        k = np.clip(np.searchsorted(srt, tags), 0, len(rows) - 1)
+        return np.where((tags >= 0) & (srt[k] == tags), order[k], outside)
+
+    rng = np.random.default_rng(17)
+    for trial in range(200):
+        n = int(rng.integers(1, 4000))
+        rows = rng.choice(n, int(rng.integers(0, n + 1)), replace=False)
+        if trial % 5 == 0:
+            rows = rows[:1]
+        if trial % 2:  # clustered tags: buckets of very unequal fill
+            rows = np.unique(np.concatenate([rows[:3], rows[:3] * 0 + n + 7 * rows[:3]]))
+        tags = rng.integers(-1, 9 * n + 10, (int(rng.integers(0, 60)), 3))
+        want = searched(tags, rows)
+        assert np.array_equal(rk.as_rows(tags, rows), want), trial
+        srt = np.sort(rows)
+        assert np.array_equal(rk.as_rows(tags, srt, rk.sorted_index(srt)),
+                              searched(tags, srt)), trial
+        assert np.array_equal(rk.as_tags(want, rows), np.where(tags >= 0, tags, -1)), trial
+
+
 def test_tables_fields_are_each_in_one_size_group():
     """RankTables grows tables by these groups: every field of Tables in exactly one."""
     groups = rk.ROW_FIELDS + rk.POOL_FIELDS + rk.WHOLE_FIELDS

@@ -26,16 +26,16 @@ def test_the_sum_is_the_correctly_rounded_exact_sum_in_any_order_and_partition(s
     for _ in range(20):
         x = wide_doubles(rng, 500) if scale == "wide" else rng.standard_normal(2000)
         want = math.fsum(x)
-        assert totals.rounded(totals.accumulate(x)) == want
+        assert totals.rounded(totals.limbs_of(x[None, :])[0]) == want
         cut = np.sort(rng.integers(0, len(x), 3))
         order = rng.permutation(len(x))
-        parts = [totals.accumulate(p) for p in np.split(x[order], cut)]
+        parts = [totals.limbs_of(p[None, :])[0] for p in np.split(x[order], cut)]
         assert totals.rounded(np.sum(parts, axis=0)) == want
 
 
 def test_cancellation_is_exact():
     x = np.array([1e300, 1.0, -1e300, 2.0 ** -1000, 3.0])
-    assert totals.rounded(totals.accumulate(x)) == 4.0 + 2.0 ** -1000 == math.fsum(x)
+    assert totals.rounded(totals.limbs_of(x[None, :])[0]) == 4.0 + 2.0 ** -1000 == math.fsum(x)
 
 
 def test_the_totals_of_a_busy_scene_split_over_ranks():
@@ -99,15 +99,16 @@ def test_slot_order_totals_from_any_partition_are_flight_totals():
     assert got[2:] == tuple(float(x) for x in want[2:])
 
 
-def test_the_compiled_limbs_are_accumulates():
-    """limbs_of (one compiled pass over rows of terms) gives accumulate's limbs bit for bit,
-    over the whole exponent range, zeros and subnormals, and None where a term is not
-    finite."""
+def test_the_limbs_of_rows_are_each_rows_exact_sum():
+    """limbs_of (one compiled pass over rows of terms) gives each row's exact sum (math.fsum's
+    after rounding) over the whole exponent range, zeros and subnormals, the same limbs as the
+    row alone, and None where a term is not finite."""
     rng = np.random.default_rng(11)
     rows = np.vstack([wide_doubles(rng, 400), rng.standard_normal(400)])
     got = totals.limbs_of(rows)
-    assert np.array_equal(got, np.vstack([totals.accumulate(r) for r in rows]))
-    assert totals.rounded(got[0]) == math.fsum(rows[0])
+    for r, row in enumerate(rows):
+        assert totals.rounded(got[r]) == math.fsum(row)
+        assert np.array_equal(got[r], totals.limbs_of(row[None, :])[0])
     bad = rows.copy()
     bad[1, 7] = np.inf
     assert totals.limbs_of(bad) is None
