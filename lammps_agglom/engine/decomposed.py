@@ -62,7 +62,9 @@ class RankEngine:
     (rows this rank packed for others at reneighbourings), ke_rel_max and mass_rel_max (the
     largest relative difference of the exact totals from the replicated slot-order ones),
     printed_checked (steps whose slot-order totals gathered on rank 0 were compared),
-    printed_gathers (printed_totals' gathers: the steps that printed a value after impacts).
+    printed_gathers (printed_totals' gathers: the steps that printed a value after impacts),
+    set_up (where the first rows came from: "replicated tables", start, or "own atoms",
+    start_rows: a new scene's set-up that built no replicated tables).
     """
 
     def __init__(self, comm, pack_allgather, work, n_spheres, whole_up_to=WHOLE_UP_TO):
@@ -92,6 +94,7 @@ class RankEngine:
         self.full_totals = True  # the check's way: both totals summed over the slots each step
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
         self.printed_gathers = 0  # printed_totals' gathers
+        self.set_up = None  # where the first rows came from: start's or start_rows'
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
@@ -99,6 +102,16 @@ class RankEngine:
         self.own = np.unique(np.asarray(own, dtype=np.int64))
         self.rank = rk.RankTables(t, np.union1d(self.own, np.asarray(ghosts, dtype=np.int64)))
         self.rows_max = max(self.rows_max, len(self.rank))
+        self.set_up = "replicated tables"
+
+    def start_rows(self, own, tables):
+        """The first rows: the rank's own spheres (tag - 1, sorted), held by `tables` in that
+        order (RankTables.from_rows; the set-up's free spheres). Its ghosts' rows come with
+        the first reneighbour, from their owners."""
+        self.own = np.asarray(own, dtype=np.int64)
+        self.rank = rk.RankTables.from_rows(self.own, tables)
+        self.rows_max = max(self.rows_max, len(self.rank))
+        self.set_up = "own atoms"
 
     def reneighbour(self, own, ghosts):
         """After LAMMPS's reneighbouring (collective): the spheres this rank now owns and its
@@ -161,9 +174,9 @@ class RankEngine:
         turned into tags."""
         rows, t = self.rank.rows, self.rank.tables
         write_atoms(t, rowtag, nlocal, v, omega, agg, off, bonds)
-        agg[:nlocal] = rk.as_tags(agg[:nlocal].astype(np.int64) - 1, rows) + 1
-        b = bonds[:nlocal].astype(np.int64) - 1
-        bonds[:nlocal] = np.where(b >= 0, rk.as_tags(b, rows) + 1, 0)
+        # in place (no (nlocal, max_bonds) temporaries: the set-up's peak)
+        rk.tags_in_place(agg[:nlocal].reshape(nlocal, 1), rows)
+        rk.tags_in_place(bonds[:nlocal], rows)
         nxt[:nlocal] = rk.as_tags(t.nxt[rowtag[:nlocal].astype(np.int64) - 1], rows) + 1
 
     def own_mask(self):
@@ -453,7 +466,7 @@ class RankEngine:
                     packed_bytes=self.packed, packed_bytes_max=self.packed_max,
                     ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max,
                     slot_order_totals_checked=self.printed_checked,
-                    printed_totals_gathered=self.printed_gathers)
+                    printed_totals_gathered=self.printed_gathers, set_up=self.set_up)
 
 
 def differences(rank, t):

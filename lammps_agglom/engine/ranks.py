@@ -19,6 +19,7 @@ build them from LAMMPS's per-atom arrays and the bodies' records.
     resolve_on_ranks a step resolved through a set the ranks select and fill, with
                      WorkingSet's tries, and written back into every rank
     as_tags, as_rows an index of a rank's (or a set's) tables as tag - 1, and back
+    tags_in_place    indices plus one in LAMMPS's per-atom arrays turned into tags
 
 Free flight (flight.advance) and the touching test (contacts.touching) run on a rank's tables
 unchanged and give the replicated tables' values on its rows, bit for bit: flight rotates
@@ -121,6 +122,20 @@ def _tags_of(v, rows, out):
     for k in range(len(v)):
         i = v[k]
         out[k] = rows[i] if i >= 0 else (-1 if i == -1 else -2 - i)
+
+
+@kernel
+def tags_in_place(a, rows):
+    """Indices plus one (exchange.write_atoms' aggregate ids and bond partners: 0 none) of
+    tables whose rows are the spheres `rows`, in the (n, k) array a, turned into tags (tag =
+    tag - 1 plus one; 0 stays 0, an index outside the rows, -2 - s plus one, becomes s + 1)."""
+    for i in range(a.shape[0]):
+        for j in range(a.shape[1]):
+            v = a[i, j]
+            if v >= 1:
+                a[i, j] = rows[v - 1] + 1
+            elif v < 0:
+                a[i, j] = -v
 
 
 @kernel
@@ -250,6 +265,17 @@ class RankTables:
         self.taken = 0
         self._recode()  # the heads of the bodies held in part as the rows give them
 
+    @classmethod
+    def from_rows(cls, rows, tables):
+        """The rank's tables as they are: `tables` holding the spheres `rows` (tag - 1) in
+        rows 0..len(rows) - 1, index fields as as_rows gives them (tables of free spheres,
+        state.free_spheres(rows=): each its own aggregate)."""
+        self = cls.__new__(cls)
+        self.rows = np.asarray(rows, dtype=np.int64)
+        self.tables = tables
+        self.taken = 0
+        return self
+
     def __len__(self):
         return len(self.rows)
 
@@ -324,17 +350,17 @@ class RankTables:
     def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
         LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in their
-        order, in tables made again at twice their rows: ghosts that no candidate needs any
-        more are dropped. slack: the rows are dropped only when more than this share of them
-        could be (the tables are made again at O(rows) cost; a row held beyond need is kept
-        current as every row is, by flight and by every set's write-back, so holding it
-        changes no value). Returns how many rows were dropped."""
+        order, in tables made again with room to grow (_roomy): ghosts that no candidate
+        needs any more are dropped. slack: the rows are dropped only when more than this
+        share of them could be (the tables are made again at O(rows) cost; a row held beyond
+        need is kept current as every row is, by flight and by every set's write-back, so
+        holding it changes no value). Returns how many rows were dropped."""
         t, n = self.tables, len(self.rows)
         keep = np.flatnonzero((t.size[:n] >= 2) | np.isin(self.rows, spheres))
         if n - len(keep) <= slack * n:
             return 0
         rows = self.rows[keep]
-        g = empty_tables(2 * len(rows), t.bonds.shape[1], t.box, t.mass_unit[0])
+        g = empty_tables(_roomy(len(rows)), t.bonds.shape[1], t.box, t.mass_unit[0])
         _copy_rows(t, self.rows, keep, g, rows, np.arange(len(rows)))
         for f in ("count", "dL_img", "mass_unit", "audit"):
             getattr(g, f)[:] = getattr(t, f)
@@ -350,7 +376,8 @@ class RankTables:
         t = self.tables
         cap, pool = len(t.rad), len(t.Q)
         if n + m > cap or t.frames[0] + frames > pool:
-            self.tables = _grown(t, max(2 * cap, n + m, 2 * (int(t.frames[0]) + frames)))
+            self.tables = _grown(t, max(_roomy(cap), _roomy(n + m),
+                                        2 * (int(t.frames[0]) + frames)))
         self.rows = np.concatenate([self.rows, tags])
         self.taken += m
         return np.arange(n, n + m)
@@ -366,6 +393,12 @@ class RankTables:
             out = a < -1
             if np.any(out):
                 a[out] = as_rows(-2 - a[out], self.rows, self.index)
+
+
+def _roomy(n):
+    """Rows for tables that hold n and grow: a quarter more (geometric, so that the copies of
+    growth stay O(1) a row, without the doubling's idle half of the largest tables)."""
+    return n + n // 4 + 16
 
 
 def count_free_rotations(t, n_spheres):
@@ -635,9 +668,9 @@ def _unpack(packs, w, rows, index=None):
     """Packed rows (pack_rows' triples) written into tables w, whose rows are the spheres
     `rows` (tag - 1), each at its sphere's row, indices translated to w's (as_rows). Returns
     the rows written, in the packs' order."""
-    ints = np.vstack([pk[0] for pk in packs])
-    floats = np.vstack([pk[1] for pk in packs])
-    frames = np.vstack([pk[2] for pk in packs])
+    # one pack (the collective joins every process's): no copy
+    ints, floats, frames = (packs[0][q] if len(packs) == 1 else
+                            np.vstack([pk[q] for pk in packs]) for q in range(3))
     if index is None:
         index = row_index(rows)
     k = as_rows(ints[:, 0], rows, index)
@@ -684,5 +717,5 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
 __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
            "fill_from_ranks", "row_index",
            "pack_rows", "set_from_packed", "packed_bytes",
-           "as_tags", "as_rows",
+           "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -16,17 +16,26 @@ from .tables import (ADHESIONS, BONDS_BROKEN, FREE_SPHERE_ROTATIONS,  # noqa: F4
 from .topology import set_body_from_members
 
 
-def free_spheres(pos, rad, vel, omega, rho, box, max_bonds):
-    """Tables of free spheres (every sphere its own aggregate). SI units."""
-    n = len(rad)
+def free_spheres(pos, rad, vel, omega, rho, box, max_bonds, rows=None):
+    """Tables of free spheres (every sphere its own aggregate). SI units; omega None: no
+    sphere spins. rows: the tables of these spheres only (tag - 1, in their order; a rank's
+    own, ranks.RankTables), row k holding sphere rows[k], with the mass unit of every
+    sphere's mass, as the tables of all would have it: their rows are those tables' rows,
+    field for field."""
     mass = 4.0 / 3.0 * np.pi * np.asarray(rad) ** 3 * rho
-    t = empty_tables(n, max_bonds, box, mass_unit_of(mass))
+    unit = mass_unit_of(mass)
+    if rows is not None:
+        pos, rad, vel, mass = (np.asarray(a)[rows] for a in (pos, rad, vel, mass))
+        omega = None if omega is None else np.asarray(omega)[rows]
+    n = len(rad)
+    t = empty_tables(n, max_bonds, box, unit)
     t.pos[:] = pos
     t.rad[:] = rad
     t.mass[:] = mass
     t.X[:] = pos
     t.V[:] = vel
-    t.W[:] = omega
+    if omega is not None:  # None: at rest (the tables' zeros)
+        t.W[:] = omega
     t.Ib[:] = (0.4 * t.mass * rad ** 2)[:, None]
     t.L[:] = t.Ib * t.W
     free_records(t)

@@ -101,14 +101,26 @@ def _add_rows(terms, out):
 
 
 def _in_slot_order(slots, terms):
-    """The last partial sums of each row of terms (rows, n) over the slots `slots` (any
-    order) added one after another from zero in increasing slot order (np.cumsum adds in
-    sequence; a sum would add pairwise), or None where there are no slots."""
+    """Each row of terms (rows, n) over the slots `slots` (any order) added one after another
+    from zero in increasing slot order, as flight._sums adds them (not pairwise, as np.sum
+    would), or None where there are no slots. One compiled pass along the order: no permuted
+    copy of the terms (a summary's gather holds every slot's terms on rank 0)."""
     slots = np.asarray(slots, dtype=np.int64)
     if len(slots) == 0:
         return None
-    order = np.argsort(slots, kind="stable")
-    return np.cumsum(np.asarray(terms, dtype=np.float64)[:, order], axis=1)[:, -1]
+    out = np.zeros(len(terms))
+    _add_in_order(np.ascontiguousarray(terms, dtype=np.float64),
+                  np.argsort(slots, kind="stable"), out)
+    return out
+
+
+@kernel
+def _add_in_order(terms, order, out):
+    for r in range(terms.shape[0]):
+        acc = 0.0
+        for k in order:
+            acc += terms[r, k]
+        out[r] = acc
 
 
 def slot_order_sums(slots, terms):

@@ -98,28 +98,31 @@ def write_back(t, arr, nlocal):
     arr["nxt"][:nlocal] = t.nxt[tag - 1] + 1  # member-list order, for a bit-exact rebuild
 
 
-def sync_atoms(lmp, run):
+def sync_atoms(lmp, run, new=False):
     """Write the durable per-atom state of the local atoms (dump, restart, end of run): from
-    the replicated tables, or in a decomposed run from the rank's (lammps/rank_driver.py)."""
+    the replicated tables, or in a decomposed run from the rank's (lammps/rank_driver.py);
+    new: freshly created atoms, whose radius and mass come from the tables too."""
     nlocal = lmp.extract_global("nlocal")
     arr = atom_arrays(lmp, nlocal, run.opts.max_bonds)
-    if run.tables is not None:
-        write_back(run.tables, arr, nlocal)
-        return
-    d = run.decomposed  # the rank's rows: the replicated tables' write_back, bit for bit
-    rowtag = d.local_rows(arr["tag"][:nlocal], arr["tag"].dtype)
-    d.write_atoms(rowtag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"], arr["bonds"],
-                  arr["nxt"])
-
-
-def new_atoms(lmp, t, max_bonds):
-    """Radius, mass and durable state of freshly created atoms, from the tables."""
-    nlocal = lmp.extract_global("nlocal")
-    arr = atom_arrays(lmp, nlocal, max_bonds)
     tag = arr["tag"][:nlocal]
-    arr["radius"][:nlocal] = t.rad[tag - 1]
-    arr["rmass"][:nlocal] = t.mass[tag - 1]
-    write_back(t, arr, nlocal)
+    if run.tables is not None:
+        t, rows = run.tables, tag - 1
+        write_back(t, arr, nlocal)
+    else:
+        d = run.decomposed  # the rank's rows: the replicated tables' write_back, bit for bit
+        rowtag = d.local_rows(tag, arr["tag"].dtype)
+        t, rows = d.rank.tables, rowtag[:nlocal] - 1
+        d.write_atoms(rowtag, nlocal, arr["v"], arr["omega"], arr["agg"], arr["off"],
+                      arr["bonds"], arr["nxt"])
+    if new:
+        arr["radius"][:nlocal] = t.rad[rows]
+        arr["rmass"][:nlocal] = t.mass[rows]
+
+
+def new_atoms(lmp, run):
+    """Radius, mass and durable state of freshly created atoms, from the run's tables (the
+    replicated ones, or the rank's in a decomposed run's new scene)."""
+    sync_atoms(lmp, run, new=True)
 
 
 def tables_from_lammps(lmp, max_bonds, box, records=None):

@@ -14,7 +14,7 @@ from ..options import OptionError, RunOptions, specs
 from ..scene import generate, scene_of
 from . import checks, lock, output, rank_driver, restart
 from . import run as runs
-from .atoms import check_input, new_atoms, sync_atoms
+from .atoms import check_input, new_atoms, owned_and_ghosts, sync_atoms
 from .fix import error_text
 from .lib import (AgglomError, comm_of, fail_setup, lmp_of, rank, read_vars, say,
                   string_variable)
@@ -164,25 +164,38 @@ def create_scene(ptr):
         fail_setup(lmp, str(exc), r)
         return
     n = scene.N_s
-    # the tables first: they copy pos and vel exactly (t.pos, and t.V of the free spheres), so
-    # the scene's own arrays (56 bytes a sphere) are dropped before LAMMPS's atoms exist, and
-    # the set-up never holds both with the tables
-    t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, [scene.L] * 3,
-                            opts.max_bonds)
-    del pos, rad, vel
-    _create_atoms(lmp, t.pos, t.V)
+    own_only = rank_driver.scene_path(lmp, r)
+    if not own_only:
+        # the tables first: they copy pos and vel exactly (t.pos, and t.V of the free
+        # spheres), so the scene's own arrays (56 bytes a sphere) are dropped before LAMMPS's
+        # atoms exist, and the set-up never holds both with the tables
+        t = kstate.free_spheres(pos, rad, vel, np.zeros((n, 3)), scene.rho, [scene.L] * 3,
+                                opts.max_bonds)
+        pos, rad, vel = t.pos, None, t.V
+    _create_atoms(lmp, pos, vel)
     if lmp.get_natoms() != n:
         fail_setup(lmp, f"created {lmp.get_natoms()} of {n} atoms: box and scene disagree", r)
         return
-    if opts.scene == "chain":
-        M = opts.M
-        if M > 1:
-            kstate.bond_chain(t, np.arange(0, M))
-        if n - M > 1:
-            kstate.bond_chain(t, np.arange(M, n))
-    r.tables = t
+    if own_only:
+        # a decomposed run's new scene: the tables of the rank's own atoms alone, made after
+        # LAMMPS placed them (no rank holds a table of every sphere at any point)
+        r.radius_range = (float(rad.min()), float(rad.max()))
+        own = np.sort(owned_and_ghosts(lmp)[0])
+        t = kstate.free_spheres(pos, rad, vel, None, scene.rho, [scene.L] * 3,
+                                opts.max_bonds, rows=own)
+        del pos, rad, vel
+        rank_driver.start_scene(lmp, r, own, t)
+    else:
+        del pos, vel
+        if opts.scene == "chain":
+            M = opts.M
+            if M > 1:
+                kstate.bond_chain(t, np.arange(0, M))
+            if n - M > 1:
+                kstate.bond_chain(t, np.arange(M, n))
+        r.tables = t
     try:
-        new_atoms(lmp, t, opts.max_bonds)
+        new_atoms(lmp, r)
     except AgglomError as exc:
         fail_setup(lmp, str(exc), r)
         return

@@ -118,6 +118,8 @@ def init_run(lmp, r):
         energy = None if r.resume is None else r.resume["energy"]
         r.work = entry.Work(None if r.decomposed_run else t, r.params, opts.check_energy,
                             energy)
+    if r.decomposed_run and r.decomposed is not None:
+        r.decomposed.work = r.work  # a new scene's engine, made by agglom_scene
     r.cand = None
     if r.near is not None:  # the previous `run`'s list: its count into the tables first
         r.near.flush(t)
@@ -127,9 +129,13 @@ def init_run(lmp, r):
     r.reimaged_seen = t.count[REIMAGED]
     t.audit[AUDIT_ON] = 1.0 if os.environ.get(AUDIT_ENV, "0") == "1" else 0.0
     if r.P0 is None:
-        P0, L0, ke0, mt, pscale = totals(t)
-        c = 0.5 * t.box
-        lscale = float(np.sum(t.M * np.linalg.norm(t.X - c, axis=1) * np.linalg.norm(t.V, axis=1)))
+        if r.tables is not None:
+            P0, L0, ke0, mt, pscale = totals(t)
+            c = 0.5 * t.box
+            lscale = float(np.sum(t.M * np.linalg.norm(t.X - c, axis=1)
+                                  * np.linalg.norm(t.V, axis=1)))
+        else:  # a decomposed run's new scene: gathered from the ranks (collective)
+            (P0, L0, ke0, mt, pscale), lscale = rank_driver.initial_totals(r)
         r.P0, r.L0, r.ke0, r.mtot, r.pscale = P0, L0, ke0 - 0.5 * np.dot(P0, P0) / mt, mt, pscale
         r.lscale, r.ke, r.wall0 = lscale, ke0 - 0.5 * np.dot(P0, P0) / mt, time.time()
         r.step0 = lmp.extract_global("ntimestep")

@@ -5,8 +5,12 @@ from the rank's engine, and picks the steps whose outputs need the printed total
 lammps/fix.py calls it from its callbacks, in the same places as the replicated tables'
 calls.
 
-    start         the first flight of the run: the rank's tables from the replicated ones
-                  (LAMMPS's owned and ghost atoms), which are then dropped
+    scene_path, start_scene, initial_totals   a new volume scene set up without replicated
+                  tables: each rank's engine from its own atoms' free spheres, and the
+                  reference totals gathered from them
+    start         the first flight of the run, where the set-up built replicated tables (a
+                  chain, a restart): the rank's tables from them (LAMMPS's owned and ghost
+                  atoms), which are then dropped
     fly           initial_integrate: flight of the rank's rows, local atoms' x written
     step          post_force (collective): reneighbouring, near pairs, the step's resolution
                   through the ranks, its image-flag changes into LAMMPS's flags
@@ -28,7 +32,7 @@ from ..engine.audit import AUDIT_ENV
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
 from .atoms import atom_views, owned_and_ghosts
-from .lib import AgglomError, pack_gather, say
+from .lib import AgglomError, comm_of, pack_gather, say
 
 
 def refuse(r):
@@ -44,6 +48,46 @@ def refuse(r):
     if not r.from_input:
         raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 runs on the fix python/move path (lmp -in "
                           "inputs/agglom.in) only: unset it on the pip path")
+
+
+def scene_path(lmp, r):
+    """Does this run's set-up build only each rank's own rows (no replicated tables at any
+    point)? A decomposed run at np > 1 of a new volume scene: a chain's bonds and a restart's
+    bodies are still built as replicated tables, dropped at the first flight (start)."""
+    return (r.decomposed_run and lmp.extract_setting("world_size") > 1
+            and r.opts.scene != "chain" and r.resume is None)
+
+
+def start_scene(lmp, r, own, t):
+    """agglom_scene of a new scene (scene_path): the rank's engine from the tables of its own
+    atoms only (own: tag - 1, sorted; t: their free spheres, state.free_spheres(rows=own)).
+    Its ghosts' rows are asked of their owners at the first flight (r.renew, set by init_run),
+    and its Work is the run's, given by init_run."""
+    comm = comm_of(lmp)
+    d = RankEngine(comm, pack_gather(comm), None, r.scene.N_s)
+    d.full_totals = False  # the exact totals kept up to date, the printed ones where printed
+    d.start_rows(own, t)
+    r.decomposed = d
+    r.tables = None
+
+
+def initial_totals(r):
+    """init_run of a run whose set-up built no replicated tables (collective): flight.totals'
+    five values of every live slot (RankEngine.totals, bit for bit) and the angular momentum
+    scale sum M |X - c| |V| over the slots in slot order (np.sum of the same terms in the
+    same order as over the replicated tables, which hold no other slot in a new scene), on
+    every rank."""
+    d = r.decomposed
+    t, live = d.rank.tables, d.live_own()
+    c = 0.5 * t.box
+    terms = t.M[live] * np.linalg.norm(t.X[live] - c, axis=1) * np.linalg.norm(t.V[live], axis=1)
+    got = r.comm.gather((d.rank.rows[live], terms), root=0)
+    five = d.totals()
+    lscale = None
+    if r.comm.rank == 0:
+        slots = np.concatenate([q for q, _ in got])
+        lscale = float(np.sum(np.concatenate([x for _, x in got])[np.argsort(slots)]))
+    return r.comm.bcast((five, lscale), root=0)
 
 
 def start(lmp, r):

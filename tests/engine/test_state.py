@@ -82,3 +82,23 @@ def test_tables_from_atoms_refuses_records_of_other_aggregates():
         with pytest.raises(ValueError, match="the bodies file holds"):
             kstate.tables_from_atoms(tag, None, t.rad, t.mass, agg, off, bonds, bad, t.box, 4,
                                      nxt=nxt)
+
+
+def test_a_ranks_free_spheres_are_the_rows_of_the_scenes_tables():
+    """free_spheres(rows=): the tables of some spheres only (a rank's own atoms, a decomposed
+    run's set-up) hold, row for row, what the tables of every sphere hold for them, the mass
+    unit (of the smallest of all masses) included; each sphere its own aggregate at its row."""
+    from lammps_agglom.engine import ranks as rk
+    rng = np.random.default_rng(5)
+    n = 50
+    pos, vel = rng.random((n, 3)) * 1e-3, rng.normal(size=(n, 3))
+    rad = 1e-4 * (1 + rng.random(n))
+    rows = np.sort(rng.choice(n, 17, replace=False))
+    rows = rows[rows != np.argmin(rad)]  # the smallest mass elsewhere: the unit must be all's
+    every = kstate.free_spheres(pos, rad, vel, None, 6000.0, [1e-3] * 3, 4)
+    mine = kstate.free_spheres(pos, rad, vel, None, 6000.0, [1e-3] * 3, 4, rows=rows)
+    assert np.array_equal(mine.mass_unit, every.mass_unit)
+    for f in rk.SPHERE_VALUES + rk.SLOT_VALUES:
+        assert np.array_equal(getattr(mine, f), getattr(every, f)[rows]), f
+    for f in rk.SPHERE_INDICES + rk.SLOT_INDICES:
+        assert np.array_equal(getattr(mine, f), rk.as_rows(getattr(every, f)[rows], rows)), f

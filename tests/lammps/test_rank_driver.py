@@ -40,7 +40,27 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
     assert d["steps"] == s["steps"] and 0 < d["resolved_steps"] <= d["tries"]
     assert d["ghosts_taken"] > 0 and d["rows_asked_by_others"] > 0
     assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere
+    assert d["set_up"] == "own atoms"  # and none at the set-up either
     assert s["islands"]["divided_steps"] == 0  # no replicated resolution ran
+
+
+def test_a_chains_decomposed_run_is_its_replicated_run(tmp_path, monkeypatch):
+    """A chain's set-up still builds replicated tables (its bonds), dropped at the first
+    flight: the 16-sphere chain struck above its breaking speed, a merge then splits, ends
+    as the replicated run (summary, history) at np 2."""
+    from lammps_agglom import impact
+    v = 1.01 * impact.v_break(16, impact.Material(sigma_u=0.5 * impact.Material().H))
+    scene = dict(N=16, V=v, Qh=0.5)
+    for d in ("replicated", "decomposed"):
+        (tmp_path / d).mkdir()
+    _, ref = run_lmp(tmp_path / "replicated", "chain_impact.in", scene, np=2)
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    _, s = run_lmp(tmp_path / "decomposed", "chain_impact.in", scene, np=2)
+    assert s["decomposed"]["set_up"] == "replicated tables"
+    assert (s["adhesions"], s["bonds_broken"]) == (1, 2)
+    assert results_of(s, NOT_RESULTS) == results_of(ref, NOT_RESULTS)
+    assert (tmp_path / "decomposed/history.csv").read_bytes() == \
+        (tmp_path / "replicated/history.csv").read_bytes()
 
 
 # sticky and strong enough to grow aggregates of many spheres, weak enough to break some bonds
