@@ -37,17 +37,14 @@ from .lib import AgglomError, comm_of, pack_gather, say
 
 def refuse(r):
     """Before the run (every rank): what the decomposed run does not do yet refused with one
-    line: the bookkeeping audit (its running maxima read the replicated tables), the check
-    beside the replicated tables (there are none to check against) and the fix external
-    driver (pip path: not run with it yet)."""
+    line: the bookkeeping audit (its running maxima read the replicated tables) and the check
+    beside the replicated tables (there are none to check against). The pip path's fix
+    external driver runs it as lmp -in does (tests/lammps/test_pip_path.py)."""
     for env, what in ((AUDIT_ENV, "the bookkeeping audit"),
                       (DECOMPOSED_ENV, "the decomposed engine's check")):
         if os.environ.get(env, "0") == "1":
             raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 does not run with {env}=1 ({what}): "
                               f"unset one of them")
-    if not r.from_input:
-        raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 runs on the fix python/move path (lmp -in "
-                          "inputs/agglom.in) only: unset it on the pip path")
 
 
 def scene_path(lmp, r):

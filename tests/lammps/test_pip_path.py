@@ -70,11 +70,11 @@ def PIP(test):
     return pytest.mark.pip(pytest.mark.usefixtures("pip_path")(test))
 
 
-def run(workdir, args, np=1, check=True):
+def run(workdir, args, np=1, check=True, env=None):
     cmd = [str(BIN / "lammps-agglom"), "run", *args]
     if np > 1:
         cmd = [str(BIN / "mpiexec"), "-n", str(np)] + cmd
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+    env = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, timeout=600,
                           env=env)
     if check:
@@ -131,6 +131,23 @@ def test_dump_is_debians_byte_for_byte(tmp_path, case):
     args, sha = DEBIAN_DUMPS[case]
     run(tmp_path, args)
     assert hashlib.sha256((tmp_path / "dump.agglom").read_bytes()).hexdigest() == sha
+
+
+@PIP
+def test_the_decomposed_run_on_this_path_gives_debians_files(tmp_path):
+    """AGGLOM_DECOMPOSED=1 at np 2 through fix external's callback (its flight after the
+    contacts of the step before): the recorded history, summary and thermo block of the
+    issue's scene, and Debian's dump, with no table of every sphere at any point."""
+    env = {"AGGLOM_DECOMPOSED": "1"}
+    run(tmp_path, API, np=2, env=env)
+    assert_same_as_recorded(tmp_path, "api")
+    assert json.loads((tmp_path / "summary.json").read_text())["decomposed"]["set_up"] == \
+        "own atoms"
+    dumps = tmp_path / "dumps"
+    dumps.mkdir()
+    args, sha = DEBIAN_DUMPS["energy"]
+    run(dumps, args, np=2, env=env)
+    assert hashlib.sha256((dumps / "dump.agglom").read_bytes()).hexdigest() == sha
 
 
 @PIP
