@@ -414,7 +414,10 @@ def _post_force(lmp, r, contacts=None, res=None, records=None):
         # the bookkeeping audit (engine/audit.py): every local atom's image flags against the
         # unwrapped centres, once the step's image changes have reached LAMMPS
         npy = lmp.numpy
-        audit_images(t, npy.extract_atom("x"), npy.extract_atom("id"), npy.extract_atom("image"),
+        # the kernel finds each atom's row as its tag - 1: in a decomposed run the local atoms'
+        # rows plus one (rank_driver's local_rows) take the tags' place
+        tag = npy.extract_atom("id") if not r.decomposed_run else r.local_rows
+        audit_images(t, npy.extract_atom("x"), tag, npy.extract_atom("image"),
                      lmp.extract_global("nlocal"))
     dumped = opts.dump_every and step % opts.dump_every == 0
     if dumped:

@@ -18,7 +18,7 @@ calls.
                   the stop test needs it (the exact one elsewhere)
     records       a restart's aggregates' records, gathered on rank 0
     abort         an error inside the step's collectives: one ERROR line, every rank ended
-    refuse        what the decomposed run does not do yet, refused before the run
+    refuse        what the decomposed run does not do, refused before the run
     final         agglom_finish (collective): the summary's totals and non-finite count
 """
 from __future__ import annotations
@@ -28,7 +28,6 @@ import os
 import numpy as np
 
 from ..engine import entry
-from ..engine.audit import AUDIT_ENV
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
 from .atoms import atom_views, owned_and_ghosts
@@ -36,15 +35,14 @@ from .lib import AgglomError, comm_of, pack_gather, say
 
 
 def refuse(r):
-    """Before the run (every rank): what the decomposed run does not do yet refused with one
-    line: the bookkeeping audit (its running maxima read the replicated tables) and the check
-    beside the replicated tables (there are none to check against). The pip path's fix
-    external driver runs it as lmp -in does (tests/lammps/test_pip_path.py)."""
-    for env, what in ((AUDIT_ENV, "the bookkeeping audit"),
-                      (DECOMPOSED_ENV, "the decomposed engine's check")):
-        if os.environ.get(env, "0") == "1":
-            raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 does not run with {env}=1 ({what}): "
-                              f"unset one of them")
+    """Before the run (every rank): what the decomposed run does not do refused with one
+    line: the check beside the replicated tables (there are none to check against). The
+    bookkeeping audit runs in its sets (every body held whole) and on its local atoms' image
+    flags; the pip path's fix external driver runs it as lmp -in does."""
+    if os.environ.get(DECOMPOSED_ENV, "0") == "1":
+        raise AgglomError(f"{DECOMPOSED_RUN_ENV}=1 does not run with {DECOMPOSED_ENV}=1 (the "
+                          "decomposed engine's check, which compares it with the replicated "
+                          "tables it drops): unset one of them")
 
 
 def scene_path(lmp, r):

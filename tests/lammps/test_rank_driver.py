@@ -154,15 +154,35 @@ def test_an_interrupted_decomposed_run_resumes_to_the_same_history(replicated, t
     assert s["interrupted"] is None and s["impacts"] == ref["impacts"]
 
 
-def test_what_the_decomposed_run_does_not_do_yet_is_one_error_line(tmp_path, monkeypatch):
-    """The bookkeeping audit reads replicated tables: refused before the first step."""
+def test_the_bookkeeping_audit_in_a_decomposed_run_is_the_replicated_runs(tmp_path,
+                                                                          monkeypatch):
+    """The audit (every body whole in the sets, the local atoms' image flags checked against
+    their rows' centres) gives the replicated run's record_audit, no failure, and changes no
+    result."""
     from lammps_agglom.engine.audit import AUDIT_ENV
-    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
     monkeypatch.setenv(AUDIT_ENV, "1")
+    got = {}
+    for mode in ("0", "1"):
+        monkeypatch.setenv(DECOMPOSED_RUN_ENV, mode)
+        d = tmp_path / mode
+        d.mkdir()
+        _, got[mode] = run_lmp(d, "agglom.in", SCENE, np=2)
+    a, b = got["0"]["record_audit"], got["1"]["record_audit"]
+    assert a == b and b["failures"] == 0 and b["records"] > got["1"]["impacts"]
+    assert got["1"]["bonds_broken"] > 0 and got["1"]["decomposed"]["set_up"] == "own atoms"
+    assert (tmp_path / "1/history.csv").read_bytes() == (tmp_path / "0/history.csv").read_bytes()
+
+
+def test_the_check_beside_a_decomposed_run_is_one_error_line(tmp_path, monkeypatch):
+    """The check compares with the replicated tables, which a decomposed run drops: refused
+    before the first step."""
+    from lammps_agglom.engine.decomposed import DECOMPOSED_ENV
+    monkeypatch.setenv(DECOMPOSED_RUN_ENV, "1")
+    monkeypatch.setenv(DECOMPOSED_ENV, "1")
     proc, _ = run_lmp(tmp_path, "agglom.in", SCENES["default"], np=2, check=False)
     lines = [line for line in proc.stdout.splitlines() if line.startswith("ERROR")]
     assert proc.returncode != 0 and len(lines) == 1, proc.stdout[-3000:]
-    assert f"{DECOMPOSED_RUN_ENV}=1 does not run with {AUDIT_ENV}=1" in lines[0]
+    assert f"{DECOMPOSED_RUN_ENV}=1 does not run with {DECOMPOSED_ENV}=1" in lines[0]
     assert "Traceback" not in proc.stdout + proc.stderr
 
 
