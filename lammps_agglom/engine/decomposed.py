@@ -219,6 +219,18 @@ class RankEngine:
         return exact.slot_order_totals(np.concatenate([s for s, _ in got]),
                                        np.hstack([x for _, x in got]))
 
+    def angular_scale(self):
+        """(collective) np.sum of totals.angular_scale_terms over every live slot in slot
+        order, on rank 0 (the replicated tables' sum over their rows where every slot is live,
+        as in a new scene); None on the other ranks."""
+        live = self.live_own()
+        got = self.comm.gather((self.rank.rows[live],
+                                exact.angular_scale_terms(self.rank.tables, live)), root=0)
+        if self.comm.rank != 0:
+            return None
+        slots = np.concatenate([q for q, _ in got])
+        return float(np.sum(np.concatenate([x for _, x in got])[np.argsort(slots)]))
+
     def largest_sizes(self, k=10):
         """The k largest aggregates' sizes, largest first, free spheres as aggregates of one
         (stats.aggregate_stats' sizes[:k])."""

@@ -215,7 +215,8 @@ def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True, dst
     i = np.asarray(i, dtype=np.int64)
     if dst_index is None:
         dst_index = row_index(dst_rows)
-    ints, floats, frames = _pack(src, src_rows, i, src_rows[i], spheres, slots, rows_out=None)
+    ints, floats, frames = _pack(src, src_rows, i, src_rows[i], spheres, slots,
+                                 as_tagged=False)
     # the index fields from src's rows to dst's through one lookup of each src row that they
     # name (at most len(src_rows)), not one of every index
     nidx = _width(_layout(src.bonds.shape[1], spheres, slots)[0])
@@ -598,9 +599,9 @@ def _copy_columns(fields, rows, packed, c, into_packed):
             col += w
 
 
-def _pack(t, rows, i, tags, spheres=True, slots=True, rows_out=True):
+def _pack(t, rows, i, tags, spheres=True, slots=True, as_tagged=True):
     """Rows i of tables t (whose rows are the spheres `rows`) packed as pack_rows packs them,
-    tags their spheres' tag - 1; the fields of _layout(spheres, slots). rows_out None: the
+    tags their spheres' tag - 1; the fields of _layout(spheres, slots). as_tagged False: the
     index fields stay t's indices (the caller translates them)."""
     idx, ints, floats, frames = _layout(t.bonds.shape[1], spheres, slots)
     n, nidx = len(i), _width(idx)
@@ -608,7 +609,7 @@ def _pack(t, rows, i, tags, spheres=True, slots=True, rows_out=True):
     packed[:, 0] = tags
     if n:
         _gather_columns(_views(t, idx), i, packed, 1)
-        if rows_out is not None:
+        if as_tagged:
             packed[:, 1:1 + nidx] = as_tags(packed[:, 1:1 + nidx], rows)
         _gather_columns(_views(t, ints), i, packed, 1 + nidx)
     f = np.empty((n, _width(floats)))

@@ -55,6 +55,14 @@ def slot_terms(t, slots, angular=False):
     return np.vstack(rows)
 
 
+def angular_scale_terms(t, slots=slice(None)):
+    """(n,) M |X - c| |V| of the slots `slots` (all rows by default; c the box's centre): the
+    terms of the angular momentum drift's scale, summed (np.sum) over every slot at the start
+    of a run."""
+    c = 0.5 * t.box
+    return t.M[slots] * np.linalg.norm(t.X[slots] - c, axis=1) * np.linalg.norm(t.V[slots], axis=1)
+
+
 def partial_totals(t, slots):
     """(NTOTALS, NLIMBS) int64: the exact sums of slot_terms over `slots`, to be added over
     the ranks (each slot on one of them) and turned into totals by totals_of."""
@@ -154,5 +162,5 @@ def totals_of(limbs):
     return np.array(v[:3]), v[3], v[4]
 
 
-__all__ = ["rounded", "slot_terms", "partial_totals", "limbs_of", "totals_of",
+__all__ = ["rounded", "slot_terms", "angular_scale_terms", "partial_totals", "limbs_of", "totals_of",
            "slot_order_sums", "slot_order_totals", "NLIMBS"]

@@ -17,6 +17,7 @@ from ..engine import params as kparams
 from ..engine.flight import totals
 from ..engine.audit import AUDIT_ENV, audit_images
 from ..engine.tables import AUDIT_ON, REIMAGED
+from ..engine.totals import angular_scale_terms
 from ..material import material_of
 from . import check_ranks, output, rank_driver, restart
 from . import run as runs
@@ -131,9 +132,7 @@ def init_run(lmp, r):
     if r.P0 is None:
         if r.tables is not None:
             P0, L0, ke0, mt, pscale = totals(t)
-            c = 0.5 * t.box
-            lscale = float(np.sum(t.M * np.linalg.norm(t.X - c, axis=1)
-                                  * np.linalg.norm(t.V, axis=1)))
+            lscale = float(np.sum(angular_scale_terms(t)))
         else:  # a decomposed run's new scene: gathered from the ranks (collective)
             (P0, L0, ke0, mt, pscale), lscale = rank_driver.initial_totals(r)
         r.P0, r.L0, r.ke0, r.mtot, r.pscale = P0, L0, ke0 - 0.5 * np.dot(P0, P0) / mt, mt, pscale

@@ -68,21 +68,10 @@ def start_scene(lmp, r, own, t):
 
 def initial_totals(r):
     """init_run of a run whose set-up built no replicated tables (collective): flight.totals'
-    five values of every live slot (RankEngine.totals, bit for bit) and the angular momentum
-    scale sum M |X - c| |V| over the slots in slot order (np.sum of the same terms in the
-    same order as over the replicated tables, which hold no other slot in a new scene), on
-    every rank."""
+    five values of every live slot and the angular momentum scale (RankEngine.totals,
+    angular_scale: bit for bit the replicated tables' in a new scene), on every rank."""
     d = r.decomposed
-    t, live = d.rank.tables, d.live_own()
-    c = 0.5 * t.box
-    terms = t.M[live] * np.linalg.norm(t.X[live] - c, axis=1) * np.linalg.norm(t.V[live], axis=1)
-    got = r.comm.gather((d.rank.rows[live], terms), root=0)
-    five = d.totals()
-    lscale = None
-    if r.comm.rank == 0:
-        slots = np.concatenate([q for q, _ in got])
-        lscale = float(np.sum(np.concatenate([x for _, x in got])[np.argsort(slots)]))
-    return r.comm.bcast((five, lscale), root=0)
+    return r.comm.bcast((d.totals(), d.angular_scale()), root=0)
 
 
 def start(lmp, r):
