@@ -12,7 +12,7 @@ import numpy as np
 from .contacts import touching
 from .exchange import apply_image_changes, fly
 from .flight import kinetic_totals
-from .islands import apply_shares, resolve_own
+from .islands import apply_shares, resolve_logged, resolve_own
 from .jit import kernel
 from .prestep import contact_step as prestep_contact_step
 from .prestep import resolve_step as prestep_resolve_step
@@ -86,6 +86,18 @@ def reading_resolve_own_ref(tr, contacts, m, nranks, rank, parent, label, p, bro
     """islands.resolve_own under the section 9 readings but contacts prestep."""
     return resolve_own(tables_of(tr), contacts, m, nranks, rank, parent, label, p, broken, log,
                        ws)
+
+
+@kernel
+def resolve_logged_ref(tr, contacts, m, p, broken, log):
+    """islands.resolve_logged, the literal rules: (code, impacts, dL_img terms)."""
+    return resolve_logged(tables_of(tr), contacts, m, p, broken, log, None)
+
+
+@kernel
+def reading_resolve_logged_ref(tr, contacts, m, p, broken, log, ws):
+    """islands.resolve_logged under the section 9 readings but contacts prestep."""
+    return resolve_logged(tables_of(tr), contacts, m, p, broken, log, ws)
 
 
 @kernel

@@ -28,6 +28,7 @@ from .contacts import touching
 from .exchange import fly as fly_and_write
 from .exchange import write_atoms
 from .flight import advance
+from .rank_islands import resolve_by_islands, resolvers
 from .tables import NEAR_PAIRS_LEFT_OUT
 from .working import WHOLE_UP_TO
 
@@ -67,8 +68,10 @@ class RankEngine:
     start_rows: a new scene's set-up that built no replicated tables).
     """
 
-    def __init__(self, comm, pack_allgather, work, n_spheres, whole_up_to=WHOLE_UP_TO):
+    def __init__(self, comm, pack_allgather, pack_alltoall, work, n_spheres,
+                 whole_up_to=WHOLE_UP_TO):
         self.comm, self.pack_allgather, self.work = comm, pack_allgather, work
+        self.pack_alltoall = pack_alltoall
         self.n_spheres = int(n_spheres)  # N_s of the scene: the free spheres' count
         self.whole_up_to = int(whole_up_to)
         self.rank = None
@@ -95,6 +98,12 @@ class RankEngine:
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
         self.printed_gathers = 0  # printed_totals' gathers
         self.set_up = None  # where the first rows came from: start's or start_rows'
+        # the islands' figures (rank_islands.StepIslands summed and maxed over the divided
+        # steps; bytes and messages also of the touching pairs' allgather, every step), the
+        # same on every rank
+        self.isl = dict(divided_steps=0, islands=0, crossing=0, largest_spheres=0,
+                        largest_pairs=0, tries_max=0, bytes_max=0, bytes_total=0,
+                        messages_max=0, messages_total=0)
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
@@ -319,29 +328,44 @@ class RankEngine:
         got = comm.allgather((found, np.column_stack([ends, aggs_here]), int(left_out)))
         contacts = entry.merged_pairs([f for f, _, _ in got], 0)
         self.steps += 1
+        # what each rank sent every other in that allgather (the figures)
+        sent = np.array([(f.nbytes + a.nbytes) * (comm.size - 1) for f, a, _ in got])
+        told = np.array([comm.size - 1 if len(f) else 0 for f, _, _ in got])
         t = rank.tables
         t.count[NEAR_PAIRS_LEFT_OUT] += sum(n for _, _, n in got)
         if self.limbs is self._unset:
             self._start_totals()
         res, printed = None, None
         images = (np.zeros(0, dtype=np.int64), t.imgdelta[:0].copy())
-        if len(contacts):  # only a step with touching pairs changes rows, images and totals
+        if not len(contacts):
+            self._count_traffic(sent, told)
+        else:  # only a step with touching pairs changes rows, images and totals
             known = np.vstack([a for _, a, _ in got])
             aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
             mine = self.own_mask()
             flown = self._flight_change()
-            res, tries, took, sent, change = rk.resolve_on_ranks(
-                [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to,
-                self.pack_allgather, with_totals=True)
+            if comm.size > 1 and entry.divides(t, self.work):
+                res, tries, took, sent_set, change, fig = resolve_by_islands(
+                    rank, mine, contacts, aggs, resolvers(contacts, [f for f, _, _ in got],
+                                                          self.n_spheres),
+                    self.work, p, self.whole_up_to, comm, self.pack_alltoall,
+                    self.pack_allgather)
+                self._count_islands(fig)
+                sent, told = sent + fig.bytes_sent, told + fig.messages_sent
+            else:
+                res, tries, took, sent_set, change = rk.resolve_on_ranks(
+                    [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to,
+                    self.pack_allgather, with_totals=True)
             if res.impacts and res.code == entry.OK:
                 self._advance_totals(flown, change)
                 self.impacted = True
             self.resolved += 1
             self.tries += tries
             self.new_bodies += took
-            self.packed += sent
-            self.packed_max = max(self.packed_max, sent)
+            self.packed += sent_set
+            self.packed_max = max(self.packed_max, sent_set)
             self.rows_max = max(self.rows_max, len(rank))
+            self._count_traffic(sent, told)
             t, n = rank.tables, len(rank)  # the write-back may have grown the tables
             # rows it took are new bodies' id rows the rank lacked: none is its own sphere
             own = np.concatenate([mine, np.zeros(n - len(mine), dtype=bool)])
@@ -367,6 +391,23 @@ class RankEngine:
                                                 np.hstack([x for _, x in got]))
             printed = comm.bcast(printed, root=0)
         return moved, contacts, res, images, printed
+
+    def _count_islands(self, fig):
+        """A divided step's figures (rank_islands.StepIslands) into self.isl."""
+        f = self.isl
+        f["divided_steps"] += 1
+        f["islands"] += fig.islands
+        f["crossing"] += fig.crossing
+        for k in ("largest_spheres", "largest_pairs", "tries_max"):
+            f[k] = max(f[k], int(getattr(fig, k)))
+
+    def _count_traffic(self, sent, told):
+        """A step's bytes and messages each rank sent to the others ((nranks,) each)."""
+        f = self.isl
+        f["bytes_max"] = max(f["bytes_max"], int(np.max(sent)))
+        f["bytes_total"] += int(np.sum(sent))
+        f["messages_max"] = max(f["messages_max"], int(np.max(told)))
+        f["messages_total"] += int(np.sum(told))
 
     def _start_totals(self):
         """(collective, the first step) The exact totals of every live slot, each summed by
@@ -478,7 +519,25 @@ class RankEngine:
                     packed_bytes=self.packed, packed_bytes_max=self.packed_max,
                     ke_rel_diff_max=self.ke_rel_max, mass_rel_diff_max=self.mass_rel_max,
                     slot_order_totals_checked=self.printed_checked,
-                    printed_totals_gathered=self.printed_gathers, set_up=self.set_up)
+                    printed_totals_gathered=self.printed_gathers, set_up=self.set_up,
+                    islands=self.island_figures())
+
+    def island_figures(self):
+        """The summary's `decomposed.islands` block (the same on every rank): the divided
+        steps (rank_islands), their islands, the share that crossed ranks, the largest
+        island's spheres and touching pairs, the most tries of one resolver; the bytes and
+        messages a rank sent the others in a step (max over ranks and steps, mean over both;
+        the packed rows of the touching pairs, the sets and the results)."""
+        f = self.isl
+        per = max(1, self.steps * self.comm.size)
+        return dict(divided_steps=f["divided_steps"], islands=f["islands"],
+                    crossing_share=f["crossing"] / f["islands"] if f["islands"] else 0.0,
+                    largest_spheres=f["largest_spheres"], largest_pairs=f["largest_pairs"],
+                    tries_max=f["tries_max"],
+                    bytes_per_rank_step_max=f["bytes_max"],
+                    bytes_per_rank_step_mean=f["bytes_total"] / per,
+                    messages_per_rank_step_max=f["messages_max"],
+                    messages_per_rank_step_mean=f["messages_total"] / per)
 
 
 def differences(rank, t):

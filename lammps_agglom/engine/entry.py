@@ -15,6 +15,10 @@ a run and one call per LAMMPS callback, so that the driver moves arrays and pick
                 (islands.py): whether the run's kernel can be, each rank's islands resolved
                 (its Share), and every rank's Share written into every rank's tables (the
                 same StepResult as resolve, bit for bit, and the same tables)
+    resolve_logged   a rank's islands resolved in tables of their own (the decomposed
+                engine's, engine/rank_islands.py): the rows written logged, and the terms
+                of Tables.dL_img booked apart for the ranks to add in the order of all
+                contacts
     apply_image_changes   post_force, after adhesions: image flags of the spheres a merge moved
     warm_up     before a `run`: the kernels of the steps loaded from numba's cache
 with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
@@ -39,7 +43,8 @@ import numpy as np
 from . import params as P_
 from .calls import (apply_image_changes_ref, apply_shares_ref, contact_step_ref, fly_ref,
                     prestep_contact_step_ref, prestep_resolve_step_ref, reading_contact_step_ref,
-                    reading_resolve_own_ref, reading_resolve_step_ref, resolve_own_ref,
+                    reading_resolve_logged_ref, reading_resolve_own_ref,
+                    reading_resolve_step_ref, resolve_logged_ref, resolve_own_ref,
                     resolve_step_ref, touching_ref)
 from .contacts import NearPairs, candidate_pairs, merge_pair_runs, near_pairs
 from .contacts import touching as touching_kernel
@@ -48,7 +53,8 @@ from .flight import kinetic_totals
 from .tables import AUDIT_ON, ERR_BONDS_FULL, INDEX, OK, as_ref, empty_tables, empty_workspace
 
 __all__ = ["Work", "StepResult", "Share", "step", "touching", "merged_pairs", "resolve",
-           "divides", "resolve_own", "apply_shares", "fly", "warm_up", "NearPairs",
+           "divides", "resolve_own", "apply_shares", "resolve_logged", "fly", "warm_up",
+           "NearPairs",
            "apply_image_changes",
            "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
 
@@ -238,6 +244,20 @@ def apply_shares(tables, work, shares, rank):
     return StepResult(code, nimp, P, ke, mt, 0)
 
 
+def resolve_logged(tables, contacts, work, p):
+    """The touching pairs `contacts` ((m, 2), (min tag, max tag) order: one or more whole
+    islands of the step) resolved in that order by the run's kernel (divides must hold), with
+    the change log on (Tables.changes: the rows the events wrote, left for the caller) and the
+    contacts' terms of Tables.dL_img booked apart (islands.resolve_logged). Returns (status
+    code, impacts, the terms (m, 3))."""
+    tr = _ref(tables, work)
+    contacts = np.ascontiguousarray(contacts, dtype=np.int64)
+    if work.kind == LITERAL:
+        return resolve_logged_ref(tr, contacts, len(contacts), p, work.broken, work.log)
+    return reading_resolve_logged_ref(tr, contacts, len(contacts), p, work.broken, work.log,
+                                      work.ws)
+
+
 def _checked(tables, contacts, m, work, p):
     """CHECKED: the literal rules one contact at a time, each impact's energy checked."""
     code, nimp = OK, 0
@@ -295,6 +315,7 @@ def warm_up(tables, work, p, x=None, tag=None, image=None):
         kinetic_totals(d)
     if divides(d, scratch):  # np > 1 resolves by islands (islands.py): its kernels too
         apply_shares(d, scratch, [resolve_own(d, none, scratch, p, 0, 1)], 0)
+        resolve_logged(d, none, scratch, p)  # the decomposed engine's islands
     merged_pairs([np.array([[0, 1]]), np.array([[0, 1]])], 2)  # np > 1: the ranks' pairs
     near_pairs(d, none, 0.0, none.copy())
     candidate_pairs(np.array([[1.0, 2.0]]), 2)

@@ -49,13 +49,11 @@ H_CODE, H_IMPACTS, H_SPHERES, H_SLOTS, H_TERMS, NHEAD = range(6)
 
 
 @kernel
-def island_owners(agg, contacts, m, nranks, parent, label, owner):
-    """owner[q] (q < m): the rank that resolves contact q of contacts[:m] (touching pairs,
-    rows of tag - 1). The islands (union-find over the slots agg of the pairs' spheres) are
-    dealt largest first (by contacts; ties: the island of the earlier first contact), each to
-    the rank with the fewest contacts so far (ties: the lowest rank). parent and label: (N,)
-    tables.INDEX scratch, -1 on entry and on exit. Returns the number of islands and the
-    contacts of the largest."""
+def island_labels(agg, contacts, m, parent, label):
+    """The contact islands of contacts[:m] (touching pairs, rows): union-find over the slots
+    agg of the pairs' spheres. Returns (island of each contact, numbered 0.. in the order of
+    their first contacts; contacts of each island; the number of islands). parent and label:
+    scratch indexed by slot, -1 on entry and on exit."""
     for q in range(m):
         for e in range(2):
             a = agg[contacts[q, e]]
@@ -78,7 +76,23 @@ def island_owners(agg, contacts, m, nranks, parent, label, owner):
             nisl += 1
         island[q] = label[r]
         ncontacts[label[r]] += 1
-    order = np.argsort(-ncontacts[:nisl], kind="mergesort")  # stable: ties by first contact
+    for q in range(m):
+        for e in range(2):
+            a = agg[contacts[q, e]]
+            label[a] = -1
+            parent[a] = -1
+    return island, ncontacts[:nisl], nisl
+
+
+@kernel
+def island_owners(agg, contacts, m, nranks, parent, label, owner):
+    """owner[q] (q < m): the rank that resolves contact q of contacts[:m] (touching pairs,
+    rows of tag - 1). The islands (island_labels) are dealt largest first (by contacts; ties:
+    the island of the earlier first contact), each to the rank with the fewest contacts so far
+    (ties: the lowest rank). parent and label: (N,) tables.INDEX scratch, -1 on entry and on
+    exit. Returns the number of islands and the contacts of the largest."""
+    island, ncontacts, nisl = island_labels(agg, contacts, m, parent, label)
+    order = np.argsort(-ncontacts, kind="mergesort")  # stable: ties by first contact
     rank_of = np.empty(nisl, dtype=np.int64)
     load = np.zeros(nranks, dtype=np.int64)
     for k in range(nisl):
@@ -91,11 +105,6 @@ def island_owners(agg, contacts, m, nranks, parent, label, owner):
         load[best] += ncontacts[g]
     for q in range(m):
         owner[q] = rank_of[island[q]]
-    for q in range(m):
-        for e in range(2):
-            a = agg[contacts[q, e]]
-            label[a] = -1
-            parent[a] = -1
     largest = ncontacts[order[0]] if nisl > 0 else 0
     return nisl, largest
 
@@ -128,22 +137,32 @@ def resolve_own(t, contacts, m, nranks, rank, parent, label, p, broken, log, ws)
     owner = np.empty(m, dtype=np.int64)
     nisl, largest = island_owners(t.agg, contacts, m, nranks, parent, label, owner)
     own, at = _own_contacts(contacts, owner, rank)
-    k = own.shape[0]
     count0 = t.count.copy()
-    dL0 = t.dL_img.copy()
-    for r in range(3):
-        t.dL_img[r] = 0.0
-    dlog = np.zeros((k, 3))
-    t.changes[0] = 0
-    t.changes[1] = 0
-    t.changes[LOG_ON] = 1
-    code, nimp, _ = resolve_contacts(t, own, k, p, broken, log, 0, ws, dlog)
-    t.changes[LOG_ON] = 0
-    for r in range(3):
-        t.dL_img[r] = dL0[r]
+    code, nimp, dlog = resolve_logged(t, own, own.shape[0], p, broken, log, ws)
     ints, floats = pack_share(t, code, nimp, count0, dlog, at)
     clear_log(t)
     return ints, floats, nisl, largest
+
+
+@kernel
+def resolve_logged(t, contacts, m, p, broken, log, ws):
+    """contacts[:m] resolved in their order by step.resolve_contacts (ws: the readings'
+    Workspace, or None for the literal rules) with the change log on (t.changes: what the
+    events wrote, left for the caller, which clears it), each contact's term of Tables.dL_img
+    booked apart and t.dL_img left as it was. Returns (status code, impacts, the terms: (m, 3),
+    zero for a contact that added none), for the ranks to add in the order of all contacts."""
+    dL0 = t.dL_img.copy()
+    for r in range(3):
+        t.dL_img[r] = 0.0
+    dlog = np.zeros((m, 3))
+    t.changes[0] = 0
+    t.changes[1] = 0
+    t.changes[LOG_ON] = 1
+    code, nimp, _ = resolve_contacts(t, contacts, m, p, broken, log, 0, ws, dlog)
+    t.changes[LOG_ON] = 0
+    for r in range(3):
+        t.dL_img[r] = dL0[r]
+    return code, nimp, dlog
 
 
 @kernel

@@ -323,30 +323,41 @@ class RankTables:
 
     def write(self, w, spheres):
         """A working set's rows that its events logged (w after them, with its change log on;
-        spheres: the set's, tag - 1) written into these tables where they hold the row,
-        indices translated through tags. A body the set made (a merge of free spheres, a
-        split) whose id row the rank lacks is taken first, whole from the set: every rank
-        holds every body's record. The set's counters, dL_img and audit replace the rank's.
-        Returns how many rows were taken."""
-        ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
-        ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
-        new = ka[(as_rows(spheres[ka], self.rows, self.index) < 0) & (w.size[ka] >= 2)]
-        # room for a frame for every logged body: one the rank holds as a free sphere may
-        # have become a body's id
-        j = self._append(spheres[new], int(np.count_nonzero(w.frame[ka] >= 0)))
-        if len(new):
-            _copy_rows(w, spheres, new, self.tables, self.rows, j, dst_index=self.index)
-            self._recode()
-        for k, sph in ((ks, True), (ka, False)):
-            j = as_rows(spheres[k], self.rows, self.index)
-            has = j >= 0
-            _copy_rows(w, spheres, k[has], self.tables, self.rows, j[has], spheres=sph,
-                       slots=not sph, dst_index=self.index)
-        # what is not per row, as the working set writes it back (working._copy_globals):
-        # every rank resolved the same set, so the counters and dL_img stay the same on all
+        spheres: the set's, tag - 1) written into these tables where they hold the row
+        (write_packed of logged_rows), and the set's counters, dL_img and audit in place of
+        the rank's: every rank resolved the same set, so they stay the same on all. Returns
+        how many rows were taken."""
+        took = self.write_packed([logged_rows(w, spheres)])
         for f in ("count", "dL_img", "audit"):
             getattr(self.tables, f)[:] = getattr(w, f)
-        return len(new)
+        return took
+
+    def write_packed(self, shares):
+        """What sets' events wrote (logged_rows' triples of packs, one for each set, of
+        disjoint sets) written into these tables where they hold the row, indices translated
+        through tags: the spheres' fields of the logged spheres, the slots' records of the
+        logged slots. A body a set made (a merge of free spheres, a split) whose id row the
+        rank lacks is taken first, whole from the set's row: every rank holds every body's
+        record. Returns how many rows were taken."""
+        if not shares:
+            return 0
+        spheres, slots, bodies = ([sh[q] for sh in shares] for q in range(3))
+        bodies = _joined(bodies)
+        lacking = as_rows(bodies[0][:, 0], self.rows, self.index) < 0
+        # room for a frame for every logged body: one the rank holds as a free sphere may
+        # have become a body's id
+        frames = sum(int(np.count_nonzero(pk[0][:, -1])) for pk in slots)
+        j = self._append(bodies[0][lacking, 0], frames)
+        if len(j):
+            _unpack_at(*_some(bodies, lacking), self.tables, self.rows, self.index, j)
+            self._recode()
+        for packs, sph in ((spheres, True), (slots, False)):
+            ints, floats, framed = _joined(packs)
+            k = as_rows(ints[:, 0], self.rows, self.index)
+            has = k >= 0
+            _unpack_at(*_some((ints, floats, framed), has, slots=not sph), self.tables,
+                       self.rows, self.index, k[has], spheres=sph, slots=not sph)
+        return len(j)
 
     def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
@@ -361,7 +372,11 @@ class RankTables:
         if n - len(keep) <= slack * n:
             return 0
         rows = self.rows[keep]
-        g = empty_tables(_roomy(len(rows)), t.bonds.shape[1], t.box, t.mass_unit[0])
+        # a frame for every body kept: the bodies held by their id row alone can be most of
+        # the rows, more than empty_tables' default pool holds
+        bodies = int(np.count_nonzero(t.frame[keep] >= 0))
+        g = empty_tables(_roomy(len(rows)), t.bonds.shape[1], t.box, t.mass_unit[0],
+                         pool=max(_roomy(len(rows)) // 2 + 1, _roomy(bodies)))
         _copy_rows(t, self.rows, keep, g, rows, np.arange(len(rows)))
         for f in ("count", "dL_img", "mass_unit", "audit"):
             getattr(g, f)[:] = getattr(t, f)
@@ -376,9 +391,10 @@ class RankTables:
         n, m = len(self.rows), len(tags)
         t = self.tables
         cap, pool = len(t.rad), len(t.Q)
-        if n + m > cap or t.frames[0] + frames > pool:
-            self.tables = _grown(t, max(_roomy(cap), _roomy(n + m),
-                                        2 * (int(t.frames[0]) + frames)))
+        need = int(t.frames[0]) + frames  # pool rows in use at most after the frames
+        if n + m > cap or need > pool:
+            self.tables = _grown(t, max(cap, _roomy(n + m)) if n + m > cap else cap,
+                                 max(pool, _roomy(need)) if need > pool else pool)
         self.rows = np.concatenate([self.rows, tags])
         self.taken += m
         return np.arange(n, n + m)
@@ -396,6 +412,45 @@ class RankTables:
                 a[out] = as_rows(-2 - a[out], self.rows, self.index)
 
 
+def logged_rows(w, spheres, made=None):
+    """What a working set's events wrote (w after them, its change log on; spheres: the set's,
+    tag - 1), packed for the ranks that hold its rows (RankTables.write_packed), indices as
+    tags: (the logged spheres' per-sphere fields, the logged slots' records and frames, the
+    whole rows of the logged bodies that a rank may lack). made: a bool over the set's rows,
+    the slots that were no body when the set was made (only those of them that are bodies
+    now can be lacking: every rank holds every body's id row), or None: every logged body."""
+    ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
+    ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
+    kb = ka[(w.size[ka] >= 2) & (True if made is None else made[ka])]
+    return (_pack(w, spheres, ks, spheres[ks], slots=False),
+            _pack(w, spheres, ka, spheres[ka], spheres=False),
+            _pack(w, spheres, kb, spheres[kb]))
+
+
+def empty_logged(t):
+    """logged_rows' packs with no rows, of tables like t (a rank that resolved no island)."""
+    e = np.zeros(0, dtype=np.int64)
+    return (_pack(t, e, e, e, slots=False), _pack(t, e, e, e, spheres=False), _pack(t, e, e, e))
+
+
+def _joined(packs):
+    """Packs of the same layout as one."""
+    if len(packs) == 1:
+        return packs[0]
+    return tuple(np.concatenate([pk[q] for pk in packs]) for q in range(3))
+
+
+def _some(pack, keep, slots=True):
+    """The rows `keep` (bool) of a pack, with the frames of those of them whose frame flag is
+    set (a pack without slots has no frames)."""
+    ints, floats, frames = pack
+    if not slots:
+        return ints[keep], floats[keep], frames
+    flag = ints[:, -1] != 0
+    at = np.cumsum(flag) - 1
+    return ints[keep], floats[keep], frames[at[keep & flag]]
+
+
 def _roomy(n):
     """Rows for tables that hold n and grow: a quarter more (geometric, so that the copies of
     growth stay O(1) a row, without the doubling's idle half of the largest tables)."""
@@ -410,10 +465,11 @@ def count_free_rotations(t, n_spheres):
     t.count[FREE_SPHERE_ROTATIONS] += n_spheres - len(t.agg)
 
 
-def _grown(t, cap):
-    """Tables of `cap` rows holding t's rows and frame pool rows unchanged; the rows past
-    t's a free sphere at rest (size 0), as gather leaves unused rows."""
-    g = empty_tables(cap, t.bonds.shape[1], t.box, t.mass_unit[0])
+def _grown(t, cap, pool):
+    """Tables of `cap` rows and `pool` frame pool rows holding t's rows and frame pool rows
+    unchanged; the rows past t's a free sphere at rest (size 0), as gather leaves unused
+    rows."""
+    g = empty_tables(cap, t.bonds.shape[1], t.box, t.mass_unit[0], pool=pool)
     n, pool = len(t.rad), len(t.Q)
     for f in ROW_FIELDS:
         getattr(g, f)[:n] = getattr(t, f)
@@ -441,7 +497,7 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     rows, t, n = rank.rows, rank.tables, len(rank)
     named = np.unique(np.asarray(aggs, dtype=np.int64))
     j = as_rows(named, rows, rank.index)
-    size = np.where(j >= 0, t.size[np.maximum(j, 0)], 1)
+    size = sizes_of(rank, named, j)
     held_whole = (size <= whole_up_to) | np.isin(named, whole)
     partial = named[~held_whole]
     # the bodies held whole that have a row here (a free sphere without one is no sphere of
@@ -456,6 +512,18 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
                             contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
     k = as_rows(reads, rows, rank.index)
     return np.union1d(picked, reads[k >= 0][mine[k[k >= 0]]]), partial
+
+
+def sizes_of(rank, slots, j=None):
+    """The sizes of the aggregates `slots` (tag - 1) from a rank's tables: a body's record is
+    on every rank, and a slot without a row there is a free sphere (1). j: their rows
+    (as_rows), where the caller has them."""
+    if j is None:
+        j = as_rows(slots, rank.rows, rank.index)
+    size = np.ones(len(j), dtype=rank.tables.size.dtype)
+    has = j >= 0
+    size[has] = rank.tables.size[j[has]]
+    return size
 
 
 @kernel
@@ -717,6 +785,6 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
 
 __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
            "fill_from_ranks", "row_index",
-           "pack_rows", "set_from_packed", "packed_bytes",
+           "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "empty_logged", "sizes_of",
            "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -226,10 +226,12 @@ def mass_unit_of(masses):
     return float(np.ldexp(1.0, int(e) - 53))
 
 
-def empty_tables(n, max_bonds, box, mass_unit=1.0):
+def empty_tables(n, max_bonds, box, mass_unit=1.0, pool=None):
     """Allocate tables for n free spheres; O(n) memory (338 B a sphere at max_bonds 12, and
-    the frame pool's 264 B a body, touched as bodies form)."""
-    rows = n // 2 + 1  # a body has two spheres or more
+    the frame pool's 264 B a body, touched as bodies form). pool: the frame pool's rows, by
+    default n // 2 + 1, room for every body that n spheres can make (a decomposed rank's
+    tables, which hold bodies by their id row alone, size it themselves: engine/ranks.py)."""
+    rows = n // 2 + 1 if pool is None else int(pool)  # a body has two spheres or more
     audit = np.zeros(NAUDIT)
     return Tables(
         pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),

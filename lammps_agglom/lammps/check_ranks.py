@@ -12,7 +12,7 @@ import numpy as np
 from ..engine import entry
 from ..engine.decomposed import RankEngine, differences
 from .atoms import owned_and_ghosts
-from .lib import pack_gather
+from .lib import pack_alltoall, pack_gather
 
 
 def image_changes(t):
@@ -31,7 +31,7 @@ def start(lmp, r):
     """post_force, before the replicated tables resolve the step (local): at the run's first
     step the rank's tables from the replicated ones, with LAMMPS's owned and ghost atoms."""
     if r.decomposed is None:
-        r.decomposed = RankEngine(r.comm, pack_gather(r.comm),
+        r.decomposed = RankEngine(r.comm, pack_gather(r.comm), pack_alltoall(r.comm),
                                   entry.Work(r.tables, r.params, r.opts.check_energy),
                                   len(r.tables.rad))
         r.decomposed.start(r.tables, *owned_and_ghosts(lmp))

@@ -86,6 +86,40 @@ def pack_gather(comm):
     return allgather
 
 
+def pack_alltoall(comm):
+    """The collective engine/rank_islands.py takes (`exchange`): this process's packed rows for
+    each process (a list, one pack_rows triple per destination, every triple of the same
+    columns) sent there, and the triples every process sent this one returned, in source
+    order (Alltoallv of each array, counted in rows as gather_rows counts them; no
+    pickling)."""
+    from mpi4py import MPI
+    import numpy as np
+
+    def exchange(by_dest):
+        out = [[None] * 3 for _ in by_dest]
+        for i in range(3):
+            parts = [np.ascontiguousarray(pk[i]) for pk in by_dest]
+            like = parts[0]
+            row = like.dtype.itemsize * int(np.prod(like.shape[1:], dtype=np.int64))
+            send = np.array([len(a) for a in parts], dtype=np.int64)
+            recv = np.empty_like(send)
+            comm.Alltoall(send, recv)
+            buf = np.concatenate(parts) if len(parts) > 1 else parts[0]
+            got = np.empty((int(recv.sum()),) + like.shape[1:], dtype=like.dtype)
+            sd = np.concatenate([[0], np.cumsum(send)[:-1]])
+            rd = np.concatenate([[0], np.cumsum(recv)[:-1]])
+            if row:  # an array without columns has nothing to move but its counts
+                rowtype = MPI.BYTE.Create_contiguous(row).Commit()
+                try:
+                    comm.Alltoallv([buf, send, sd, rowtype], [got, recv, rd, rowtype])
+                finally:
+                    rowtype.Free()
+            for q in range(len(by_dest)):
+                out[q][i] = got[rd[q]:rd[q] + recv[q]]
+        return [tuple(pk) for pk in out]
+    return exchange
+
+
 def rank(lmp):
     return lmp.extract_setting("world_rank")
 

@@ -31,7 +31,7 @@ from ..engine import entry
 from ..engine.decomposed import DECOMPOSED_ENV, DECOMPOSED_RUN_ENV, RankEngine
 from ..engine.exchange import add_image_changes
 from .atoms import atom_views, owned_and_ghosts
-from .lib import AgglomError, comm_of, pack_gather, say
+from .lib import AgglomError, comm_of, pack_alltoall, pack_gather, say
 
 
 def refuse(r):
@@ -59,7 +59,7 @@ def start_scene(lmp, r, own, t):
     Its ghosts' rows are asked of their owners at the first flight (r.renew, set by init_run),
     and its Work is the run's, given by init_run."""
     comm = comm_of(lmp)
-    d = RankEngine(comm, pack_gather(comm), None, r.scene.N_s)
+    d = RankEngine(comm, pack_gather(comm), pack_alltoall(comm), None, r.scene.N_s)
     d.full_totals = False  # the exact totals kept up to date, the printed ones where printed
     d.start_rows(own, t)
     r.decomposed = d
@@ -80,7 +80,7 @@ def start(lmp, r):
     dropped (the scene's radii range is kept for the summary)."""
     t = r.tables
     r.radius_range = (float(t.rad.min()), float(t.rad.max()))
-    d = RankEngine(r.comm, pack_gather(r.comm), r.work, len(t.rad))
+    d = RankEngine(r.comm, pack_gather(r.comm), pack_alltoall(r.comm), r.work, len(t.rad))
     d.full_totals = False  # the exact totals kept up to date, the printed ones where printed
     d.start(t, *owned_and_ghosts(lmp))
     r.decomposed = d

@@ -189,6 +189,29 @@ def aggs_of(ranks, owner, contacts):
     return out
 
 
+def test_a_rank_kept_to_few_spheres_has_a_frame_for_every_body():
+    """A rank's rows are its own and ghost spheres and every body's id row: kept to a few
+    spheres (RankTables.keep), they are mostly bodies' id rows, each with a frame, more than
+    the default frame pool of tables of that many rows (half of them) holds. Its tables are
+    then still the replicated ones, every frame in the pool (an overrun pool was a write past
+    the arrays' ends in the compiled copies)."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    for _ in range(NSTEPS):
+        _, contacts = step_pairs(t, cand, near)
+        advance(t, dt)
+        entry.resolve(t, contacts, work, p)
+    bodies = int(np.count_nonzero(t.size >= 2))
+    rank = rk.RankTables(t, np.arange(40))
+    assert rank.keep(np.arange(2)) > 0
+    assert len(rank) == len(np.union1d(np.arange(2), np.flatnonzero(t.size >= 2)))
+    assert bodies > len(rank.tables.rad) // 2 + 1  # what the default pool would hold
+    assert int(rank.tables.frames[0]) - int(rank.tables.frames[1]) == bodies
+    assert int(rank.tables.frames[0]) <= len(rank.tables.Q)
+    assert_rank_is_replicated(rank, t, "kept")
+
+
 @pytest.mark.parametrize("whole_up_to", [10 ** 9, 1])
 def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to):
     """The ranks' tables made once and carried over the busy steps: each rank owns the
@@ -294,20 +317,23 @@ def test_tables_fields_are_each_in_one_size_group():
 # step 0 on; it asks the owners for the ghosts its candidates need (alltoall: what LAMMPS's
 # ghost exchange is to bring), flies its rows, finds its touching pairs, gathers all ranks'
 # pairs with their spheres' aggregates, and resolves the step through resolve_on_ranks (the
-# set's packed rows gathered by Allgatherv, lammps/lib.py pack_gather). The candidates and
-# the comparison come from the replicated tables, which every process resolves.
+# set's packed rows gathered by Allgatherv, lammps/lib.py pack_gather), or island by island
+# (rank_islands.resolve_by_islands: each island by its resolver, the sets' rows sent by
+# Alltoallv, pack_alltoall, and the results to every rank). The candidates and the comparison
+# come from the replicated tables, which every process resolves.
 MPI_CARRIED = r"""
 import json, sys
 sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
 import numpy as np
 from mpi4py import MPI
 import test_ranks as T
-from lammps_agglom.engine import entry, ranks as rk, totals
+from lammps_agglom.engine import entry, rank_islands, ranks as rk, totals
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.flight import advance
-from lammps_agglom.lammps.lib import pack_gather
+from lammps_agglom.lammps.lib import pack_alltoall, pack_gather
 comm = MPI.COMM_WORLD
-r, whole_up_to = comm.rank, int(sys.argv[2])
+r, whole_up_to, divided = comm.rank, int(sys.argv[2]), sys.argv[3] == "islands"
+islands = crossing = 0
 t, p, cand, dt = T.busy_tables(Qh=6.0)
 work, rank_work = entry.Work(t, p), entry.Work(t, p)
 near = np.zeros_like(cand)
@@ -338,8 +364,16 @@ for step in range(T.NSTEPS):
     if len(contacts):
         known = np.vstack([a for _, a in got])
         aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
-        res, n, took, b = rk.resolve_on_ranks([rank], [owner[rank.rows] == r], contacts, aggs,
-                                              rank_work, p, whole_up_to, pack_gather(comm))
+        mine_rows = owner[rank.rows] == r
+        if divided:
+            found = rank_islands.resolvers(contacts, [f for f, _ in got], len(t.rad))
+            res, n, took, b, _, fig = rank_islands.resolve_by_islands(
+                rank, mine_rows, contacts, aggs, found, rank_work, p, whole_up_to, comm,
+                pack_alltoall(comm), pack_gather(comm))
+            islands, crossing = islands + fig.islands, crossing + fig.crossing
+        else:
+            res, n, took, b = rk.resolve_on_ranks([rank], [mine_rows], contacts, aggs,
+                                                  rank_work, p, whole_up_to, pack_gather(comm))
         want = entry.resolve(t, contacts, work, p)
         assert (res.code, res.impacts) == (want.code, want.impacts), step
         steps, tries, sent, impacts = steps + 1, tries + n, sent + b, impacts + want.impacts
@@ -353,28 +387,38 @@ for step in range(T.NSTEPS):
     got = totals.totals_of(added)
     assert np.array_equal(got[0], want[0]) and got[1:] == want[1:], step
 out = comm.gather(dict(steps=steps, tries=tries, sent=sent, ghosts=ghosts, impacts=impacts,
-                       rows=len(rank)))
+                       rows=len(rank), islands=islands, crossing=crossing))
 if r == 0:
     print(json.dumps(out))
 """
 
 
 @pytest.mark.mpi
-@pytest.mark.parametrize("whole_up_to", [working.WHOLE_UP_TO, 1])
-def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to):
+@pytest.mark.parametrize("whole_up_to,mode,nranks", [
+    (working.WHOLE_UP_TO, "set", RANKS), (1, "set", RANKS),
+    (working.WHOLE_UP_TO, "islands", RANKS), (1, "islands", RANKS),
+    (working.WHOLE_UP_TO, "islands", RANKS + 1)])
+def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to, mode, nranks):
     """Under mpirun, one rank a process, each holding only its own rank's tables after step 0:
     every process's tables stay as the replicated resolution leaves them (asserted in each
     process), with the same steps, tries and impacts on every process, and the step's exact
-    totals (engine/totals.py) added over the processes are those of the replicated tables. whole_up_to 1: the
-    retries are collective rounds that every process takes together."""
+    totals (engine/totals.py) added over the processes are those of the replicated tables.
+    whole_up_to 1: the retries are collective rounds that every process takes together. mode
+    "set": every process resolves the step's whole set; "islands": each island by its
+    resolver (rank_islands), some of them crossing ranks. nranks RANKS + 1: one process owns
+    no sphere (owners' slabs are RANKS), so that its rows are only the bodies' id rows."""
     tests = Path(__file__).resolve().parents[1]
-    cmd = launch.mpirun([sys.executable, "-c", MPI_CARRIED, tests, whole_up_to], RANKS)
+    cmd = launch.mpirun([sys.executable, "-c", MPI_CARRIED, tests, whole_up_to, mode], nranks)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=launch.env(),
                           cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     got = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert len(got) == RANKS
+    assert len(got) == nranks
     assert len({(g["steps"], g["tries"], g["impacts"]) for g in got}) == 1
     assert got[0]["steps"] > NSTEPS // 2 and got[0]["impacts"] > 50
-    assert all(g["ghosts"] > 0 and g["sent"] > 0 for g in got)
+    assert all(g["ghosts"] > 0 and g["sent"] > 0 for g in got[:RANKS])
+    assert all(g["ghosts"] == 0 and g["sent"] == 0 for g in got[RANKS:])
     assert (got[0]["tries"] > got[0]["steps"]) == (whole_up_to == 1)
+    if mode == "islands":
+        assert len({(g["islands"], g["crossing"]) for g in got}) == 1
+        assert got[0]["islands"] > got[0]["steps"] and 0 < got[0]["crossing"] < got[0]["islands"]

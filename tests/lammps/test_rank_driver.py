@@ -1,11 +1,12 @@
 """The decomposed engine carrying the run (AGGLOM_DECOMPOSED=1; lammps/rank_driver.py; issue 19,
 stage 1): under mpirun each rank holds only its own rank's tables from the first flight on (no
 replicated tables), flies its rows and writes its local atoms' x, finds its touching pairs
-among its own candidates, resolves each step through the ranks' working sets, passes its
-spheres' image-flag changes on, and writes the outputs from its rows: history rows, thermo
-columns and the stop test from the totals as printed (every rank's live slots added in slot
-order on rank 0), the summary, dumps and restarts. They must be the replicated run's, byte
-for byte."""
+among its own candidates, resolves each step island by island (each island's working set by
+one rank, its resolver: engine/rank_islands.py; for contacts prestep every rank the step's
+whole set), passes its spheres' image-flag changes on, and writes the outputs from its rows:
+history rows, thermo columns and the stop test from the totals as printed (every rank's live
+slots added in slot order on rank 0), the summary, dumps and restarts. They must be the
+replicated run's, byte for byte."""
 import json
 import shutil
 import subprocess
@@ -42,6 +43,18 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
     assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere
     assert d["set_up"] == "own atoms"  # and none at the set-up either
     assert s["islands"]["divided_steps"] == 0  # no replicated resolution ran
+    # island by island (engine/rank_islands.py), but for contacts prestep (its clusters are
+    # its own order): every rank resolves the whole set
+    isl = d["islands"]
+    if name == "contacts_prestep":
+        assert isl["divided_steps"] == 0 and isl["islands"] == 0
+    else:
+        assert isl["divided_steps"] == d["resolved_steps"] <= isl["islands"]
+        assert 0 < isl["crossing_share"] < 1 and isl["largest_spheres"] >= 2
+        assert isl["largest_pairs"] >= 1 and isl["tries_max"] >= 1
+        # to each other rank: the touching pairs, the sets' rows at each try, the results
+        assert 0 < isl["messages_per_rank_step_max"] <= (2 + isl["tries_max"]) * (np_ - 1)
+    assert 0 < isl["bytes_per_rank_step_mean"] < isl["bytes_per_rank_step_max"]
 
 
 def test_a_chains_decomposed_run_is_its_replicated_run(tmp_path, monkeypatch):

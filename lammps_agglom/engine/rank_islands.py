@@ -1,0 +1,246 @@
+"""A decomposed step's resolution divided among the ranks by contact islands (issue 19, stage 2;
+docs/engine.md, "Islands across ranks").
+
+An island is a connected component of the graph whose nodes are the aggregates at the start of
+the step and whose edges are the step's touching pairs (engine/islands.py): islands touch
+disjoint state, so resolving each island's pairs in their (min tag, max tag) order on whichever
+rank gives the floating-point operations of the one global sequence (docs/model.md section 6).
+Here each island is resolved by one rank, its resolver: the lowest rank that found its first
+pair (an island wholly on one rank is found there alone, so it is resolved where its spheres
+are). Every rank knows every touching pair and its aggregates (the step's allgather of
+touching pairs), so every rank labels the islands and names their resolvers alike, with no
+message.
+
+    resolvers          each island's resolver, from the ranks that found each pair
+    resolve_by_islands the step's islands resolved by their resolvers, and what they wrote
+                       sent to every rank
+
+A step, for every rank (each arrow one collective):
+  1. the spheres of each island's working set that the rank owns (ranks.own_members, as the
+     stage 1 set) packed for the island's resolver -> an alltoallv (`exchange`);
+  2. each resolver makes one working set of its islands from what it got and resolves their
+     pairs in their order (entry.resolve_logged: the rows written logged, each pair's term of
+     Tables.dL_img booked apart) -> an allgather of the slots a try needed whole (a body held
+     in part that an event must walk: the resolver's set is made again with it whole, and
+     steps 1-2 repeat for the resolvers that asked);
+  3. what each resolver's events wrote (ranks.logged_rows: the logged spheres' and slots' rows,
+     and the whole rows of the bodies it made) -> an allgather of the packs (`allgather`), and
+     one of each resolver's status, impacts, counter increments, dL_img terms (with their
+     pairs' places in the step's order), the change of the exact totals, and its figures.
+Every rank then writes the rows it holds (RankTables.write_packed), adds the counter
+increments, and adds every term to Tables.dL_img in the order of the pairs: the state of one
+rank resolving every pair, bit for bit, on every row a rank holds.
+
+Only the kernels entry.divides admits are divided (the literal rules and the readings but
+contacts prestep; not the energy check or the bookkeeping audit); the others resolve the whole
+set on every rank (ranks.resolve_on_ranks).
+"""
+from typing import NamedTuple
+
+import numpy as np
+
+from . import totals as exact
+from .islands import island_labels
+from .ranks import (as_rows, as_tags, empty_logged, logged_rows, own_members, pack_rows,
+                    packed_bytes, set_from_packed, sizes_of)
+from .working import bonds_in_tag_order
+
+
+def resolvers(contacts, finders, n_spheres):
+    """The lowest rank that found each of the step's touching pairs: contacts (m, 2), tag - 1,
+    in (min tag, max tag) order (entry.merged_pairs of every rank's); finders: each rank's
+    own pairs, in rank order (every pair of contacts is among them)."""
+    keys = contacts[:, 0] * np.int64(n_spheres) + contacts[:, 1]
+    found = np.full(len(contacts), -1, dtype=np.int64)
+    for q in range(len(finders) - 1, -1, -1):  # the lowest rank last: it stays
+        f = np.asarray(finders[q], dtype=np.int64).reshape(-1, 2)
+        if len(f):
+            found[np.searchsorted(keys, f[:, 0] * np.int64(n_spheres) + f[:, 1])] = q
+    if np.any(found < 0):
+        raise RuntimeError("rank_islands: a touching pair no rank found")
+    return found
+
+
+class Islands:
+    """The step's islands as every rank sees them: nodes (the aggregates' slots, tag - 1,
+    sorted), island of each node and of each pair, each island's resolver, pairs and
+    spheres (its aggregates' sizes at the start of the step)."""
+
+    def __init__(self, rank, contacts, aggs, found):
+        m = len(contacts)
+        self.nodes, inv = np.unique(np.asarray(aggs, dtype=np.int64), return_inverse=True)
+        nn = len(self.nodes)
+        pairs = inv.reshape(m, 2).astype(np.int64)
+        scratch = np.full(nn, -1, dtype=np.int64)
+        self.of_pair, self.pairs, n = island_labels(np.arange(nn, dtype=np.int64), pairs, m,
+                                                    scratch, scratch.copy())
+        self.of_node = np.empty(nn, dtype=np.int64)
+        self.of_node[pairs[:, 0]] = self.of_pair
+        self.of_node[pairs[:, 1]] = self.of_pair
+        # islands are numbered in the order of their first pairs
+        first = np.unique(self.of_pair, return_index=True)[1]
+        self.resolver = found[first]
+        # the nodes' sizes: a body's record is on every rank; a slot without a row here is a
+        # free sphere
+        size = sizes_of(rank, self.nodes)
+        self.spheres = np.bincount(self.of_node, weights=size, minlength=n).astype(np.int64)
+
+    def resolver_of_slots(self, slots):
+        """The resolver of the island of each of `slots` (nodes, tag - 1)."""
+        return self.resolver[self.of_node[np.searchsorted(self.nodes, slots)]]
+
+
+def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, comm,
+                       exchange, allgather):
+    """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
+    their spheres' aggregates, slots; found: resolvers') resolved island by island, each by
+    its resolver, and written into this rank's tables `rank` (the module's docstring; mine:
+    the bool over its rows of the spheres it owns; work: the run's entry.Work, whose kind
+    entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
+    (lammps/lib.py pack_alltoall), allgather: their allgatherv (pack_gather). Collective.
+    Returns (the step's StepResult, its totals aside: the first status code not OK in rank
+    order, or OK, and the impacts of all; tries, the largest number of any resolver; rows
+    this rank took; bytes it packed over the tries; the change of the exact totals of the
+    live slots, totals.limbs_of's limbs summed over the resolvers, None where a term is not
+    finite; the step's figures, StepIslands)."""
+    from . import entry
+    from .tables import ERR_NEED_BODY, NEED
+    if work.kind != entry.LITERAL:
+        whole_up_to = np.iinfo(np.int64).max  # as resolve_on_ranks: the readings walk bodies
+    nranks, me = comm.size, comm.rank
+    isl = Islands(rank, contacts, aggs, found)
+    of_pair = isl.resolver[isl.of_pair]
+    mine_pairs = np.flatnonzero(of_pair == me)
+    pending = np.unique(isl.resolver)
+    whole = np.zeros(0, dtype=np.int64)
+    tries = sent = exchanged = messages = 0
+    result = None
+    while len(pending):
+        asked = np.isin(of_pair, pending)
+        spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked], whole_up_to,
+                                       whole)
+        # each sphere goes to the resolver of its aggregate's island
+        a = as_tags(rank.tables.agg[as_rows(spheres, rank.rows, rank.index)], rank.rows)
+        dest = isl.resolver_of_slots(a)
+        packs = [pack_rows(rank, spheres[dest == q]) for q in range(nranks)]
+        sent += packed_bytes(packs)
+        away = [pk for q, pk in enumerate(packs) if q != me and len(pk[0])]
+        exchanged += packed_bytes(away)
+        messages += len(away)
+        got = exchange(packs)
+        need = -1
+        if me in pending:
+            tries += 1
+            held = partial[isl.resolver_of_slots(partial) == me]
+            result = _resolve_set(got, held, contacts[mine_pairs], rank, work, p, me, isl)
+            if result.code == ERR_NEED_BODY:
+                slot = result.spheres[result.w.changes[NEED] - 1]
+                if slot in whole or slot not in held:  # as resolve_on_ranks: no endless retry
+                    raise RuntimeError(f"rank_islands: a try needed slot {slot} whole, which "
+                                       "it held whole already")
+                need = int(slot)
+        asks = np.array(comm.allgather(need), dtype=np.int64)
+        whole = np.union1d(whole, asks[asks >= 0])
+        pending = np.flatnonzero(asks >= 0)
+    return _share(rank, isl, result, mine_pairs, tries, sent, exchanged, messages, comm,
+                  allgather)
+
+
+class StepIslands(NamedTuple):
+    """A divided step's figures, the same on every rank."""
+    islands: int            # islands of the step
+    crossing: int           # islands whose set took rows from a rank other than its resolver
+    largest_spheres: int    # spheres of the largest island (its aggregates' at the start)
+    largest_pairs: int      # touching pairs of the island with the most
+    tries_max: int          # the most tries of any resolver
+    bytes_sent: np.ndarray     # (nranks,) bytes each rank sent to other ranks: packed rows
+                               # of the sets and of the results (each to every other rank)
+    messages_sent: np.ndarray  # (nranks,) the non-empty packs of those
+
+
+class _Resolved:
+    """A resolver's working set after its try: w, its spheres (tag - 1), status, impacts,
+    the pairs' dL_img terms, the exact totals' change, the slots that were no body at the
+    set's making, and how many of its islands crossed ranks."""
+
+    def __init__(self, w, spheres, code, nimp, dlog, change, made, crossing):
+        self.w, self.spheres, self.code, self.nimp = w, spheres, code, nimp
+        self.dlog, self.change, self.made, self.crossing = dlog, change, made, crossing
+
+
+def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
+    """One try of a resolver: its set made from the packs it got (one per source rank; the
+    bodies `partial` held in part) and its islands' pairs `contacts` resolved in their
+    order."""
+    from . import entry
+    tags = [pk[0][:, 0] for pk in got]
+    spheres = np.sort(np.concatenate(tags))
+    w = set_from_packed(got, spheres, partial, rank.tables)
+    # the islands that took rows from other ranks: those of the rows' aggregates as the set
+    # was made (a split's new ids are no island's nodes)
+    away = np.concatenate([t for q, t in enumerate(tags) if q != me] + [np.zeros(0, int)])
+    crossing = len(np.unique(isl.of_node[np.searchsorted(
+        isl.nodes, spheres[w.agg[np.searchsorted(spheres, away)]])]))
+    made = w.size < 2
+    before = exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    local = np.searchsorted(spheres, contacts)
+    if len(spheres) == 0 or np.any(spheres[np.minimum(local, len(spheres) - 1)] != contacts):
+        raise RuntimeError("rank_islands: a resolver's set lacks a sphere of its pairs")
+    sub = entry.Work(w, p)
+    code, nimp, dlog = entry.resolve_logged(w, local, sub, p)
+    after = exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    change = None if before is None or after is None else after - before
+    return _Resolved(w, spheres, code, nimp, dlog, change, made, crossing)
+
+
+def _share(rank, isl, result, mine_pairs, tries, sent, exchanged, messages, comm, allgather):
+    """Step 3 (the module's docstring): every resolver's results to every rank, written into
+    this rank's tables."""
+    from . import entry
+    t = rank.tables
+    nranks = comm.size
+    if result is None:
+        share = empty_logged(t)
+        head = (entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
+                np.zeros((0, 3)), 0, 0, False, None)
+    else:
+        w, spheres = result.w, result.spheres
+        bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
+        share = logged_rows(w, spheres, result.made)
+        terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
+        head = (int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
+                result.dlog[terms], result.crossing, tries, True, result.change)
+    rows = sum(len(pk[0]) for pk in share)
+    out = packed_bytes(share) * (nranks - 1)
+    heads = comm.allgather(head + (sent, exchanged + out,
+                                   messages + (nranks - 1 if rows else 0)))
+    # the spheres' pack has no frames: a one-column empty array stands in for the collective
+    gathered = [allgather([(pk[0], pk[1], pk[2] if pk[2].shape[1] else np.zeros((0, 1)))])[0][0]
+                for pk in share]
+    gathered[0] = gathered[0][:2] + (share[0][2],)
+    took = rank.write_packed([tuple(gathered)])
+    t = rank.tables  # the write may have grown them
+    code, nimp = entry.OK, 0
+    term_at, terms, change = [], [], 0
+    for h in heads:
+        if code == entry.OK:
+            code = h[0]
+        nimp += h[1]
+        t.count[:] += h[2]
+        term_at.append(h[3])
+        terms.append(h[4])
+        if h[7]:
+            change = None if change is None or h[8] is None else change + h[8]
+    term_at = np.concatenate(term_at)
+    terms = np.concatenate(terms)
+    for q in np.argsort(term_at, kind="stable"):  # in the order of the step's pairs
+        t.dL_img[:] += terms[q]
+    figures = StepIslands(
+        islands=len(isl.resolver), crossing=sum(h[5] for h in heads),
+        largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
+        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0,
+        tries_max=max(h[6] for h in heads),
+        bytes_sent=np.array([h[10] for h in heads], dtype=np.int64),
+        messages_sent=np.array([h[11] for h in heads], dtype=np.int64))
+    res = entry.StepResult(code, nimp, np.zeros(3), 0.0, 0.0, 0)
+    return res, max(h[6] for h in heads), took, sent, change, figures

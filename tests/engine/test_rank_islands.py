@@ -1,0 +1,52 @@
+"""The step's islands as every rank of the decomposed engine sees them
+(lammps_agglom.engine.rank_islands): the resolver of each island and the islands' figures,
+from the touching pairs and their aggregates alone. The divided resolution across processes,
+against the replicated tables at every step, is tests/engine/test_ranks.py
+(test_rank_tables_carried_in_separate_processes, mode "islands"); in LAMMPS runs,
+tests/lammps/test_rank_driver.py. No MPI here."""
+import numpy as np
+import pytest
+
+from lammps_agglom.engine import ranks as rk, state
+from lammps_agglom.engine.islands import island_labels, island_owners
+from lammps_agglom.engine.rank_islands import Islands, resolvers
+
+
+def test_a_pair_is_resolved_by_the_lowest_rank_that_found_it():
+    contacts = np.array([[0, 5], [1, 2], [3, 9], [4, 7]])
+    finders = [np.array([[3, 9]]), np.array([[0, 5], [3, 9]]), np.array([[1, 2], [4, 7], [0, 5]])]
+    assert resolvers(contacts, finders, 10).tolist() == [1, 2, 0, 2]
+    with pytest.raises(RuntimeError, match="no rank found"):
+        resolvers(contacts, finders[:2], 10)
+
+
+def test_island_labels_number_islands_by_their_first_pair():
+    agg = np.array([0, 0, 2, 3, 4, 5, 6])  # spheres 0 and 1 one body (slot 0)
+    contacts = np.array([[2, 3], [0, 4], [5, 6], [1, 3], [4, 5]])
+    parent, label = np.full(7, -1), np.full(7, -1)
+    island, pairs, n = island_labels(agg, contacts, len(contacts), parent, label)
+    # 2-3 and 0-4 meet through body 0 (spheres 0, 1) and then 5-6 through 4-5: one island
+    assert n == 1 and island.tolist() == [0] * 5 and pairs.tolist() == [5]
+    assert (parent == -1).all() and (label == -1).all()
+    island, pairs, n = island_labels(agg, contacts[:3], 3, parent, label)
+    assert n == 3 and island.tolist() == [0, 1, 2] and pairs.tolist() == [1, 1, 1]
+    # island_owners deals the same islands
+    owner = np.empty(3, dtype=np.int64)
+    assert island_owners(agg, contacts[:3], 3, 2, parent, label, owner) == (3, 1)
+
+
+def test_every_rank_names_the_same_resolvers_and_sizes():
+    """Islands from the pairs, their aggregates' slots and the finders: each island's resolver
+    is the finder of its first pair; its spheres are its aggregates' sizes (read from the
+    rank's body records; a free sphere the rank holds no row of counts one)."""
+    t = state.free_spheres(np.arange(8.0)[:, None] * np.ones(3), np.full(8, 0.5),
+                           np.zeros((8, 3)), None, 2500.0, np.full(3, 100.0), 4)
+    rank = rk.RankTables.from_rows(np.arange(8), t)
+    t.size[2] = 3  # a body of three at slot 2 (only its size is read here)
+    contacts = np.array([[0, 1], [2, 6], [3, 4], [6, 7]])
+    aggs = np.array([[0, 1], [2, 2], [3, 4], [2, 7]])  # sphere 6 is a member of slot 2
+    isl = Islands(rank, contacts, aggs, np.array([1, 0, 1, 1]))
+    assert isl.nodes.tolist() == [0, 1, 2, 3, 4, 7]
+    assert isl.of_pair.tolist() == [0, 1, 2, 1] and isl.resolver.tolist() == [1, 0, 1]
+    assert isl.spheres.tolist() == [2, 4, 2] and isl.pairs.tolist() == [1, 2, 1]
+    assert isl.resolver_of_slots(np.array([7, 0, 2])).tolist() == [0, 1, 0]
