@@ -158,6 +158,21 @@ class StepIslands(NamedTuple):
     messages_sent: np.ndarray  # (nranks,) the non-empty packs of those
 
 
+class _Head(NamedTuple):
+    """What a rank tells every other of its islands' resolution beside the packed rows."""
+    code: int              # status (entry.OK for a rank that resolved nothing)
+    impacts: int
+    counts: np.ndarray     # counter increments (Tables.count)
+    term_at: np.ndarray    # the places in the step's pairs of its dL_img terms
+    terms: np.ndarray      # (k, 3) those terms
+    crossing: int          # its islands whose set took rows from another rank
+    tries: int
+    resolved: bool         # it resolved islands (change is then its set's)
+    change: object         # the exact totals' change (limbs), None where not finite
+    bytes_sent: int        # bytes it sent the other ranks in the step (StepIslands)
+    messages_sent: int
+
+
 class _Resolved:
     """A resolver's working set after its try: w, its spheres (tag - 1), status, impacts,
     the pairs' dL_img terms, the exact totals' change, the slots that were no body at the
@@ -201,46 +216,40 @@ def _share(rank, isl, result, mine_pairs, tries, sent, exchanged, messages, comm
     nranks = comm.size
     if result is None:
         share = empty_logged(t)
-        head = (entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
-                np.zeros((0, 3)), 0, 0, False, None)
+        head = _Head(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
+                     np.zeros((0, 3)), 0, 0, False, None, 0, 0)
     else:
         w, spheres = result.w, result.spheres
         bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
         share = logged_rows(w, spheres, result.made)
         terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
-        head = (int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-                result.dlog[terms], result.crossing, tries, True, result.change)
+        head = _Head(int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
+                     result.dlog[terms], result.crossing, tries, True, result.change, 0, 0)
     rows = sum(len(pk[0]) for pk in share)
-    out = packed_bytes(share) * (nranks - 1)
-    heads = comm.allgather(head + (sent, exchanged + out,
-                                   messages + (nranks - 1 if rows else 0)))
-    # the spheres' pack has no frames: a one-column empty array stands in for the collective
-    gathered = [allgather([(pk[0], pk[1], pk[2] if pk[2].shape[1] else np.zeros((0, 1)))])[0][0]
-                for pk in share]
-    gathered[0] = gathered[0][:2] + (share[0][2],)
-    took = rank.write_packed([tuple(gathered)])
+    heads = comm.allgather(head._replace(
+        bytes_sent=exchanged + packed_bytes(share) * (nranks - 1),
+        messages_sent=messages + (nranks - 1 if rows else 0)))
+    took = rank.write_packed([tuple(allgather([pk])[0][0] for pk in share)])
     t = rank.tables  # the write may have grown them
     code, nimp = entry.OK, 0
-    term_at, terms, change = [], [], 0
+    change = 0
     for h in heads:
         if code == entry.OK:
-            code = h[0]
-        nimp += h[1]
-        t.count[:] += h[2]
-        term_at.append(h[3])
-        terms.append(h[4])
-        if h[7]:
-            change = None if change is None or h[8] is None else change + h[8]
-    term_at = np.concatenate(term_at)
-    terms = np.concatenate(terms)
+            code = h.code
+        nimp += h.impacts
+        t.count[:] += h.counts
+        if h.resolved:
+            change = None if change is None or h.change is None else change + h.change
+    term_at = np.concatenate([h.term_at for h in heads])
+    terms = np.concatenate([h.terms for h in heads])
     for q in np.argsort(term_at, kind="stable"):  # in the order of the step's pairs
         t.dL_img[:] += terms[q]
+    tries_max = max(h.tries for h in heads)
     figures = StepIslands(
-        islands=len(isl.resolver), crossing=sum(h[5] for h in heads),
+        islands=len(isl.resolver), crossing=sum(h.crossing for h in heads),
         largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
-        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0,
-        tries_max=max(h[6] for h in heads),
-        bytes_sent=np.array([h[10] for h in heads], dtype=np.int64),
-        messages_sent=np.array([h[11] for h in heads], dtype=np.int64))
+        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=tries_max,
+        bytes_sent=np.array([h.bytes_sent for h in heads], dtype=np.int64),
+        messages_sent=np.array([h.messages_sent for h in heads], dtype=np.int64))
     res = entry.StepResult(code, nimp, np.zeros(3), 0.0, 0.0, 0)
-    return res, max(h[6] for h in heads), took, sent, change, figures
+    return res, tries_max, took, sent, change, figures

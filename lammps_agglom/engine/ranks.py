@@ -470,11 +470,11 @@ def _grown(t, cap, pool):
     unchanged; the rows past t's a free sphere at rest (size 0), as gather leaves unused
     rows."""
     g = empty_tables(cap, t.bonds.shape[1], t.box, t.mass_unit[0], pool=pool)
-    n, pool = len(t.rad), len(t.Q)
+    n, had = len(t.rad), len(t.Q)
     for f in ROW_FIELDS:
         getattr(g, f)[:n] = getattr(t, f)
     for f in POOL_FIELDS:
-        getattr(g, f)[:pool] = getattr(t, f)
+        getattr(g, f)[:had] = getattr(t, f)
     for f in WHOLE_FIELDS:
         getattr(g, f)[...] = getattr(t, f)
     g.size[n:] = 0
@@ -785,6 +785,7 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
 
 __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
            "fill_from_ranks", "row_index",
-           "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "empty_logged", "sizes_of",
+           "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "empty_logged",
+           "sizes_of",
            "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

@@ -65,6 +65,8 @@ def gather_rows(comm, local):
     row = local.dtype.itemsize * int(np.prod(local.shape[1:], dtype=np.int64))
     counts = np.array(comm.allgather(len(local)), dtype=np.int64)
     out = np.empty((int(counts.sum()),) + local.shape[1:], dtype=local.dtype)
+    if row == 0:  # rows without columns: nothing to move but their counts
+        return out
     displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
     rowtype = MPI.BYTE.Create_contiguous(row).Commit()
     try:
