@@ -56,7 +56,8 @@ class RankEngine:
                     False (the run's path): the exact totals kept up to date from each set's
                     and the flight's changes (limbs), the printed ones gathered where needed
                     (printed_totals, from the bodies' kinetic-energy terms of the last step
-                    with impacts: snap_tags, snap_ke)
+                    with impacts, each body's kept by the rank that owned it then: snap_tags,
+                    snap_ke)
     Figures (this rank's): steps, resolved (steps with touching pairs), tries, ghosts (rows
     taken at reneighbourings), new_bodies (id rows taken from sets), rows_max, packed
     (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
@@ -85,14 +86,16 @@ class RankEngine:
         self.exact = None  # the exact totals (P, ke, mass) of the last step with touching pairs
         # The run's exact totals kept up to date without a sum over the slots (Decisions):
         # the limbs of every live slot's terms as of the last step with impacts (None: a term
-        # was not finite; unset before the first step), and each body's kinetic-energy term
-        # then (flight changes only the bodies' W, so only their 0.5 L . W terms): tags in
-        # increasing order, terms, and their limbs
+        # was not finite; unset before the first step), and the kinetic-energy term then of
+        # each body this rank owned then (flight changes only the bodies' W, so only their
+        # 0.5 L . W terms): tags in increasing order, terms, and their limbs; and the counts
+        # of every rank's bodies and their members then
         self.limbs = self._unset = object()
         self.snap_tags = np.zeros(0, dtype=np.int64)
         self.snap_ke = np.zeros(0)
         self.snap_limbs = None
-        self.snap_members = 0  # the bodies' members then
+        self.snap_bodies = 0
+        self.snap_members = 0
         self._rounded = None  # (limbs, exact_totals' values of them)
         self.full_totals = True  # the check's way: both totals summed over the slots each step
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
@@ -422,32 +425,55 @@ class RankEngine:
             self.comm.Allreduce(part, self.limbs, op=MPI.SUM)
         self._snapshot_bodies()
 
-    def _bodies_in_tag_order(self):
-        """The rows of every body (aggregate of >= 2 spheres), in increasing tag."""
+    def _own_bodies(self):
+        """The rows of the bodies (aggregates of >= 2 spheres) whose id sphere this rank owns,
+        in increasing tag."""
         rows, t, n = self.rank.rows, self.rank.tables, len(self.rank)
-        b = np.flatnonzero(t.size[:n] >= 2)
+        b = np.flatnonzero(self.own_mask() & (t.size[:n] >= 2))
         return b[np.argsort(rows[b])]
 
-    def _bodies_ke(self):
-        """(tags of the bodies in increasing order, their kinetic-energy terms now)."""
-        b = self._bodies_in_tag_order()
-        return self.rank.rows[b], exact.slot_terms(self.rank.tables, b)[exact.KE]
-
     def _snapshot_bodies(self):
-        self.snap_tags, self.snap_ke = self._bodies_ke()
-        self.snap_members = int(self.body_sizes().sum())
+        """The kinetic-energy terms of the bodies this rank owns, kept (each body by one rank:
+        its id sphere's owner)."""
+        b = self._own_bodies()
+        t, n = self.rank.tables, len(self.rank)
+        self.snap_tags = self.rank.rows[b]
+        self.snap_ke = exact.slot_terms(t, b)[exact.KE]
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
+        sizes = t.size[:n][t.size[:n] >= 2]  # every rank holds every body's record
+        self.snap_bodies, self.snap_members = len(sizes), int(sizes.sum())
+
+    def _snapshot_rows(self):
+        """The rows of the bodies of this rank's snapshot (they are the bodies still, and no
+        other is: no event since changed one), or an error where that does not hold."""
+        t, n = self.rank.tables, len(self.rank)
+        j = rk.as_rows(self.snap_tags, self.rank.rows, self.rank.index)
+        if (np.any(j < 0) or np.any(t.size[j] < 2)
+                or np.count_nonzero(t.size[:n] >= 2) != self.snap_bodies):
+            raise RuntimeError("decomposed engine: the bodies changed since the last step "
+                               "with impacts")
+        return j
 
     def _flight_change(self):
-        """The change of the exact totals since the last step with impacts that is not the
-        step's events: the bodies' kinetic-energy terms, which their rotation in flight
-        changes by round-off (their W), against the snapshot. The same on every rank (every
-        rank holds every body); None where a term is not finite."""
-        now = exact.limbs_of(self._bodies_ke()[1][None, :])
+        """(collective) The change of the exact totals since the last step with impacts that
+        is not the step's events: the bodies' kinetic-energy terms, which their rotation in
+        flight changes by round-off (their W), against the snapshot, each rank's bodies of
+        the snapshot summed there (limbs: exact) and added over the ranks (one Allreduce).
+        The same on every rank; None where a term is not finite."""
+        from mpi4py import MPI
+        now = exact.limbs_of(exact.slot_terms(self.rank.tables,
+                                              self._snapshot_rows())[exact.KE][None, :])
+        part = np.zeros(exact.NLIMBS + 1, dtype=np.int64)
         if now is None or self.snap_limbs is None:
+            part[-1] = 1
+        else:
+            part[:-1] = now[0] - self.snap_limbs[0]
+        added = np.empty_like(part)
+        self.comm.Allreduce(part, added, op=MPI.SUM)
+        if added[-1]:
             return None
-        change = np.zeros((exact.NTOTALS, now.shape[1]), dtype=np.int64)
-        change[exact.KE] = now[0] - self.snap_limbs[0]
+        change = np.zeros((exact.NTOTALS, exact.NLIMBS), dtype=np.int64)
+        change[exact.KE] = added[:-1]
         return change
 
     def _advance_totals(self, flown, change):
@@ -474,31 +500,27 @@ class RankEngine:
         the kinetic-energy terms are positive and 0.5 |P|^2 / M <= KE (Cauchy-Schwarz), so a
         margin of 16 n 2^-53 KE holds the difference of the two with room to spare."""
         P, ke, mass = self.exact_totals()
-        slots = len(self.snap_tags) + self.n_spheres - self.snap_members
+        slots = self.snap_bodies + self.n_spheres - self.snap_members
         value = ke - 0.5 * np.dot(P, P) / mass
         return bool(value > threshold + 16 * slots * 2.0 ** -53 * abs(ke))
 
     def printed_totals(self):
         """(collective) (P (3,), kinetic energy, mass) as the replicated tables print them
         (flight.kinetic_totals at the last step with impacts, bit for bit), on every rank:
-        each rank's own free spheres' terms (unchanged since, by flight) sent to rank 0,
-        which adds the bodies' (their kinetic-energy terms as the snapshot holds them) and
-        sums all in slot order (totals.slot_order_sums). Transient: called where a value is
-        printed or the stop test needs it."""
+        each rank's own free spheres' terms (unchanged since, by flight) and its snapshot's
+        bodies' terms (their kinetic-energy terms as the snapshot holds them) sent to rank 0,
+        which sums all in slot order (totals.slot_order_sums). Transient: called where a value
+        is printed or the stop test needs it."""
         self.printed_gathers += 1
         rows, t = self.rank.rows, self.rank.tables
         live = self.live_own()
         free = live[t.size[live] == 1]
-        got = self.comm.gather((rows[free], exact.slot_terms(t, free)), root=0)
+        b = self._snapshot_rows()
+        terms = exact.slot_terms(t, np.concatenate([free, b]))
+        terms[exact.KE, len(free):] = self.snap_ke
+        got = self.comm.gather((np.concatenate([rows[free], self.snap_tags]), terms), root=0)
         printed = None
         if self.comm.rank == 0:
-            b = self._bodies_in_tag_order()
-            if not np.array_equal(rows[b], self.snap_tags):
-                raise RuntimeError("decomposed engine: the bodies changed since the last step "
-                                   "with impacts")
-            terms = exact.slot_terms(t, b)
-            terms[exact.KE] = self.snap_ke
-            got.append((rows[b], terms))
             printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
                                             np.hstack([x for _, x in got]))
         return self.comm.bcast(printed, root=0)

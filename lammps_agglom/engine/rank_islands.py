@@ -17,16 +17,21 @@ message.
 
 A step, for every rank (each arrow one collective):
   1. the spheres of each island's working set that the rank owns (ranks.own_members, as the
-     stage 1 set) packed for the island's resolver -> an alltoallv (`exchange`);
+     stage 1 set) packed for the island's resolver -> an alltoallv (`exchange`: the row
+     counts, then one buffer of words);
   2. each resolver makes one working set of its islands from what it got and resolves their
      pairs in their order (entry.resolve_logged: the rows written logged, each pair's term of
-     Tables.dL_img booked apart) -> an allgather of the slots a try needed whole (a body held
-     in part that an event must walk: the resolver's set is made again with it whole, and
-     steps 1-2 repeat for the resolvers that asked);
-  3. what each resolver's events wrote (ranks.logged_rows: the logged spheres' and slots' rows,
-     and the whole rows of the bodies it made) -> an allgather of the packs (`allgather`), and
-     one of each resolver's status, impacts, counter increments, dL_img terms (with their
-     pairs' places in the step's order), the change of the exact totals, and its figures.
+     Tables.dL_img booked apart), and packs what its events wrote (ranks.logged_rows: the
+     logged spheres' and slots' rows, and the whole rows of the bodies it made) -> one
+     allgather of each rank's ask (the slot a try needed whole: a body held in part that an
+     event must walk) or, where it asks nothing, its head: status, impacts, counter
+     increments, dL_img terms (with their pairs' places in the step's order), the change of
+     the exact totals, and its figures. A resolver that asked makes its set again with the
+     body whole, and steps 1-2 repeat for the resolvers that asked: the ranks send only the
+     rows those sets lack (a stopped try writes nothing), and the set is made from every
+     try's;
+  3. when none asks: every resolver's packed rows -> one allgather (`allgather`: the row
+     counts, then one buffer of words).
 Every rank then writes the rows it holds (RankTables.write_packed), adds the counter
 increments, and adds every term to Tables.dL_img in the order of the pairs: the state of one
 rank resolving every pair, bit for bit, on every row a rank holds.
@@ -97,7 +102,9 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     its resolver, and written into this rank's tables `rank` (the module's docstring; mine:
     the bool over its rows of the spheres it owns; work: the run's entry.Work, whose kind
     entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
-    (lammps/lib.py pack_alltoall), allgather: their allgatherv (pack_gather). Collective.
+    (lammps/lib.py pack_alltoall), allgather: their allgatherv (pack_gather). Collective:
+    a try is the alltoallv's two calls (row counts, words) and one allgather (asks or
+    heads); then the results' allgatherv's two calls.
     Returns (the step's StepResult, its totals aside: the first status code not OK in rank
     order, or OK, and the impacts of all; tries, the largest number of any resolver; rows
     this rank took; bytes it packed over the tries; the change of the exact totals of the
@@ -114,11 +121,17 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = exchanged = messages = 0
-    result = None
-    while len(pending):
+    result = share = head = None
+    selected = np.zeros(0, dtype=np.int64)  # the spheres this rank sent in the step's tries
+    kept = [[] for _ in range(nranks)]  # the packs this rank got, by source, over the tries
+    while True:
         asked = np.isin(of_pair, pending)
         spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked], whole_up_to,
                                        whole)
+        # a retry's set is the last one's and the members of the bodies now held whole: only
+        # those go (the rows have not changed: a stopped try writes nothing)
+        spheres = np.setdiff1d(spheres, selected, assume_unique=True)
+        selected = np.union1d(selected, spheres)
         # each sphere goes to the resolver of its aggregate's island
         a = as_tags(rank.tables.agg[as_rows(spheres, rank.rows, rank.index)], rank.rows)
         dest = isl.resolver_of_slots(a)
@@ -127,23 +140,42 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
         away = [pk for q, pk in enumerate(packs) if q != me and len(pk[0])]
         exchanged += packed_bytes(away)
         messages += len(away)
-        got = exchange(packs)
+        # a resolver's own rows stay here as packed: only the other ranks' go through the
+        # collective
+        got = exchange([pk if q != me else _no_rows(pk) for q, pk in enumerate(packs)])
+        got[me] = packs[me]
+        for q in range(nranks):
+            kept[q].append(got[q])
         need = -1
         if me in pending:
             tries += 1
             held = partial[isl.resolver_of_slots(partial) == me]
-            result = _resolve_set(got, held, contacts[mine_pairs], rank, work, p, me, isl)
+            result = _resolve_set(kept, held, contacts[mine_pairs], rank, work, p, me, isl)
+            share = head = None  # this try's results replace the last one's
             if result.code == ERR_NEED_BODY:
                 slot = result.spheres[result.w.changes[NEED] - 1]
                 if slot in whole or slot not in held:  # as resolve_on_ranks: no endless retry
                     raise RuntimeError(f"rank_islands: a try needed slot {slot} whole, which "
                                        "it held whole already")
                 need = int(slot)
-        asks = np.array(comm.allgather(need), dtype=np.int64)
+        if need < 0 and share is None:
+            share, head = _results(rank.tables, result, mine_pairs, tries)
+        # the asks and the results' heads in one collective: when no resolver asks, every
+        # rank's head is its last try's
+        told = comm.allgather((need, None if need >= 0 else head._replace(
+            tries=tries, bytes_sent=exchanged + packed_bytes(share) * (nranks - 1),
+            messages_sent=messages + (nranks - 1 if sum(len(pk[0]) for pk in share) else 0))))
+        asks = np.array([n for n, _ in told], dtype=np.int64)
+        if np.all(asks < 0):
+            break
         whole = np.union1d(whole, asks[asks >= 0])
         pending = np.flatnonzero(asks >= 0)
-    return _share(rank, isl, result, mine_pairs, tries, sent, exchanged, messages, comm,
-                  allgather)
+    return _share(rank, isl, share, [h for _, h in told], sent, allgather)
+
+
+def _no_rows(pack):
+    """A pack of the same layout without rows."""
+    return tuple(a[:0] for a in pack)
 
 
 class StepIslands(NamedTuple):
@@ -184,13 +216,15 @@ class _Resolved:
 
 
 def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
-    """One try of a resolver: its set made from the packs it got (one per source rank; the
-    bodies `partial` held in part) and its islands' pairs `contacts` resolved in their
-    order."""
+    """One try of a resolver: its set made from the packs it got (a list of them for each
+    source rank, over the step's tries; the bodies `partial` held in part) and its islands'
+    pairs `contacts` resolved in their order."""
     from . import entry
-    tags = [pk[0][:, 0] for pk in got]
+    tags = [np.concatenate([pk[0][:, 0] for pk in by_source]) for by_source in got]
     spheres = np.sort(np.concatenate(tags))
-    w = set_from_packed(got, spheres, partial, rank.tables)
+    # the packs with rows (often the resolver's own alone: made without a copy)
+    packs = [pk for by_source in got for pk in by_source if len(pk[0])] or [got[me][0]]
+    w = set_from_packed(packs, spheres, partial, rank.tables)
     # the islands that took rows from other ranks: those of the rows' aggregates as the set
     # was made (a split's new ids are no island's nodes)
     away = np.concatenate([t for q, t in enumerate(tags) if q != me] + [np.zeros(0, int)])
@@ -208,28 +242,29 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
     return _Resolved(w, spheres, code, nimp, dlog, change, made, crossing)
 
 
-def _share(rank, isl, result, mine_pairs, tries, sent, exchanged, messages, comm, allgather):
-    """Step 3 (the module's docstring): every resolver's results to every rank, written into
-    this rank's tables."""
+def _results(t, result, mine_pairs, tries):
+    """What a resolver tells every rank of its last try (`result`, None for a rank that
+    resolved nothing; t: its tables as the step found them): logged_rows' packs and _Head."""
     from . import entry
-    t = rank.tables
-    nranks = comm.size
     if result is None:
-        share = empty_logged(t)
-        head = _Head(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
-                     np.zeros((0, 3)), 0, 0, False, None, 0, 0)
-    else:
-        w, spheres = result.w, result.spheres
-        bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
-        share = logged_rows(w, spheres, result.made)
-        terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
-        head = _Head(int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-                     result.dlog[terms], result.crossing, tries, True, result.change, 0, 0)
-    rows = sum(len(pk[0]) for pk in share)
-    heads = comm.allgather(head._replace(
-        bytes_sent=exchanged + packed_bytes(share) * (nranks - 1),
-        messages_sent=messages + (nranks - 1 if rows else 0)))
-    took = rank.write_packed([tuple(allgather([pk])[0][0] for pk in share)])
+        return empty_logged(t), _Head(entry.OK, 0, np.zeros_like(t.count),
+                                      np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0, 0,
+                                      False, None, 0, 0)
+    w, spheres = result.w, result.spheres
+    bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
+    terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
+    return logged_rows(w, spheres, result.made), _Head(
+        int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
+        result.dlog[terms], result.crossing, tries, True, result.change, 0, 0)
+
+
+def _share(rank, isl, share, heads, sent, allgather):
+    """Step 3 (the module's docstring): every resolver's logged rows (share: this rank's,
+    logged_rows' three packs) to every rank in one collective, and with every rank's head
+    written into this rank's tables."""
+    from . import entry
+    got = allgather([tuple(a for pk in share for a in pk)])[0]
+    took = rank.write_packed([(g[0:3], g[3:6], g[6:9]) for g in got])
     t = rank.tables  # the write may have grown them
     code, nimp = entry.OK, 0
     change = 0

@@ -737,7 +737,7 @@ def _unpack(packs, w, rows, index=None):
     """Packed rows (pack_rows' triples) written into tables w, whose rows are the spheres
     `rows` (tag - 1), each at its sphere's row, indices translated to w's (as_rows). Returns
     the rows written, in the packs' order."""
-    # one pack (the collective joins every process's): no copy
+    # one pack (a resolver's own rows alone): no copy
     ints, floats, frames = (packs[0][q] if len(packs) == 1 else
                             np.vstack([pk[q] for pk in packs]) for q in range(3))
     if index is None:

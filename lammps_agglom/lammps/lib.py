@@ -76,49 +76,94 @@ def gather_rows(comm, local):
     return out
 
 
+def _words(arrays):
+    """The arrays (of 8-byte items) one after another as one buffer of 8-byte words."""
+    import numpy as np
+    buf = np.empty(sum(a.size for a in arrays), dtype=np.int64)
+    at = 0
+    for a in arrays:
+        if a.dtype.itemsize != 8:
+            raise TypeError(f"lib: {a.dtype} is not an 8-byte type; packs are of 8-byte words")
+        buf[at:at + a.size] = np.ascontiguousarray(a).reshape(-1).view(np.int64)
+        at += a.size
+    return buf
+
+
+def _arrays_of(buf, rows, like):
+    """Arrays shaped and typed as those of `like`, of `rows` rows each, read without a copy
+    from the words `buf` (one process's part of a buffer _words made)."""
+    import numpy as np
+    out, at = [], 0
+    for a, n in zip(like, rows):
+        shape = (int(n),) + a.shape[1:]
+        size = int(np.prod(shape, dtype=np.int64))
+        out.append(buf[at:at + size].view(a.dtype).reshape(shape))
+        at += size
+    return tuple(out)
+
+
+def _row_words(like):
+    import numpy as np
+    return np.array([int(np.prod(a.shape[1:], dtype=np.int64)) for a in like], dtype=np.int64)
+
+
+def gather_arrays(comm, arrays):
+    """Every process's `arrays` (a tuple of arrays of 8-byte items, of the same dtypes and
+    trailing shapes on every process), as a list of tuples of arrays in rank order, on every
+    process: one Allgather of the row counts and one Allgatherv of 8-byte words (MPI's int
+    counts then hold 2^31 words a process; no pickling). The arrays are views of one
+    receive buffer."""
+    from mpi4py import MPI
+    import numpy as np
+    rows = np.array([len(a) for a in arrays], dtype=np.int64)
+    every = np.empty((comm.size, len(arrays)), dtype=np.int64)
+    comm.Allgather(rows, every)
+    counts = every @ _row_words(arrays)
+    displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    buf = _words(arrays)
+    got = np.empty(int(counts.sum()), dtype=np.int64)
+    comm.Allgatherv([buf, MPI.INT64_T], [got, counts, displs, MPI.INT64_T])
+    return [_arrays_of(got[displs[q]:displs[q] + counts[q]], every[q], arrays)
+            for q in range(comm.size)]
+
+
 def pack_gather(comm):
-    """The collective engine/ranks.py resolve_on_ranks takes (`allgather`): this process's
-    packed rows of a set (pack_rows' triples) joined, and every process's gathered as arrays
-    (gather_rows: Allgatherv, no pickling), as one pack."""
+    """The collective engine/ranks.py resolve_on_ranks and engine/rank_islands.py take
+    (`allgather`): this process's packs (a list of tuples of arrays of one layout, e.g.
+    pack_rows' triples) joined, and every process's gathered (gather_arrays: one Allgatherv,
+    no pickling): [the list of every process's pack, in rank order]."""
     import numpy as np
 
     def allgather(here):
-        joined = [np.ascontiguousarray(np.vstack([pk[i] for pk in here])) for i in range(3)]
-        return [[tuple(gather_rows(comm, a) for a in joined)]]
+        joined = here[0] if len(here) == 1 else tuple(
+            np.concatenate([pk[i] for pk in here]) for i in range(len(here[0])))
+        return [gather_arrays(comm, joined)]
     return allgather
 
 
 def pack_alltoall(comm):
-    """The collective engine/rank_islands.py takes (`exchange`): this process's packed rows for
-    each process (a list, one pack_rows triple per destination, every triple of the same
-    columns) sent there, and the triples every process sent this one returned, in source
-    order (Alltoallv of each array, counted in rows as gather_rows counts them; no
-    pickling)."""
+    """The collective engine/rank_islands.py takes (`exchange`): this process's packs for each
+    process (a list, one tuple of arrays per destination, every tuple of the same layout, e.g.
+    pack_rows' triples) sent there, and the tuples every process sent this one returned, in
+    source order: one Alltoall of the row counts and one Alltoallv of 8-byte words, counted as
+    gather_arrays counts them (no pickling). The arrays are views of one receive buffer."""
     from mpi4py import MPI
     import numpy as np
 
     def exchange(by_dest):
-        out = [[None] * 3 for _ in by_dest]
-        for i in range(3):
-            parts = [np.ascontiguousarray(pk[i]) for pk in by_dest]
-            like = parts[0]
-            row = like.dtype.itemsize * int(np.prod(like.shape[1:], dtype=np.int64))
-            send = np.array([len(a) for a in parts], dtype=np.int64)
-            recv = np.empty_like(send)
-            comm.Alltoall(send, recv)
-            buf = np.concatenate(parts) if len(parts) > 1 else parts[0]
-            got = np.empty((int(recv.sum()),) + like.shape[1:], dtype=like.dtype)
-            sd = np.concatenate([[0], np.cumsum(send)[:-1]])
-            rd = np.concatenate([[0], np.cumsum(recv)[:-1]])
-            if row:  # an array without columns has nothing to move but its counts
-                rowtype = MPI.BYTE.Create_contiguous(row).Commit()
-                try:
-                    comm.Alltoallv([buf, send, sd, rowtype], [got, recv, rd, rowtype])
-                finally:
-                    rowtype.Free()
-            for q in range(len(by_dest)):
-                out[q][i] = got[rd[q]:rd[q] + recv[q]]
-        return [tuple(pk) for pk in out]
+        like = by_dest[0]
+        send_rows = np.array([[len(a) for a in pk] for pk in by_dest], dtype=np.int64)
+        recv_rows = np.empty_like(send_rows)
+        comm.Alltoall(send_rows, recv_rows)
+        row = _row_words(like)
+        send, recv = send_rows @ row, recv_rows @ row
+        buf = _words([a for pk in by_dest for a in pk])
+        got = np.empty(int(recv.sum()), dtype=np.int64)
+        sd = np.concatenate([[0], np.cumsum(send)[:-1]])
+        rd = np.concatenate([[0], np.cumsum(recv)[:-1]])
+        comm.Alltoallv([buf, send, sd, MPI.INT64_T], [got, recv, rd, MPI.INT64_T])
+        return [_arrays_of(got[rd[q]:rd[q] + recv[q]], recv_rows[q], like)
+                for q in range(len(by_dest))]
     return exchange
 
 
