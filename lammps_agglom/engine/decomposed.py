@@ -436,20 +436,18 @@ class RankEngine:
         """The kinetic-energy terms of the bodies this rank owns, kept (each body by one rank:
         its id sphere's owner)."""
         b = self._own_bodies()
-        t, n = self.rank.tables, len(self.rank)
         self.snap_tags = self.rank.rows[b]
-        self.snap_ke = exact.slot_terms(t, b)[exact.KE]
+        self.snap_ke = exact.slot_terms(self.rank.tables, b)[exact.KE]
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
-        sizes = t.size[:n][t.size[:n] >= 2]  # every rank holds every body's record
+        sizes = self.body_sizes()
         self.snap_bodies, self.snap_members = len(sizes), int(sizes.sum())
 
     def _snapshot_rows(self):
         """The rows of the bodies of this rank's snapshot (they are the bodies still, and no
         other is: no event since changed one), or an error where that does not hold."""
-        t, n = self.rank.tables, len(self.rank)
         j = rk.as_rows(self.snap_tags, self.rank.rows, self.rank.index)
-        if (np.any(j < 0) or np.any(t.size[j] < 2)
-                or np.count_nonzero(t.size[:n] >= 2) != self.snap_bodies):
+        if (np.any(j < 0) or np.any(self.rank.tables.size[j] < 2)
+                or len(self.body_sizes()) != self.snap_bodies):
             raise RuntimeError("decomposed engine: the bodies changed since the last step "
                                "with impacts")
         return j

@@ -159,7 +159,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
                                        "it held whole already")
                 need = int(slot)
         if need < 0 and share is None:
-            share, head = _results(rank.tables, result, mine_pairs, tries)
+            share, head = _results(rank.tables, result, mine_pairs)
         # the asks and the results' heads in one collective: when no resolver asks, every
         # rank's head is its last try's
         told = comm.allgather((need, None if need >= 0 else head._replace(
@@ -242,9 +242,10 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
     return _Resolved(w, spheres, code, nimp, dlog, change, made, crossing)
 
 
-def _results(t, result, mine_pairs, tries):
+def _results(t, result, mine_pairs):
     """What a resolver tells every rank of its last try (`result`, None for a rank that
-    resolved nothing; t: its tables as the step found them): logged_rows' packs and _Head."""
+    resolved nothing; t: its tables as the step found them): logged_rows' packs and _Head,
+    its tries and traffic left for the caller to fill in."""
     from . import entry
     if result is None:
         return empty_logged(t), _Head(entry.OK, 0, np.zeros_like(t.count),
@@ -255,7 +256,7 @@ def _results(t, result, mine_pairs, tries):
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
     return logged_rows(w, spheres, result.made), _Head(
         int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-        result.dlog[terms], result.crossing, tries, True, result.change, 0, 0)
+        result.dlog[terms], result.crossing, 0, True, result.change, 0, 0)
 
 
 def _share(rank, isl, share, heads, sent, allgather):
