@@ -36,8 +36,9 @@ DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
 # =1 in an np > 1 run: the decomposed engine carries the run (lammps/rank_driver.py) and no
 # rank keeps the replicated tables after the first flight
 DECOMPOSED_RUN_ENV = "AGGLOM_DECOMPOSED"
-# a reneighbouring drops the rows no sphere needs any more only when they are more than this
-# share of the rank's rows (RankTables.keep: it makes the tables again, O(rows))
+# a reneighbouring drops the rows no sphere needs any more, and puts the rows in tag order
+# again, only when those rows, or those taken after the ordered ones, are more than this share
+# of the rank's rows (RankTables.keep: it makes the tables again, O(rows))
 KEEP_SLACK = 0.1
 
 
@@ -104,7 +105,7 @@ class RankEngine:
         # the islands' figures (rank_islands.StepIslands summed and maxed over the divided
         # steps; bytes and messages also of the touching pairs' allgather, every step), the
         # same on every rank
-        self.isl = dict(divided_steps=0, islands=0, crossing=0, largest_spheres=0,
+        self.isl = dict(divided_steps=0, islands=0, crossing=0, at_home=0, largest_spheres=0,
                         largest_pairs=0, tries_max=0, bytes_max=0, bytes_total=0,
                         messages_max=0, messages_total=0)
 
@@ -401,6 +402,7 @@ class RankEngine:
         f["divided_steps"] += 1
         f["islands"] += fig.islands
         f["crossing"] += fig.crossing
+        f["at_home"] += fig.at_home
         for k in ("largest_spheres", "largest_pairs", "tries_max"):
             f[k] = max(f[k], int(getattr(fig, k)))
 
@@ -416,7 +418,7 @@ class RankEngine:
         """(collective, the first step) The exact totals of every live slot, each summed by
         its owner and added over the ranks (one Allreduce), and the bodies' terms."""
         from mpi4py import MPI
-        part = exact.limbs_of(exact.slot_terms(self.rank.tables, self.live_own()))
+        part = exact.partial_totals(self.rank.tables, self.live_own())
         bad = self.comm.allreduce(part is None)
         if bad:
             self.limbs = None
@@ -437,7 +439,7 @@ class RankEngine:
         its id sphere's owner)."""
         b = self._own_bodies()
         self.snap_tags = self.rank.rows[b]
-        self.snap_ke = exact.slot_terms(self.rank.tables, b)[exact.KE]
+        self.snap_ke = exact.ke_terms(self.rank.tables, b)
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
         sizes = self.body_sizes()
         self.snap_bodies, self.snap_members = len(sizes), int(sizes.sum())
@@ -459,8 +461,8 @@ class RankEngine:
         the snapshot summed there (limbs: exact) and added over the ranks (one Allreduce).
         The same on every rank; None where a term is not finite."""
         from mpi4py import MPI
-        now = exact.limbs_of(exact.slot_terms(self.rank.tables,
-                                              self._snapshot_rows())[exact.KE][None, :])
+        now = exact.partial_totals(self.rank.tables, self._snapshot_rows(),
+                                   (exact.KE, exact.KE + 1))
         part = np.zeros(exact.NLIMBS + 1, dtype=np.int64)
         if now is None or self.snap_limbs is None:
             part[-1] = 1
@@ -544,7 +546,8 @@ class RankEngine:
 
     def island_figures(self):
         """The summary's `decomposed.islands` block (the same on every rank): the divided
-        steps (rank_islands), their islands, the share that crossed ranks, the largest
+        steps (rank_islands), their islands, the share that crossed ranks, the share resolved
+        in their resolver's own tables without a set (rank_islands.local_islands), the largest
         island's spheres and touching pairs, the most tries of one resolver; the bytes and
         messages a rank sent the others in a step (max over ranks and steps, mean over both;
         the packed rows of the touching pairs, the sets and the results)."""
@@ -552,6 +555,7 @@ class RankEngine:
         per = max(1, self.steps * self.comm.size)
         return dict(divided_steps=f["divided_steps"], islands=f["islands"],
                     crossing_share=f["crossing"] / f["islands"] if f["islands"] else 0.0,
+                    at_home_share=f["at_home"] / f["islands"] if f["islands"] else 0.0,
                     largest_spheres=f["largest_spheres"], largest_pairs=f["largest_pairs"],
                     tries_max=f["tries_max"],
                     bytes_per_rank_step_max=f["bytes_max"],

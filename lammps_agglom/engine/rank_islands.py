@@ -14,8 +14,14 @@ message.
     resolvers          each island's resolver, from the ranks that found each pair
     resolve_by_islands the step's islands resolved by their resolvers, and what they wrote
                        sent to every rank
+    local_islands      the islands a resolver can resolve at home, in its own tables
 
 A step, for every rank (each arrow one collective):
+  0. the islands at home (local_islands: every aggregate held whole, every member owned by
+     the resolver, their rows in tag order) resolved in the rank's own tables by the same
+     kernel, in their pairs' order: what a set of the same rows would do, bit for bit, with
+     no row copied but the logged ones (packed for step 3). No other rank owns a row of
+     them, so none sends any; the rest go through sets:
   1. the spheres of each island's working set that the rank owns (ranks.own_members, as the
      stage 1 set) packed for the island's resolver -> an alltoallv (`exchange`: the row
      counts, then one buffer of words);
@@ -30,8 +36,8 @@ A step, for every rank (each arrow one collective):
      body whole, and steps 1-2 repeat for the resolvers that asked: the ranks send only the
      rows those sets lack (a stopped try writes nothing), and the set is made from every
      try's;
-  3. when none asks: every resolver's packed rows -> one allgather (`allgather`: the row
-     counts, then one buffer of words).
+  3. when none asks: every resolver's packed rows, its sets' and its islands' at home ->
+     one allgather (`allgather`: the row counts, then one buffer of words).
 Every rank then writes the rows it holds (RankTables.write_packed), adds the counter
 increments, and adds every term to Tables.dL_img in the order of the pairs: the state of one
 rank resolving every pair, bit for bit, on every row a rank holds.
@@ -46,8 +52,8 @@ import numpy as np
 
 from . import totals as exact
 from .islands import island_labels
-from .ranks import (as_rows, as_tags, empty_logged, logged_rows, own_members, pack_rows,
-                    packed_bytes, set_from_packed, sizes_of)
+from .ranks import (as_rows, as_tags, empty_logged, logged_rows, own_members, owned_members,
+                    pack_rows, packed_bytes, set_from_packed, sizes_of)
 from .working import bonds_in_tag_order
 
 
@@ -99,7 +105,8 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
                        exchange, allgather):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
     their spheres' aggregates, slots; found: resolvers') resolved island by island, each by
-    its resolver, and written into this rank's tables `rank` (the module's docstring; mine:
+    its resolver (in its own tables where local_islands admits the island, else through a
+    set), and written into this rank's tables `rank` (the module's docstring; mine:
     the bool over its rows of the spheres it owns; work: the run's entry.Work, whose kind
     entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
     (lammps/lib.py pack_alltoall), allgather: their allgatherv (pack_gather). Collective:
@@ -117,7 +124,13 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     nranks, me = comm.size, comm.rank
     isl = Islands(rank, contacts, aggs, found)
     of_pair = isl.resolver[isl.of_pair]
-    mine_pairs = np.flatnonzero(of_pair == me)
+    # the islands this rank resolves in its own tables (no other rank owns a row of their
+    # sets, so none sends any): resolved once, before the first try's sets
+    local_isl, local_rows = local_islands(rank, mine, isl, me, whole_up_to)
+    at_home = local_isl[isl.of_pair]
+    home = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts, work, p,
+                            int(np.count_nonzero(local_isl)))
+    mine_pairs = np.flatnonzero((of_pair == me) & ~at_home)
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = exchanged = messages = 0
@@ -125,7 +138,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     selected = np.zeros(0, dtype=np.int64)  # the spheres this rank sent in the step's tries
     kept = [[] for _ in range(nranks)]  # the packs this rank got, by source, over the tries
     while True:
-        asked = np.isin(of_pair, pending)
+        asked = np.isin(of_pair, pending) & ~at_home
         spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked], whole_up_to,
                                        whole)
         # a retry's set is the last one's and the members of the bodies now held whole: only
@@ -150,9 +163,10 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
         if me in pending:
             tries += 1
             held = partial[isl.resolver_of_slots(partial) == me]
-            result = _resolve_set(kept, held, contacts[mine_pairs], rank, work, p, me, isl)
+            result = None if len(mine_pairs) == 0 else _resolve_set(
+                kept, held, contacts[mine_pairs], rank, work, p, me, isl)
             share = head = None  # this try's results replace the last one's
-            if result.code == ERR_NEED_BODY:
+            if result is not None and result.code == ERR_NEED_BODY:
                 slot = result.spheres[result.w.changes[NEED] - 1]
                 if slot in whole or slot not in held:  # as resolve_on_ranks: no endless retry
                     raise RuntimeError(f"rank_islands: a try needed slot {slot} whole, which "
@@ -160,6 +174,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
                 need = int(slot)
         if need < 0 and share is None:
             share, head = _results(rank.tables, result, mine_pairs)
+            share, head = share + home.share, _joined_heads(head, home)
         # the asks and the results' heads in one collective: when no resolver asks, every
         # rank's head is its last try's
         told = comm.allgather((need, None if need >= 0 else head._replace(
@@ -170,7 +185,108 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
             break
         whole = np.union1d(whole, asks[asks >= 0])
         pending = np.flatnonzero(asks >= 0)
-    return _share(rank, isl, share, [h for _, h in told], sent, allgather)
+    return _share(rank, isl, share, [h for _, h in told], sent, allgather, me)
+
+
+def local_islands(rank, mine, isl, me, whole_up_to):
+    """The islands this rank (me) resolves in its own tables, at home: those it is the
+    resolver of whose every aggregate is held whole (at most whole_up_to spheres: no event
+    can need a body held in part, so no try stops, which would leave rows written) and owned
+    by it, every member (so no other rank sends a row of them), and whose members' rows are
+    in increasing tag order (the kernels take the tags' order from the rows': a merge's id,
+    the member lists and bond lists; rows are taken in any order, RankTables). Returns (bool
+    over the islands, the rows of their spheres)."""
+    rows, t, n = rank.rows, rank.tables, len(rank)
+    ours = isl.resolver[isl.of_node] == me
+    nodes = isl.nodes[ours]
+    j = as_rows(nodes, rows, rank.index)
+    size = sizes_of(rank, nodes, j).astype(np.int64)
+    bad = (j < 0) | (size > whole_up_to)
+    flag = np.zeros(n, dtype=np.bool_)
+    flag[j[~bad]] = True
+    picked = np.empty(n, dtype=np.int64)
+    members = picked[:owned_members(t.agg, mine, flag, n, picked)]
+    node_at = np.full(n, -1, dtype=np.int64)
+    node_at[j[~bad]] = np.flatnonzero(~bad)
+    node = node_at[t.agg[members]]
+    # every member owned here: as many of them as the record's size
+    bad |= np.bincount(node, minlength=len(nodes)) != size
+    island = isl.of_node[ours]
+    at = island[node]
+    order = np.lexsort((rows[members], at))
+    r, a = members[order], at[order]
+    unordered = (a[1:] == a[:-1]) & (r[1:] <= r[:-1])
+    out = np.zeros(len(isl.resolver), dtype=np.bool_)
+    out[isl.resolver == me] = True
+    out[island[bad]] = False
+    out[a[1:][unordered]] = False
+    return out, members[out[at]]
+
+
+class _Home(NamedTuple):
+    """The islands a rank resolved at home (local_islands): what its head adds, and their
+    logged rows (logged_rows' packs)."""
+    code: int
+    impacts: int
+    counts: np.ndarray   # counter increments
+    term_at: np.ndarray  # places in the step's pairs of their dL_img terms
+    terms: np.ndarray
+    change: object       # the exact totals' change (limbs), None where not finite
+    resolved: bool
+    share: tuple
+    islands: int         # how many
+
+
+def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
+    """The step's pairs `at` (their places in contacts, tag - 1: whole islands that
+    local_islands admitted, whose spheres are the rows `spheres`) resolved in the rank's own
+    tables, in their order, by entry.resolve_logged: what a set made of the same rows would
+    do, bit for bit, without the set (no row is copied but the logged ones, packed for the
+    other ranks). The tables' counters are left as they were (the caller adds every rank's
+    increments alike)."""
+    from . import entry
+    from .tables import clear_log
+    t = rank.tables
+    if len(at) == 0:
+        return _Home(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
+                     np.zeros((0, 3)), 0, False, empty_logged(t), 0)
+    # room in the frame pool for every body the islands may make: they hold at most half
+    # as many bodies as spheres (one more for a frame taken before another is given back)
+    rank.frame_room(len(spheres) // 2 + 1)
+    t = rank.tables
+    if rank.work is None or rank.work.tables is not t or rank.work.kind != work.kind:
+        rank.work = entry.Work(t, p)
+    live = spheres[t.size[spheres] > 0]
+    before = exact.partial_totals(t, live)
+    made = t.size < 2
+    count0 = t.count.copy()
+    code, nimp, dlog = entry.resolve_logged(t, as_rows(contacts[at], rank.rows, rank.index),
+                                            rank.work, p)
+    after = exact.partial_totals(t, spheres[t.size[spheres] > 0])
+    bonds_in_tag_order(t, rank.rows, t.sphere_log[:int(t.changes[0])])
+    share = logged_rows(t, rank.rows, made)
+    counts = t.count - count0
+    t.count[:] = count0
+    clear_log(t)
+    terms = np.flatnonzero(np.any(dlog != 0.0, axis=1))
+    return _Home(int(code), int(nimp), counts, at[terms], dlog[terms],
+                 None if before is None or after is None else after - before, True, share,
+                 islands)
+
+
+def _joined_heads(head, home):
+    """A resolver's head with what its islands at home add."""
+    from . import entry
+    if not home.resolved:
+        return head
+    change = home.change if not head.resolved else (
+        None if head.change is None or home.change is None else head.change + home.change)
+    return head._replace(
+        code=head.code if head.code != entry.OK else home.code,
+        impacts=head.impacts + home.impacts, counts=head.counts + home.counts,
+        term_at=np.concatenate([head.term_at, home.term_at]),
+        terms=np.concatenate([head.terms, home.terms]), resolved=True, change=change,
+        at_home=home.islands)
 
 
 def _no_rows(pack):
@@ -182,6 +298,7 @@ class StepIslands(NamedTuple):
     """A divided step's figures, the same on every rank."""
     islands: int            # islands of the step
     crossing: int           # islands whose set took rows from a rank other than its resolver
+    at_home: int            # islands resolved in their resolver's own tables (no set)
     largest_spheres: int    # spheres of the largest island (its aggregates' at the start)
     largest_pairs: int      # touching pairs of the island with the most
     tries_max: int          # the most tries of any resolver
@@ -198,6 +315,7 @@ class _Head(NamedTuple):
     term_at: np.ndarray    # the places in the step's pairs of its dL_img terms
     terms: np.ndarray      # (k, 3) those terms
     crossing: int          # its islands whose set took rows from another rank
+    at_home: int           # its islands resolved in its own tables (local_islands)
     tries: int
     resolved: bool         # it resolved islands (change is then its set's)
     change: object         # the exact totals' change (limbs), None where not finite
@@ -231,13 +349,13 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
     crossing = len(np.unique(isl.of_node[np.searchsorted(
         isl.nodes, spheres[w.agg[np.searchsorted(spheres, away)]])]))
     made = w.size < 2
-    before = exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    before = exact.partial_totals(w, np.flatnonzero(w.size > 0))
     local = np.searchsorted(spheres, contacts)
     if len(spheres) == 0 or np.any(spheres[np.minimum(local, len(spheres) - 1)] != contacts):
         raise RuntimeError("rank_islands: a resolver's set lacks a sphere of its pairs")
     sub = entry.Work(w, p)
     code, nimp, dlog = entry.resolve_logged(w, local, sub, p)
-    after = exact.limbs_of(exact.slot_terms(w, np.flatnonzero(w.size > 0)))
+    after = exact.partial_totals(w, np.flatnonzero(w.size > 0))
     change = None if before is None or after is None else after - before
     return _Resolved(w, spheres, code, nimp, dlog, change, made, crossing)
 
@@ -250,22 +368,26 @@ def _results(t, result, mine_pairs):
     if result is None:
         return empty_logged(t), _Head(entry.OK, 0, np.zeros_like(t.count),
                                       np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0, 0,
-                                      False, None, 0, 0)
+                                      0, False, None, 0, 0)
     w, spheres = result.w, result.spheres
     bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
     return logged_rows(w, spheres, result.made), _Head(
         int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-        result.dlog[terms], result.crossing, 0, True, result.change, 0, 0)
+        result.dlog[terms], result.crossing, 0, 0, True, result.change, 0, 0)
 
 
-def _share(rank, isl, share, heads, sent, allgather):
+def _share(rank, isl, share, heads, sent, allgather, me):
     """Step 3 (the module's docstring): every resolver's logged rows (share: this rank's,
     logged_rows' three packs) to every rank in one collective, and with every rank's head
     written into this rank's tables."""
     from . import entry
     got = allgather([tuple(a for pk in share for a in pk)])[0]
-    took = rank.write_packed([(g[0:3], g[3:6], g[6:9]) for g in got])
+    # each rank's share: its sets' logged rows, then its islands' at home (this rank's own
+    # are in its tables already)
+    took = rank.write_packed([(g[0:3], g[3:6], g[6:9]) for g in got]
+                             + [(g[9:12], g[12:15], g[15:18])
+                                for q, g in enumerate(got) if q != me])
     t = rank.tables  # the write may have grown them
     code, nimp = entry.OK, 0
     change = 0
@@ -283,6 +405,7 @@ def _share(rank, isl, share, heads, sent, allgather):
     tries_max = max(h.tries for h in heads)
     figures = StepIslands(
         islands=len(isl.resolver), crossing=sum(h.crossing for h in heads),
+        at_home=sum(h.at_home for h in heads),
         largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
         largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=tries_max,
         bytes_sent=np.array([h.bytes_sent for h in heads], dtype=np.int64),

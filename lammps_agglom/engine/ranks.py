@@ -28,10 +28,12 @@ walking a member list, and the touching test reads the two spheres and their agg
 rows (tests/engine/test_ranks.py).
 
 Index fields of a rank's tables (SPHERE_INDICES, SLOT_INDICES) hold the row where the rank
-holds that sphere, and -2 - s where it does not; -1 stays -1 (as_rows). Rows are in the order
-they were taken, not in tag order: flight and the touching test are order-free, touching
-pairs are merged by tag (entry.merged_pairs), and only a working set needs tag order, which
-fill_from_ranks gives it through the tags.
+holds that sphere, and -2 - s where it does not; -1 stays -1 (as_rows). Rows are in tag order
+where RankTables.keep last made the tables, then in the order they were taken: flight and
+the touching test are order-free, touching pairs are merged by tag (entry.merged_pairs), and
+only the resolution needs tag order: a working set gets it through the tags
+(fill_from_ranks), and an island is resolved in a rank's own tables only where its rows are
+in it (rank_islands.local_islands).
 """
 import functools
 
@@ -207,54 +209,36 @@ def _drop_frames(t, slots):
     t.frame[slots[has]] = -1
 
 
-def _copy_rows(src, src_rows, i, dst, dst_rows, j, spheres=True, slots=True, dst_index=None):
-    """Rows i of tables src (whose rows are the spheres src_rows) into rows j of dst (rows
-    dst_rows, dst_index their row_index where the caller keeps it): the per-sphere fields
-    (spheres), the slot's record and its frame by slot (slots), indices translated through
-    tags: packed as pack_rows packs them and unpacked as _unpack does."""
-    i = np.asarray(i, dtype=np.int64)
-    if dst_index is None:
-        dst_index = row_index(dst_rows)
-    ints, floats, frames = _pack(src, src_rows, i, src_rows[i], spheres, slots,
-                                 as_tagged=False)
-    # the index fields from src's rows to dst's through one lookup of each src row that they
-    # name (at most len(src_rows)), not one of every index
-    nidx = _width(_layout(src.bonds.shape[1], spheres, slots)[0])
-    block = np.ascontiguousarray(ints[:, 1:1 + nidx])
-    named = np.zeros(len(src_rows), dtype=np.bool_)
-    named[block[block >= 0]] = True
-    named = np.flatnonzero(named)
-    to_dst = np.full(len(src_rows), -1, dtype=np.int64)
-    to_dst[named] = as_rows(src_rows[named], dst_rows, dst_index)
-    out = np.empty_like(block)
-    _via_rows(block.reshape(-1), to_dst, out.reshape(-1))
-    outside = out < -1  # encoded in src (-2 - s): looked up in dst
-    out[outside] = as_rows(-2 - out[outside], dst_rows, dst_index)
-    ints[:, 1:1 + nidx] = out
-    _unpack_at(ints, floats, frames, dst, dst_rows, dst_index, np.asarray(j, dtype=np.int64),
-               spheres, slots, translated=True)
-
-
 @kernel
-def _via_rows(v, to_dst, out):
-    """Indices v (flat) of a source's rows through to_dst (each source row's index in the
-    destination) into out: -1 stays -1, and one encoded outside the source (-2 - s) stays
-    as it is, for the caller to look up."""
+def _through(v, to_new, rows, out):
+    """Indices v (flat) of tables whose rows are the spheres `rows` through to_new (each
+    row's new row, -1 where it is dropped) into out: a dropped row's becomes -2 - s, and -1
+    and the encoded ones (-2 - s) stay."""
     for k in range(len(v)):
         x = v[k]
-        out[k] = to_dst[x] if x >= 0 else x
+        if x >= 0:
+            y = to_new[x]
+            out[k] = y if y >= 0 else -2 - rows[x]
+        else:
+            out[k] = x
 
 
 class RankTables:
     """One rank's tables, carried from step to step.
 
-    rows     (n,) int64: the sphere (tag - 1) of each row, in the order the rows were taken.
+    rows     (n,) int64: the sphere (tag - 1) of each row: in tag order as keep leaves them,
+             then in the order they were taken.
              They hold the rank's own and ghost spheres and every body's id sphere: every
              body's record is on every rank, as stage 1 allows
     tables   Tables of at least n rows. The rows past n are as gather or empty_tables leave
              them, a free sphere at rest (flight moves it by nothing, its bound is 0); index
              fields as as_rows gives them (the module's docstring)
     taken    rows taken after the first: ghosts (take) and new bodies' id rows (write)
+    work     the entry.Work of these tables, for the islands a rank resolves in them
+             (rank_islands.local_islands; made again when the tables are), or None
+    ordered  the first rows known to be in increasing tag order: keep puts them all in it
+             again once more than its slack have been taken after them (an island is
+             resolved in these tables only where its rows are in tag order)
     """
 
     def __init__(self, t, spheres):
@@ -264,6 +248,8 @@ class RankTables:
         self.rows = rows
         self.tables = gather(t, rows, _NO_PAIRS, partial)[0]
         self.taken = 0
+        self.work = None
+        self.ordered = len(rows)
         self._recode()  # the heads of the bodies held in part as the rows give them
 
     @classmethod
@@ -275,6 +261,8 @@ class RankTables:
         self.rows = np.asarray(rows, dtype=np.int64)
         self.tables = tables
         self.taken = 0
+        self.work = None
+        self.ordered = len(rows) if np.all(np.diff(self.rows) > 0) else 0
         return self
 
     def __len__(self):
@@ -361,28 +349,56 @@ class RankTables:
 
     def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
-        LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in their
-        order, in tables made again with room to grow (_roomy): ghosts that no candidate
-        needs any more are dropped. slack: the rows are dropped only when more than this
-        share of them could be (the tables are made again at O(rows) cost; a row held beyond
-        need is kept current as every row is, by flight and by every set's write-back, so
-        holding it changes no value). Returns how many rows were dropped."""
+        LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in increasing
+        tag order, in tables made again with room to grow (_roomy): ghosts that no candidate
+        needs any more are dropped. slack: the tables are made again only when more than this
+        share of the rows could be dropped, or were taken after the ordered ones (at O(rows)
+        cost; a row held beyond need is kept current as every row is, by flight and by every
+        set's write-back, so holding it changes no value). Returns how many rows were
+        dropped."""
         t, n = self.tables, len(self.rows)
         keep = np.flatnonzero((t.size[:n] >= 2) | np.isin(self.rows, spheres))
-        if n - len(keep) <= slack * n:
+        if n - len(keep) <= slack * n and n - self.ordered <= slack * n:
             return 0
-        rows = self.rows[keep]
-        # a frame for every body kept: the bodies held by their id row alone can be most of
-        # the rows, more than empty_tables' default pool holds
-        bodies = int(np.count_nonzero(t.frame[keep] >= 0))
-        g = empty_tables(_roomy(len(rows)), t.bonds.shape[1], t.box, t.mass_unit[0],
-                         pool=max(_roomy(len(rows)) // 2 + 1, _roomy(bodies)))
-        _copy_rows(t, self.rows, keep, g, rows, np.arange(len(rows)))
+        keep = keep[np.argsort(self.rows[keep], kind="stable")]
+        rows, m = self.rows[keep], len(keep)
+        g = empty_tables(_roomy(m), t.bonds.shape[1], t.box, t.mass_unit[0], pool=1)
+        # field by field (one field's copy at a time): the values and each slot's pool row
+        # as they are, the indices through the old row -> new row map (a row dropped becomes
+        # -2 - s); the frame pool is the old tables' own, as every body's id row is kept
+        to_new = np.full(n, -1, dtype=np.int64)
+        to_new[keep] = np.arange(m)
+        for f in SPHERE_VALUES + SLOT_VALUES + ("frame",):
+            getattr(g, f)[:m] = getattr(t, f)[keep]
+        for f in SPHERE_INDICES + SLOT_INDICES:
+            a = getattr(t, f)[keep]
+            out = np.empty_like(a)
+            _through(a.reshape(-1), to_new, self.rows, out.reshape(-1))
+            getattr(g, f)[:m] = out
+        g = g._replace(**{f: getattr(t, f) for f in POOL_FIELDS + ("frames",)})
         for f in ("count", "dL_img", "mass_unit", "audit"):
             getattr(g, f)[:] = getattr(t, f)
-        g.size[len(rows):] = 0
+        g.size[m:] = 0
         self.rows, self.tables = rows, g
+        self.ordered = len(rows)
         return n - len(rows)
+
+    def frame_room(self, frames):
+        """Room in the frame pool for `frames` more bodies (tables.frame_row: rows given back
+        first, then new ones), the pool grown where it lacks it (its arrays alone: the rows'
+        are kept, not copied): the kernels that resolve islands in these tables take pool
+        rows unchecked."""
+        t = self.tables
+        need = int(t.frames[0]) - int(t.frames[1]) + frames
+        if need > len(t.Q):
+            pool = _roomy(need)
+            grown = {}
+            for f in POOL_FIELDS:
+                a = getattr(t, f)
+                g = np.zeros((pool,) + a.shape[1:], dtype=a.dtype)
+                g[:len(a)] = a
+                grown[f] = g
+            self.tables = t._replace(**grown)
 
     def _append(self, tags, frames):
         """Rows for the spheres `tags` after the last, the tables grown to hold them and
@@ -506,7 +522,7 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     jw = j[held_whole]
     flag[jw[jw >= 0]] = True
     picked = np.empty(n, dtype=np.int64)
-    picked = rows[picked[:_owned_members(t.agg, mine, flag, n, picked)]]
+    picked = rows[picked[:owned_members(t.agg, mine, flag, n, picked)]]
     contacts = np.asarray(contacts, dtype=np.int64).ravel()
     reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows, rank.index)], rows),
                             contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
@@ -527,7 +543,7 @@ def sizes_of(rank, slots, j=None):
 
 
 @kernel
-def _owned_members(agg, mine, flag, n, out):
+def owned_members(agg, mine, flag, n, out):
     """The rows i < n with mine[i] whose aggregate's row agg[i] is flagged, into out, in
     order. Returns how many."""
     c = 0
@@ -576,7 +592,7 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
         sub = entry.Work(w, p, work.kind == entry.CHECKED)
         sub.energy[:] = work.energy
         if with_totals:  # the set's live slots as the try found them
-            before = exact.slot_terms(w, np.flatnonzero(w.size > 0))
+            old = exact.partial_totals(w, np.flatnonzero(w.size > 0))
         got = entry.resolve(w, np.searchsorted(spheres, contacts), sub, p)
         tries += 1
         if got.code != ERR_NEED_BODY:
@@ -591,8 +607,7 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     took = sum(rank.write(w, spheres) for rank in ranks)
     if not with_totals:
         return got, tries, took, sent
-    after = exact.slot_terms(w, np.flatnonzero(w.size > 0))
-    old, new = exact.limbs_of(before), exact.limbs_of(after)
+    new = exact.partial_totals(w, np.flatnonzero(w.size > 0))
     return got, tries, took, sent, (None if old is None or new is None else new - old)
 
 
@@ -667,18 +682,16 @@ def _copy_columns(fields, rows, packed, c, into_packed):
             col += w
 
 
-def _pack(t, rows, i, tags, spheres=True, slots=True, as_tagged=True):
+def _pack(t, rows, i, tags, spheres=True, slots=True):
     """Rows i of tables t (whose rows are the spheres `rows`) packed as pack_rows packs them,
-    tags their spheres' tag - 1; the fields of _layout(spheres, slots). as_tagged False: the
-    index fields stay t's indices (the caller translates them)."""
+    tags their spheres' tag - 1; the fields of _layout(spheres, slots)."""
     idx, ints, floats, frames = _layout(t.bonds.shape[1], spheres, slots)
     n, nidx = len(i), _width(idx)
     packed = np.empty((n, 1 + nidx + _width(ints) + (1 if slots else 0)), dtype=np.int64)
     packed[:, 0] = tags
     if n:
         _gather_columns(_views(t, idx), i, packed, 1)
-        if as_tagged:
-            packed[:, 1:1 + nidx] = as_tags(packed[:, 1:1 + nidx], rows)
+        packed[:, 1:1 + nidx] = as_tags(packed[:, 1:1 + nidx], rows)
         _gather_columns(_views(t, ints), i, packed, 1 + nidx)
     f = np.empty((n, _width(floats)))
     if n and floats:
@@ -694,19 +707,17 @@ def _pack(t, rows, i, tags, spheres=True, slots=True, as_tagged=True):
     return packed, f, framed
 
 
-def _unpack_at(packed, floats, frames, w, rows, index, k, spheres=True, slots=True,
-               translated=False):
+def _unpack_at(packed, floats, frames, w, rows, index, k, spheres=True, slots=True):
     """Rows packed by _pack (the fields of _layout(spheres, slots)) written into rows k of
     tables w, whose rows are the spheres `rows` (index: their row_index), indices translated
-    to w's (as_rows; translated: they are w's already); with slots each row's frame taken or
+    to w's (as_rows); with slots each row's frame taken or
     given back (the frame flag)."""
     idx, ints, fl, fr = _layout(w.bonds.shape[1], spheres, slots)
     nidx = _width(idx)
     if len(k) == 0:
         return
     block = packed[:, 1:1 + nidx]
-    _scatter_columns(_views(w, idx), k, block if translated else as_rows(block, rows, index),
-                     0)
+    _scatter_columns(_views(w, idx), k, as_rows(block, rows, index), 0)
     _scatter_columns(_views(w, ints), k, packed, 1 + nidx)
     if fl:
         _scatter_columns(_views(w, fl), k, floats, 0)

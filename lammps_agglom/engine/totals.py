@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .jit import kernel
+from .jit import inline, kernel
 
 LIMB_BITS = 32
 OFFSET = 1126
@@ -42,10 +42,9 @@ def slot_terms(t, slots, angular=False):
     flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M; with angular
     (NTOTALS + 4 rows) also the angular momentum about the origin, M X x V + L (3 rows), and
     the momentum scale's M |V| (flight.totals')."""
-    M, V, W, L = t.M[slots], t.V[slots], t.W[slots], t.L[slots]
-    v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
-    ke = 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
-    rows = [M * V[:, 0], M * V[:, 1], M * V[:, 2], ke, M]
+    M, V, L = t.M[slots], t.V[slots], t.L[slots]
+    v2 = _speed2(V)
+    rows = [M * V[:, 0], M * V[:, 1], M * V[:, 2], _ke(M, v2, t.W[slots], L), M]
     if angular:
         X = t.X[slots]
         rows += [M * (X[:, 1] * V[:, 2] - X[:, 2] * V[:, 1]) + L[:, 0],
@@ -53,6 +52,20 @@ def slot_terms(t, slots, angular=False):
                  M * (X[:, 0] * V[:, 1] - X[:, 1] * V[:, 0]) + L[:, 2],
                  M * np.sqrt(v2)]
     return np.vstack(rows)
+
+
+def ke_terms(t, slots):
+    """(n,) slot_terms' kinetic-energy row alone, the same doubles (flight leaves the bodies'
+    other terms as they were: RankEngine's snapshot of them)."""
+    return _ke(t.M[slots], _speed2(t.V[slots]), t.W[slots], t.L[slots])
+
+
+def _speed2(V):
+    return V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
+
+
+def _ke(M, v2, W, L):
+    return 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
 
 
 def angular_scale_terms(t, slots=slice(None)):
@@ -63,10 +76,17 @@ def angular_scale_terms(t, slots=slice(None)):
     return t.M[slots] * np.linalg.norm(t.X[slots] - c, axis=1) * np.linalg.norm(t.V[slots], axis=1)
 
 
-def partial_totals(t, slots):
+def partial_totals(t, slots, rows=(0, NTOTALS)):
     """(NTOTALS, NLIMBS) int64: the exact sums of slot_terms over `slots`, to be added over
-    the ranks (each slot on one of them) and turned into totals by totals_of."""
-    return limbs_of(slot_terms(t, np.asarray(slots, dtype=np.int64)))
+    the ranks (each slot on one of them) and turned into totals by totals_of; None where a
+    term is not finite. rows (first, end): only those rows of slot_terms' (KE, KE + 1: the
+    kinetic energy's alone). limbs_of(slot_terms(t, slots)[first:end]), limb for limb, in one
+    compiled pass that makes no terms array (_add_slot_terms)."""
+    slots = np.ascontiguousarray(slots, dtype=np.int64)
+    out = np.zeros((rows[1] - rows[0], NLIMBS), dtype=np.int64)
+    if not _add_slot_terms(t.M, t.V, t.W, t.L, slots, rows[0], rows[1], out):
+        return None
+    return out
 
 
 def limbs_of(terms):
@@ -85,27 +105,52 @@ def limbs_of(terms):
 
 @kernel
 def _add_rows(terms, out):
-    """Each row of terms added into the row's limbs of out, term by term (integer additions:
-    the order changes no limb's value). A finite x is +-M 2^(e - 53) with M < 2^53, exactly;
-    M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
-    fits an int64 and is split at the limb boundary."""
+    """Each row of terms added into the row's limbs of out, term by term (_add_term)."""
     for r in range(terms.shape[0]):
         for k in range(terms.shape[1]):
-            x = terms[r, k]
-            if x == 0.0:
-                continue
-            m, e = math.frexp(abs(x))
-            M = np.int64(math.ldexp(m, 53))  # x = +-M 2^(e - 53), M < 2^53, exactly
-            E = e - 53 + OFFSET
-            limb = E // LIMB_BITS
-            shift = E % LIMB_BITS
-            sign = np.int64(-1) if x < 0.0 else np.int64(1)
-            lo = (M & _MASK) << shift
-            hi = (M >> LIMB_BITS) << shift
-            out[r, limb] += sign * (lo & _MASK)
-            out[r, limb + 1] += sign * (lo >> LIMB_BITS)
-            out[r, limb + 1] += sign * (hi & _MASK)
-            out[r, limb + 2] += sign * (hi >> LIMB_BITS)
+            _add_term(terms[r, k], out, r)
+
+
+@kernel
+def _add_slot_terms(M, V, W, L, slots, first, end, out):
+    """slot_terms' rows first..end - 1 of each of `slots`, computed in slot_terms' operations
+    (the same doubles), added into out's rows 0..end - first (_add_term). Returns False at
+    the first term that is not finite."""
+    for k in slots:
+        for r in range(first, end):
+            if r < 3:
+                x = M[k] * V[k, r]
+            elif r == KE:
+                v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
+                x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
+                                             + L[k, 2] * W[k, 2])
+            else:
+                x = M[k]
+            if not math.isfinite(x):
+                return False
+            _add_term(x, out, r - first)
+    return True
+
+
+@inline
+def _add_term(x, out, r):
+    """x (finite) added into the limbs out[r] (integer additions: the order changes no limb's
+    value). A finite x is +-M 2^(e - 53) with M < 2^53, exactly; M 2^shift = lo 2^shift +
+    hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part fits an int64 and is split
+    at the limb boundary."""
+    if x != 0.0:
+        m, e = math.frexp(abs(x))
+        M = np.int64(math.ldexp(m, 53))  # x = +-M 2^(e - 53), M < 2^53, exactly
+        E = e - 53 + OFFSET
+        limb = E // LIMB_BITS
+        shift = E % LIMB_BITS
+        sign = np.int64(-1) if x < 0.0 else np.int64(1)
+        lo = (M & _MASK) << shift
+        hi = (M >> LIMB_BITS) << shift
+        out[r, limb] += sign * (lo & _MASK)
+        out[r, limb + 1] += sign * (lo >> LIMB_BITS)
+        out[r, limb + 1] += sign * (hi & _MASK)
+        out[r, limb + 2] += sign * (hi >> LIMB_BITS)
 
 
 def _in_slot_order(slots, terms):
@@ -162,5 +207,5 @@ def totals_of(limbs):
     return np.array(v[:3]), v[3], v[4]
 
 
-__all__ = ["rounded", "slot_terms", "angular_scale_terms", "partial_totals", "limbs_of", "totals_of",
+__all__ = ["rounded", "slot_terms", "ke_terms", "angular_scale_terms", "partial_totals", "limbs_of", "totals_of",
            "slot_order_sums", "slot_order_totals", "NLIMBS"]

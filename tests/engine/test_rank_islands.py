@@ -3,13 +3,14 @@
 from the touching pairs and their aggregates alone. The divided resolution across processes,
 against the replicated tables at every step, is tests/engine/test_ranks.py
 (test_rank_tables_carried_in_separate_processes, mode "islands"); in LAMMPS runs,
-tests/lammps/test_rank_driver.py. No MPI here."""
+tests/lammps/test_rank_driver.py; the islands a resolver resolves at home, which those
+compare with the replicated tables too, are chosen here. No MPI here."""
 import numpy as np
 import pytest
 
 from lammps_agglom.engine import ranks as rk, state
 from lammps_agglom.engine.islands import island_labels, island_owners
-from lammps_agglom.engine.rank_islands import Islands, resolvers
+from lammps_agglom.engine.rank_islands import Islands, local_islands, resolvers
 
 
 def test_a_pair_is_resolved_by_the_lowest_rank_that_found_it():
@@ -50,3 +51,40 @@ def test_every_rank_names_the_same_resolvers_and_sizes():
     assert isl.of_pair.tolist() == [0, 1, 2, 1] and isl.resolver.tolist() == [1, 0, 1]
     assert isl.spheres.tolist() == [2, 4, 2] and isl.pairs.tolist() == [1, 2, 1]
     assert isl.resolver_of_slots(np.array([7, 0, 2])).tolist() == [0, 1, 0]
+
+
+def _body_of_three(rows):
+    """A rank's tables of the spheres 0..7 (tag - 1) in the rows `rows`, with one body at slot
+    2 of the spheres 2, 5 and 6 (only what local_islands reads: aggregates and sizes)."""
+    t = state.free_spheres(np.arange(8.0)[:, None] * np.ones(3), np.full(8, 0.5),
+                           np.zeros((8, 3)), None, 2500.0, np.full(3, 100.0), 4)
+    rank = rk.RankTables.from_rows(np.asarray(rows), t)
+    at = rk.as_rows(np.arange(8), rank.rows)
+    t.agg[:8] = at
+    t.agg[at[[5, 6]]] = at[2]
+    t.size[at[2]], t.size[at[[5, 6]]] = 3, 0
+    return rank
+
+
+@pytest.mark.parametrize("case", ["all", "member elsewhere", "too big", "rows out of order",
+                                  "another resolver"])
+def test_an_island_is_resolved_at_home_only_where_its_resolver_holds_it_whole_in_tag_order(case):
+    """local_islands admits an island of this resolver's whose aggregates are all held whole
+    (at most whole_up_to spheres), all their members owned here, and whose members' rows are
+    in increasing tag order; the free spheres' island beside it stays at home in every case
+    but where another rank resolves it."""
+    rows = [0, 1, 2, 3, 4, 6, 5, 7] if case == "rows out of order" else list(range(8))
+    rank = _body_of_three(rows)
+    mine = np.ones(8, dtype=bool)
+    if case == "member elsewhere":
+        mine[rk.as_rows([5], rank.rows)[0]] = False
+    contacts = np.array([[0, 1], [2, 7]])  # two islands: free spheres 0 and 1, body 2 and 7
+    aggs = np.array([[0, 1], [2, 7]])
+    found = np.array([0, 1 if case == "another resolver" else 0])
+    isl = Islands(rank, contacts, aggs, found)
+    local, spheres = local_islands(rank, mine, isl, 0, 2 if case == "too big" else 64)
+    want = [True, case == "all"]
+    assert local.tolist() == want
+    at_home = [[0, 1], [2, 5, 6, 7]]
+    assert sorted(rank.rows[spheres].tolist()) == sorted(
+        sum((a for a, w in zip(at_home, want) if w), []))

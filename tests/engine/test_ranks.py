@@ -333,7 +333,7 @@ from lammps_agglom.engine.flight import advance
 from lammps_agglom.lammps.lib import pack_alltoall, pack_gather
 comm = MPI.COMM_WORLD
 r, whole_up_to, divided = comm.rank, int(sys.argv[2]), sys.argv[3] == "islands"
-islands = crossing = 0
+islands = crossing = at_home = 0
 t, p, cand, dt = T.busy_tables(Qh=6.0)
 work, rank_work = entry.Work(t, p), entry.Work(t, p)
 near = np.zeros_like(cand)
@@ -371,6 +371,7 @@ for step in range(T.NSTEPS):
                 rank, mine_rows, contacts, aggs, found, rank_work, p, whole_up_to, comm,
                 pack_alltoall(comm), pack_gather(comm))
             islands, crossing = islands + fig.islands, crossing + fig.crossing
+            at_home += fig.at_home
         else:
             res, n, took, b = rk.resolve_on_ranks([rank], [mine_rows], contacts, aggs,
                                                   rank_work, p, whole_up_to, pack_gather(comm))
@@ -387,7 +388,8 @@ for step in range(T.NSTEPS):
     got = totals.totals_of(added)
     assert np.array_equal(got[0], want[0]) and got[1:] == want[1:], step
 out = comm.gather(dict(steps=steps, tries=tries, sent=sent, ghosts=ghosts, impacts=impacts,
-                       rows=len(rank), islands=islands, crossing=crossing))
+                       rows=len(rank), islands=islands, crossing=crossing,
+                       at_home=at_home))
 if r == 0:
     print(json.dumps(out))
 """
@@ -420,5 +422,8 @@ def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to, mode, 
     assert all(g["ghosts"] == 0 and g["sent"] == 0 for g in got[RANKS:])
     assert (got[0]["tries"] > got[0]["steps"]) == (whole_up_to == 1)
     if mode == "islands":
-        assert len({(g["islands"], g["crossing"]) for g in got}) == 1
+        assert len({(g["islands"], g["crossing"], g["at_home"]) for g in got}) == 1
         assert got[0]["islands"] > got[0]["steps"] and 0 < got[0]["crossing"] < got[0]["islands"]
+        # islands resolved in their resolver's own tables (rank_islands.local_islands) and
+        # through sets, in the same steps
+        assert 0 < got[0]["at_home"] <= got[0]["islands"] - got[0]["crossing"]

@@ -113,3 +113,33 @@ def test_the_limbs_of_rows_are_each_rows_exact_sum():
     bad[1, 7] = np.inf
     assert totals.limbs_of(bad) is None
     assert totals.limbs_of(np.zeros((2, 0))).shape == (2, totals.NLIMBS)
+
+
+def test_partial_totals_are_the_limbs_of_slot_terms():
+    """partial_totals (terms made and added in one compiled pass) gives limbs_of(slot_terms)
+    limb for limb, over slots in any order, for the kinetic energy's row alone, over the
+    whole exponent range (values of both signs, subnormals, zeros), and None where a term
+    of the rows asked for is not finite."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    rng = np.random.default_rng(5)
+    # factors of 2^-340..2^340: their products of three span the whole range, subnormals too
+    spread = lambda n: rng.standard_normal(n) * np.exp2(rng.integers(-340, 340, n).astype(float))
+    for f in ("V", "W", "L"):
+        a = getattr(t, f)
+        a[:] = spread(a.size).reshape(a.shape)
+        a[rng.random(a.shape) < 0.05] = 0.0
+    t.M[:] = np.abs(spread(len(t.M)))
+    slots = rng.permutation(np.flatnonzero(t.size > 0))
+    want = totals.limbs_of(totals.slot_terms(t, slots))
+    assert want is not None and np.any(want != 0)
+    assert np.array_equal(totals.partial_totals(t, slots), want)
+    ke = totals.partial_totals(t, slots, (totals.KE, totals.KE + 1))
+    assert np.array_equal(ke, want[totals.KE:totals.KE + 1])
+    assert np.array_equal(totals.ke_terms(t, slots), totals.slot_terms(t, slots)[totals.KE])
+    assert totals.partial_totals(t, slots[:0]).shape == (totals.NTOTALS, totals.NLIMBS)
+    t.M[slots[3]] = np.nan  # no row is finite for this slot
+    assert totals.partial_totals(t, slots) is None
+    t.M[slots[3]] = 1.0
+    t.W[slots[4], 1] = np.inf  # only the kinetic energy is not finite
+    assert totals.partial_totals(t, slots, (0, 3)) is not None
+    assert totals.partial_totals(t, slots, (totals.KE, totals.KE + 1)) is None

@@ -51,6 +51,8 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
     else:
         assert isl["divided_steps"] == d["resolved_steps"] <= isl["islands"]
         assert 0 < isl["crossing_share"] < 1 and isl["largest_spheres"] >= 2
+        # most islands need no set: their resolver owns them whole (local_islands)
+        assert 0 < isl["at_home_share"] <= 1 - isl["crossing_share"]
         assert isl["largest_pairs"] >= 1 and isl["tries_max"] >= 1
         # to each other rank: the touching pairs, the sets' rows at each try, the results
         assert 0 < isl["messages_per_rank_step_max"] <= (2 + isl["tries_max"]) * (np_ - 1)
