@@ -1,6 +1,6 @@
 """Debug checks for stress runs (-var check_energy 1): the kinetic energy of the bodies one
 impact touches, before and after it. Not on the hot path of a normal run."""
-from .jit import kernel
+from .jit import ONE, ZERO, kernel
 from .step import resolve_contacts
 
 
@@ -48,7 +48,7 @@ def resolve_checked(t, contacts, ncontacts, p, broken, log, members, mark, en, r
             continue
         n = pair_members(t, A, B, members)
         before = members_energy(t, members, n, mark)
-        code, k, _ = resolve_contacts(t, contacts[q:q + 1], 1, p, broken, log, 0)
+        code, k, _ = resolve_contacts(t, contacts[q:q + 1], ONE, p, broken, log, ZERO)
         nimp += k
         if code != 0:
             return code, nimp

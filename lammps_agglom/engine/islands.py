@@ -22,7 +22,7 @@ resolving every contact (the frame pool's rows aside: frames are sent by slot).
 """
 import numpy as np
 
-from .jit import inline, kernel
+from .jit import ZERO, inline, kernel
 from .step import resolve_contacts
 from .tables import LOG_ON, clear_log, drop_frame, frame_row
 from .topology import _find
@@ -158,7 +158,7 @@ def resolve_logged(t, contacts, m, p, broken, log, ws):
     t.changes[0] = 0
     t.changes[1] = 0
     t.changes[LOG_ON] = 1
-    code, nimp, _ = resolve_contacts(t, contacts, m, p, broken, log, 0, ws, dlog)
+    code, nimp, _ = resolve_contacts(t, contacts, m, p, broken, log, ZERO, ws, dlog)
     t.changes[LOG_ON] = 0
     for r in range(3):
         t.dL_img[r] = dL0[r]

@@ -7,11 +7,19 @@
     inline  the same, inlined into every compiled caller (numba inline="always"): for the
             small helpers of the hot loops, where a call would cost more than the body.
 
+    ZERO, ONE, TWO, NONE   the integers 0, 1, 2 and -1 as int64 scalars, for a kernel to
+            pass to another: a Python constant passed from compiled code is typed as that
+            literal (Literal[int](0)), and the callee is compiled once more for it (the
+            contact loop was compiled seven times, three of them only for literals); a
+            scalar of these is typed int64, as a variable is.
+
 Imports nothing from the package.
 """
+import numpy as np
 from numba import njit
 
 _FLAGS = dict(cache=True)
+ZERO, ONE, TWO, NONE = np.int64(0), np.int64(1), np.int64(2), np.int64(-1)
 
 
 def kernel(fn):

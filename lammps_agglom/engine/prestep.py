@@ -23,7 +23,7 @@ import numpy as np
 from . import params as P_
 from .contacts import minimum_image, touching
 from .flight import kinetic_totals
-from .jit import kernel
+from .jit import ZERO, kernel
 from .step import (_resolve_contacts, apply_rebound, approaches, contact_geometry, impact_of,
                    contact_scratch, end_step, inverse_inertia, record_bond)
 from .tables import (ADHESIONS, ERR_BONDS_FULL, FRICTION_SKIPPED, IMPACTS, NOT_APPROACHING, OK,
@@ -170,7 +170,7 @@ def _prestep(t, contacts, ncontacts, p, broken, ws):
                 nq += 1
         per_step = p.copy()
         per_step[P_.RESTRUCTURE_WHEN] = 1.0
-        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, broken, np.empty((1, 6)), 0, ws,
+        code, k2, _ = _resolve_contacts(t, sub, nq, per_step, broken, np.empty((1, 6)), ZERO, ws,
                                         None)
         nimp += k2
         if code != OK:

@@ -23,7 +23,7 @@ from . import params as P_
 from .contacts import minimum_image, touching
 from .flight import kinetic_totals
 from .impacts import WORK_IMPACT, contact_velocity, solve_impact
-from .jit import inline, kernel
+from .jit import NONE, inline, kernel
 from .audit import audit_slot
 from .records import extent_bound
 from .tables import (ADHESIONS, AUDIT_ON, ERR_BONDS_FULL, ERR_NEED_BODY, FRICTION_SKIPPED,
@@ -279,7 +279,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
                 # positions of B's spheres are in B's own image: use B's unshifted centre
                 for r in range(3):
                     Xb[1, r] = t.X[B, r]
-                restructure(t, A, B, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, -1, -1,
+                restructure(t, A, B, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, NONE, NONE,
                             duration, p, broken, wk_topology)
         else:
             t.count[ADHESIONS] += 1
@@ -292,7 +292,7 @@ def _resolve_contacts(t, contacts, ncontacts, p, broken, log, nlog_max, ws, dlog
                 for r in range(3):
                     Xb[0, r] += fs[r]
                     Xb[1, r] += fs[r]
-                restructure(t, keep, -1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
+                restructure(t, keep, NONE, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, i, j,
                             duration, p, broken, wk_topology)
     if t.changes[NEED] != 0:
         return ERR_NEED_BODY, nimp, nlog

@@ -19,7 +19,7 @@ import numpy as np
 from . import params as P_
 from .audit import audit_slot
 from .flight import frame_of, omega_from_L, update_frame
-from .jit import inline, kernel
+from .jit import NONE, ONE, TWO, ZERO, inline, kernel
 from .records import (WORK_RECORD, _sym_eig3, add_parallel_axis, edge_ratio, extent_bound,
                       fresh_record, lab_inertia, mq_add, mq_sub, mq_value, sym_eig3)  # noqa: F401
 from .tables import (AUDIT_ON, BONDS_BROKEN, MEMBERS_TOUCHED, MEMBERS_VISITED, NEED,
@@ -174,7 +174,7 @@ def merge(t, A, B, i, j, shift, frame_shift, wk):
         zero = wk[18:21]
         for r in range(3):
             zero[r] = 0.0
-        fresh_record(t, keep, pair, 2, V3, zero, X3, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+        fresh_record(t, keep, pair, TWO, V3, zero, X3, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
         for r in range(3):
             t.L[keep, r] = L3[r]
         omega_from_L(t, keep)
@@ -412,7 +412,7 @@ def restructure(t, slot0, slot1, Vb, Wb, Xb, Rb, ratio_b, head_b, size_b, new_i,
     room = size_b[0] + size_b[1]
     brk = marked[room:room + 2 * nmarked * t.bonds.shape[1]].reshape((-1, 2))
     nbroken = _break_marked(t, marked, nmarked, test_all, new_i, new_j,
-                            no_newb, 0, broken, brk)
+                            no_newb, ZERO, broken, brk)
     # bonds join members of one aggregate only, so a slot none of whose members broke a bond
     # keeps its one component: splitting it would change nothing
     if merged:
@@ -526,7 +526,7 @@ def restructure_step(t, ws, p, broken, wk):
     nbroken = 0
     if nmarked > 0:
         brk = np.empty((nmarked * t.bonds.shape[1], 2), dtype=np.int64)
-        nbroken = _break_marked(t, marked, nmarked, test_all, -1, -1, ws.newb, nnew, broken,
+        nbroken = _break_marked(t, marked, nmarked, test_all, NONE, NONE, ws.newb, nnew, broken,
                                 brk)
         # split each aggregate that lost a bond, once
         for q in range(nbroken):
@@ -851,7 +851,7 @@ def split(t, a, brk, nbrk, wk):
     if n_stay == 1:
         single = np.empty(1, dtype=np.int64)
         single[0] = s_head
-        fresh_record(t, sS, single, 1, Vo, Wo, Xo, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
+        fresh_record(t, sS, single, ONE, Vo, Wo, Xo, wk[WORK_OWN:WORK_OWN + WORK_RECORD])
         update_frame(t, sS)
     else:
         lo, hi = mq_sub(lo_old, hi_old, sum_lo, sum_hi)

@@ -180,3 +180,34 @@ def test_every_kernel_takes_its_flags_from_engine_jit():
     assert users == []
     compiled = [p for p in PACKAGE.rglob("*.py") if "@kernel" in p.read_text()]
     assert len(compiled) >= 10  # the engine's modules and scene.py
+
+
+def test_no_kernel_passes_a_python_constant_to_another_kernel():
+    """A Python integer (or bool) passed from compiled code to a kernel is typed as that
+    literal, and the kernel is compiled once more for it (engine/jit.py): the contact loop
+    was compiled seven times, three only for constants. Kernels pass jit.ZERO, ONE, TWO or
+    NONE instead. Checked on the source: every call, in a kernel's or an inlined helper's
+    body, of a function compiled as a kernel."""
+    trees = {p: ast.parse(p.read_text()) for p in PACKAGE.rglob("*.py")}
+
+    def compiled(node, how):
+        return isinstance(node, ast.FunctionDef) and any(
+            (d.id if isinstance(d, ast.Name) else getattr(d, "attr", None)) in how
+            for d in node.decorator_list)
+    kernels = {n.name for tree in trees.values() for n in tree.body if compiled(n, ("kernel",))}
+    assert {"_resolve_contacts", "fresh_record", "restructure"} <= kernels
+
+    def constant(a):
+        if isinstance(a, ast.UnaryOp):
+            a = a.operand
+        return isinstance(a, ast.Constant) and isinstance(a.value, int)
+    found = []
+    for p, tree in trees.items():
+        for fn in (n for n in tree.body if compiled(n, ("kernel", "inline"))):
+            for call in ast.walk(fn):
+                if (isinstance(call, ast.Call) and isinstance(call.func, ast.Name)
+                        and call.func.id in kernels
+                        and any(constant(a) for a in call.args + [k.value for k in call.keywords])):
+                    found.append(f"{p.name}:{call.lineno} {fn.name} -> {call.func.id}")
+    # the working set's copies take their direction as a bool on purpose: two small kernels
+    assert [f for f in found if "-> _move" not in f] == []
