@@ -10,7 +10,7 @@
     ZERO, ONE, TWO, NONE   the integers 0, 1, 2 and -1 as int64 scalars, for a kernel to
             pass to another: a Python constant passed from compiled code is typed as that
             literal (Literal[int](0)), and the callee is compiled once more for it (the
-            contact loop was compiled seven times, three of them only for literals); a
+            contact loop was compiled seven times in the suite, five since); a
             scalar of these is typed int64, as a variable is.
 
 Imports nothing from the package.

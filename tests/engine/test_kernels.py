@@ -185,7 +185,7 @@ def test_every_kernel_takes_its_flags_from_engine_jit():
 def test_no_kernel_passes_a_python_constant_to_another_kernel():
     """A Python integer (or bool) passed from compiled code to a kernel is typed as that
     literal, and the kernel is compiled once more for it (engine/jit.py): the contact loop
-    was compiled seven times, three only for constants. Kernels pass jit.ZERO, ONE, TWO or
+    was compiled seven times in the suite, five since. Kernels pass jit.ZERO, ONE, TWO or
     NONE instead. Checked on the source: every call, in a kernel's or an inlined helper's
     body, of a function compiled as a kernel."""
     trees = {p: ast.parse(p.read_text()) for p in PACKAGE.rglob("*.py")}
