@@ -46,6 +46,7 @@ Only the kernels entry.divides admits are divided (the literal rules and the rea
 contacts prestep; not the energy check or the bookkeeping audit); the others resolve the whole
 set on every rank (ranks.resolve_on_ranks).
 """
+from functools import reduce
 from typing import NamedTuple
 
 import numpy as np
@@ -128,8 +129,8 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     # sets, so none sends any): resolved once, before the first try's sets
     local_isl, local_rows = local_islands(rank, mine, isl, me, whole_up_to)
     at_home = local_isl[isl.of_pair]
-    home = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts, work, p,
-                            int(np.count_nonzero(local_isl)))
+    home, home_share = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts,
+                                        work, p, int(np.count_nonzero(local_isl)))
     mine_pairs = np.flatnonzero((of_pair == me) & ~at_home)
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
@@ -174,7 +175,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
                 need = int(slot)
         if need < 0 and share is None:
             share, head = _results(rank.tables, result, mine_pairs)
-            share, head = share + home.share, _joined_heads(head, home)
+            share, head = share + home_share, _sum_heads(head, home)
         # the asks and the results' heads in one collective: when no resolver asks, every
         # rank's head is its last try's
         told = comm.allgather((need, None if need >= 0 else head._replace(
@@ -223,33 +224,19 @@ def local_islands(rank, mine, isl, me, whole_up_to):
     return out, members[out[at]]
 
 
-class _Home(NamedTuple):
-    """The islands a rank resolved at home (local_islands): what its head adds, and their
-    logged rows (logged_rows' packs)."""
-    code: int
-    impacts: int
-    counts: np.ndarray   # counter increments
-    term_at: np.ndarray  # places in the step's pairs of their dL_img terms
-    terms: np.ndarray
-    change: object       # the exact totals' change (limbs), None where not finite
-    resolved: bool
-    share: tuple
-    islands: int         # how many
-
-
 def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
     """The step's pairs `at` (their places in contacts, tag - 1: whole islands that
     local_islands admitted, whose spheres are the rows `spheres`) resolved in the rank's own
     tables, in their order, by entry.resolve_logged: what a set made of the same rows would
     do, bit for bit, without the set (no row is copied but the logged ones, packed for the
     other ranks). The tables' counters are left as they were (the caller adds every rank's
-    increments alike)."""
+    increments alike). Returns (their _Head: none crossing, `islands` at home, no tries; their
+    logged rows, logged_rows' packs)."""
     from . import entry
     from .tables import clear_log
     t = rank.tables
     if len(at) == 0:
-        return _Home(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
-                     np.zeros((0, 3)), 0, False, empty_logged(t), 0)
+        return _no_head(t), empty_logged(t)
     # room in the frame pool for every body the islands may make: they hold at most half
     # as many bodies as spheres (one more for a frame taken before another is given back)
     rank.frame_room(len(spheres) // 2 + 1)
@@ -269,24 +256,34 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
     t.count[:] = count0
     clear_log(t)
     terms = np.flatnonzero(np.any(dlog != 0.0, axis=1))
-    return _Home(int(code), int(nimp), counts, at[terms], dlog[terms],
-                 None if before is None or after is None else after - before, True, share,
-                 islands)
+    return _Head(int(code), int(nimp), counts, at[terms], dlog[terms], 0, islands, 0, True,
+                 None if before is None or after is None else after - before, 0, 0), share
 
 
-def _joined_heads(head, home):
-    """A resolver's head with what its islands at home add."""
+def _no_head(t):
+    """The _Head of a rank that resolved nothing (tables like t)."""
     from . import entry
-    if not home.resolved:
-        return head
-    change = home.change if not head.resolved else (
-        None if head.change is None or home.change is None else head.change + home.change)
-    return head._replace(
-        code=head.code if head.code != entry.OK else home.code,
-        impacts=head.impacts + home.impacts, counts=head.counts + home.counts,
-        term_at=np.concatenate([head.term_at, home.term_at]),
-        terms=np.concatenate([head.terms, home.terms]), resolved=True, change=change,
-        at_home=home.islands)
+    return _Head(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
+                 np.zeros((0, 3)), 0, 0, 0, False, None, 0, 0)
+
+
+def _sum_heads(a, b):
+    """Two heads as one, as if one rank had resolved both's islands, a's pairs first: the
+    first status not OK, impacts, counter increments, islands and traffic summed, dL_img
+    terms one after the other, the most tries, the exact totals' changes summed (None where
+    either resolved and is None)."""
+    from . import entry
+    if not (a.resolved and b.resolved):
+        change = a.change if a.resolved else b.change
+    else:
+        change = None if a.change is None or b.change is None else a.change + b.change
+    return _Head(
+        code=a.code if a.code != entry.OK else b.code, impacts=a.impacts + b.impacts,
+        counts=a.counts + b.counts, term_at=np.concatenate([a.term_at, b.term_at]),
+        terms=np.concatenate([a.terms, b.terms]), crossing=a.crossing + b.crossing,
+        at_home=a.at_home + b.at_home, tries=max(a.tries, b.tries),
+        resolved=a.resolved or b.resolved, change=change,
+        bytes_sent=a.bytes_sent + b.bytes_sent, messages_sent=a.messages_sent + b.messages_sent)
 
 
 def _no_rows(pack):
@@ -364,11 +361,8 @@ def _results(t, result, mine_pairs):
     """What a resolver tells every rank of its last try (`result`, None for a rank that
     resolved nothing; t: its tables as the step found them): logged_rows' packs and _Head,
     its tries and traffic left for the caller to fill in."""
-    from . import entry
     if result is None:
-        return empty_logged(t), _Head(entry.OK, 0, np.zeros_like(t.count),
-                                      np.zeros(0, dtype=np.int64), np.zeros((0, 3)), 0, 0,
-                                      0, False, None, 0, 0)
+        return empty_logged(t), _no_head(t)
     w, spheres = result.w, result.spheres
     bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
@@ -389,26 +383,15 @@ def _share(rank, isl, share, heads, sent, allgather, me):
                              + [(g[9:12], g[12:15], g[15:18])
                                 for q, g in enumerate(got) if q != me])
     t = rank.tables  # the write may have grown them
-    code, nimp = entry.OK, 0
-    change = 0
-    for h in heads:
-        if code == entry.OK:
-            code = h.code
-        nimp += h.impacts
-        t.count[:] += h.counts
-        if h.resolved:
-            change = None if change is None or h.change is None else change + h.change
-    term_at = np.concatenate([h.term_at for h in heads])
-    terms = np.concatenate([h.terms for h in heads])
-    for q in np.argsort(term_at, kind="stable"):  # in the order of the step's pairs
-        t.dL_img[:] += terms[q]
-    tries_max = max(h.tries for h in heads)
+    every = reduce(_sum_heads, heads)
+    t.count[:] += every.counts
+    for q in np.argsort(every.term_at, kind="stable"):  # in the order of the step's pairs
+        t.dL_img[:] += every.terms[q]
     figures = StepIslands(
-        islands=len(isl.resolver), crossing=sum(h.crossing for h in heads),
-        at_home=sum(h.at_home for h in heads),
+        islands=len(isl.resolver), crossing=every.crossing, at_home=every.at_home,
         largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
-        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=tries_max,
+        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=every.tries,
         bytes_sent=np.array([h.bytes_sent for h in heads], dtype=np.int64),
         messages_sent=np.array([h.messages_sent for h in heads], dtype=np.int64))
-    res = entry.StepResult(code, nimp, np.zeros(3), 0.0, 0.0, 0)
-    return res, tries_max, took, sent, change, figures
+    res = entry.StepResult(every.code, every.impacts, np.zeros(3), 0.0, 0.0, 0)
+    return res, every.tries, took, sent, every.change if every.resolved else 0, figures
