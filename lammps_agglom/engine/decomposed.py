@@ -97,6 +97,10 @@ class RankEngine:
         self.snap_limbs = None
         self.snap_bodies = 0
         self.snap_members = 0
+        # the scene's bodies by size (bodies[s]: how many of s >= 2 spheres), the same on
+        # every rank: a body's record is only on the ranks that hold a member, and each step's
+        # resolvers tell every rank the bodies they changed (ranks.body_change)
+        self.bodies = np.zeros(2, dtype=np.int64)
         self._rounded = None  # (limbs, exact_totals' values of them)
         self.full_totals = True  # the check's way: both totals summed over the slots each step
         self.impacted = False    # a step with impacts since the start (the snapshot is its)
@@ -111,17 +115,19 @@ class RankEngine:
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
-        tag - 1, and every body's id sphere)."""
+        tag - 1, and the id spheres of their bodies)."""
         self.own = np.unique(np.asarray(own, dtype=np.int64))
         self.rank = rk.RankTables(t, np.union1d(self.own, np.asarray(ghosts, dtype=np.int64)))
         self.rows_max = max(self.rows_max, len(self.rank))
+        self.bodies = np.bincount(t.size[t.size >= 2], minlength=2).astype(np.int64)
         self.set_up = "replicated tables"
 
     def start_rows(self, own, tables):
         """The first rows: the rank's own spheres (tag - 1, sorted), held by `tables` in that
         order (RankTables.from_rows; the set-up's free spheres). Its ghosts' rows come with
-        the first reneighbour, from their owners."""
+        the first reneighbour, from their owners. No sphere is in a body yet."""
         self.own = np.asarray(own, dtype=np.int64)
+        self.bodies = np.zeros(2, dtype=np.int64)
         self.rank = rk.RankTables.from_rows(self.own, tables)
         self.rows_max = max(self.rows_max, len(self.rank))
         self.set_up = "own atoms"
@@ -130,26 +136,38 @@ class RankEngine:
         """After LAMMPS's reneighbouring (collective): the spheres this rank now owns and its
         ghosts (tag - 1). The rows it lacks are asked of the rank that owned each sphere
         before (it holds the row, current: every rank writes every set's rows it holds),
-        one allgather of the asks and one alltoall of the packed rows; then the rows no
-        sphere needs any more are dropped once they are more than KEEP_SLACK of the rows
-        (RankTables.keep). Returns the rows taken."""
+        one allgather of the asks and one alltoall of the packed rows; then, in the same
+        way, the id rows it lacks of those spheres' bodies (a body's record is on every rank
+        that holds a member; one allgather, and an alltoall only where a rank lacks one);
+        then the rows no sphere needs any more are dropped once they are more than KEEP_SLACK
+        of the rows (RankTables.keep; the bodies of the snapshot are kept, _flight_change
+        reads them). Returns the rows taken."""
         own = np.unique(np.asarray(own, dtype=np.int64))
         need = np.union1d(own, np.asarray(ghosts, dtype=np.int64))
-        lacking = need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0]
+        got = self._ask(need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0], True)
+        got += self._ask(self.rank.lacking_records(), False)
+        self.rank.keep(np.union1d(need, self.snap_tags), KEEP_SLACK)
+        self.own = own
+        self._mine = None
+        self.ghosts += got
+        self.rows_max = max(self.rows_max, len(self.rank))
+        return got
+
+    def _ask(self, lacking, always):
+        """(collective) The rows `lacking` (tag - 1, sorted) taken from the ranks that owned
+        them before this reneighbouring (every sphere has one), one allgather of the asks and
+        one alltoall of the packed rows (always: also where no rank asks). Returns how many."""
         asks = self.comm.allgather(lacking)
+        if not always and not any(len(a) for a in asks):
+            return 0
         answers = [rk.pack_rows(self.rank, a[np.isin(a, self.own)]) for a in asks]
         self.asked += sum(len(pk[0]) for q, pk in enumerate(answers) if q != self.comm.rank)
         packs = [pk for pk in self.comm.alltoall(answers) if len(pk[0])]
         got = sum(len(pk[0]) for pk in packs)
         if got != len(lacking):
-            raise RuntimeError(f"decomposed check: {len(lacking) - got} of the rows a rank "
+            raise RuntimeError(f"decomposed engine: {len(lacking) - got} of the rows a rank "
                                "lacked after a reneighbouring had no owner to give them")
         self.rank.take_packed(packs)
-        self.rank.keep(need, KEEP_SLACK)
-        self.own = own
-        self._mine = None
-        self.ghosts += got
-        self.rows_max = max(self.rows_max, len(self.rank))
         return got
 
     def fly(self, dt):
@@ -169,7 +187,7 @@ class RankEngine:
         return self.moved, finite
 
     def _count_free_rotations(self, t):
-        rk.count_free_rotations(t, self.n_spheres)
+        rk.count_free_rotations(t, self.n_spheres, self.members())
 
     def local_rows(self, tags, dtype):
         """The row of each of LAMMPS's local atoms (tags, 1-based) plus one, in `dtype` (the
@@ -208,10 +226,24 @@ class RankEngine:
         return np.flatnonzero(self.own_mask() & (t.size[:n] > 0))
 
     def body_sizes(self):
-        """The sizes of every body (aggregate of >= 2 spheres): every rank holds every body's
-        record, so no message."""
-        t, n = self.rank.tables, len(self.rank)
-        return t.size[:n][t.size[:n] >= 2]
+        """The sizes of every body (aggregate of >= 2 spheres), in increasing size: every rank
+        counts the scene's bodies by size (self.bodies), so no message."""
+        return np.repeat(np.arange(len(self.bodies)), self.bodies)
+
+    def members(self):
+        """The spheres in bodies, all of the scene's."""
+        return int(np.dot(np.arange(len(self.bodies)), self.bodies))
+
+    def _bodies_changed(self, change):
+        """The bodies a step changed (ranks.body_change's: + size of a body now, - size of
+        one before) into the count by size."""
+        size = np.abs(change)
+        if len(size) and size.max() >= len(self.bodies):
+            self.bodies = np.concatenate(
+                [self.bodies, np.zeros(size.max() + 1 - len(self.bodies), dtype=np.int64)])
+        np.add.at(self.bodies, size, np.sign(change))
+        if np.any(self.bodies < 0):
+            raise RuntimeError("decomposed engine: the bodies' count by size went negative")
 
     def counts(self):
         """The event and skip counters (tables.count): the same on every rank."""
@@ -327,9 +359,11 @@ class RankEngine:
         out = np.zeros_like(local)
         found = rank.rows[out[:touching(rank.tables, local, out)]]
         ends = found.ravel()
-        aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)],
-                               rank.rows)
-        got = comm.allgather((found, np.column_stack([ends, aggs_here]), int(left_out)))
+        # each end's aggregate and that aggregate's size (the finder holds its record: a
+        # body's record is on every rank that holds a member)
+        a = rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)]
+        got = comm.allgather((found, np.column_stack([ends, rk.as_tags(a, rank.rows),
+                                                      rank.tables.size[a]]), int(left_out)))
         contacts = entry.merged_pairs([f for f, _, _ in got], 0)
         self.steps += 1
         # what each rank sent every other in that allgather (the figures)
@@ -345,21 +379,28 @@ class RankEngine:
             self._count_traffic(sent, told)
         else:  # only a step with touching pairs changes rows, images and totals
             known = np.vstack([a for _, a, _ in got])
-            aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
+            k = rk.as_rows(contacts, known[:, 0])
+            aggs, sizes = known[k, 1], known[k, 2]
             mine = self.own_mask()
             flown = self._flight_change()
             if comm.size > 1 and entry.divides(t, self.work):
-                res, tries, took, sent_set, change, fig = resolve_by_islands(
-                    rank, mine, contacts, aggs, resolvers(contacts, [f for f, _, _ in got],
-                                                          self.n_spheres),
+                res, tries, took, sent_set, change, bodies, fig = resolve_by_islands(
+                    rank, mine, contacts, aggs, sizes,
+                    resolvers(contacts, [f for f, _, _ in got], self.n_spheres),
                     self.work, p, self.whole_up_to, comm, self.pack_alltoall,
                     self.pack_allgather)
                 self._count_islands(fig)
                 sent, told = sent + fig.bytes_sent, told + fig.messages_sent
             else:
-                res, tries, took, sent_set, change = rk.resolve_on_ranks(
-                    [rank], [mine], contacts, aggs, self.work, p, self.whole_up_to,
+                res, tries, took, sent_set, change, bodies = rk.resolve_on_ranks(
+                    [rank], [mine], contacts, aggs, sizes, self.work, p, self.whole_up_to,
                     self.pack_allgather, with_totals=True)
+            self._bodies_changed(bodies)
+            t, n = rank.tables, len(rank)  # the write-back may have grown the tables
+            # rows it took are new bodies' id rows the rank lacked: none is its own sphere
+            # (kept before the snapshot below reads it)
+            own = np.concatenate([mine, np.zeros(n - len(mine), dtype=bool)])
+            self._mine = (rank.rows, own)
             if res.impacts and res.code == entry.OK:
                 self._advance_totals(flown, change)
                 self.impacted = True
@@ -370,10 +411,6 @@ class RankEngine:
             self.packed_max = max(self.packed_max, sent_set)
             self.rows_max = max(self.rows_max, len(rank))
             self._count_traffic(sent, told)
-            t, n = rank.tables, len(rank)  # the write-back may have grown the tables
-            # rows it took are new bodies' id rows the rank lacked: none is its own sphere
-            own = np.concatenate([mine, np.zeros(n - len(mine), dtype=bool)])
-            self._mine = (rank.rows, own)
             # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
             # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
             # clears the replicated tables'
@@ -441,15 +478,14 @@ class RankEngine:
         self.snap_tags = self.rank.rows[b]
         self.snap_ke = exact.ke_terms(self.rank.tables, b)
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
-        sizes = self.body_sizes()
-        self.snap_bodies, self.snap_members = len(sizes), int(sizes.sum())
+        self.snap_bodies, self.snap_members = int(self.bodies.sum()), self.members()
 
     def _snapshot_rows(self):
         """The rows of the bodies of this rank's snapshot (they are the bodies still, and no
         other is: no event since changed one), or an error where that does not hold."""
         j = rk.as_rows(self.snap_tags, self.rank.rows, self.rank.index)
         if (np.any(j < 0) or np.any(self.rank.tables.size[j] < 2)
-                or len(self.body_sizes()) != self.snap_bodies):
+                or int(self.bodies.sum()) != self.snap_bodies):
             raise RuntimeError("decomposed engine: the bodies changed since the last step "
                                "with impacts")
         return j
@@ -567,8 +603,9 @@ class RankEngine:
 def differences(rank, t):
     """The fields in which the rank's tables differ from the replicated tables t on the rows
     the rank holds (index fields as as_rows gives them for its rows; an unused slot's fields
-    are not compared; a plain frame keeps Q alone, Tables.plain), and whether it holds every
-    body: a list of names, empty when they agree bit for bit."""
+    are not compared; a plain frame keeps Q alone, Tables.plain), and whether it holds the
+    record of every body it holds a member of: a list of names, empty when they agree bit
+    for bit."""
     rows, r = rank.rows, rank.tables
     n = len(rows)
     bad = []
@@ -594,7 +631,7 @@ def differences(rank, t):
     if not np.array_equal(r.dL_img, t.dL_img):
         bad.append("dL_img")
     bodies = np.flatnonzero(t.size[rows] >= 2)
-    if len(bodies) != int(np.count_nonzero(t.size >= 2)):
+    if len(rank.lacking_records()) or not np.all(np.isin(t.agg[rows], rows)):
         bad.append("bodies held")
     for f in rk.FRAME_FIELDS:
         b = bodies if f == "Q" else bodies[~t.plain[rows[bodies]]]

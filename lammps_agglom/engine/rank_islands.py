@@ -28,7 +28,7 @@ A step, for every rank (each arrow one collective):
   2. each resolver makes one working set of its islands from what it got and resolves their
      pairs in their order (entry.resolve_logged: the rows written logged, each pair's term of
      Tables.dL_img booked apart), and packs what its events wrote (ranks.logged_rows: the
-     logged spheres' and slots' rows, and the whole rows of the bodies it made) -> one
+     logged spheres' and slots' rows, and the whole rows of the logged bodies) -> one
      allgather of each rank's ask (the slot a try needed whole: a body held in part that an
      event must walk) or, where it asks nothing, its head: status, impacts, counter
      increments, dL_img terms (with their pairs' places in the step's order), the change of
@@ -53,8 +53,8 @@ import numpy as np
 
 from . import totals as exact
 from .islands import island_labels
-from .ranks import (as_rows, as_tags, empty_logged, logged_rows, own_members, owned_members,
-                    pack_rows, packed_bytes, set_from_packed, sizes_of)
+from .ranks import (as_rows, as_tags, body_change, empty_logged, logged_rows, own_members,
+                    owned_members, pack_rows, packed_bytes, set_from_packed)
 from .working import bonds_in_tag_order
 
 
@@ -76,11 +76,13 @@ def resolvers(contacts, finders, n_spheres):
 class Islands:
     """The step's islands as every rank sees them: nodes (the aggregates' slots, tag - 1,
     sorted), island of each node and of each pair, each island's resolver, pairs and
-    spheres (its aggregates' sizes at the start of the step)."""
+    spheres (its aggregates' sizes at the start of the step, `sizes`: those of `aggs`, which
+    the gathered pairs carry from the ranks that found them)."""
 
-    def __init__(self, rank, contacts, aggs, found):
+    def __init__(self, contacts, aggs, sizes, found):
         m = len(contacts)
-        self.nodes, inv = np.unique(np.asarray(aggs, dtype=np.int64), return_inverse=True)
+        self.nodes, at, inv = np.unique(np.asarray(aggs, dtype=np.int64), return_index=True,
+                                        return_inverse=True)
         nn = len(self.nodes)
         pairs = inv.reshape(m, 2).astype(np.int64)
         scratch = np.full(nn, -1, dtype=np.int64)
@@ -92,9 +94,7 @@ class Islands:
         # islands are numbered in the order of their first pairs
         first = np.unique(self.of_pair, return_index=True)[1]
         self.resolver = found[first]
-        # the nodes' sizes: a body's record is on every rank; a slot without a row here is a
-        # free sphere
-        size = sizes_of(rank, self.nodes)
+        size = np.asarray(sizes).ravel()[at]
         self.spheres = np.bincount(self.of_node, weights=size, minlength=n).astype(np.int64)
 
     def resolver_of_slots(self, slots):
@@ -102,10 +102,11 @@ class Islands:
         return self.resolver[self.of_node[np.searchsorted(self.nodes, slots)]]
 
 
-def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, comm,
+def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_up_to, comm,
                        exchange, allgather):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
-    their spheres' aggregates, slots; found: resolvers') resolved island by island, each by
+    their spheres' aggregates, slots, and sizes theirs; found: resolvers') resolved island by
+    island, each by
     its resolver (in its own tables where local_islands admits the island, else through a
     set), and written into this rank's tables `rank` (the module's docstring; mine:
     the bool over its rows of the spheres it owns; work: the run's entry.Work, whose kind
@@ -117,13 +118,14 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     order, or OK, and the impacts of all; tries, the largest number of any resolver; rows
     this rank took; bytes it packed over the tries; the change of the exact totals of the
     live slots, totals.limbs_of's limbs summed over the resolvers, None where a term is not
-    finite; the step's figures, StepIslands)."""
+    finite; the bodies changed, ranks.body_change's of every resolver; the step's figures,
+    StepIslands)."""
     from . import entry
     from .tables import ERR_NEED_BODY, NEED
     if work.kind != entry.LITERAL:
         whole_up_to = np.iinfo(np.int64).max  # as resolve_on_ranks: the readings walk bodies
     nranks, me = comm.size, comm.rank
-    isl = Islands(rank, contacts, aggs, found)
+    isl = Islands(contacts, aggs, sizes, found)
     of_pair = isl.resolver[isl.of_pair]
     # the islands this rank resolves in its own tables (no other rank owns a row of their
     # sets, so none sends any): resolved once, before the first try's sets
@@ -140,8 +142,8 @@ def resolve_by_islands(rank, mine, contacts, aggs, found, work, p, whole_up_to, 
     kept = [[] for _ in range(nranks)]  # the packs this rank got, by source, over the tries
     while True:
         asked = np.isin(of_pair, pending) & ~at_home
-        spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked], whole_up_to,
-                                       whole)
+        spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked],
+                                       sizes[asked], whole_up_to, whole)
         # a retry's set is the last one's and the members of the bodies now held whole: only
         # those go (the rows have not changed: a stopped try writes nothing)
         spheres = np.setdiff1d(spheres, selected, assume_unique=True)
@@ -201,7 +203,7 @@ def local_islands(rank, mine, isl, me, whole_up_to):
     ours = isl.resolver[isl.of_node] == me
     nodes = isl.nodes[ours]
     j = as_rows(nodes, rows, rank.index)
-    size = sizes_of(rank, nodes, j).astype(np.int64)
+    size = np.where(j >= 0, t.size[np.maximum(j, 0)], 0).astype(np.int64)
     bad = (j < 0) | (size > whole_up_to)
     flag = np.zeros(n, dtype=np.bool_)
     flag[j[~bad]] = True
@@ -245,32 +247,34 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
         rank.work = entry.Work(t, p)
     live = spheres[t.size[spheres] > 0]
     before = exact.partial_totals(t, live)
-    made = t.size < 2
+    size, agg = t.size.copy(), t.agg.copy()
     count0 = t.count.copy()
     code, nimp, dlog = entry.resolve_logged(t, as_rows(contacts[at], rank.rows, rank.index),
                                             rank.work, p)
     after = exact.partial_totals(t, spheres[t.size[spheres] > 0])
     bonds_in_tag_order(t, rank.rows, t.sphere_log[:int(t.changes[0])])
-    share = logged_rows(t, rank.rows, made)
+    share = logged_rows(t, rank.rows, agg)
+    bodies = body_change(t, size)
     counts = t.count - count0
     t.count[:] = count0
     clear_log(t)
     terms = np.flatnonzero(np.any(dlog != 0.0, axis=1))
     return _Head(int(code), int(nimp), counts, at[terms], dlog[terms], 0, islands, 0, True,
-                 None if before is None or after is None else after - before, 0, 0), share
+                 None if before is None or after is None else after - before, bodies, 0,
+                 0), share
 
 
 def _no_head(t):
     """The _Head of a rank that resolved nothing (tables like t)."""
     from . import entry
     return _Head(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
-                 np.zeros((0, 3)), 0, 0, 0, False, None, 0, 0)
+                 np.zeros((0, 3)), 0, 0, 0, False, None, np.zeros(0, dtype=np.int64), 0, 0)
 
 
 def _sum_heads(a, b):
     """Two heads as one, as if one rank had resolved both's islands, a's pairs first: the
     first status not OK, impacts, counter increments, islands and traffic summed, dL_img
-    terms one after the other, the most tries, the exact totals' changes summed (None where
+    terms and bodies changed one after the other, the most tries, the exact totals' changes summed (None where
     either resolved and is None)."""
     from . import entry
     if not (a.resolved and b.resolved):
@@ -283,7 +287,7 @@ def _sum_heads(a, b):
         terms=np.concatenate([a.terms, b.terms]), crossing=a.crossing + b.crossing,
         at_home=a.at_home + b.at_home, tries=max(a.tries, b.tries),
         resolved=a.resolved or b.resolved, change=change,
-        bytes_sent=a.bytes_sent + b.bytes_sent, messages_sent=a.messages_sent + b.messages_sent)
+        bodies=np.concatenate([a.bodies, b.bodies]), bytes_sent=a.bytes_sent + b.bytes_sent, messages_sent=a.messages_sent + b.messages_sent)
 
 
 def _no_rows(pack):
@@ -316,18 +320,21 @@ class _Head(NamedTuple):
     tries: int
     resolved: bool         # it resolved islands (change is then its set's)
     change: object         # the exact totals' change (limbs), None where not finite
+    bodies: np.ndarray     # the bodies changed (ranks.body_change)
     bytes_sent: int        # bytes it sent the other ranks in the step (StepIslands)
     messages_sent: int
 
 
 class _Resolved:
     """A resolver's working set after its try: w, its spheres (tag - 1), status, impacts,
-    the pairs' dL_img terms, the exact totals' change, the slots that were no body at the
-    set's making, and how many of its islands crossed ranks."""
+    the pairs' dL_img terms, the exact totals' change, the bodies changed
+    (ranks.body_change), the set's aggregates before its events, and how many of its islands
+    crossed ranks."""
 
-    def __init__(self, w, spheres, code, nimp, dlog, change, made, crossing):
+    def __init__(self, w, spheres, code, nimp, dlog, change, bodies, agg, crossing):
         self.w, self.spheres, self.code, self.nimp = w, spheres, code, nimp
-        self.dlog, self.change, self.made, self.crossing = dlog, change, made, crossing
+        self.dlog, self.change, self.bodies, self.agg = dlog, change, bodies, agg
+        self.crossing = crossing
 
 
 def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
@@ -345,7 +352,7 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
     away = np.concatenate([t for q, t in enumerate(tags) if q != me] + [np.zeros(0, int)])
     crossing = len(np.unique(isl.of_node[np.searchsorted(
         isl.nodes, spheres[w.agg[np.searchsorted(spheres, away)]])]))
-    made = w.size < 2
+    size, agg = w.size.copy(), w.agg.copy()
     before = exact.partial_totals(w, np.flatnonzero(w.size > 0))
     local = np.searchsorted(spheres, contacts)
     if len(spheres) == 0 or np.any(spheres[np.minimum(local, len(spheres) - 1)] != contacts):
@@ -354,7 +361,8 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
     code, nimp, dlog = entry.resolve_logged(w, local, sub, p)
     after = exact.partial_totals(w, np.flatnonzero(w.size > 0))
     change = None if before is None or after is None else after - before
-    return _Resolved(w, spheres, code, nimp, dlog, change, made, crossing)
+    return _Resolved(w, spheres, code, nimp, dlog, change, body_change(w, size), agg,
+                     crossing)
 
 
 def _results(t, result, mine_pairs):
@@ -366,9 +374,9 @@ def _results(t, result, mine_pairs):
     w, spheres = result.w, result.spheres
     bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
-    return logged_rows(w, spheres, result.made), _Head(
+    return logged_rows(w, spheres, result.agg), _Head(
         int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-        result.dlog[terms], result.crossing, 0, 0, True, result.change, 0, 0)
+        result.dlog[terms], result.crossing, 0, 0, True, result.change, result.bodies, 0, 0)
 
 
 def _share(rank, isl, share, heads, sent, allgather, me):
@@ -394,4 +402,5 @@ def _share(rank, isl, share, heads, sent, allgather, me):
         bytes_sent=np.array([h.bytes_sent for h in heads], dtype=np.int64),
         messages_sent=np.array([h.messages_sent for h in heads], dtype=np.int64))
     res = entry.StepResult(every.code, every.impacts, np.zeros(3), 0.0, 0.0, 0)
-    return res, every.tries, took, sent, every.change if every.resolved else 0, figures
+    return (res, every.tries, took, sent, every.change if every.resolved else 0, every.bodies,
+            figures)

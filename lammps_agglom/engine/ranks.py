@@ -5,8 +5,8 @@ _scatter_columns; the lookups of tags among a rank's rows, as_rows). A rank's fi
 from the replicated tables here (RankTables: transitional), and the decomposed engine is to
 build them from LAMMPS's per-atom arrays and the bodies' records.
 
-    rank_set         the rows of a rank's tables (its own and ghost spheres and every body's
-                     id sphere), from the replicated tables
+    rank_set         the rows of a rank's tables (its own and ghost spheres and their
+                     bodies' id spheres), from the replicated tables
     RankTables       one rank's tables carried from step to step: rows taken from another
                      rank (ghosts), a set's logged rows written back, new bodies' id rows
                      taken as their events make them, rows no longer needed dropped
@@ -23,7 +23,7 @@ build them from LAMMPS's per-atom arrays and the bodies' records.
 
 Free flight (flight.advance) and the touching test (contacts.touching) run on a rank's tables
 unchanged and give the replicated tables' values on its rows, bit for bit: flight rotates
-every body from its record and places each member from its body's frame row by row, never
+every body the rank holds from its record and places each member from its body's frame row by row, never
 walking a member list, and the touching test reads the two spheres and their aggregates' id
 rows (tests/engine/test_ranks.py).
 
@@ -40,7 +40,7 @@ import functools
 import numpy as np
 from numba import literal_unroll
 
-from .jit import kernel
+from .jit import inline, kernel
 from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
 from . import totals as exact
 from .working import bonds_in_tag_order, gather
@@ -65,13 +65,14 @@ _NO_PAIRS = np.zeros((0, 2), dtype=np.int64)
 
 def rank_set(t, spheres):
     """The rows of one rank's tables, from the replicated tables t: (the spheres `spheres`
-    (tag - 1: a rank's owned and ghost atoms) and the id sphere of every body, sorted; the
-    bodies that these hold in part, sorted). gather(t, rows, no_pairs, partial) gives the
-    rank's tables: every body's record, frame and id row, and the rows of its own spheres. A
-    transitional builder: it reads the replicated tables (O(N_s))."""
+    (tag - 1: a rank's owned and ghost atoms) and the id sphere of each body they hold a
+    member of, sorted; the bodies that these hold in part, sorted). gather(t, rows, no_pairs,
+    partial) gives the rank's tables: those bodies' records, frames and id rows, and the rows
+    of its spheres. A transitional builder: it reads the replicated tables (O(N_s))."""
+    spheres = np.asarray(spheres, dtype=np.int64)
     size = t.size
-    bodies = np.flatnonzero(size >= 2)
-    rows = np.union1d(np.asarray(spheres, dtype=np.int64), bodies)
+    rows = np.union1d(spheres, t.agg[spheres])
+    bodies = rows[size[rows] >= 2]
     held = np.bincount(t.agg[rows], minlength=len(size))
     partial = bodies[held[bodies] < size[bodies]]
     return rows, partial.astype(np.int64)
@@ -157,29 +158,48 @@ def _bucket_starts(srt, starts):
         b += 1
 
 
+@inline
+def _row_of(s, order, srt, starts):
+    """The row of the sphere s >= 0 (tag - 1), or -1 where it has none: its bucket
+    (_bucket_starts) bisected in srt (the rows sorted; order, their rows)."""
+    n = len(srt)
+    if n == 0 or s < srt[0] or s > srt[n - 1]:
+        return -1
+    b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
+    lo, hi = starts[b], starts[b + 1]
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if srt[mid] < s:
+            lo = mid + 1
+        else:
+            hi = mid
+    if lo < n and srt[lo] == s:
+        return order[lo]
+    return -1
+
+
 @kernel
 def _rows_of(tags, order, srt, starts, out):
-    """as_rows of tags (flat) into out: each tag's bucket (_bucket_starts) bisected in srt
-    (the rows sorted; order, their rows)."""
-    n = len(srt)
+    """as_rows of tags (flat) into out (row_index's order, srt, starts)."""
     for k in range(len(tags)):
         s = tags[k]
         if s < 0:
             out[k] = -1
             continue
-        out[k] = -2 - s
-        if n == 0 or s < srt[0] or s > srt[n - 1]:
-            continue
-        b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
-        lo, hi = starts[b], starts[b + 1]
-        while lo < hi:
-            mid = (lo + hi) >> 1
-            if srt[mid] < s:
-                lo = mid + 1
-            else:
-                hi = mid
-        if lo < n and srt[lo] == s:
-            out[k] = order[lo]
+        r = _row_of(s, order, srt, starts)
+        out[k] = r if r >= 0 else -2 - s
+
+
+@kernel
+def _recoded(v, order, srt, starts):
+    """The encoded indices -2 - s of v (flat, in place) whose sphere s has a row now (row_index's
+    order, srt, starts): that row."""
+    for k in range(len(v)):
+        x = v[k]
+        if x < -1:
+            r = _row_of(-2 - x, order, srt, starts)
+            if r >= 0:
+                v[k] = r
 
 
 def _frame_rows(t, slots):
@@ -228,8 +248,9 @@ class RankTables:
 
     rows     (n,) int64: the sphere (tag - 1) of each row: in tag order as keep leaves them,
              then in the order they were taken.
-             They hold the rank's own and ghost spheres and every body's id sphere: every
-             body's record is on every rank, as stage 1 allows
+             They hold the rank's own and ghost spheres and the id sphere of every body
+             they hold a member of (a body's record is on the ranks that hold a member),
+             and rows no longer needed until keep drops them
     tables   Tables of at least n rows. The rows past n are as gather or empty_tables leave
              them, a free sphere at rest (flight moves it by nothing, its bound is 0); index
              fields as as_rows gives them (the module's docstring)
@@ -285,14 +306,24 @@ class RankTables:
         return self._index
 
     def take(self, tags, src):
-        """The spheres `tags` (tag - 1) that this rank lacks, from the rank tables src that
-        hold them (their owner's), packed and taken as take_packed takes them. Returns how
-        many rows were taken."""
+        """The spheres `tags` (tag - 1) that this rank lacks, and the id rows it lacks of
+        their bodies, from the rank tables src that hold them (their owner's), packed and
+        taken as take_packed takes them. Returns how many rows were taken."""
         tags = np.unique(np.asarray(tags, dtype=np.int64))
-        tags = tags[as_rows(tags, self.rows, self.index) < 0]
-        if np.any(as_rows(tags, src.rows, src.index) < 0):
+        j = as_rows(tags, src.rows, src.index)
+        if np.any(j < 0):
             raise ValueError("RankTables.take: a sphere that the source tables do not hold")
+        tags = np.union1d(tags, as_tags(src.tables.agg[j], src.rows))
+        tags = tags[as_rows(tags, self.rows, self.index) < 0]
         return self.take_packed([pack_rows(src, tags)])
+
+    def lacking_records(self):
+        """The id spheres (tag - 1, sorted) of the bodies that a row here is a member of whose
+        id row this rank lacks: what it must take next (every body whose member a rank holds
+        has its record there). Empty after take (which takes them with the spheres), keep and
+        write_packed; after take_packed of spheres alone, the ids to ask their owners for."""
+        a = self.tables.agg[:len(self.rows)]
+        return np.unique(-2 - a[a < -1])
 
     def take_packed(self, packs):
         """Rows packed by other ranks (pack_rows' triples, of spheres this rank lacks: what
@@ -324,14 +355,19 @@ class RankTables:
         """What sets' events wrote (logged_rows' triples of packs, one for each set, of
         disjoint sets) written into these tables where they hold the row, indices translated
         through tags: the spheres' fields of the logged spheres, the slots' records of the
-        logged slots. A body a set made (a merge of free spheres, a split) whose id row the
-        rank lacks is taken first, whole from the set's row: every rank holds every body's
-        record. Returns how many rows were taken."""
+        logged slots. A logged body whose id row the rank lacks and that a logged sphere it
+        holds is now a member of (a merge, a split) is taken first, whole from the set's row:
+        a body's record is on every rank that holds a member. Returns how many rows were
+        taken."""
         if not shares:
             return 0
         spheres, slots, bodies = ([sh[q] for sh in shares] for q in range(3))
         bodies = _joined(bodies)
-        lacking = as_rows(bodies[0][:, 0], self.rows, self.index) < 0
+        ints = _joined(spheres)[0]
+        # the aggregates (column 1: agg as tag - 1, _layout) of the logged spheres held here
+        joins = ints[as_rows(ints[:, 0], self.rows, self.index) >= 0, 1]
+        ids = bodies[0][:, 0]
+        lacking = (as_rows(ids, self.rows, self.index) < 0) & np.isin(ids, joins)
         # room for a frame for every logged body: one the rank holds as a free sphere may
         # have become a body's id
         frames = sum(int(np.count_nonzero(pk[0][:, -1])) for pk in slots)
@@ -349,23 +385,30 @@ class RankTables:
 
     def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
-        LAMMPS's reneighbouring leaves them) and of every body's id sphere kept, in increasing
-        tag order, in tables made again with room to grow (_roomy): ghosts that no candidate
-        needs any more are dropped. slack: the tables are made again only when more than this
-        share of the rows could be dropped, or were taken after the ordered ones (at O(rows)
-        cost; a row held beyond need is kept current as every row is, by flight and by every
-        set's write-back, so holding it changes no value). Returns how many rows were
-        dropped."""
+        LAMMPS's reneighbouring leaves them, and any the caller still reads) and the id rows
+        of their bodies kept, in increasing tag order, in tables made again with room to grow
+        (_roomy): ghosts that no candidate needs any more are dropped, and the records of
+        bodies no sphere kept is a member of, their frames given back to the pool. slack: the
+        tables are made again only when more than this share of the rows could be dropped, or
+        were taken after the ordered ones (at O(rows) cost; a row held beyond need is kept
+        current as every row is, by flight and by every set's write-back, so holding it
+        changes no value). Returns how many rows were dropped."""
         t, n = self.tables, len(self.rows)
-        keep = np.flatnonzero((t.size[:n] >= 2) | np.isin(self.rows, spheres))
+        keep = np.isin(self.rows, spheres)
+        a = t.agg[:n][keep]
+        keep[a[a >= 0]] = True  # their bodies' id rows (every member's is held)
+        keep = np.flatnonzero(keep)
         if n - len(keep) <= slack * n and n - self.ordered <= slack * n:
             return 0
+        dropped = np.ones(n, dtype=np.bool_)
+        dropped[keep] = False
+        _drop_frames(t, np.flatnonzero(dropped))
         keep = keep[np.argsort(self.rows[keep], kind="stable")]
         rows, m = self.rows[keep], len(keep)
         g = empty_tables(_roomy(m), t.bonds.shape[1], t.box, t.mass_unit[0], pool=1)
         # field by field (one field's copy at a time): the values and each slot's pool row
         # as they are, the indices through the old row -> new row map (a row dropped becomes
-        # -2 - s); the frame pool is the old tables' own, as every body's id row is kept
+        # -2 - s); the frame pool is the old tables' own, the dropped bodies' rows given back
         to_new = np.full(n, -1, dtype=np.int64)
         to_new[keep] = np.arange(m)
         for f in SPHERE_VALUES + SLOT_VALUES + ("frame",):
@@ -421,23 +464,29 @@ class RankTables:
         n, t = len(self.rows), self.tables
         for f in SPHERE_INDICES + SLOT_INDICES:
             # rows are only appended between recodes, so an index of a held row stays right:
-            # only the encoded ones (-2 - s) are looked up
+            # only the encoded ones (-2 - s) are looked up, in one compiled pass a field
             a = getattr(t, f)[:n]
-            out = a < -1
-            if np.any(out):
-                a[out] = as_rows(-2 - a[out], self.rows, self.index)
+            if not a.flags.c_contiguous:
+                raise ValueError(f"RankTables: {f} is not one block of memory")
+            _recoded(a.reshape(-1), *self.index)
 
 
-def logged_rows(w, spheres, made=None):
+def logged_rows(w, spheres, agg=None):
     """What a working set's events wrote (w after them, its change log on; spheres: the set's,
     tag - 1), packed for the ranks that hold its rows (RankTables.write_packed), indices as
     tags: (the logged spheres' per-sphere fields, the logged slots' records and frames, the
-    whole rows of the logged bodies that a rank may lack). made: a bool over the set's rows,
-    the slots that were no body when the set was made (only those of them that are bodies
-    now can be lacking: every rank holds every body's id row), or None: every logged body."""
+    whole rows of the logged bodies that a rank holding a member of one now may lack). agg:
+    the aggregates of the set's rows before its events; then only the bodies that a logged
+    sphere joined (its aggregate changed to them: a merge's id, a split's new ones) go whole,
+    as a rank that held a member before holds the record; None: every logged body."""
     ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
     ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
-    kb = ka[(w.size[ka] >= 2) & (True if made is None else made[ka])]
+    if agg is None:
+        kb = ka[w.size[ka] >= 2]
+    else:
+        now = w.agg[ks].astype(np.int64)
+        kb = np.unique(now[now != agg[ks]])
+        kb = kb[w.size[kb] >= 2]
     return (_pack(w, spheres, ks, spheres[ks], slots=False),
             _pack(w, spheres, ka, spheres[ka], spheres=False),
             _pack(w, spheres, kb, spheres[kb]))
@@ -473,12 +522,24 @@ def _roomy(n):
     return n + n // 4 + 16
 
 
-def count_free_rotations(t, n_spheres):
+def count_free_rotations(t, n_spheres, members):
     """After a flight of a rank's tables t (flight.advance): it counted the free spheres whose
-    rotation it skipped as the rows outside the bodies (tables.SKIPS); the scene's are its
-    n_spheres less the bodies' members, which every rank holds. Corrects the count to the
+    rotation it skipped as its rows outside the bodies it holds (tables.SKIPS); the scene's
+    are its n_spheres less the `members` of all its bodies. Corrects the count to the
     replicated flight's, the same on every rank."""
-    t.count[FREE_SPHERE_ROTATIONS] += n_spheres - len(t.agg)
+    size = t.size
+    held = int(size[size >= 2].sum())
+    t.count[FREE_SPHERE_ROTATIONS] += n_spheres - members - (len(t.agg) - held)
+
+
+def body_change(t, size):
+    """The bodies a resolution changed in tables t (their change log on; size: t.size before
+    it): the sizes of the logged slots that are bodies now, and minus those that were bodies
+    before (aggregates of >= 2 spheres; int64): what every rank's count of bodies by size
+    takes from the ranks that resolved (RankEngine)."""
+    ka = t.slot_log[:int(t.changes[1])].astype(np.int64)
+    now, was = t.size[ka].astype(np.int64), size[ka].astype(np.int64)
+    return np.concatenate([now[now >= 2], -was[was >= 2]])
 
 
 def _grown(t, cap, pool):
@@ -497,23 +558,23 @@ def _grown(t, cap, pool):
     return g
 
 
-def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
+def own_members(rank, mine, contacts, aggs, sizes, whole_up_to, whole):
     """The spheres of a step's working set that this rank owns, from its own tables:
     working.members_of's selection made by each rank for its spheres (the union over the
     ranks is members_of's, and each sphere has one owner). contacts: the step's touching pairs
     (tag - 1, merged), aggs: their spheres' aggregates (slots; what the gathered pairs carry
-    from the ranks that found them); mine: the bool over the rank's rows of the spheres it
-    owns; whole_up_to and whole (sorted slots) as members_of's. A body named by the pairs is
-    held whole when it has at most whole_up_to spheres or is in `whole`: the rank reads its
-    size from the body's record, which every rank holds (a slot without a row here is a free
-    sphere). Held whole, the rank gives the members it owns, found by their aggregate, not by
-    walking the member list, which crosses ranks; held in part, those it owns of its id
-    sphere, its tail and its spheres in the pairs. Returns (the rank's spheres, sorted; the
-    slots held in part, sorted: the same on every rank)."""
+    from the ranks that found them; sizes: those aggregates' sizes, from the same ranks, which
+    hold their records); mine: the bool over the rank's rows of the spheres it owns;
+    whole_up_to and whole (sorted slots) as members_of's. A body named by the pairs is held
+    whole when it has at most whole_up_to spheres or is in `whole`. Held whole, the rank gives
+    the members it owns, found by their aggregate, not by walking the member list, which
+    crosses ranks; held in part, those it owns of its id sphere, its tail and its spheres in
+    the pairs (a rank without the body's record holds none of its members). Returns (the
+    rank's spheres, sorted; the slots held in part, sorted: the same on every rank)."""
     rows, t, n = rank.rows, rank.tables, len(rank)
-    named = np.unique(np.asarray(aggs, dtype=np.int64))
+    named, first = np.unique(np.asarray(aggs, dtype=np.int64), return_index=True)
     j = as_rows(named, rows, rank.index)
-    size = sizes_of(rank, named, j)
+    size = np.asarray(sizes).ravel()[first]
     held_whole = (size <= whole_up_to) | np.isin(named, whole)
     partial = named[~held_whole]
     # the bodies held whole that have a row here (a free sphere without one is no sphere of
@@ -524,22 +585,11 @@ def own_members(rank, mine, contacts, aggs, whole_up_to, whole):
     picked = np.empty(n, dtype=np.int64)
     picked = rows[picked[:owned_members(t.agg, mine, flag, n, picked)]]
     contacts = np.asarray(contacts, dtype=np.int64).ravel()
-    reads = np.concatenate([partial, as_tags(t.tail[as_rows(partial, rows, rank.index)], rows),
+    jp = j[~held_whole]
+    reads = np.concatenate([partial, as_tags(t.tail[jp[jp >= 0]], rows),
                             contacts[np.isin(np.asarray(aggs).ravel(), partial)]])
     k = as_rows(reads, rows, rank.index)
     return np.union1d(picked, reads[k >= 0][mine[k[k >= 0]]]), partial
-
-
-def sizes_of(rank, slots, j=None):
-    """The sizes of the aggregates `slots` (tag - 1) from a rank's tables: a body's record is
-    on every rank, and a slot without a row there is a free sphere (1). j: their rows
-    (as_rows), where the caller has them."""
-    if j is None:
-        j = as_rows(slots, rank.rows, rank.index)
-    size = np.ones(len(j), dtype=rank.tables.size.dtype)
-    has = j >= 0
-    size[has] = rank.tables.size[j[has]]
-    return size
 
 
 @kernel
@@ -555,13 +605,14 @@ def owned_members(agg, mine, flag, n, out):
     return c
 
 
-def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgather=None,
-                     with_totals=False):
+def resolve_on_ranks(ranks, owned, contacts, aggs, sizes, work, p, whole_up_to,
+                     allgather=None, with_totals=False):
     """A step's touching pairs resolved through a working set that the ranks select
     (own_members), pack (pack_rows) and make (set_from_packed), with its change log on, and
     written back into every rank (RankTables.write): WorkingSet.resolve's tries, with each
     try's selection made by the ranks. ranks, owned: the RankTables this process holds and
-    the bool over each one's rows of its own spheres; allgather: None when the process holds
+    the bool over each one's rows of its own spheres; aggs, sizes: the aggregates of the
+    pairs' spheres and their sizes (own_members'); allgather: None when the process holds
     every rank (the packs are all here), or a collective that gives every process the list of
     each one's packs (mpi4py's comm.allgather): each try is then one collective round, and
     every process resolves the same set. work: the run's entry.Work (its kernel and the energy
@@ -571,8 +622,8 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     tries; rows the ranks here took; bytes they packed over the tries, packed_bytes); with
     with_totals also the change the step made to the exact totals of the live slots
     (totals.limbs_of's (NTOTALS, NLIMBS) limbs, the set's live slots after less before: the
-    slots outside it did not change; None where a term is not finite), the same on every
-    process."""
+    slots outside it did not change; None where a term is not finite) and the bodies it
+    changed (body_change), the same on every process."""
     from . import entry
     from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
     if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
@@ -580,7 +631,7 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = 0
     while True:
-        picks = [own_members(rank, mine, contacts, aggs, whole_up_to, whole)
+        picks = [own_members(rank, mine, contacts, aggs, sizes, whole_up_to, whole)
                  for rank, mine in zip(ranks, owned)]
         here = [pack_rows(rank, s) for rank, (s, _) in zip(ranks, picks)]
         sent += packed_bytes(here)
@@ -593,6 +644,7 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
         sub.energy[:] = work.energy
         if with_totals:  # the set's live slots as the try found them
             old = exact.partial_totals(w, np.flatnonzero(w.size > 0))
+            size = w.size.copy()
         got = entry.resolve(w, np.searchsorted(spheres, contacts), sub, p)
         tries += 1
         if got.code != ERR_NEED_BODY:
@@ -608,7 +660,8 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, work, p, whole_up_to, allgath
     if not with_totals:
         return got, tries, took, sent
     new = exact.partial_totals(w, np.flatnonzero(w.size > 0))
-    return got, tries, took, sent, (None if old is None or new is None else new - old)
+    return (got, tries, took, sent, (None if old is None or new is None else new - old),
+            body_change(w, size))
 
 
 @functools.lru_cache(maxsize=None)
@@ -797,6 +850,6 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
 __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
            "fill_from_ranks", "row_index",
            "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "empty_logged",
-           "sizes_of",
+           "body_change",
            "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

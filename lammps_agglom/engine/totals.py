@@ -24,6 +24,9 @@ LIMB_BITS = 32
 OFFSET = 1126
 NLIMBS = (1024 - 53 + OFFSET) // LIMB_BITS + 3
 _MASK = (1 << LIMB_BITS) - 1
+_LIMB_SHIFT = LIMB_BITS.bit_length() - 1  # E >> _LIMB_SHIFT is E // LIMB_BITS (E >= 0)
+assert 1 << _LIMB_SHIFT == LIMB_BITS
+_FRACTION = (1 << 52) - 1  # a double's 52 fraction bits (IEEE 754 binary64)
 NTOTALS = 5  # P (3 components), kinetic energy, mass
 KE = 3       # the kinetic energy's row of slot_terms
 
@@ -106,9 +109,11 @@ def limbs_of(terms):
 @kernel
 def _add_rows(terms, out):
     """Each row of terms added into the row's limbs of out, term by term (_add_term)."""
+    buf = np.empty(1)
+    bits = buf.view(np.int64)
     for r in range(terms.shape[0]):
         for k in range(terms.shape[1]):
-            _add_term(terms[r, k], out, r)
+            _add_term(terms[r, k], out, r, buf, bits)
 
 
 @kernel
@@ -116,6 +121,8 @@ def _add_slot_terms(M, V, W, L, slots, first, end, out):
     """slot_terms' rows first..end - 1 of each of `slots`, computed in slot_terms' operations
     (the same doubles), added into out's rows 0..end - first (_add_term). Returns False at
     the first term that is not finite."""
+    buf = np.empty(1)
+    bits = buf.view(np.int64)
     for k in slots:
         for r in range(first, end):
             if r < 3:
@@ -128,23 +135,33 @@ def _add_slot_terms(M, V, W, L, slots, first, end, out):
                 x = M[k]
             if not math.isfinite(x):
                 return False
-            _add_term(x, out, r - first)
+            _add_term(x, out, r - first, buf, bits)
     return True
 
 
 @inline
-def _add_term(x, out, r):
+def _add_term(x, out, r, buf, bits):
     """x (finite) added into the limbs out[r] (integer additions: the order changes no limb's
-    value). A finite x is +-M 2^(e - 53) with M < 2^53, exactly; M 2^shift = lo 2^shift +
-    hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part fits an int64 and is split
-    at the limb boundary."""
+    value). A finite x is +-M 2^(b - 1075) exactly, read from its bits (buf: a (1,) float64
+    scratch, bits its int64 view; no libm call): M the 52 fraction bits with the implicit
+    leading 1 of a normal number, b its biased exponent (1 for a subnormal's). E = b - 1075 +
+    OFFSET >= 52, so the limb and the shift are the shifts of a non-negative integer.
+    M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
+    fits an int64 and is split at the limb boundary, so each limb takes the bits of |x| in
+    its range, whatever the representation of x."""
     if x != 0.0:
-        m, e = math.frexp(abs(x))
-        M = np.int64(math.ldexp(m, 53))  # x = +-M 2^(e - 53), M < 2^53, exactly
-        E = e - 53 + OFFSET
-        limb = E // LIMB_BITS
-        shift = E % LIMB_BITS
-        sign = np.int64(-1) if x < 0.0 else np.int64(1)
+        buf[0] = x
+        b = bits[0]
+        biased = (b >> 52) & 0x7ff
+        M = b & _FRACTION
+        if biased == 0:  # a subnormal: no implicit bit, the smallest exponent
+            biased = 1
+        else:
+            M |= np.int64(1) << 52
+        E = biased - 1075 + OFFSET
+        limb = E >> _LIMB_SHIFT
+        shift = E & (LIMB_BITS - 1)
+        sign = np.int64(-1) if b < 0 else np.int64(1)
         lo = (M & _MASK) << shift
         hi = (M >> LIMB_BITS) << shift
         out[r, limb] += sign * (lo & _MASK)

@@ -90,6 +90,9 @@ def compare(r, got, contacts, res):
     if d.impacted and ke - 0.5 * np.dot(P, P) / mass != r.ke:
         bad.append("the kinetic energy as printed (bodies' terms of the last step with impacts)")
     bad += differences(d.rank, r.tables)
+    size = r.tables.size
+    if not np.array_equal(d.body_sizes(), np.sort(size[size >= 2])):
+        bad.append("the bodies' count by size")
     if bad:
         step = r.fix.lmp.extract_global("ntimestep")
         raise RuntimeError(f"decomposed check at step {step}: the rank's tables differ from "

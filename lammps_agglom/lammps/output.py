@@ -29,7 +29,7 @@ def observables(run, step):
         return cache
     if run.tables is not None:
         Q_a, Q_b, n_agg = aggregate_fractions(sizes=t.size)  # the engine keeps the sizes
-    else:  # the decomposed run: every rank holds every body's size
+    else:  # the decomposed run: every rank counts the bodies by size
         Q_a, Q_b, n_agg = aggregate_fractions(bodies=run.decomposed.body_sizes(),
                                               n_s=run.scene.N_s)
     c = t.count

@@ -37,16 +37,13 @@ def test_island_labels_number_islands_by_their_first_pair():
 
 
 def test_every_rank_names_the_same_resolvers_and_sizes():
-    """Islands from the pairs, their aggregates' slots and the finders: each island's resolver
-    is the finder of its first pair; its spheres are its aggregates' sizes (read from the
-    rank's body records; a free sphere the rank holds no row of counts one)."""
-    t = state.free_spheres(np.arange(8.0)[:, None] * np.ones(3), np.full(8, 0.5),
-                           np.zeros((8, 3)), None, 2500.0, np.full(3, 100.0), 4)
-    rank = rk.RankTables.from_rows(np.arange(8), t)
-    t.size[2] = 3  # a body of three at slot 2 (only its size is read here)
+    """Islands from the pairs, their aggregates' slots and sizes (as the gathered pairs carry
+    them from their finders) and the finders: each island's resolver is the finder of its
+    first pair; its spheres are its aggregates' sizes, each aggregate counted once."""
     contacts = np.array([[0, 1], [2, 6], [3, 4], [6, 7]])
     aggs = np.array([[0, 1], [2, 2], [3, 4], [2, 7]])  # sphere 6 is a member of slot 2
-    isl = Islands(rank, contacts, aggs, np.array([1, 0, 1, 1]))
+    sizes = np.array([[1, 1], [3, 3], [1, 1], [3, 1]])  # a body of three at slot 2
+    isl = Islands(contacts, aggs, sizes, np.array([1, 0, 1, 1]))
     assert isl.nodes.tolist() == [0, 1, 2, 3, 4, 7]
     assert isl.of_pair.tolist() == [0, 1, 2, 1] and isl.resolver.tolist() == [1, 0, 1]
     assert isl.spheres.tolist() == [2, 4, 2] and isl.pairs.tolist() == [1, 2, 1]
@@ -81,7 +78,7 @@ def test_an_island_is_resolved_at_home_only_where_its_resolver_holds_it_whole_in
     contacts = np.array([[0, 1], [2, 7]])  # two islands: free spheres 0 and 1, body 2 and 7
     aggs = np.array([[0, 1], [2, 7]])
     found = np.array([0, 1 if case == "another resolver" else 0])
-    isl = Islands(rank, contacts, aggs, found)
+    isl = Islands(contacts, aggs, rank.tables.size[rk.as_rows(aggs, rank.rows)], found)
     local, spheres = local_islands(rank, mine, isl, 0, 2 if case == "too big" else 64)
     want = [True, case == "all"]
     assert local.tolist() == want

@@ -1,5 +1,6 @@
-"""A rank's tables in the decomposed engine (engine/ranks.py; issue 19, stage 1): the rows of
-its own and ghost spheres and of every body's id sphere. Free flight and the touching test on
+"""A rank's tables in the decomposed engine (engine/ranks.py; issue 19): the rows of its own
+and ghost spheres and the id spheres of their bodies (a body's record only on the ranks that
+hold a member). Free flight and the touching test on
 them give the replicated tables' values, bit for bit; a step's working set filled from them
 (fill_from_ranks) is gather's from the replicated tables, and its rows written back
 (RankTables.write) leave each rank's tables as the replicated resolution leaves the
@@ -54,8 +55,9 @@ def rank_tables(t, pairs, owner):
 
 
 def assert_rank_is_replicated(rank, t, where):
-    """Every row the rank holds as the replicated tables hold that sphere and slot, and every
-    body's record (engine/decomposed.py differences, which the run's check uses too)."""
+    """Every row the rank holds as the replicated tables hold that sphere and slot, and the
+    record of every body it holds a member of (engine/decomposed.py differences, which the
+    run's check uses too)."""
     bad = differences(rank, t)
     assert not bad, (where, bad)
 
@@ -73,7 +75,7 @@ def test_flight_and_touching_on_a_ranks_tables_are_the_replicated_ones():
     work = entry.Work(t, p)
     work.reserve(len(cand))
     near = np.zeros_like(cand)
-    crossing = held_in_part = 0
+    crossing = held_in_part = elsewhere = 0
     for _ in range(NSTEPS):
         owner = owners(t)
         pairs, _ = step_pairs(t, cand, near)
@@ -90,7 +92,10 @@ def test_flight_and_touching_on_a_ranks_tables_are_the_replicated_ones():
             assert np.array_equal(w.pos[:n], t.pos[rows])
             bodies = np.flatnonzero(w.size[:n] >= 2)
             slots = rows[bodies]
-            assert set(slots) == set(np.flatnonzero(t.size >= 2))  # every body, replicated
+            # the bodies it holds a member of, and no other
+            a = t.agg[rows]
+            assert set(slots) == set(a[t.size[a] >= 2])
+            elsewhere += int(np.count_nonzero(t.size >= 2)) - len(slots)
             for f in RECORD:
                 assert np.array_equal(getattr(w, f)[bodies], getattr(t, f)[slots]), f
             for f in FRAME:
@@ -105,6 +110,7 @@ def test_flight_and_touching_on_a_ranks_tables_are_the_replicated_ones():
         assert np.array_equal(entry.merged_pairs(found, len(t.rad)), want)
         entry.resolve(t, want.copy(), work, p)  # the replicated step goes on
     assert crossing > 0 and held_in_part > 0  # pairs and bodies spanned the ranks
+    assert elsewhere > 0  # and ranks held no record of bodies whose members were elsewhere
     assert t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
 
 
@@ -132,7 +138,8 @@ def test_the_set_filled_from_the_ranks_is_gathers(whole_up_to):
     (its head encoded, its members elsewhere)."""
     steps = held_in_part = 0
     for _, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(whole_up_to):
-        picks = [rk.own_members(rank, mine, contacts, t.agg[contacts], whole_up_to,
+        aggs = t.agg[contacts]
+        picks = [rk.own_members(rank, mine, contacts, aggs, t.size[aggs], whole_up_to,
                                 np.zeros(0, dtype=np.int64)) for rank, mine in zip(ranks, owned)]
         assert np.array_equal(np.sort(np.concatenate([s for s, _ in picks])), spheres)
         assert all(np.array_equal(held, partial) for _, held in picks)
@@ -167,7 +174,8 @@ def resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks, owned):
 
 def test_the_sets_rows_written_back_leave_each_rank_as_the_replicated_resolution():
     """Every body held whole (a retry would gather again: WorkingSet). A body the set makes
-    whose id sphere a rank does not hold is taken by the rank, whole from the set."""
+    or names anew (a split, a merge's id) whose id row a rank lacks and a member of which it
+    holds is taken by the rank, whole from the set."""
     taken = impacts = 0
     for step, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(10 ** 9):
         done, took = resolve_through_ranks(t, p, work, contacts, spheres, partial, ranks, owned)
@@ -180,21 +188,29 @@ def test_the_sets_rows_written_back_leave_each_rank_as_the_replicated_resolution
 
 
 def aggs_of(ranks, owner, contacts):
-    """The aggregates (slots) of the touching pairs' spheres, each read on the rank that owns
-    the sphere (what the gathered pairs are to carry)."""
-    out = np.empty_like(contacts)
+    """The aggregates (slots) of the touching pairs' spheres and their sizes, each read on the
+    rank that owns the sphere (what the gathered pairs are to carry)."""
+    out, size = np.empty_like(contacts), np.empty_like(contacts)
     for r, rank in enumerate(ranks):
         at = owner[contacts] == r
-        out[at] = rk.as_tags(rank.tables.agg[rk.as_rows(contacts[at], rank.rows)], rank.rows)
-    return out
+        a = rank.tables.agg[rk.as_rows(contacts[at], rank.rows)]
+        out[at], size[at] = rk.as_tags(a, rank.rows), rank.tables.size[a]
+    return out, size
+
+
+def members(t):
+    """The spheres in bodies of the replicated tables t (count_free_rotations' members)."""
+    return int(t.size[t.size >= 2].sum())
 
 
 def test_a_rank_kept_to_few_spheres_has_a_frame_for_every_body():
-    """A rank's rows are its own and ghost spheres and every body's id row: kept to a few
-    spheres (RankTables.keep), they are mostly bodies' id rows, each with a frame, more than
-    the default frame pool of tables of that many rows (half of them) holds. Its tables are
-    then still the replicated ones, every frame in the pool (an overrun pool was a write past
-    the arrays' ends in the compiled copies)."""
+    """Kept to a few spheres and many bodies' id spheres (RankTables.keep), a rank's rows are
+    mostly bodies' id rows, each with a frame, more than the default frame pool of tables of
+    that many rows (half of them) holds. Its tables are then still the replicated ones, every
+    frame in the pool (an overrun pool was a write past the arrays' ends in the compiled
+    copies). Kept to a few spheres alone, it drops the records of the bodies they are no
+    member of, their frames given back to the pool; a ghost taken later (take) brings its
+    body's id row."""
     t, p, cand, dt = busy_tables(Qh=6.0)
     work = entry.Work(t, p)
     near = np.zeros_like(cand)
@@ -202,14 +218,31 @@ def test_a_rank_kept_to_few_spheres_has_a_frame_for_every_body():
         _, contacts = step_pairs(t, cand, near)
         advance(t, dt)
         entry.resolve(t, contacts, work, p)
-    bodies = int(np.count_nonzero(t.size >= 2))
-    rank = rk.RankTables(t, np.arange(40))
-    assert rank.keep(np.arange(2)) > 0
-    assert len(rank) == len(np.union1d(np.arange(2), np.flatnonzero(t.size >= 2)))
+    ids = np.flatnonzero(t.size >= 2)
+    bodies = len(ids)
+    rank = rk.RankTables(t, np.union1d(np.arange(40), ids))
+    assert rank.keep(np.union1d(np.arange(2), ids)) > 0
+    assert len(rank) == len(np.union1d(np.arange(2), ids))
     assert bodies > len(rank.tables.rad) // 2 + 1  # what the default pool would hold
     assert int(rank.tables.frames[0]) - int(rank.tables.frames[1]) == bodies
     assert int(rank.tables.frames[0]) <= len(rank.tables.Q)
     assert_rank_is_replicated(rank, t, "kept")
+    # kept to two spheres: only their bodies' records stay, the others' frames free
+    few = np.arange(2)
+    rank.keep(few)
+    held = np.union1d(few, t.agg[few])
+    assert rank.rows.tolist() == held.tolist()
+    in_use = int(np.count_nonzero(t.size[held] >= 2))
+    assert int(rank.tables.frames[0]) - int(rank.tables.frames[1]) == in_use < bodies
+    assert_rank_is_replicated(rank, t, "kept to two")
+    # a member of a body whose record it dropped, taken from a rank that holds it
+    src = rk.RankTables(t, np.arange(len(t.rad)))
+    member = np.flatnonzero((t.size[t.agg] >= 2) & (t.agg != np.arange(len(t.rad)))
+                            & ~np.isin(t.agg, held))[0]
+    assert rank.take([member], src) == 2
+    assert len(rank.lacking_records()) == 0
+    assert int(rank.tables.frames[0]) - int(rank.tables.frames[1]) == in_use + 1
+    assert_rank_is_replicated(rank, t, "a member taken")
 
 
 @pytest.mark.parametrize("whole_up_to", [10 ** 9, 1])
@@ -241,11 +274,11 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
                 other = mine[r][owner[mine[r][:, 1]] == o, 1]
                 ghosts += rank.take(other, ranks[o]) if o != r else 0
             if rebuild:
-                assert set(rank.rows) == set(need) | set(np.flatnonzero(t.size >= 2))
+                assert set(rank.rows) == set(need) | set(t.agg[need])
         want_moved = advance(t, dt)
         assert max(advance(rank.tables, dt) for rank in ranks) == want_moved
         for rank in ranks:  # the skip's count as the replicated flight's
-            rk.count_free_rotations(rank.tables, len(t.rad))
+            rk.count_free_rotations(rank.tables, len(t.rad), members(t))
         found = []
         for rank, pr in zip(ranks, mine):
             local = rk.as_rows(pr, rank.rows)
@@ -256,11 +289,12 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
         contacts = out[:touching(t, pairs, out)].copy()
         assert np.array_equal(entry.merged_pairs(found, len(t.rad)), contacts)
         if len(contacts):
-            aggs = aggs_of(ranks, owner, contacts)
+            aggs, sizes = aggs_of(ranks, owner, contacts)
             assert np.array_equal(aggs, t.agg[contacts])
+            assert np.array_equal(sizes, t.size[aggs])
             owned = [owner[rank.rows] == r for r, rank in enumerate(ranks)]
-            got, n, took, _ = rk.resolve_on_ranks(ranks, owned, contacts, aggs, rank_work, p,
-                                               whole_up_to)
+            got, n, took, _ = rk.resolve_on_ranks(ranks, owned, contacts, aggs, sizes,
+                                                  rank_work, p, whole_up_to)
             want = entry.resolve(t, contacts, work, p)
             assert (got.code, got.impacts) == (want.code, want.impacts)
             impacts += want.impacts
@@ -339,6 +373,7 @@ work, rank_work = entry.Work(t, p), entry.Work(t, p)
 near = np.zeros_like(cand)
 owner = T.owners(t)
 rank = rk.RankTables(t, np.flatnonzero(owner == r))
+bodies = np.bincount(t.size[t.size >= 2], minlength=len(t.rad) + 1)
 steps = tries = sent = ghosts = impacts = 0
 for step in range(T.NSTEPS):
     pairs, _ = T.step_pairs(t, cand, near)
@@ -346,37 +381,47 @@ for step in range(T.NSTEPS):
     need = np.union1d(np.flatnonzero(owner == r), mine[:, 1])
     if step % T.REBUILD == T.REBUILD - 1:
         rank.keep(need)
-    lacking = need[rk.as_rows(need, rank.rows) < 0]
-    asked = comm.alltoall([lacking[owner[lacking] == o] for o in range(comm.size)])
-    packs = comm.alltoall([rk.pack_rows(rank, tags) for tags in asked])
-    ghosts += rank.take_packed([pk for pk in packs if len(pk[0])])
+    # the ghosts this rank lacks, then the id rows it lacks of their bodies, from their owners
+    for lacking in (need[rk.as_rows(need, rank.rows) < 0], None):
+        if lacking is None:
+            lacking = rank.lacking_records()
+        asked = comm.alltoall([lacking[owner[lacking] == o] for o in range(comm.size)])
+        packs = comm.alltoall([rk.pack_rows(rank, tags) for tags in asked])
+        ghosts += rank.take_packed([pk for pk in packs if len(pk[0])])
+    assert len(rank.lacking_records()) == 0
     assert comm.allreduce(advance(rank.tables, dt), op=MPI.MAX) == advance(t, dt)
-    rk.count_free_rotations(rank.tables, len(t.rad))
+    rk.count_free_rotations(rank.tables, len(t.rad), T.members(t))
     local = rk.as_rows(mine, rank.rows)
     out = np.zeros_like(local)
     found = rank.rows[out[:touching(rank.tables, local, out)]]
     ends = found.ravel()
-    aggs_here = rk.as_tags(rank.tables.agg[rk.as_rows(ends, rank.rows)], rank.rows)
-    got = comm.allgather((found, np.column_stack([ends, aggs_here])))
+    a = rank.tables.agg[rk.as_rows(ends, rank.rows)]
+    got = comm.allgather((found, np.column_stack([ends, rk.as_tags(a, rank.rows),
+                                                  rank.tables.size[a]])))
     contacts = entry.merged_pairs([f for f, _ in got], len(t.rad))
     out = np.zeros_like(pairs)
     assert np.array_equal(contacts, out[:touching(t, pairs, out)]), step
     if len(contacts):
         known = np.vstack([a for _, a in got])
-        aggs = known[rk.as_rows(contacts, known[:, 0]), 1]
+        k = rk.as_rows(contacts, known[:, 0])
+        aggs, sizes = known[k, 1], known[k, 2]
         mine_rows = owner[rank.rows] == r
         if divided:
             found = rank_islands.resolvers(contacts, [f for f, _ in got], len(t.rad))
-            res, n, took, b, _, fig = rank_islands.resolve_by_islands(
-                rank, mine_rows, contacts, aggs, found, rank_work, p, whole_up_to, comm,
+            res, n, took, b, _, changed, fig = rank_islands.resolve_by_islands(
+                rank, mine_rows, contacts, aggs, sizes, found, rank_work, p, whole_up_to, comm,
                 pack_alltoall(comm), pack_gather(comm))
             islands, crossing = islands + fig.islands, crossing + fig.crossing
             at_home += fig.at_home
+            np.add.at(bodies, np.abs(changed), np.sign(changed))
         else:
-            res, n, took, b = rk.resolve_on_ranks([rank], [mine_rows], contacts, aggs,
+            res, n, took, b = rk.resolve_on_ranks([rank], [mine_rows], contacts, aggs, sizes,
                                                   rank_work, p, whole_up_to, pack_gather(comm))
         want = entry.resolve(t, contacts, work, p)
         assert (res.code, res.impacts) == (want.code, want.impacts), step
+        if divided:  # the bodies changed, told by every resolver: the scene's by size
+            by_size = np.bincount(t.size[t.size >= 2], minlength=len(t.rad) + 1)
+            assert np.array_equal(bodies, by_size), step
         steps, tries, sent, impacts = steps + 1, tries + n, sent + b, impacts + want.impacts
     T.assert_rank_is_replicated(rank, t, (step, r))
     # the step's totals: each rank's own live slots summed exactly, the sums added over ranks
@@ -407,8 +452,9 @@ def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to, mode, 
     totals (engine/totals.py) added over the processes are those of the replicated tables.
     whole_up_to 1: the retries are collective rounds that every process takes together. mode
     "set": every process resolves the step's whole set; "islands": each island by its
-    resolver (rank_islands), some of them crossing ranks. nranks RANKS + 1: one process owns
-    no sphere (owners' slabs are RANKS), so that its rows are only the bodies' id rows."""
+    resolver (rank_islands), some of them crossing ranks, and the bodies they changed counted
+    by size on every process as in the replicated tables. nranks RANKS + 1: one process owns
+    no sphere (owners' slabs are RANKS), so that it holds no row."""
     tests = Path(__file__).resolve().parents[1]
     cmd = launch.mpirun([sys.executable, "-c", MPI_CARRIED, tests, whole_up_to, mode], nranks)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=launch.env(),
