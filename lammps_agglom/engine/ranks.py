@@ -434,14 +434,7 @@ class RankTables:
         t = self.tables
         need = int(t.frames[0]) - int(t.frames[1]) + frames
         if need > len(t.Q):
-            pool = _roomy(need)
-            grown = {}
-            for f in POOL_FIELDS:
-                a = getattr(t, f)
-                g = np.zeros((pool,) + a.shape[1:], dtype=a.dtype)
-                g[:len(a)] = a
-                grown[f] = g
-            self.tables = t._replace(**grown)
+            self.tables = _grown(t, len(t.rad), _roomy(need))
 
     def _append(self, tags, frames):
         """Rows for the spheres `tags` after the last, the tables grown to hold them and
@@ -545,15 +538,22 @@ def body_change(t, size):
 def _grown(t, cap, pool):
     """Tables of `cap` rows and `pool` frame pool rows holding t's rows and frame pool rows
     unchanged; the rows past t's a free sphere at rest (size 0), as gather leaves unused
-    rows."""
-    g = empty_tables(cap, t.bonds.shape[1], t.box, t.mass_unit[0], pool=pool)
+    rows. A group whose size stays (the rows', the pool's) keeps t's arrays, not copied: a
+    pool grown alone copies no row."""
     n, had = len(t.rad), len(t.Q)
-    for f in ROW_FIELDS:
-        getattr(g, f)[:n] = getattr(t, f)
-    for f in POOL_FIELDS:
-        getattr(g, f)[:had] = getattr(t, f)
+    rows, rooms = cap != n, pool != had
+    g = empty_tables(cap if rows else 0, t.bonds.shape[1], t.box, t.mass_unit[0],
+                     pool=pool if rooms else 0)
+    kept = {}
+    for fields, grows, size in ((ROW_FIELDS, rows, n), (POOL_FIELDS, rooms, had)):
+        for f in fields:
+            if grows:
+                getattr(g, f)[:size] = getattr(t, f)
+            else:
+                kept[f] = getattr(t, f)
     for f in WHOLE_FIELDS:
         getattr(g, f)[...] = getattr(t, f)
+    g = g._replace(**kept)
     g.size[n:] = 0
     return g
 

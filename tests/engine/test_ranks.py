@@ -309,6 +309,31 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
     assert sum(len(rank) for rank in ranks) == sum(first) + ghosts + bodies - dropped
 
 
+def test_tables_grow_by_the_group_that_lacks_room():
+    """RankTables.frame_room grows the frame pool alone (the rows' arrays kept, not copied)
+    and _append the rows (the pool's kept where it has room): in both the rows and the
+    frames are the replicated tables' still."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    for _ in range(NSTEPS // 2):
+        _, contacts = step_pairs(t, cand, near)
+        advance(t, dt)
+        entry.resolve(t, contacts, work, p)
+    rank = rk.RankTables(t, np.arange(60))
+    before = rank.tables
+    pool = len(before.Q)
+    rank.frame_room(pool)
+    grown = rank.tables
+    assert len(grown.Q) > pool and len(grown.rad) == len(before.rad)
+    assert all(getattr(grown, f) is getattr(before, f) for f in rk.ROW_FIELDS)
+    assert_rank_is_replicated(rank, t, "pool grown")
+    more = np.setdiff1d(np.arange(len(t.rad)), rank.rows)[:len(grown.rad)]
+    rank.take(more, rk.RankTables(t, np.arange(len(t.rad))))
+    assert len(rank.tables.rad) > len(grown.rad)
+    assert_rank_is_replicated(rank, t, "rows grown")
+
+
 def test_tags_are_looked_up_among_rows_in_any_order_as_a_sorted_search_gives_them():
     """as_rows (a compiled bisection within one bucket of the sorted rows, row_index) against
     a plain search of the sorted rows: rows in any order or sorted (sorted_index), one row,
