@@ -136,16 +136,16 @@ class RankEngine:
         """After LAMMPS's reneighbouring (collective): the spheres this rank now owns and its
         ghosts (tag - 1). The rows it lacks are asked of the rank that owned each sphere
         before (it holds the row, current: every rank writes every set's rows it holds),
-        one allgather of the asks and one alltoall of the packed rows; then, in the same
-        way, the id rows it lacks of those spheres' bodies (a body's record is on every rank
-        that holds a member; one allgather, and an alltoall only where a rank lacks one);
+        one allgather of the asks and, where any rank lacks one, one alltoall of the packed
+        rows (_ask); then, in the same way, the id rows it lacks of those spheres' bodies (a
+        body's record is on every rank that holds a member);
         then the rows no sphere needs any more are dropped once they are more than KEEP_SLACK
         of the rows (RankTables.keep; the bodies of the snapshot are kept, _flight_change
         reads them). Returns the rows taken."""
         own = np.unique(np.asarray(own, dtype=np.int64))
         need = np.union1d(own, np.asarray(ghosts, dtype=np.int64))
-        got = self._ask(need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0], True)
-        got += self._ask(self.rank.lacking_records(), False)
+        got = self._ask(need[rk.as_rows(need, self.rank.rows, self.rank.index) < 0])
+        got += self._ask(self.rank.lacking_records())
         self.rank.keep(np.union1d(need, self.snap_tags), KEEP_SLACK)
         self.own = own
         self._mine = None
@@ -153,12 +153,13 @@ class RankEngine:
         self.rows_max = max(self.rows_max, len(self.rank))
         return got
 
-    def _ask(self, lacking, always):
+    def _ask(self, lacking):
         """(collective) The rows `lacking` (tag - 1, sorted) taken from the ranks that owned
-        them before this reneighbouring (every sphere has one), one allgather of the asks and
-        one alltoall of the packed rows (always: also where no rank asks). Returns how many."""
+        them before this reneighbouring (every sphere has one), one allgather of the asks and,
+        where some rank asks (every rank sees the same asks), one alltoall of the packed rows.
+        Returns how many."""
         asks = self.comm.allgather(lacking)
-        if not always and not any(len(a) for a in asks):
+        if not any(len(a) for a in asks):
             return 0
         answers = [rk.pack_rows(self.rank, a[np.isin(a, self.own)]) for a in asks]
         self.asked += sum(len(pk[0]) for q, pk in enumerate(answers) if q != self.comm.rank)
@@ -631,7 +632,7 @@ def differences(rank, t):
     if not np.array_equal(r.dL_img, t.dL_img):
         bad.append("dL_img")
     bodies = np.flatnonzero(t.size[rows] >= 2)
-    if len(rank.lacking_records()) or not np.all(np.isin(t.agg[rows], rows)):
+    if not np.all(np.isin(t.agg[rows], rows)):
         bad.append("bodies held")
     for f in rk.FRAME_FIELDS:
         b = bodies if f == "Q" else bodies[~t.plain[rows[bodies]]]

@@ -274,8 +274,8 @@ def _no_head(t):
 def _sum_heads(a, b):
     """Two heads as one, as if one rank had resolved both's islands, a's pairs first: the
     first status not OK, impacts, counter increments, islands and traffic summed, dL_img
-    terms and bodies changed one after the other, the most tries, the exact totals' changes summed (None where
-    either resolved and is None)."""
+    terms and bodies changed one after the other, the most tries, the exact totals' changes
+    summed (None where either resolved and is None)."""
     from . import entry
     if not (a.resolved and b.resolved):
         change = a.change if a.resolved else b.change
@@ -287,7 +287,8 @@ def _sum_heads(a, b):
         terms=np.concatenate([a.terms, b.terms]), crossing=a.crossing + b.crossing,
         at_home=a.at_home + b.at_home, tries=max(a.tries, b.tries),
         resolved=a.resolved or b.resolved, change=change,
-        bodies=np.concatenate([a.bodies, b.bodies]), bytes_sent=a.bytes_sent + b.bytes_sent, messages_sent=a.messages_sent + b.messages_sent)
+        bodies=np.concatenate([a.bodies, b.bodies]), bytes_sent=a.bytes_sent + b.bytes_sent,
+        messages_sent=a.messages_sent + b.messages_sent)
 
 
 def _no_rows(pack):
