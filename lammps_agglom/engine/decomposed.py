@@ -107,11 +107,14 @@ class RankEngine:
         self.printed_gathers = 0  # printed_totals' gathers
         self.set_up = None  # where the first rows came from: start's or start_rows'
         # the islands' figures (rank_islands.StepIslands summed and maxed over the divided
-        # steps; bytes and messages also of the touching pairs' allgather, every step), the
-        # same on every rank
+        # steps), the same on every rank
         self.isl = dict(divided_steps=0, islands=0, crossing=0, at_home=0, largest_spheres=0,
-                        largest_pairs=0, tries_max=0, bytes_max=0, bytes_total=0,
-                        messages_max=0, messages_total=0)
+                        largest_pairs=0, tries_max=0)
+        # the bytes and messages this rank sent the others in a step (the touching pairs'
+        # allgather every step, the islands' collectives): the most of one step and the sum
+        # over the steps, each; over every rank once share_traffic has added them
+        self.traffic = dict(bytes_max=0, bytes_total=0, messages_max=0, messages_total=0)
+        self.traffic_all = None
 
     def start(self, t, own, ghosts):
         """The first rows, from the replicated tables t (transitional: own and ghost spheres,
@@ -367,9 +370,9 @@ class RankEngine:
                                                       rank.tables.size[a]]), int(left_out)))
         contacts = entry.merged_pairs([f for f, _, _ in got], 0)
         self.steps += 1
-        # what each rank sent every other in that allgather (the figures)
-        sent = np.array([(f.nbytes + a.nbytes) * (comm.size - 1) for f, a, _ in got])
-        told = np.array([comm.size - 1 if len(f) else 0 for f, _, _ in got])
+        # what this rank sent every other in that allgather (the figures)
+        sent = (found.nbytes + got[comm.rank][1].nbytes) * (comm.size - 1)
+        told = comm.size - 1 if len(found) else 0
         t = rank.tables
         t.count[NEAR_PAIRS_LEFT_OUT] += sum(n for _, _, n in got)
         if self.limbs is self._unset:
@@ -388,8 +391,7 @@ class RankEngine:
                 res, tries, took, sent_set, change, bodies, fig = resolve_by_islands(
                     rank, mine, contacts, aggs, sizes,
                     resolvers(contacts, [f for f, _, _ in got], self.n_spheres),
-                    self.work, p, self.whole_up_to, comm, self.pack_alltoall,
-                    self.pack_allgather)
+                    self.work, p, self.whole_up_to, comm, self.pack_alltoall)
                 self._count_islands(fig)
                 sent, told = sent + fig.bytes_sent, told + fig.messages_sent
             else:
@@ -445,12 +447,24 @@ class RankEngine:
             f[k] = max(f[k], int(getattr(fig, k)))
 
     def _count_traffic(self, sent, told):
-        """A step's bytes and messages each rank sent to the others ((nranks,) each)."""
-        f = self.isl
-        f["bytes_max"] = max(f["bytes_max"], int(np.max(sent)))
-        f["bytes_total"] += int(np.sum(sent))
-        f["messages_max"] = max(f["messages_max"], int(np.max(told)))
-        f["messages_total"] += int(np.sum(told))
+        """A step's bytes and messages this rank sent to the others."""
+        f = self.traffic
+        f["bytes_max"] = max(f["bytes_max"], int(sent))
+        f["bytes_total"] += int(sent)
+        f["messages_max"] = max(f["messages_max"], int(told))
+        f["messages_total"] += int(told)
+
+    def share_traffic(self):
+        """(collective, at the run's end) Every rank's traffic figures maxed (the most of one
+        step) and added (the totals) over the ranks, for island_figures: two Allreduces."""
+        from mpi4py import MPI
+        f = self.traffic
+        most = np.array([f["bytes_max"], f["messages_max"]], dtype=np.int64)
+        total = np.array([f["bytes_total"], f["messages_total"]], dtype=np.int64)
+        self.comm.Allreduce(MPI.IN_PLACE, most, op=MPI.MAX)
+        self.comm.Allreduce(MPI.IN_PLACE, total, op=MPI.SUM)
+        self.traffic_all = dict(bytes_max=int(most[0]), messages_max=int(most[1]),
+                                bytes_total=int(total[0]), messages_total=int(total[1]))
 
     def _start_totals(self):
         """(collective, the first step) The exact totals of every live slot, each summed by
@@ -587,9 +601,10 @@ class RankEngine:
         in their resolver's own tables without a set (rank_islands.local_islands), the largest
         island's spheres and touching pairs, the most tries of one resolver; the bytes and
         messages a rank sent the others in a step (max over ranks and steps, mean over both;
-        the packed rows of the touching pairs, the sets and the results)."""
-        f = self.isl
-        per = max(1, self.steps * self.comm.size)
+        the packed rows of the touching pairs, the sets and the results, and the tags that
+        name the results' rows: share_traffic's, or this rank's alone before it)."""
+        f = dict(self.isl, **(self.traffic_all or self.traffic))
+        per = max(1, self.steps * (self.comm.size if self.traffic_all else 1))
         return dict(divided_steps=f["divided_steps"], islands=f["islands"],
                     crossing_share=f["crossing"] / f["islands"] if f["islands"] else 0.0,
                     at_home_share=f["at_home"] / f["islands"] if f["islands"] else 0.0,

@@ -27,20 +27,25 @@ A step, for every rank (each arrow one collective):
      counts, then one buffer of words);
   2. each resolver makes one working set of its islands from what it got and resolves their
      pairs in their order (entry.resolve_logged: the rows written logged, each pair's term of
-     Tables.dL_img booked apart), and packs what its events wrote (ranks.logged_rows: the
-     logged spheres' and slots' rows, and the whole rows of the logged bodies) -> one
+     Tables.dL_img booked apart), and keeps what its events wrote (ranks.logged: the logged
+     spheres' and slots' rows, and the whole rows of the bodies a rank may lack) -> one
      allgather of each rank's ask (the slot a try needed whole: a body held in part that an
      event must walk) or, where it asks nothing, its head: status, impacts, counter
      increments, dL_img terms (with their pairs' places in the step's order), the change of
-     the exact totals, and its figures. A resolver that asked makes its set again with the
+     the exact totals, the bodies changed, and the tags of the rows it logged, its sets' and
+     its islands' at home (Logged.told). A resolver that asked makes its set again with the
      body whole, and steps 1-2 repeat for the resolvers that asked: the ranks send only the
      rows those sets lack (a stopped try writes nothing), and the set is made from every
      try's;
-  3. when none asks: every resolver's packed rows, its sets' and its islands' at home ->
-     one allgather (`allgather`: the row counts, then one buffer of words).
-Every rank then writes the rows it holds (RankTables.write_packed), adds the counter
-increments, and adds every term to Tables.dL_img in the order of the pairs: the state of one
-rank resolving every pair, bit for bit, on every row a rank holds.
+  3. when none asks: each rank names, of every other resolver's rows told, those it takes
+     (RankTables.wanted: the rows it holds, and the records it lacks of bodies a sphere it
+     holds joined) -> an alltoallv; each resolver packs for each rank those rows alone
+     (Logged.packed) -> an alltoallv (both skipped where no rank logged a row).
+Every rank then writes the rows it took, and a resolver those of its set that it holds
+(RankTables.write_packed), adds the counter increments, and adds every term to Tables.dL_img
+in the order of the pairs: the state of one rank resolving every pair, bit for bit, on every
+row a rank holds. A row goes only to the ranks that hold it (or, a body's record, that hold a
+member of it), and every rank reads only the tags of the others' logged rows.
 
 Only the kernels entry.divides admits are divided (the literal rules and the readings but
 contacts prestep; not the energy check or the bookkeeping audit); the others resolve the whole
@@ -53,7 +58,7 @@ import numpy as np
 
 from . import totals as exact
 from .islands import island_labels
-from .ranks import (as_rows, as_tags, body_change, empty_logged, logged_rows, own_members,
+from .ranks import (as_rows, as_tags, body_change, logged, nothing_logged, own_members,
                     owned_members, pack_rows, packed_bytes, set_from_packed)
 from .working import bonds_in_tag_order
 
@@ -103,17 +108,16 @@ class Islands:
 
 
 def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_up_to, comm,
-                       exchange, allgather):
+                       exchange):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
     their spheres' aggregates, slots, and sizes theirs; found: resolvers') resolved island by
-    island, each by
-    its resolver (in its own tables where local_islands admits the island, else through a
-    set), and written into this rank's tables `rank` (the module's docstring; mine:
-    the bool over its rows of the spheres it owns; work: the run's entry.Work, whose kind
-    entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
-    (lammps/lib.py pack_alltoall), allgather: their allgatherv (pack_gather). Collective:
-    a try is the alltoallv's two calls (row counts, words) and one allgather (asks or
-    heads); then the results' allgatherv's two calls.
+    island, each by its resolver (in its own tables where local_islands admits the island,
+    else through a set), and written into this rank's tables `rank` (the module's docstring;
+    mine: the bool over its rows of the spheres it owns; work: the run's entry.Work, whose
+    kind entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
+    (lammps/lib.py pack_alltoall). Collective: a try is the alltoallv's two calls (row
+    counts, words) and one allgather (asks or heads); then the results' two alltoallvs (the
+    rows each rank takes, the rows), two calls each.
     Returns (the step's StepResult, its totals aside: the first status code not OK in rank
     order, or OK, and the impacts of all; tries, the largest number of any resolver; rows
     this rank took; bytes it packed over the tries; the change of the exact totals of the
@@ -131,13 +135,13 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
     # sets, so none sends any): resolved once, before the first try's sets
     local_isl, local_rows = local_islands(rank, mine, isl, me, whole_up_to)
     at_home = local_isl[isl.of_pair]
-    home, home_share = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts,
-                                        work, p, int(np.count_nonzero(local_isl)))
+    home, home_rows = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts,
+                                       work, p, int(np.count_nonzero(local_isl)))
     mine_pairs = np.flatnonzero((of_pair == me) & ~at_home)
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = exchanged = messages = 0
-    result = share = head = None
+    result = done = head = None
     selected = np.zeros(0, dtype=np.int64)  # the spheres this rank sent in the step's tries
     kept = [[] for _ in range(nranks)]  # the packs this rank got, by source, over the tries
     while True:
@@ -168,27 +172,30 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
             held = partial[isl.resolver_of_slots(partial) == me]
             result = None if len(mine_pairs) == 0 else _resolve_set(
                 kept, held, contacts[mine_pairs], rank, work, p, me, isl)
-            share = head = None  # this try's results replace the last one's
+            done = head = None  # this try's results replace the last one's
             if result is not None and result.code == ERR_NEED_BODY:
                 slot = result.spheres[result.w.changes[NEED] - 1]
                 if slot in whole or slot not in held:  # as resolve_on_ranks: no endless retry
                     raise RuntimeError(f"rank_islands: a try needed slot {slot} whole, which "
                                        "it held whole already")
                 need = int(slot)
-        if need < 0 and share is None:
-            share, head = _results(rank.tables, result, mine_pairs)
-            share, head = share + home_share, _sum_heads(head, home)
+        if need < 0 and done is None:
+            done, head = _results(rank.tables, result, mine_pairs)
+            head = _sum_heads(head, home)._replace(tries=tries)
         # the asks and the results' heads in one collective: when no resolver asks, every
         # rank's head is its last try's
-        told = comm.allgather((need, None if need >= 0 else head._replace(
-            tries=tries, bytes_sent=exchanged + packed_bytes(share) * (nranks - 1),
-            messages_sent=messages + (nranks - 1 if sum(len(pk[0]) for pk in share) else 0))))
+        told = comm.allgather((need, None if need >= 0 else head))
         asks = np.array([n for n, _ in told], dtype=np.int64)
         if np.all(asks < 0):
             break
         whole = np.union1d(whole, asks[asks >= 0])
         pending = np.flatnonzero(asks >= 0)
-    return _share(rank, isl, share, [h for _, h in told], sent, allgather, me)
+    # what this rank told the others of its rows in the heads (their tags)
+    said = sum(a.nbytes for a in head.told)
+    exchanged += said * (nranks - 1)
+    messages += nranks - 1 if said else 0
+    return _share(rank, isl, done, home_rows, [h for _, h in told], sent, exchange, me,
+                  exchanged, messages)
 
 
 def local_islands(rank, mine, isl, me, whole_up_to):
@@ -233,12 +240,12 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
     do, bit for bit, without the set (no row is copied but the logged ones, packed for the
     other ranks). The tables' counters are left as they were (the caller adds every rank's
     increments alike). Returns (their _Head: none crossing, `islands` at home, no tries; their
-    logged rows, logged_rows' packs)."""
+    logged rows, ranks.Logged, packed later for the ranks that hold them: _share)."""
     from . import entry
     from .tables import clear_log
     t = rank.tables
     if len(at) == 0:
-        return _no_head(t), empty_logged(t)
+        return _no_head(t), nothing_logged(t)
     # room in the frame pool for every body the islands may make: they hold at most half
     # as many bodies as spheres (one more for a frame taken before another is given back)
     rank.frame_room(len(spheres) // 2 + 1)
@@ -253,28 +260,29 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
                                             rank.work, p)
     after = exact.partial_totals(t, spheres[t.size[spheres] > 0])
     bonds_in_tag_order(t, rank.rows, t.sphere_log[:int(t.changes[0])])
-    share = logged_rows(t, rank.rows, agg)
+    rows = logged(t, rank.rows, agg)
     bodies = body_change(t, size)
     counts = t.count - count0
     t.count[:] = count0
     clear_log(t)
     terms = np.flatnonzero(np.any(dlog != 0.0, axis=1))
     return _Head(int(code), int(nimp), counts, at[terms], dlog[terms], 0, islands, 0, True,
-                 None if before is None or after is None else after - before, bodies, 0,
-                 0), share
+                 None if before is None or after is None else after - before, bodies,
+                 rows.told()), rows
 
 
 def _no_head(t):
     """The _Head of a rank that resolved nothing (tables like t)."""
     from . import entry
-    return _Head(entry.OK, 0, np.zeros_like(t.count), np.zeros(0, dtype=np.int64),
-                 np.zeros((0, 3)), 0, 0, 0, False, None, np.zeros(0, dtype=np.int64), 0, 0)
+    e = np.zeros(0, dtype=np.int64)
+    return _Head(entry.OK, 0, np.zeros_like(t.count), e, np.zeros((0, 3)), 0, 0, 0, False,
+                 None, e, (np.zeros((0, 2), dtype=np.int64), e, e))
 
 
 def _sum_heads(a, b):
     """Two heads as one, as if one rank had resolved both's islands, a's pairs first: the
-    first status not OK, impacts, counter increments, islands and traffic summed, dL_img
-    terms and bodies changed one after the other, the most tries, the exact totals' changes
+    first status not OK, impacts, counter increments and islands summed, dL_img terms, bodies
+    changed and rows told of one after the other, the most tries, the exact totals' changes
     summed (None where either resolved and is None)."""
     from . import entry
     if not (a.resolved and b.resolved):
@@ -287,8 +295,8 @@ def _sum_heads(a, b):
         terms=np.concatenate([a.terms, b.terms]), crossing=a.crossing + b.crossing,
         at_home=a.at_home + b.at_home, tries=max(a.tries, b.tries),
         resolved=a.resolved or b.resolved, change=change,
-        bodies=np.concatenate([a.bodies, b.bodies]), bytes_sent=a.bytes_sent + b.bytes_sent,
-        messages_sent=a.messages_sent + b.messages_sent)
+        bodies=np.concatenate([a.bodies, b.bodies]),
+        told=tuple(np.concatenate([x, y]) for x, y in zip(a.told, b.told)))
 
 
 def _no_rows(pack):
@@ -304,9 +312,10 @@ class StepIslands(NamedTuple):
     largest_spheres: int    # spheres of the largest island (its aggregates' at the start)
     largest_pairs: int      # touching pairs of the island with the most
     tries_max: int          # the most tries of any resolver
-    bytes_sent: np.ndarray     # (nranks,) bytes each rank sent to other ranks: packed rows
-                               # of the sets and of the results (each to every other rank)
-    messages_sent: np.ndarray  # (nranks,) the non-empty packs of those
+    bytes_sent: int         # bytes this rank sent to other ranks: the packed rows of the sets,
+                            # the tags of its logged rows (to every other rank), the tags it
+                            # takes (to their resolvers) and the rows taken (to the takers)
+    messages_sent: int      # the non-empty arrays' sends of those, one to each rank
 
 
 class _Head(NamedTuple):
@@ -322,8 +331,7 @@ class _Head(NamedTuple):
     resolved: bool         # it resolved islands (change is then its set's)
     change: object         # the exact totals' change (limbs), None where not finite
     bodies: np.ndarray     # the bodies changed (ranks.body_change)
-    bytes_sent: int        # bytes it sent the other ranks in the step (StepIslands)
-    messages_sent: int
+    told: tuple            # its logged rows, what every rank is told of them (Logged.told)
 
 
 class _Resolved:
@@ -368,31 +376,47 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
 
 def _results(t, result, mine_pairs):
     """What a resolver tells every rank of its last try (`result`, None for a rank that
-    resolved nothing; t: its tables as the step found them): logged_rows' packs and _Head,
-    its tries and traffic left for the caller to fill in."""
+    resolved nothing; t: its tables as the step found them): its logged rows (ranks.Logged,
+    packed later for the ranks that hold them) and _Head, its tries left for the caller to
+    fill in."""
     if result is None:
-        return empty_logged(t), _no_head(t)
+        return nothing_logged(t), _no_head(t)
     w, spheres = result.w, result.spheres
     bonds_in_tag_order(w, spheres, w.sphere_log[:int(w.changes[0])])
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
-    return logged_rows(w, spheres, result.agg), _Head(
+    rows = logged(w, spheres, result.agg)
+    return rows, _Head(
         int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-        result.dlog[terms], result.crossing, 0, 0, True, result.change, result.bodies, 0, 0)
+        result.dlog[terms], result.crossing, 0, 0, True, result.change, result.bodies,
+        rows.told())
 
 
-def _share(rank, isl, share, heads, sent, allgather, me):
-    """Step 3 (the module's docstring): every resolver's logged rows (share: this rank's,
-    logged_rows' three packs) to every rank in one collective, and with every rank's head
-    written into this rank's tables."""
+def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages):
+    """Step 3 (the module's docstring): every resolver's logged rows (this rank's: done, its
+    set's, and home, its islands' at home; ranks.Logged) to the ranks that hold them, and
+    with every rank's head written into this rank's tables. Every rank has every head's tags
+    of the rows logged: it names the rows it takes of each resolver (RankTables.wanted) ->
+    one alltoallv; each resolver packs those alone for each rank -> one alltoallv (none where
+    no rank logged a row). exchanged, messages: this rank's bytes and sends so far."""
     from . import entry
-    got = allgather([tuple(a for pk in share for a in pk)])[0]
-    # each rank's share: its sets' logged rows, then its islands' at home (this rank's own
-    # are in its tables already)
-    took = rank.write_packed([(g[0:3], g[3:6], g[6:9]) for g in got]
-                             + [(g[9:12], g[12:15], g[15:18])
-                                for q, g in enumerate(got) if q != me])
-    t = rank.tables  # the write may have grown them
     every = reduce(_sum_heads, heads)
+    took = 0
+    if any(len(a) for a in every.told):
+        none = (np.zeros(0, dtype=np.int64),) * 3
+        wants = [rank.wanted(h.told) if q != me else none for q, h in enumerate(heads)]
+        asked = exchange(wants)
+        exchanged += sum(a.nbytes for q, w in enumerate(wants) if q != me for a in w)
+        messages += sum(1 for q, w in enumerate(wants) if q != me and any(len(a) for a in w))
+        packs = [_joined_logged(done, home, w if q != me else None)
+                 for q, w in enumerate(asked)]
+        # the rows of this rank's own set that it holds: written from the set, not sent
+        mine = done.packed(rank.wanted(done.told()))
+        exchanged += sum(packed_bytes([pk]) for q, pk in enumerate(packs) if q != me)
+        messages += sum(1 for q, pk in enumerate(packs) if q != me and any(len(a) for a in pk))
+        got = exchange(packs)
+        took = rank.write_packed([mine if q == me else (g[0:3], g[3:6], g[6:9])
+                                  for q, g in enumerate(got)])
+    t = rank.tables  # the write may have grown them
     t.count[:] += every.counts
     for q in np.argsort(every.term_at, kind="stable"):  # in the order of the step's pairs
         t.dL_img[:] += every.terms[q]
@@ -400,8 +424,17 @@ def _share(rank, isl, share, heads, sent, allgather, me):
         islands=len(isl.resolver), crossing=every.crossing, at_home=every.at_home,
         largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
         largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=every.tries,
-        bytes_sent=np.array([h.bytes_sent for h in heads], dtype=np.int64),
-        messages_sent=np.array([h.messages_sent for h in heads], dtype=np.int64))
+        bytes_sent=int(exchanged), messages_sent=int(messages))
     res = entry.StepResult(every.code, every.impacts, np.zeros(3), 0.0, 0.0, 0)
     return (res, every.tries, took, sent, every.change if every.resolved else 0, every.bodies,
             figures)
+
+
+def _joined_logged(done, home, want=None):
+    """The rows of a set's and the islands' at home's (ranks.Logged) that `want` names
+    (RankTables.wanted's; None: none) as one pack of nine arrays (logged_rows' three packs,
+    each of both)."""
+    if want is None:
+        want = (np.zeros(0, dtype=np.int64),) * 3
+    return tuple(np.concatenate([x, y]) for a, b in zip(done.packed(want), home.packed(want))
+                 for x, y in zip(a, b))

@@ -36,6 +36,7 @@ only the resolution needs tag order: a working set gets it through the tags
 in it (rank_islands.local_islands).
 """
 import functools
+from typing import NamedTuple
 
 import numpy as np
 from numba import literal_unroll
@@ -351,6 +352,18 @@ class RankTables:
             getattr(self.tables, f)[:] = getattr(w, f)
         return took
 
+    def wanted(self, told):
+        """Of the rows a resolver's events wrote (Logged.told's three arrays, tag - 1), the tags
+        of those this rank takes, as write_packed takes them: the logged spheres and slots it
+        holds a row of, and the bodies whose id row it lacks that a logged sphere it holds
+        joined."""
+        spheres, slots, bodies = told
+        held = as_rows(spheres[:, 0], self.rows, self.index) >= 0
+        lacking = ((as_rows(bodies, self.rows, self.index) < 0)
+                   & np.isin(bodies, spheres[held, 1]))
+        return (spheres[held, 0], slots[as_rows(slots, self.rows, self.index) >= 0],
+                bodies[lacking])
+
     def write_packed(self, shares):
         """What sets' events wrote (logged_rows' triples of packs, one for each set, of
         disjoint sets) written into these tables where they hold the row, indices translated
@@ -464,14 +477,44 @@ class RankTables:
             _recoded(a.reshape(-1), *self.index)
 
 
-def logged_rows(w, spheres, agg=None):
+class Logged(NamedTuple):
+    """What a set's events wrote (w after them, its change log on; spheres: its rows'
+    spheres, tag - 1), chosen as `logged` chooses it and kept unpacked until the ranks
+    that hold its rows have said which they take (rank_islands: a resolver packs for each
+    rank only those): the rows of the logged spheres (ks), of the logged slots (ka) and of
+    the bodies that go whole (kb)."""
+    w: object
+    spheres: np.ndarray
+    ks: np.ndarray
+    ka: np.ndarray
+    kb: np.ndarray
+
+    def told(self):
+        """What the ranks are told of these rows (RankTables.wanted reads it), tag - 1: the
+        logged spheres' tags and their aggregates' now ((k, 2)), the logged slots' tags, the
+        tags of the bodies that go whole."""
+        s = self.spheres
+        return (np.stack([s[self.ks], as_tags(self.w.agg[self.ks], s)], axis=1),
+                s[self.ka], s[self.kb])
+
+    def packed(self, want=None):
+        """logged_rows' three packs, of the rows whose tags `want` names (RankTables.wanted's
+        three arrays: spheres, slots, bodies) or, None, of all."""
+        w, s = self.w, self.spheres
+        ks, ka, kb = self.ks, self.ka, self.kb
+        if want is not None:
+            ks, ka, kb = (k[np.isin(s[k], tags)] for k, tags in zip((ks, ka, kb), want))
+        return (_pack(w, s, ks, s[ks], slots=False), _pack(w, s, ka, s[ka], spheres=False),
+                _pack(w, s, kb, s[kb]))
+
+
+def logged(w, spheres, agg=None):
     """What a working set's events wrote (w after them, its change log on; spheres: the set's,
-    tag - 1), packed for the ranks that hold its rows (RankTables.write_packed), indices as
-    tags: (the logged spheres' per-sphere fields, the logged slots' records and frames, the
-    whole rows of the logged bodies that a rank holding a member of one now may lack). agg:
-    the aggregates of the set's rows before its events; then only the bodies that a logged
-    sphere joined (its aggregate changed to them: a merge's id, a split's new ones) go whole,
-    as a rank that held a member before holds the record; None: every logged body."""
+    tag - 1), as Logged: the logged spheres, the logged slots, and the bodies that go whole,
+    those that a rank holding a member of one now may lack. agg: the aggregates of the set's
+    rows before its events; then only the bodies that a logged sphere joined (its aggregate
+    changed to them: a merge's id, a split's new ones), as a rank that held a member before
+    holds the record; None: every logged body."""
     ks = w.sphere_log[:int(w.changes[0])].astype(np.int64)
     ka = w.slot_log[:int(w.changes[1])].astype(np.int64)
     if agg is None:
@@ -480,15 +523,20 @@ def logged_rows(w, spheres, agg=None):
         now = w.agg[ks].astype(np.int64)
         kb = np.unique(now[now != agg[ks]])
         kb = kb[w.size[kb] >= 2]
-    return (_pack(w, spheres, ks, spheres[ks], slots=False),
-            _pack(w, spheres, ka, spheres[ka], spheres=False),
-            _pack(w, spheres, kb, spheres[kb]))
+    return Logged(w, np.asarray(spheres, dtype=np.int64), ks, ka, kb)
 
 
-def empty_logged(t):
-    """logged_rows' packs with no rows, of tables like t (a rank that resolved no island)."""
+def logged_rows(w, spheres, agg=None):
+    """What a working set's events wrote (logged's rows), packed for the ranks that hold its
+    rows (RankTables.write_packed), indices as tags: (the logged spheres' per-sphere fields,
+    the logged slots' records and frames, the whole rows of the bodies that go whole)."""
+    return logged(w, spheres, agg).packed()
+
+
+def nothing_logged(t):
+    """A Logged of no rows, of tables like t (a rank that resolved no island)."""
     e = np.zeros(0, dtype=np.int64)
-    return (_pack(t, e, e, e, slots=False), _pack(t, e, e, e, spheres=False), _pack(t, e, e, e))
+    return Logged(t, e, e, e, e)
 
 
 def _joined(packs):
@@ -849,7 +897,8 @@ def fill_from_ranks(ranks, owned, spheres, partial, contacts):
 
 __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "resolve_on_ranks",
            "fill_from_ranks", "row_index",
-           "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "empty_logged",
+           "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "logged", "Logged",
+           "nothing_logged",
            "body_change",
            "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

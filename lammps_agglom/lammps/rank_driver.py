@@ -197,7 +197,10 @@ def records(r):
 def final(r):
     """agglom_finish, every rank (collective in a decomposed run): (flight.totals' five values
     on rank 0, None elsewhere; the non-finite values of the live rigid state); None in a
-    replicated run (the summary reads the tables)."""
+    replicated run (the summary reads the tables). Every decomposed engine's traffic figures
+    are shared first (RankEngine.share_traffic: the summary's bytes and messages a rank)."""
+    if r.decomposed is not None:
+        r.decomposed.share_traffic()
     if r.tables is not None:
         return None
     refresh_printed(r)

@@ -187,6 +187,36 @@ def test_the_sets_rows_written_back_leave_each_rank_as_the_replicated_resolution
     assert taken > 0  # new bodies whose id row a rank did not hold
 
 
+def test_each_rank_takes_only_the_logged_rows_it_holds_and_ends_as_the_replicated_one():
+    """What a set's events wrote goes to a rank only where the rank holds the row, or lacks
+    the record of a body that a sphere it holds joined (the decomposed step's results:
+    Logged.told to every rank, RankTables.wanted, Logged.packed): each rank written from
+    those rows alone is the replicated tables, and ranks take fewer rows than were logged."""
+    logged = taken = records = 0
+    for step, t, p, work, contacts, spheres, partial, ranks, owned in busy_steps(10 ** 9):
+        w, local = rk.fill_from_ranks(ranks, owned, spheres, partial, contacts)
+        agg = w.agg.copy()  # the set's aggregates before its events
+        w.changes[LOG_ON] = 1
+        got = entry.resolve(w, local, entry.Work(w, p), p)
+        want = entry.resolve(t, contacts, work, p)
+        assert (got.code, got.impacts) == (want.code, want.impacts)
+        rows = rk.logged(w, spheres, agg)
+        told = rows.told()
+        for rank in ranks:
+            spheres_taken, slots_taken, bodies_taken = take = rank.wanted(told)
+            assert np.all(rk.as_rows(spheres_taken, rank.rows, rank.index) >= 0)
+            assert np.all(rk.as_rows(slots_taken, rank.rows, rank.index) >= 0)
+            assert np.all(rk.as_rows(bodies_taken, rank.rows, rank.index) < 0)
+            logged += len(told[0]) + len(told[1])
+            taken += len(spheres_taken) + len(slots_taken)
+            records += rank.write_packed([rows.packed(take)])
+            for f in ("count", "dL_img", "audit"):
+                getattr(rank.tables, f)[:] = getattr(w, f)
+            assert_rank_is_replicated(rank, t, step)
+    assert t.count[state.ADHESIONS] > 0 and t.count[state.SPLITS] > 0
+    assert 0 < taken < logged and records > 0
+
+
 def aggs_of(ranks, owner, contacts):
     """The aggregates (slots) of the touching pairs' spheres and their sizes, each read on the
     rank that owns the sphere (what the gathered pairs are to carry)."""
@@ -435,7 +465,7 @@ for step in range(T.NSTEPS):
             found = rank_islands.resolvers(contacts, [f for f, _ in got], len(t.rad))
             res, n, took, b, _, changed, fig = rank_islands.resolve_by_islands(
                 rank, mine_rows, contacts, aggs, sizes, found, rank_work, p, whole_up_to, comm,
-                pack_alltoall(comm), pack_gather(comm))
+                pack_alltoall(comm))
             islands, crossing = islands + fig.islands, crossing + fig.crossing
             at_home += fig.at_home
             np.add.at(bodies, np.abs(changed), np.sign(changed))

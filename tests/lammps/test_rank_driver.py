@@ -54,8 +54,9 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
         # most islands need no set: their resolver owns them whole (local_islands)
         assert 0 < isl["at_home_share"] <= 1 - isl["crossing_share"]
         assert isl["largest_pairs"] >= 1 and isl["tries_max"] >= 1
-        # to each other rank: the touching pairs, the sets' rows at each try, the results
-        assert 0 < isl["messages_per_rank_step_max"] <= (2 + isl["tries_max"]) * (np_ - 1)
+        # to each other rank: the touching pairs, the sets' rows at each try, the tags of
+        # its logged rows, the tags of the rows it takes and the rows taken of it
+        assert 0 < isl["messages_per_rank_step_max"] <= (4 + isl["tries_max"]) * (np_ - 1)
     assert 0 < isl["bytes_per_rank_step_mean"] < isl["bytes_per_rank_step_max"]
 
 
