@@ -28,7 +28,7 @@ from .contacts import touching
 from .exchange import fly as fly_and_write
 from .exchange import write_atoms
 from .flight import advance
-from .rank_islands import resolve_by_islands, resolvers
+from .rank_islands import resolve_by_islands, resolvers, share_pairs, whole_limit
 from .tables import NEAR_PAIRS_LEFT_OUT
 from .working import WHOLE_UP_TO
 
@@ -59,7 +59,8 @@ class RankEngine:
                     (printed_totals, from the bodies' kinetic-energy terms of the last step
                     with impacts, each body's kept by the rank that owned it then: snap_tags,
                     snap_ke)
-    Figures (this rank's): steps, resolved (steps with touching pairs), tries, ghosts (rows
+    Figures (this rank's): steps, resolved (steps with touching pairs), tries (of the sets: a
+    step whose islands were each wholly one rank's has none), ghosts (rows
     taken at reneighbourings), new_bodies (id rows taken from sets), rows_max, packed
     (bytes of this rank's packed rows over the tries), packed_max (one step's), asked
     (rows this rank packed for others at reneighbourings), ke_rel_max and mass_rel_max (the
@@ -333,9 +334,11 @@ class RankEngine:
     def step(self, pairs, p, local=False, left_out=0):
         """The step (collective): the bound on the distance moved reduced over the ranks, the
         touching pairs among this rank's candidate `pairs` (tag - 1, rows it holds) found in
-        its tables, every rank's gathered with their spheres' aggregates and merged, and
-        resolved through resolve_on_ranks (every rank resolves the same set) under the packed
-        parameters p (local: the pairs are rows of the rank's tables, rows_of's, and the
+        its tables, those every rank must know gathered with their spheres' aggregates and
+        merged (rank_islands.share_pairs: the islands wholly this rank's kept here), and
+        resolved island by island (rank_islands.resolve_by_islands) or, for the kernels
+        entry.divides does not admit, through resolve_on_ranks (every rank resolves the same
+        set of every pair) under the packed parameters p (local: the pairs are rows of the rank's tables, rows_of's, and the
         caller reduced the bound, reduce_moved, before it picked them; left_out: the
         candidates this rank's near-pair list left out, gathered with the pairs and their sum
         over the ranks counted, tables.NEAR_PAIRS_LEFT_OUT); at a step with touching pairs also
@@ -345,7 +348,8 @@ class RankEngine:
         run's path: the exact totals are then kept up to date from the step's changes, and
         the printed ones gathered by printed_totals where needed). Returns (moved, None where
         the rows have not flown since they started;
-        contacts, tag - 1; the set's StepResult or None; the image-flag changes of the rank's
+        contacts, tag - 1: the shared pairs, and with full_totals (the check) every rank's;
+        the set's StepResult or None; the image-flag changes of the rank's
         own spheres, (tag - 1, (k, 3) changes) in row order; the slot-order totals or None)."""
         from . import entry
         from mpi4py import MPI
@@ -366,38 +370,39 @@ class RankEngine:
         # each end's aggregate and that aggregate's size (the finder holds its record: a
         # body's record is on every rank that holds a member)
         a = rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)]
-        got = comm.allgather((found, np.column_stack([ends, rk.as_tags(a, rank.rows),
-                                                      rank.tables.size[a]]), int(left_out)))
-        contacts = entry.merged_pairs([f for f, _, _ in got], 0)
-        self.steps += 1
-        # what this rank sent every other in that allgather (the figures)
-        sent = (found.nbytes + got[comm.rank][1].nbytes) * (comm.size - 1)
-        told = comm.size - 1 if len(found) else 0
+        known = np.column_stack([ends, rk.as_tags(a, rank.rows), rank.tables.size[a]])
+        mine = self.own_mask()
         t = rank.tables
-        t.count[NEAR_PAIRS_LEFT_OUT] += sum(n for _, _, n in got)
+        divided = comm.size > 1 and entry.divides(t, self.work)
+        # the pairs every rank must know gathered, the islands wholly this rank's kept here
+        shared = share_pairs(rank, mine, found, known, left_out, comm, divided,
+                             whole_limit(self.work, self.whole_up_to))
+        contacts = shared.contacts
+        if self.full_totals:  # the check compares every rank's pairs with the replicated
+            contacts = entry.merged_pairs([contacts] + comm.allgather(shared.local.pairs), 0)
+        self.steps += 1
+        sent, told = shared.bytes_sent, shared.messages_sent  # this rank's (the figures)
+        t.count[NEAR_PAIRS_LEFT_OUT] += shared.left_out
         if self.limbs is self._unset:
             self._start_totals()
         res, printed = None, None
         images = (np.zeros(0, dtype=np.int64), t.imgdelta[:0].copy())
-        if not len(contacts):
+        if not shared.any_pairs:
             self._count_traffic(sent, told)
         else:  # only a step with touching pairs changes rows, images and totals
-            known = np.vstack([a for _, a, _ in got])
-            k = rk.as_rows(contacts, known[:, 0])
-            aggs, sizes = known[k, 1], known[k, 2]
-            mine = self.own_mask()
+            aggs, sizes = shared.aggs, shared.sizes
             flown = self._flight_change()
-            if comm.size > 1 and entry.divides(t, self.work):
+            if divided:
                 res, tries, took, sent_set, change, bodies, fig = resolve_by_islands(
-                    rank, mine, contacts, aggs, sizes,
-                    resolvers(contacts, [f for f, _, _ in got], self.n_spheres),
-                    self.work, p, self.whole_up_to, comm, self.pack_alltoall)
+                    rank, mine, shared.contacts, aggs, sizes,
+                    resolvers(shared.contacts, shared.finders, self.n_spheres),
+                    self.work, p, self.whole_up_to, comm, self.pack_alltoall, shared.local)
                 self._count_islands(fig)
                 sent, told = sent + fig.bytes_sent, told + fig.messages_sent
             else:
                 res, tries, took, sent_set, change, bodies = rk.resolve_on_ranks(
-                    [rank], [mine], contacts, aggs, sizes, self.work, p, self.whole_up_to,
-                    self.pack_allgather, with_totals=True)
+                    [rank], [mine], shared.contacts, aggs, sizes, self.work, p,
+                    self.whole_up_to, self.pack_allgather, with_totals=True)
             self._bodies_changed(bodies)
             t, n = rank.tables, len(rank)  # the write-back may have grown the tables
             # rows it took are new bodies' id rows the rank lacked: none is its own sphere

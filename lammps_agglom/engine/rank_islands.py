@@ -7,21 +7,25 @@ disjoint state, so resolving each island's pairs in their (min tag, max tag) ord
 rank gives the floating-point operations of the one global sequence (docs/model.md section 6).
 Here each island is resolved by one rank, its resolver: the lowest rank that found its first
 pair (an island wholly on one rank is found there alone, so it is resolved where its spheres
-are). Every rank knows every touching pair and its aggregates (the step's allgather of
-touching pairs), so every rank labels the islands and names their resolvers alike, with no
-message.
+are). The pairs of the islands that a rank holds and owns wholly stay there (share_pairs);
+every rank knows every other pair and its aggregates (gathered), so every rank labels the
+other islands and names their resolvers alike, with no further message.
 
-    resolvers          each island's resolver, from the ranks that found each pair
+    share_pairs        the step's pairs that every rank must know gathered, and the rank's
+                       own islands (LocalIslands) kept
+    resolvers          each shared island's resolver, from the ranks that found each pair
     resolve_by_islands the step's islands resolved by their resolvers, and what they wrote
-                       sent to every rank
-    local_islands      the islands a resolver can resolve at home, in its own tables
+                       sent to the ranks that hold it
+    local_islands      the islands a rank can resolve at home, in its own tables
 
 A step, for every rank (each arrow one collective):
-  0. the islands at home (local_islands: every aggregate held whole, every member owned by
-     the resolver, their rows in tag order) resolved in the rank's own tables by the same
-     kernel, in their pairs' order: what a set of the same rows would do, bit for bit, with
-     no row copied but the logged ones (packed for step 3). No other rank owns a row of
-     them, so none sends any; the rest go through sets:
+  0. (share_pairs) the pairs with an end the rank does not own -> an allgather; the
+     islands of its other pairs that it can resolve at home (local_islands: every aggregate
+     held whole, every member its own, their rows in tag order) and that no gathered pair
+     names an aggregate of are kept; the pairs of the rest -> an allgather. The islands kept
+     are resolved in the rank's own tables by the same kernel, in their pairs' order: what a
+     set of the same rows would do, bit for bit, with no row copied but the logged ones. No
+     other rank owns a row of them or knows their pairs; the shared islands go through sets:
   1. the spheres of each island's working set that the rank owns (ranks.own_members, as the
      stage 1 set) packed for the island's resolver -> an alltoallv (`exchange`: the row
      counts, then one buffer of words);
@@ -43,13 +47,14 @@ A step, for every rank (each arrow one collective):
      (Logged.packed) -> an alltoallv (both skipped where no rank logged a row).
 Every rank then writes the rows it took, and a resolver those of its set that it holds
 (RankTables.write_packed), adds the counter increments, and adds every term to Tables.dL_img
-in the order of the pairs: the state of one rank resolving every pair, bit for bit, on every
-row a rank holds. A row goes only to the ranks that hold it (or, a body's record, that hold a
+in the order of their pairs (pair_keys: a rank does not know the places of the pairs kept
+elsewhere): the state of one rank resolving every pair, bit for bit, on every row a rank
+holds. A row goes only to the ranks that hold it (or, a body's record, that hold a
 member of it), and every rank reads only the tags of the others' logged rows.
 
 Only the kernels entry.divides admits are divided (the literal rules and the readings but
 contacts prestep; not the energy check or the bookkeeping audit); the others resolve the whole
-set on every rank (ranks.resolve_on_ranks).
+set on every rank (ranks.resolve_on_ranks), and share_pairs then gathers every pair.
 """
 from functools import reduce
 from typing import NamedTuple
@@ -107,15 +112,139 @@ class Islands:
         return self.resolver[self.of_node[np.searchsorted(self.nodes, slots)]]
 
 
+def pair_keys(pairs):
+    """One int64 a pair ((k, 2), tag - 1 < 2^31), increasing in (min tag, max tag) order:
+    the order of the step's pairs, which dL_img's terms are added in."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    return (pairs[:, 0] << 32) | pairs[:, 1]
+
+
+def whole_limit(work, whole_up_to):
+    """The largest body a set holds whole: whole_up_to for the literal rules; every body for
+    the readings (they walk bodies: as resolve_on_ranks)."""
+    from . import entry
+    return whole_up_to if work.kind == entry.LITERAL else np.iinfo(np.int64).max
+
+
+class LocalIslands(NamedTuple):
+    """The islands a rank resolves at home whose pairs no other rank is told of (share_pairs):
+    their touching pairs (tag - 1, (min tag, max tag) order), their spheres' rows in the
+    rank's tables, how many, and the largest one's spheres and pairs."""
+    pairs: np.ndarray
+    spheres: np.ndarray
+    islands: int
+    largest_spheres: int
+    largest_pairs: int
+
+
+def no_local_islands():
+    e = np.zeros(0, dtype=np.int64)
+    return LocalIslands(np.zeros((0, 2), dtype=np.int64), e, 0, 0, 0)
+
+
+class SharedPairs(NamedTuple):
+    """What share_pairs gives every rank: the step's pairs that are not in any rank's local
+    islands (contacts, tag - 1, merged), their spheres' aggregates and sizes, each rank's
+    part of them (in rank order: resolvers' finders), the rank's own LocalIslands, whether
+    any rank found a touching pair, the candidates every rank's near-pair list left out
+    (summed), and the bytes and sends this rank's gathers cost it."""
+    contacts: np.ndarray
+    aggs: np.ndarray
+    sizes: np.ndarray
+    finders: list
+    local: LocalIslands
+    any_pairs: bool
+    left_out: int
+    bytes_sent: int
+    messages_sent: int
+
+
+def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to):
+    """(collective) The step's touching pairs that every rank must know, gathered; the rest
+    kept where they were found. found: this rank's touching pairs (tag - 1, (min tag, max
+    tag) order); known: each of their ends' (tag - 1, aggregate tag - 1, aggregate's size),
+    (2 m, 3), read here (the finder holds every body's record it holds a member of); mine:
+    the bool over the rank's rows of the spheres it owns; divided: the step is resolved by
+    islands (else every pair is shared: every rank resolves the whole set).
+      1. each rank sends every rank its pairs with an end it does not own (a ghost), their
+         ends' rows of known, and how many it kept -> one allgather;
+      2. each rank labels the islands of the pairs it kept (both ends its own) and keeps
+         those it can resolve at home (local_islands: every aggregate owned whole and held
+         whole, rows in tag order) that no pair of step 1 names an aggregate of; the pairs of
+         the others -> one allgather (skipped where no rank kept a pair).
+    An island kept is a whole island of the step: a pair of another rank that touched one of
+    its aggregates would have an end that rank does not own (every member is this rank's),
+    so would be sent in step 1 and name it; a pair of this rank's own that did is either of
+    step 1 too or, both ends its own, in the same island. So every other island's pairs are
+    all shared, and every rank labels those alike, with their resolvers (the lowest rank
+    that found their first pair) as if every pair had been gathered."""
+    from .entry import merged_pairs
+    nranks, me = comm.size, comm.rank
+    found = np.asarray(found, dtype=np.int64).reshape(-1, 2)
+    m = len(found)
+    ends = known.reshape(m, 2, 3)
+    if divided:
+        j = as_rows(found, rank.rows, rank.index)
+        inner = mine[j[:, 0]] & mine[j[:, 1]]
+    else:
+        inner = np.zeros(m, dtype=np.bool_)
+    outer = ~inner
+    first = comm.allgather((found[outer], ends[outer].reshape(-1, 3), int(left_out),
+                            int(np.count_nonzero(inner))))
+    sent = (found[outer].nbytes + ends[outer].nbytes) * (nranks - 1)
+    told = nranks - 1 if np.any(outer) else 0
+    kept = [n for _, _, _, n in first]
+    local = no_local_islands()
+    parts = [f for f, _, _, _ in first]
+    rows = [k for _, k, _, _ in first]
+    if any(kept):
+        named = np.unique(np.concatenate([k[:, 1] for k in rows]))
+        promoted = inner.copy()
+        if np.any(inner):
+            local, keep = _keep_local(rank, mine, found[inner], ends[inner], named, me,
+                                      whole_up_to)
+            promoted[np.flatnonzero(inner)[keep]] = False
+        second = comm.allgather((found[promoted], ends[promoted].reshape(-1, 3)))
+        sent += (found[promoted].nbytes + ends[promoted].nbytes) * (nranks - 1)
+        told += nranks - 1 if np.any(promoted) else 0
+        # each rank's part: its pairs of both gathers, in (min tag, max tag) order again
+        parts = [merged_pairs([f, g], 0) for f, (g, _) in zip(parts, second)]
+        rows += [k for _, k in second]
+    contacts = merged_pairs(parts, 0)
+    every = np.vstack(rows) if rows else np.zeros((0, 3), dtype=np.int64)
+    k = as_rows(contacts, every[:, 0])
+    return SharedPairs(contacts, every[k, 1], every[k, 2], parts, local,
+                       bool(len(contacts) or any(kept)), sum(n for _, _, n, _ in first),
+                       int(sent), int(told))
+
+
+def _keep_local(rank, mine, pairs, ends, named, me, whole_up_to):
+    """Of this rank's touching pairs with both ends its own (pairs; ends: their ends' known
+    rows, (k, 2, 3)), those of the islands it resolves at home without telling another rank
+    (share_pairs' step 2): local_islands' islands of them whose aggregates no shared pair
+    names (`named`, tag - 1). Returns (LocalIslands, bool over the pairs kept)."""
+    found = np.full(len(pairs), me, dtype=np.int64)
+    isl = Islands(pairs, ends[:, :, 1], ends[:, :, 2], found)
+    elsewhere = np.zeros(len(isl.resolver), dtype=np.bool_)
+    elsewhere[isl.of_node[np.isin(isl.nodes, named)]] = True
+    ok, spheres = local_islands(rank, mine, isl, me, whole_up_to, elsewhere)
+    keep = ok[isl.of_pair]
+    return LocalIslands(
+        pairs[keep], spheres, int(np.count_nonzero(ok)),
+        int(isl.spheres[ok].max()) if np.any(ok) else 0,
+        int(isl.pairs[ok].max()) if np.any(ok) else 0), keep
+
+
 def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_up_to, comm,
-                       exchange):
+                       exchange, local=None):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
     their spheres' aggregates, slots, and sizes theirs; found: resolvers') resolved island by
     island, each by its resolver (in its own tables where local_islands admits the island,
     else through a set), and written into this rank's tables `rank` (the module's docstring;
     mine: the bool over its rows of the spheres it owns; work: the run's entry.Work, whose
     kind entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
-    (lammps/lib.py pack_alltoall). Collective: a try is the alltoallv's two calls (row
+    (lammps/lib.py pack_alltoall). local: this rank's LocalIslands (share_pairs), resolved
+    at home; their pairs are not among contacts. Collective: a try is the alltoallv's two calls (row
     counts, words) and one allgather (asks or heads); then the results' two alltoallvs (the
     rows each rank takes, the rows), two calls each.
     Returns (the step's StepResult, its totals aside: the first status code not OK in rank
@@ -124,20 +253,17 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
     live slots, totals.limbs_of's limbs summed over the resolvers, None where a term is not
     finite; the bodies changed, ranks.body_change's of every resolver; the step's figures,
     StepIslands)."""
-    from . import entry
     from .tables import ERR_NEED_BODY, NEED
-    if work.kind != entry.LITERAL:
-        whole_up_to = np.iinfo(np.int64).max  # as resolve_on_ranks: the readings walk bodies
+    whole_up_to = whole_limit(work, whole_up_to)
     nranks, me = comm.size, comm.rank
     isl = Islands(contacts, aggs, sizes, found)
     of_pair = isl.resolver[isl.of_pair]
-    # the islands this rank resolves in its own tables (no other rank owns a row of their
-    # sets, so none sends any): resolved once, before the first try's sets
-    local_isl, local_rows = local_islands(rank, mine, isl, me, whole_up_to)
-    at_home = local_isl[isl.of_pair]
-    home, home_rows = _resolve_at_home(rank, local_rows, np.flatnonzero(at_home), contacts,
-                                       work, p, int(np.count_nonzero(local_isl)))
-    mine_pairs = np.flatnonzero((of_pair == me) & ~at_home)
+    # the islands this rank resolves in its own tables (no other rank owns a row of them, or
+    # knows their pairs): resolved once, before the first try's sets. The shared islands
+    # have a sphere of two ranks or fail local_islands (share_pairs), so all go through sets
+    home, home_rows = _resolve_at_home(rank, local if local is not None else
+                                       no_local_islands(), work, p)
+    mine_pairs = np.flatnonzero(of_pair == me)
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = exchanged = messages = 0
@@ -145,27 +271,28 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
     selected = np.zeros(0, dtype=np.int64)  # the spheres this rank sent in the step's tries
     kept = [[] for _ in range(nranks)]  # the packs this rank got, by source, over the tries
     while True:
-        asked = np.isin(of_pair, pending) & ~at_home
-        spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked],
-                                       sizes[asked], whole_up_to, whole)
-        # a retry's set is the last one's and the members of the bodies now held whole: only
-        # those go (the rows have not changed: a stopped try writes nothing)
-        spheres = np.setdiff1d(spheres, selected, assume_unique=True)
-        selected = np.union1d(selected, spheres)
-        # each sphere goes to the resolver of its aggregate's island
-        a = as_tags(rank.tables.agg[as_rows(spheres, rank.rows, rank.index)], rank.rows)
-        dest = isl.resolver_of_slots(a)
-        packs = [pack_rows(rank, spheres[dest == q]) for q in range(nranks)]
-        sent += packed_bytes(packs)
-        away = [pk for q, pk in enumerate(packs) if q != me and len(pk[0])]
-        exchanged += packed_bytes(away)
-        messages += len(away)
-        # a resolver's own rows stay here as packed: only the other ranks' go through the
-        # collective
-        got = exchange([pk if q != me else _no_rows(pk) for q, pk in enumerate(packs)])
-        got[me] = packs[me]
-        for q in range(nranks):
-            kept[q].append(got[q])
+        if len(pending):  # (the same on every rank: no shared island, no set)
+            asked = np.isin(of_pair, pending)
+            spheres, partial = own_members(rank, mine, contacts[asked], aggs[asked],
+                                           sizes[asked], whole_up_to, whole)
+            # a retry's set is the last one's and the members of the bodies now held whole:
+            # only those go (the rows have not changed: a stopped try writes nothing)
+            spheres = np.setdiff1d(spheres, selected, assume_unique=True)
+            selected = np.union1d(selected, spheres)
+            # each sphere goes to the resolver of its aggregate's island
+            a = as_tags(rank.tables.agg[as_rows(spheres, rank.rows, rank.index)], rank.rows)
+            dest = isl.resolver_of_slots(a)
+            packs = [pack_rows(rank, spheres[dest == q]) for q in range(nranks)]
+            sent += packed_bytes(packs)
+            away = [pk for q, pk in enumerate(packs) if q != me and len(pk[0])]
+            exchanged += packed_bytes(away)
+            messages += len(away)
+            # a resolver's own rows stay here as packed: only the other ranks' go through the
+            # collective
+            got = exchange([pk if q != me else _no_rows(pk) for q, pk in enumerate(packs)])
+            got[me] = packs[me]
+            for q in range(nranks):
+                kept[q].append(got[q])
         need = -1
         if me in pending:
             tries += 1
@@ -180,7 +307,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
                                        "it held whole already")
                 need = int(slot)
         if need < 0 and done is None:
-            done, head = _results(rank.tables, result, mine_pairs)
+            done, head = _results(rank.tables, result, contacts[mine_pairs])
             head = _sum_heads(head, home)._replace(tries=tries)
         # the asks and the results' heads in one collective: when no resolver asks, every
         # rank's head is its last try's
@@ -198,14 +325,15 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
                   exchanged, messages)
 
 
-def local_islands(rank, mine, isl, me, whole_up_to):
+def local_islands(rank, mine, isl, me, whole_up_to, elsewhere=None):
     """The islands this rank (me) resolves in its own tables, at home: those it is the
     resolver of whose every aggregate is held whole (at most whole_up_to spheres: no event
     can need a body held in part, so no try stops, which would leave rows written) and owned
     by it, every member (so no other rank sends a row of them), and whose members' rows are
     in increasing tag order (the kernels take the tags' order from the rows': a merge's id,
-    the member lists and bond lists; rows are taken in any order, RankTables). Returns (bool
-    over the islands, the rows of their spheres)."""
+    the member lists and bond lists; rows are taken in any order, RankTables), but those
+    `elsewhere` marks (bool over the islands, or None). Returns (bool over the islands, the
+    rows of their spheres)."""
     rows, t, n = rank.rows, rank.tables, len(rank)
     ours = isl.resolver[isl.of_node] == me
     nodes = isl.nodes[ours]
@@ -230,21 +358,25 @@ def local_islands(rank, mine, isl, me, whole_up_to):
     out[isl.resolver == me] = True
     out[island[bad]] = False
     out[a[1:][unordered]] = False
+    if elsewhere is not None:
+        out &= ~elsewhere
     return out, members[out[at]]
 
 
-def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
-    """The step's pairs `at` (their places in contacts, tag - 1: whole islands that
-    local_islands admitted, whose spheres are the rows `spheres`) resolved in the rank's own
-    tables, in their order, by entry.resolve_logged: what a set made of the same rows would
-    do, bit for bit, without the set (no row is copied but the logged ones, packed for the
-    other ranks). The tables' counters are left as they were (the caller adds every rank's
-    increments alike). Returns (their _Head: none crossing, `islands` at home, no tries; their
-    logged rows, ranks.Logged, packed later for the ranks that hold them: _share)."""
+def _resolve_at_home(rank, local, work, p):
+    """The pairs of the rank's LocalIslands `local` (tag - 1: whole islands that
+    local_islands admitted, whose spheres are the rows local.spheres) resolved in the rank's
+    own tables, in their order, by entry.resolve_logged: what a set made of the same rows
+    would do, bit for bit, without the set (no row is copied but the logged ones, packed for
+    the other ranks that hold them). The tables' counters are left as they were (the caller
+    adds every rank's increments alike). Returns (their _Head: none crossing, all at home, no
+    tries; their logged rows, ranks.Logged, packed later for the ranks that hold them:
+    _share)."""
     from . import entry
     from .tables import clear_log
     t = rank.tables
-    if len(at) == 0:
+    spheres, pairs = local.spheres, local.pairs
+    if len(pairs) == 0:
         return _no_head(t), nothing_logged(t)
     # room in the frame pool for every body the islands may make: they hold at most half
     # as many bodies as spheres (one more for a frame taken before another is given back)
@@ -256,7 +388,7 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
     before = exact.partial_totals(t, live)
     size, agg = t.size.copy(), t.agg.copy()
     count0 = t.count.copy()
-    code, nimp, dlog = entry.resolve_logged(t, as_rows(contacts[at], rank.rows, rank.index),
+    code, nimp, dlog = entry.resolve_logged(t, as_rows(pairs, rank.rows, rank.index),
                                             rank.work, p)
     after = exact.partial_totals(t, spheres[t.size[spheres] > 0])
     bonds_in_tag_order(t, rank.rows, t.sphere_log[:int(t.changes[0])])
@@ -266,24 +398,29 @@ def _resolve_at_home(rank, spheres, at, contacts, work, p, islands):
     t.count[:] = count0
     clear_log(t)
     terms = np.flatnonzero(np.any(dlog != 0.0, axis=1))
-    return _Head(int(code), int(nimp), counts, at[terms], dlog[terms], 0, islands, 0, True,
-                 None if before is None or after is None else after - before, bodies,
-                 rows.told()), rows
+    return _Head(code=int(code), impacts=int(nimp), counts=counts,
+                 term_key=pair_keys(pairs[terms]), terms=dlog[terms], crossing=0,
+                 at_home=local.islands, largest_spheres=local.largest_spheres,
+                 largest_pairs=local.largest_pairs, tries=0, resolved=True,
+                 change=None if before is None or after is None else after - before,
+                 bodies=bodies, told=rows.told()), rows
 
 
 def _no_head(t):
     """The _Head of a rank that resolved nothing (tables like t)."""
     from . import entry
     e = np.zeros(0, dtype=np.int64)
-    return _Head(entry.OK, 0, np.zeros_like(t.count), e, np.zeros((0, 3)), 0, 0, 0, False,
-                 None, e, (np.zeros((0, 2), dtype=np.int64), e, e))
+    return _Head(code=entry.OK, impacts=0, counts=np.zeros_like(t.count), term_key=e,
+                 terms=np.zeros((0, 3)), crossing=0, at_home=0, largest_spheres=0,
+                 largest_pairs=0, tries=0, resolved=False, change=None, bodies=e,
+                 told=(np.zeros((0, 2), dtype=np.int64), e, e))
 
 
 def _sum_heads(a, b):
     """Two heads as one, as if one rank had resolved both's islands, a's pairs first: the
     first status not OK, impacts, counter increments and islands summed, dL_img terms, bodies
-    changed and rows told of one after the other, the most tries, the exact totals' changes
-    summed (None where either resolved and is None)."""
+    changed and rows told of one after the other, the largest islands and the most tries, the
+    exact totals' changes summed (None where either resolved and is None)."""
     from . import entry
     if not (a.resolved and b.resolved):
         change = a.change if a.resolved else b.change
@@ -291,9 +428,11 @@ def _sum_heads(a, b):
         change = None if a.change is None or b.change is None else a.change + b.change
     return _Head(
         code=a.code if a.code != entry.OK else b.code, impacts=a.impacts + b.impacts,
-        counts=a.counts + b.counts, term_at=np.concatenate([a.term_at, b.term_at]),
+        counts=a.counts + b.counts, term_key=np.concatenate([a.term_key, b.term_key]),
         terms=np.concatenate([a.terms, b.terms]), crossing=a.crossing + b.crossing,
-        at_home=a.at_home + b.at_home, tries=max(a.tries, b.tries),
+        at_home=a.at_home + b.at_home,
+        largest_spheres=max(a.largest_spheres, b.largest_spheres),
+        largest_pairs=max(a.largest_pairs, b.largest_pairs), tries=max(a.tries, b.tries),
         resolved=a.resolved or b.resolved, change=change,
         bodies=np.concatenate([a.bodies, b.bodies]),
         told=tuple(np.concatenate([x, y]) for x, y in zip(a.told, b.told)))
@@ -308,7 +447,8 @@ class StepIslands(NamedTuple):
     """A divided step's figures, the same on every rank."""
     islands: int            # islands of the step
     crossing: int           # islands whose set took rows from a rank other than its resolver
-    at_home: int            # islands resolved in their resolver's own tables (no set)
+    at_home: int            # islands resolved in their resolver's own tables (no set, and
+                            # their pairs told to no other rank: share_pairs)
     largest_spheres: int    # spheres of the largest island (its aggregates' at the start)
     largest_pairs: int      # touching pairs of the island with the most
     tries_max: int          # the most tries of any resolver
@@ -323,10 +463,12 @@ class _Head(NamedTuple):
     code: int              # status (entry.OK for a rank that resolved nothing)
     impacts: int
     counts: np.ndarray     # counter increments (Tables.count)
-    term_at: np.ndarray    # the places in the step's pairs of its dL_img terms
+    term_key: np.ndarray   # the pair_keys of the pairs of its dL_img terms
     terms: np.ndarray      # (k, 3) those terms
     crossing: int          # its islands whose set took rows from another rank
-    at_home: int           # its islands resolved in its own tables (local_islands)
+    at_home: int           # its islands resolved in its own tables (LocalIslands)
+    largest_spheres: int   # of those, the largest one's spheres and pairs
+    largest_pairs: int
     tries: int
     resolved: bool         # it resolved islands (change is then its set's)
     change: object         # the exact totals' change (limbs), None where not finite
@@ -374,11 +516,11 @@ def _resolve_set(got, partial, contacts, rank, work, p, me, isl):
                      crossing)
 
 
-def _results(t, result, mine_pairs):
+def _results(t, result, pairs):
     """What a resolver tells every rank of its last try (`result`, None for a rank that
-    resolved nothing; t: its tables as the step found them): its logged rows (ranks.Logged,
-    packed later for the ranks that hold them) and _Head, its tries left for the caller to
-    fill in."""
+    resolved nothing; t: its tables as the step found them; pairs: its set's, tag - 1): its
+    logged rows (ranks.Logged, packed later for the ranks that hold them) and _Head, its tries
+    left for the caller to fill in."""
     if result is None:
         return nothing_logged(t), _no_head(t)
     w, spheres = result.w, result.spheres
@@ -386,9 +528,10 @@ def _results(t, result, mine_pairs):
     terms = np.flatnonzero(np.any(result.dlog != 0.0, axis=1))
     rows = logged(w, spheres, result.agg)
     return rows, _Head(
-        int(result.code), int(result.nimp), w.count - t.count, mine_pairs[terms],
-        result.dlog[terms], result.crossing, 0, 0, True, result.change, result.bodies,
-        rows.told())
+        code=int(result.code), impacts=int(result.nimp), counts=w.count - t.count,
+        term_key=pair_keys(pairs[terms]), terms=result.dlog[terms], crossing=result.crossing,
+        at_home=0, largest_spheres=0, largest_pairs=0, tries=0, resolved=True,
+        change=result.change, bodies=result.bodies, told=rows.told())
 
 
 def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages):
@@ -418,12 +561,15 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
                                   for q, g in enumerate(got)])
     t = rank.tables  # the write may have grown them
     t.count[:] += every.counts
-    for q in np.argsort(every.term_at, kind="stable"):  # in the order of the step's pairs
+    for q in np.argsort(every.term_key):  # in the order of the step's pairs (keys differ)
         t.dL_img[:] += every.terms[q]
     figures = StepIslands(
-        islands=len(isl.resolver), crossing=every.crossing, at_home=every.at_home,
-        largest_spheres=int(isl.spheres.max()) if len(isl.spheres) else 0,
-        largest_pairs=int(isl.pairs.max()) if len(isl.pairs) else 0, tries_max=every.tries,
+        islands=len(isl.resolver) + every.at_home, crossing=every.crossing,
+        at_home=every.at_home,
+        largest_spheres=max(int(isl.spheres.max()) if len(isl.spheres) else 0,
+                            every.largest_spheres),
+        largest_pairs=max(int(isl.pairs.max()) if len(isl.pairs) else 0,
+                          every.largest_pairs), tries_max=every.tries,
         bytes_sent=int(exchanged), messages_sent=int(messages))
     res = entry.StepResult(every.code, every.impacts, np.zeros(3), 0.0, 0.0, 0)
     return (res, every.tries, took, sent, every.change if every.resolved else 0, every.bodies,

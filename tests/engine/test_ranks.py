@@ -407,8 +407,9 @@ def test_tables_fields_are_each_in_one_size_group():
 # ghost exchange is to bring), flies its rows, finds its touching pairs, gathers all ranks'
 # pairs with their spheres' aggregates, and resolves the step through resolve_on_ranks (the
 # set's packed rows gathered by Allgatherv, lammps/lib.py pack_gather), or island by island
-# (rank_islands.resolve_by_islands: each island by its resolver, the sets' rows sent by
-# Alltoallv, pack_alltoall, and the results to every rank). The candidates and the comparison
+# (rank_islands.share_pairs, then resolve_by_islands: the islands wholly one rank's resolved
+# there, their pairs told to no other rank, the others each by its resolver, the sets' rows
+# sent by Alltoallv, pack_alltoall, and the results to the ranks that hold their rows). The candidates and the comparison
 # come from the replicated tables, which every process resolves.
 MPI_CARRIED = r"""
 import json, sys
@@ -422,7 +423,7 @@ from lammps_agglom.engine.flight import advance
 from lammps_agglom.lammps.lib import pack_alltoall, pack_gather
 comm = MPI.COMM_WORLD
 r, whole_up_to, divided = comm.rank, int(sys.argv[2]), sys.argv[3] == "islands"
-islands = crossing = at_home = 0
+islands = crossing = at_home = kept = 0
 t, p, cand, dt = T.busy_tables(Qh=6.0)
 work, rank_work = entry.Work(t, p), entry.Work(t, p)
 near = np.zeros_like(cand)
@@ -462,10 +463,22 @@ for step in range(T.NSTEPS):
         aggs, sizes = known[k, 1], known[k, 2]
         mine_rows = owner[rank.rows] == r
         if divided:
-            found = rank_islands.resolvers(contacts, [f for f, _ in got], len(t.rad))
+            # the pairs of islands wholly one rank's stay there (share_pairs)
+            shared = rank_islands.share_pairs(
+                rank, mine_rows, found, got[r][1], 0, comm, True,
+                rank_islands.whole_limit(rank_work, whole_up_to))
+            assert shared.any_pairs and len(shared.contacts) + comm.allreduce(
+                len(shared.local.pairs)) == len(contacts)
+            # the islands kept are whole islands of the step: every pair of theirs is kept
+            whole = rank_islands.Islands(contacts, aggs, sizes, np.zeros(len(contacts), int))
+            at = np.searchsorted(rank_islands.pair_keys(contacts),
+                                 rank_islands.pair_keys(shared.local.pairs))
+            assert np.count_nonzero(np.isin(whole.of_pair, whole.of_pair[at])) == len(at)
+            kept += len(at)
+            found = rank_islands.resolvers(shared.contacts, shared.finders, len(t.rad))
             res, n, took, b, _, changed, fig = rank_islands.resolve_by_islands(
-                rank, mine_rows, contacts, aggs, sizes, found, rank_work, p, whole_up_to, comm,
-                pack_alltoall(comm))
+                rank, mine_rows, shared.contacts, shared.aggs, shared.sizes, found, rank_work,
+                p, whole_up_to, comm, pack_alltoall(comm), shared.local)
             islands, crossing = islands + fig.islands, crossing + fig.crossing
             at_home += fig.at_home
             np.add.at(bodies, np.abs(changed), np.sign(changed))
@@ -489,7 +502,7 @@ for step in range(T.NSTEPS):
     assert np.array_equal(got[0], want[0]) and got[1:] == want[1:], step
 out = comm.gather(dict(steps=steps, tries=tries, sent=sent, ghosts=ghosts, impacts=impacts,
                        rows=len(rank), islands=islands, crossing=crossing,
-                       at_home=at_home))
+                       at_home=at_home, kept=kept))
 if r == 0:
     print(json.dumps(out))
 """
@@ -524,6 +537,8 @@ def test_rank_tables_carried_in_separate_processes(tmp_path, whole_up_to, mode, 
     assert (got[0]["tries"] > got[0]["steps"]) == (whole_up_to == 1)
     if mode == "islands":
         assert len({(g["islands"], g["crossing"], g["at_home"]) for g in got}) == 1
+        # pairs of islands wholly one rank's that no other rank was told of
+        assert sum(g["kept"] for g in got) > 0
         assert got[0]["islands"] > got[0]["steps"] and 0 < got[0]["crossing"] < got[0]["islands"]
         # islands resolved in their resolver's own tables (rank_islands.local_islands) and
         # through sets, in the same steps

@@ -31,7 +31,8 @@ def test_the_decomposed_engine_reproduces_the_replicated_run(lmp_run, monkeypatc
     assert_recorded_summary(s, want, {"wall_seconds", "ranks"})
     d = s["decomposed_check"]
     assert d["steps"] == s["steps"]  # every step checked
-    assert 0 < d["resolved_steps"] <= d["tries"]
+    # a step whose islands are each wholly one rank's makes no set: no try
+    assert 0 < d["resolved_steps"] and 0 < d["tries"]
     # rows came from other ranks at reneighbourings (ghosts, migrated atoms), and went to them
     assert d["ghosts_taken"] > 0 and d["rows_asked_by_others"] > 0
     assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere

@@ -38,7 +38,9 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
     want = json.loads((GOLDEN / f"{name}.summary.json").read_text())
     assert_recorded_summary(s, want, {"wall_seconds", "ranks"})
     d = s["decomposed"]
-    assert d["steps"] == s["steps"] and 0 < d["resolved_steps"] <= d["tries"]
+    assert d["steps"] == s["steps"] and 0 < d["resolved_steps"] and 0 < d["tries"]
+    if name == "contacts_prestep":  # every step's whole set on every rank: a try at least
+        assert d["resolved_steps"] <= d["tries"]
     assert d["ghosts_taken"] > 0 and d["rows_asked_by_others"] > 0
     assert d["rows_max"] < s["scene"]["N_s"]  # no rank held every sphere
     assert d["set_up"] == "own atoms"  # and none at the set-up either
@@ -54,9 +56,10 @@ def test_the_decomposed_run_gives_the_recorded_history(tmp_path, monkeypatch, na
         # most islands need no set: their resolver owns them whole (local_islands)
         assert 0 < isl["at_home_share"] <= 1 - isl["crossing_share"]
         assert isl["largest_pairs"] >= 1 and isl["tries_max"] >= 1
-        # to each other rank: the touching pairs, the sets' rows at each try, the tags of
-        # its logged rows, the tags of the rows it takes and the rows taken of it
-        assert 0 < isl["messages_per_rank_step_max"] <= (4 + isl["tries_max"]) * (np_ - 1)
+        # to each other rank: the touching pairs (those with a ghost end, then those of the
+        # islands that they join), the sets' rows at each try, the tags of its logged rows,
+        # the tags of the rows it takes and the rows taken of it
+        assert 0 < isl["messages_per_rank_step_max"] <= (5 + isl["tries_max"]) * (np_ - 1)
     assert 0 < isl["bytes_per_rank_step_mean"] < isl["bytes_per_rank_step_max"]
 
 
