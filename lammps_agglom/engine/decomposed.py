@@ -28,9 +28,9 @@ from .contacts import touching
 from .exchange import fly as fly_and_write
 from .exchange import write_atoms
 from .flight import advance
-from .rank_islands import resolve_by_islands, resolvers, share_pairs, whole_limit
+from .rank_islands import resolve_by_islands, resolvers, share_pairs
 from .tables import NEAR_PAIRS_LEFT_OUT
-from .working import WHOLE_UP_TO
+from .working import WHOLE_UP_TO, whole_limit
 
 DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
 # =1 in an np > 1 run: the decomposed engine carries the run (lammps/rank_driver.py) and no
@@ -376,7 +376,7 @@ class RankEngine:
         divided = comm.size > 1 and entry.divides(t, self.work)
         # the pairs every rank must know gathered, the islands wholly this rank's kept here
         shared = share_pairs(rank, mine, found, known, left_out, comm, divided,
-                             whole_limit(self.work, self.whole_up_to))
+                             whole_limit(self.work, t, self.whole_up_to))
         contacts = shared.contacts
         if self.full_totals:  # the check compares every rank's pairs with the replicated
             contacts = entry.merged_pairs([contacts] + comm.allgather(shared.local.pairs), 0)

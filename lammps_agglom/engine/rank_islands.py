@@ -65,7 +65,7 @@ from . import totals as exact
 from .islands import island_labels
 from .ranks import (as_rows, as_tags, body_change, logged, nothing_logged, own_members,
                     owned_members, pack_rows, packed_bytes, set_from_packed)
-from .working import bonds_in_tag_order
+from .working import bonds_in_tag_order, whole_limit
 
 
 def resolvers(contacts, finders, n_spheres):
@@ -117,13 +117,6 @@ def pair_keys(pairs):
     the order of the step's pairs, which dL_img's terms are added in."""
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     return (pairs[:, 0] << 32) | pairs[:, 1]
-
-
-def whole_limit(work, whole_up_to):
-    """The largest body a set holds whole: whole_up_to for the literal rules; every body for
-    the readings (they walk bodies: as resolve_on_ranks)."""
-    from . import entry
-    return whole_up_to if work.kind == entry.LITERAL else np.iinfo(np.int64).max
 
 
 class LocalIslands(NamedTuple):
@@ -239,14 +232,14 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
                        exchange, local=None):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
     their spheres' aggregates, slots, and sizes theirs; found: resolvers') resolved island by
-    island, each by its resolver (in its own tables where local_islands admits the island,
-    else through a set), and written into this rank's tables `rank` (the module's docstring;
-    mine: the bool over its rows of the spheres it owns; work: the run's entry.Work, whose
-    kind entry.divides admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv
-    (lammps/lib.py pack_alltoall). local: this rank's LocalIslands (share_pairs), resolved
-    at home; their pairs are not among contacts. Collective: a try is the alltoallv's two calls (row
-    counts, words) and one allgather (asks or heads); then the results' two alltoallvs (the
-    rows each rank takes, the rows), two calls each.
+    island, each by its resolver through a set, and this rank's LocalIslands `local`
+    (share_pairs: their pairs are not among contacts; None: none) in its own tables, and
+    written into this rank's tables `rank` (the module's docstring; mine: the bool over its
+    rows of the spheres it owns; work: the run's entry.Work, whose kind entry.divides
+    admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv (lammps/lib.py
+    pack_alltoall). Collective: a try is the alltoallv's two calls (row counts, words; none
+    where no island is shared) and one allgather (asks or heads); then the results' two
+    alltoallvs (the rows each rank takes, the rows), two calls each.
     Returns (the step's StepResult, its totals aside: the first status code not OK in rank
     order, or OK, and the impacts of all; tries, the largest number of any resolver; rows
     this rank took; bytes it packed over the tries; the change of the exact totals of the
@@ -254,7 +247,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
     finite; the bodies changed, ranks.body_change's of every resolver; the step's figures,
     StepIslands)."""
     from .tables import ERR_NEED_BODY, NEED
-    whole_up_to = whole_limit(work, whole_up_to)
+    whole_up_to = whole_limit(work, rank.tables, whole_up_to)
     nranks, me = comm.size, comm.rank
     isl = Islands(contacts, aggs, sizes, found)
     of_pair = isl.resolver[isl.of_pair]

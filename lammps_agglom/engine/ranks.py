@@ -44,7 +44,7 @@ from numba import literal_unroll
 from .jit import inline, kernel
 from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
 from . import totals as exact
-from .working import bonds_in_tag_order, gather
+from .working import bonds_in_tag_order, gather, whole_limit
 
 # The fields a set's rows carry between a rank's tables and the set: per sphere and per slot,
 # those whose values are indices (translated through tags) and the rest; and a body's frame,
@@ -673,9 +673,8 @@ def resolve_on_ranks(ranks, owned, contacts, aggs, sizes, work, p, whole_up_to,
     slots outside it did not change; None where a term is not finite) and the bodies it
     changed (body_change), the same on every process."""
     from . import entry
-    from .tables import AUDIT_ON, ERR_NEED_BODY, LOG_ON, NEED
-    if work.kind != entry.LITERAL or ranks[0].tables.audit[AUDIT_ON] != 0.0:
-        whole_up_to = np.iinfo(np.int64).max
+    from .tables import ERR_NEED_BODY, LOG_ON, NEED
+    whole_up_to = whole_limit(work, ranks[0].tables, whole_up_to)
     whole = np.zeros(0, dtype=np.int64)
     tries = sent = 0
     while True:

@@ -299,6 +299,17 @@ def bonds_in_tag_order(w, spheres, rows):
                                        axis=1)
 
 
+def whole_limit(work, tables, whole_up_to):
+    """The largest body a step's working set holds whole (members_of's whole_up_to): the
+    given whole_up_to for the literal rules; every body for the readings, whose scans walk
+    bodies, and under the bookkeeping audit, which rebuilds each record from its members
+    (work: the run's entry.Work; tables: those the step resolves)."""
+    from . import entry
+    if work.kind != entry.LITERAL or tables.audit[AUDIT_ON] != 0.0:
+        return np.iinfo(np.int64).max
+    return whole_up_to
+
+
 def capacity(spheres, partial):
     """Rows a working set's tables need: one a sphere, and a frame pool of rows // 2 + 1
     (tables.empty_tables) that holds every body in the set. A body held whole has two spheres
@@ -422,9 +433,7 @@ class WorkingSet:
         if len(contacts) == 0:
             return entry.StepResult(entry.OK, 0, np.zeros(3), 0.0, 0.0, 0)
         tref = work.ref if tables is work.tables else as_ref(tables)
-        up_to = self.whole_up_to
-        if work.kind != entry.LITERAL or tables.audit[AUDIT_ON] != 0.0:
-            up_to = len(tables.rad)
+        up_to = whole_limit(work, tables, self.whole_up_to)
         whole = np.zeros(0, dtype=np.int64)
         local = np.empty((len(contacts), 2), dtype=np.int64)
         while True:

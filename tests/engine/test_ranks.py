@@ -417,7 +417,7 @@ sys.path[:0] = [sys.argv[1], sys.argv[1] + "/engine"]
 import numpy as np
 from mpi4py import MPI
 import test_ranks as T
-from lammps_agglom.engine import entry, rank_islands, ranks as rk, totals
+from lammps_agglom.engine import entry, rank_islands, ranks as rk, totals, working
 from lammps_agglom.engine.contacts import touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.lammps.lib import pack_alltoall, pack_gather
@@ -466,7 +466,7 @@ for step in range(T.NSTEPS):
             # the pairs of islands wholly one rank's stay there (share_pairs)
             shared = rank_islands.share_pairs(
                 rank, mine_rows, found, got[r][1], 0, comm, True,
-                rank_islands.whole_limit(rank_work, whole_up_to))
+                working.whole_limit(rank_work, rank.tables, whole_up_to))
             assert shared.any_pairs and len(shared.contacts) + comm.allreduce(
                 len(shared.local.pairs)) == len(contacts)
             # the islands kept are whole islands of the step: every pair of theirs is kept
