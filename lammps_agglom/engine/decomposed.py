@@ -338,8 +338,9 @@ class RankEngine:
         merged (rank_islands.share_pairs: the islands wholly this rank's kept here), and
         resolved island by island (rank_islands.resolve_by_islands) or, for the kernels
         entry.divides does not admit, through resolve_on_ranks (every rank resolves the same
-        set of every pair) under the packed parameters p (local: the pairs are rows of the rank's tables, rows_of's, and the
-        caller reduced the bound, reduce_moved, before it picked them; left_out: the
+        set of every pair) under the packed parameters p (local: the pairs are rows of the
+        rank's tables, rows_of's, and the caller reduced the bound, reduce_moved, before it
+        picked them; left_out: the
         candidates this rank's near-pair list left out, gathered with the pairs and their sum
         over the ranks counted, tables.NEAR_PAIRS_LEFT_OUT); at a step with touching pairs also
         the totals of the live slots: exact (totals.py, each slot summed by the rank that owns

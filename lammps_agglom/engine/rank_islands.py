@@ -35,7 +35,7 @@ A step, for every rank (each arrow one collective):
      spheres' and slots' rows, and the whole rows of the bodies a rank may lack) -> one
      allgather of each rank's ask (the slot a try needed whole: a body held in part that an
      event must walk) or, where it asks nothing, its head: status, impacts, counter
-     increments, dL_img terms (with their pairs' places in the step's order), the change of
+     increments, dL_img terms (keyed by their pairs' tags: pair_keys), the change of
      the exact totals, the bodies changed, and the tags of the rows it logged, its sets' and
      its islands' at home (Logged.told). A resolver that asked makes its set again with the
      body whole, and steps 1-2 repeat for the resolvers that asked: the ranks send only the
@@ -131,6 +131,7 @@ class LocalIslands(NamedTuple):
 
 
 def no_local_islands():
+    """LocalIslands of none (a rank that kept no pair)."""
     e = np.zeros(0, dtype=np.int64)
     return LocalIslands(np.zeros((0, 2), dtype=np.int64), e, 0, 0, 0)
 
@@ -204,7 +205,7 @@ def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to):
         parts = [merged_pairs([f, g], 0) for f, (g, _) in zip(parts, second)]
         rows += [k for _, k in second]
     contacts = merged_pairs(parts, 0)
-    every = np.vstack(rows) if rows else np.zeros((0, 3), dtype=np.int64)
+    every = np.vstack(rows)  # a part for every rank
     k = as_rows(contacts, every[:, 0])
     return SharedPairs(contacts, every[k, 1], every[k, 2], parts, local,
                        bool(len(contacts) or any(kept)), sum(n for _, _, n, _ in first),
@@ -229,11 +230,11 @@ def _keep_local(rank, mine, pairs, ends, named, me, whole_up_to):
 
 
 def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_up_to, comm,
-                       exchange, local=None):
+                       exchange, local):
     """The step's touching pairs `contacts` (tag - 1, merged, the same on every rank; aggs:
     their spheres' aggregates, slots, and sizes theirs; found: resolvers') resolved island by
     island, each by its resolver through a set, and this rank's LocalIslands `local`
-    (share_pairs: their pairs are not among contacts; None: none) in its own tables, and
+    (share_pairs: their pairs are not among contacts) in its own tables, and
     written into this rank's tables `rank` (the module's docstring; mine: the bool over its
     rows of the spheres it owns; work: the run's entry.Work, whose kind entry.divides
     admits; whole_up_to as WorkingSet's). exchange: the packs' alltoallv (lammps/lib.py
@@ -254,8 +255,7 @@ def resolve_by_islands(rank, mine, contacts, aggs, sizes, found, work, p, whole_
     # the islands this rank resolves in its own tables (no other rank owns a row of them, or
     # knows their pairs): resolved once, before the first try's sets. The shared islands
     # have a sphere of two ranks or fail local_islands (share_pairs), so all go through sets
-    home, home_rows = _resolve_at_home(rank, local if local is not None else
-                                       no_local_islands(), work, p)
+    home, home_rows = _resolve_at_home(rank, local, work, p)
     mine_pairs = np.flatnonzero(of_pair == me)
     pending = np.unique(isl.resolver)
     whole = np.zeros(0, dtype=np.int64)
@@ -538,12 +538,11 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
     every = reduce(_sum_heads, heads)
     took = 0
     if any(len(a) for a in every.told):
-        none = (np.zeros(0, dtype=np.int64),) * 3
-        wants = [rank.wanted(h.told) if q != me else none for q, h in enumerate(heads)]
+        wants = [rank.wanted(h.told) if q != me else _NONE_TAKEN for q, h in enumerate(heads)]
         asked = exchange(wants)
         exchanged += sum(a.nbytes for q, w in enumerate(wants) if q != me for a in w)
         messages += sum(1 for q, w in enumerate(wants) if q != me and any(len(a) for a in w))
-        packs = [_joined_logged(done, home, w if q != me else None)
+        packs = [_joined_logged(done, home, w if q != me else _NONE_TAKEN)
                  for q, w in enumerate(asked)]
         # the rows of this rank's own set that it holds: written from the set, not sent
         mine = done.packed(rank.wanted(done.told()))
@@ -569,11 +568,13 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
             figures)
 
 
-def _joined_logged(done, home, want=None):
+# RankTables.wanted's three arrays of tags when a rank takes nothing (of itself, in _share)
+_NONE_TAKEN = (np.zeros(0, dtype=np.int64),) * 3
+
+
+def _joined_logged(done, home, want):
     """The rows of a set's and the islands' at home's (ranks.Logged) that `want` names
-    (RankTables.wanted's; None: none) as one pack of nine arrays (logged_rows' three packs,
-    each of both)."""
-    if want is None:
-        want = (np.zeros(0, dtype=np.int64),) * 3
+    (RankTables.wanted's) as one pack of nine arrays (logged_rows' three packs, each of
+    both)."""
     return tuple(np.concatenate([x, y]) for a, b in zip(done.packed(want), home.packed(want))
                  for x, y in zip(a, b))

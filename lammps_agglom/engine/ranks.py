@@ -24,8 +24,8 @@ build them from LAMMPS's per-atom arrays and the bodies' records.
 Free flight (flight.advance) and the touching test (contacts.touching) run on a rank's tables
 unchanged and give the replicated tables' values on its rows, bit for bit: flight rotates
 every body the rank holds from its record and places each member from its body's frame row
-by row, never walking a member list, and the touching test reads the two spheres and their aggregates' id
-rows (tests/engine/test_ranks.py).
+by row, never walking a member list, and the touching test reads the two spheres and their
+aggregates' id rows (tests/engine/test_ranks.py).
 
 Index fields of a rank's tables (SPHERE_INDICES, SLOT_INDICES) hold the row where the rank
 holds that sphere, and -2 - s where it does not; -1 stays -1 (as_rows). Rows are in tag order
