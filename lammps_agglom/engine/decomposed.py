@@ -366,18 +366,19 @@ class RankEngine:
             pairs = local
         local = np.asarray(pairs, dtype=np.int64)
         out = np.zeros_like(local)
-        found = rank.rows[out[:touching(rank.tables, local, out)]]
+        at = out[:touching(rank.tables, local, out)]
+        found = rank.rows[at]
         ends = found.ravel()
         # each end's aggregate and that aggregate's size (the finder holds its record: a
         # body's record is on every rank that holds a member)
-        a = rank.tables.agg[rk.as_rows(ends, rank.rows, rank.index)]
+        a = rank.tables.agg[at.ravel()]
         known = np.column_stack([ends, rk.as_tags(a, rank.rows), rank.tables.size[a]])
         mine = self.own_mask()
         t = rank.tables
         divided = comm.size > 1 and entry.divides(t, self.work)
         # the pairs every rank must know gathered, the islands wholly this rank's kept here
         shared = share_pairs(rank, mine, found, known, left_out, comm, divided,
-                             whole_limit(self.work, t, self.whole_up_to))
+                             whole_limit(self.work, t, self.whole_up_to), at)
         contacts = shared.contacts
         if self.full_totals:  # the check compares every rank's pairs with the replicated
             contacts = entry.merged_pairs([contacts] + comm.allgather(shared.local.pairs), 0)
@@ -423,9 +424,8 @@ class RankEngine:
             # the image-flag changes of the step's merges (Tables.imgdelta): the rank's own
             # spheres' are what it passes on to LAMMPS; every row's are cleared, as the driver
             # clears the replicated tables'
-            moved_img = np.flatnonzero(own & np.any(t.imgdelta[:n] != 0, axis=1))
-            images = (rank.rows[moved_img], t.imgdelta[moved_img].copy())
-            t.imgdelta[:n] = 0
+            moved_img, deltas = rk.take_image_changes(t, own, n)
+            images = (rank.rows[moved_img], deltas)
             if not self.full_totals:
                 return moved, contacts, res, images, None
             live = np.flatnonzero(own & (t.size[:n] > 0))

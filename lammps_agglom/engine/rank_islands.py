@@ -153,7 +153,7 @@ class SharedPairs(NamedTuple):
     messages_sent: int
 
 
-def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to):
+def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to, at=None):
     """(collective) The step's touching pairs that every rank must know, gathered; the rest
     kept where they were found. found: this rank's touching pairs (tag - 1, (min tag, max
     tag) order); known: each of their ends' (tag - 1, aggregate tag - 1, aggregate's size),
@@ -171,14 +171,15 @@ def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to):
     so would be sent in step 1 and name it; a pair of this rank's own that did is either of
     step 1 too or, both ends its own, in the same island. So every other island's pairs are
     all shared, and every rank labels those alike, with their resolvers (the lowest rank
-    that found their first pair) as if every pair had been gathered."""
+    that found their first pair) as if every pair had been gathered. at: the rows of found's
+    ends in the rank's tables, where the caller has them (else looked up)."""
     from .entry import merged_pairs
     nranks, me = comm.size, comm.rank
     found = np.asarray(found, dtype=np.int64).reshape(-1, 2)
     m = len(found)
     ends = known.reshape(m, 2, 3)
     if divided:
-        j = as_rows(found, rank.rows, rank.index)
+        j = as_rows(found, rank.rows, rank.index) if at is None else at.reshape(m, 2)
         inner = mine[j[:, 0]] & mine[j[:, 1]]
     else:
         inner = np.zeros(m, dtype=np.bool_)
@@ -542,8 +543,13 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
         asked = exchange(wants)
         exchanged += sum(a.nbytes for q, w in enumerate(wants) if q != me for a in w)
         messages += sum(1 for q, w in enumerate(wants) if q != me and any(len(a) for a in w))
-        packs = [_joined_logged(done, home, w if q != me else _NONE_TAKEN)
+        # none for itself (its own set's rows are written below, its islands' at home are
+        # written already): an empty pack of the same layout
+        packs = [_joined_logged(done, home, w) if q != me else None
                  for q, w in enumerate(asked)]
+        like = next((pk for pk in packs if pk is not None), None)
+        packs[me] = (_no_rows(like) if like is not None
+                     else _joined_logged(done, home, _NONE_TAKEN))
         # the rows of this rank's own set that it holds: written from the set, not sent
         mine = done.packed(rank.wanted(done.told()))
         exchanged += sum(packed_bytes([pk]) for q, pk in enumerate(packs) if q != me)

@@ -97,6 +97,17 @@ def row_index(rows):
     return order, *_buckets(np.asarray(rows, dtype=np.int64)[order])
 
 
+def _index_appended(index, tags, n):
+    """row_index of rows whose first n have the row_index `index` and the rest are the
+    spheres `tags` (none among the first): the same arrays as row_index would make (the
+    rows are distinct, so their sorted order is one), the tags merged into the sorted
+    rows rather than all sorted again."""
+    order, srt, _ = index
+    add = np.argsort(tags, kind="stable")
+    at = np.searchsorted(srt, tags[add])
+    return (np.insert(order, at, n + add), *_buckets(np.insert(srt, at, tags[add])))
+
+
 def sorted_index(srt):
     """row_index of rows that are sorted already."""
     return np.arange(len(srt)), *_buckets(np.asarray(srt, dtype=np.int64))
@@ -453,6 +464,7 @@ class RankTables:
         """Rows for the spheres `tags` after the last, the tables grown to hold them and
         `frames` more frames (tables.frame_row: a row given back, or the next new one).
         Returns the new rows."""
+        tags = np.asarray(tags, dtype=np.int64)
         n, m = len(self.rows), len(tags)
         t = self.tables
         cap, pool = len(t.rad), len(t.Q)
@@ -460,7 +472,12 @@ class RankTables:
         if n + m > cap or need > pool:
             self.tables = _grown(t, max(cap, _roomy(n + m)) if n + m > cap else cap,
                                  max(pool, _roomy(need)) if need > pool else pool)
+        if m == 0:  # the rows, and so their index and what is kept of them, stay
+            return np.arange(n, n)
+        index = self._index
         self.rows = np.concatenate([self.rows, tags])
+        if index is not None:  # the new tags merged into the sorted ones: no sort of all
+            self._index = _index_appended(index, tags, n)
         self.taken += m
         return np.arange(n, n + m)
 
@@ -581,6 +598,38 @@ def body_change(t, size):
     ka = t.slot_log[:int(t.changes[1])].astype(np.int64)
     now, was = t.size[ka].astype(np.int64), size[ka].astype(np.int64)
     return np.concatenate([now[now >= 2], -was[was >= 2]])
+
+
+def take_image_changes(t, own, n):
+    """The image-flag changes a step's merges left in tables t (Tables.imgdelta) of the rows
+    0..n - 1: (the rows of them that `own` (bool over the rows) marks, their changes
+    ((k, 3) copies)), every row's cleared, as the driver clears the replicated tables'.
+    One compiled pass over the rows (_image_rows)."""
+    rows = np.empty(n, dtype=np.int64)
+    rows = rows[:_image_rows(t.imgdelta, own, n, rows)]
+    return rows, t.imgdelta[:0].copy() if len(rows) == 0 else _cleared(t.imgdelta, rows)
+
+
+def _cleared(imgdelta, rows):
+    out = imgdelta[rows].copy()
+    imgdelta[rows] = 0
+    return out
+
+
+@kernel
+def _image_rows(imgdelta, own, n, out):
+    """The rows 0..n - 1 of imgdelta with a change that `own` marks into out (their count
+    returned); every other row's change cleared."""
+    k = 0
+    for i in range(n):
+        if imgdelta[i, 0] != 0 or imgdelta[i, 1] != 0 or imgdelta[i, 2] != 0:
+            if own[i]:
+                out[k] = i
+                k += 1
+            else:
+                for r in range(3):
+                    imgdelta[i, r] = 0
+    return k
 
 
 def _grown(t, cap, pool):
@@ -898,6 +947,6 @@ __all__ = ["rank_set", "RankTables", "own_members", "count_free_rotations", "res
            "fill_from_ranks", "row_index",
            "pack_rows", "set_from_packed", "packed_bytes", "logged_rows", "logged", "Logged",
            "nothing_logged",
-           "body_change",
+           "body_change", "take_image_changes",
            "as_tags", "as_rows", "tags_in_place",
            "SPHERE_VALUES", "SPHERE_INDICES", "SLOT_VALUES", "SLOT_INDICES", "FRAME_FIELDS"]

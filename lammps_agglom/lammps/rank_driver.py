@@ -90,12 +90,17 @@ def start(lmp, r):
 
 
 def _local_atoms(lmp, r):
-    """LAMMPS's arrays of the local atoms and each one's row (RankEngine.local_rows), fetched
-    again after a reneighbouring (r.atoms None): atoms move in LAMMPS's arrays only then."""
+    """LAMMPS's arrays of the local atoms, each one's row (RankEngine.local_rows) and their
+    spheres (tag - 1) in increasing order with the local index of each (r.local_order: where
+    a step's image-flag changes go), fetched again after a reneighbouring (r.atoms None):
+    atoms move in LAMMPS's arrays only then."""
     if r.atoms is None:
         r.atoms = atom_views(lmp)
         tag, nlocal = r.atoms[1], r.atoms[3]
         r.local_rows = r.decomposed.local_rows(tag[:nlocal], tag.dtype)
+        spheres = np.asarray(tag[:nlocal], dtype=np.int64) - 1
+        order = np.argsort(spheres)
+        r.local_order = (order, spheres[order])
 
 
 def fly(lmp, r):
@@ -136,11 +141,9 @@ def step(lmp, r):
     pairs = r.near.pairs(t, r.cand_rows)
     _, contacts, res, images, _ = d.step(pairs, r.params, local=True, left_out=r.near.take())
     if len(images[0]):
-        _, tag, image, nlocal = r.atoms
-        local = np.asarray(tag[:nlocal], dtype=np.int64) - 1
-        order = np.argsort(local)
-        k = order[np.searchsorted(local[order], images[0])]
-        add_image_changes(image, k, images[1])
+        image = r.atoms[2]
+        order, spheres = r.local_order
+        add_image_changes(image, order[np.searchsorted(spheres, images[0])], images[1])
     if res is None:
         res = entry.StepResult(entry.OK, 0, np.zeros(3), 0.0, 0.0, 0)
     elif res.impacts and res.code == entry.OK:

@@ -98,6 +98,7 @@ class Run:
         self.decomposed_run = os.environ.get(DECOMPOSED_RUN_ENV, "0") == "1"
         self.renew = False           # a new `run`: the rank tables follow LAMMPS's setup
         self.local_rows = None       # the rank tables' row + 1 of each local atom
+        self.local_order = None      # (local index, tag - 1) of the local atoms by tag
         self.cand_rows = None        # the candidates as rows of the rank tables
         self.radius_range = None     # (r_min, r_max) of the scene, m, once the tables are gone
         self.printed_stale = False   # r.ke is the exact value, not yet the printed one

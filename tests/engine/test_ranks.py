@@ -394,6 +394,46 @@ def test_tags_are_looked_up_among_rows_in_any_order_as_a_sorted_search_gives_the
         assert np.array_equal(rk.as_tags(want, rows), np.where(tags >= 0, tags, -1)), trial
 
 
+def test_rows_appended_keep_the_index_row_index_would_make():
+    """RankTables._append merges the new tags into the kept row_index (_index_appended)
+    instead of sorting every row again: the same three arrays as row_index of all the rows,
+    for random splits (none appended, all appended); appending nothing keeps the rows and
+    their index themselves."""
+    rng = np.random.default_rng(23)
+    for trial in range(200):
+        n = int(rng.integers(1, 3000))
+        rows = rng.permutation(3 * n)[:n]
+        k = int(rng.integers(0, n + 1))
+        got = rk._index_appended(rk.row_index(rows[:k]), rows[k:], k)
+        assert all(np.array_equal(a, b) for a, b in zip(got, rk.row_index(rows))), trial
+    t, _, _, _ = busy_tables(Qh=6.0)
+    rank = rk.RankTables(t, np.arange(40))
+    rows, index = rank.rows, rank.index
+    assert len(rank._append(np.zeros(0, dtype=np.int64), 0)) == 0
+    assert rank.rows is rows and rank.index is index
+    more = np.setdiff1d(np.arange(len(t.rad)), rows)[:7][::-1]
+    assert np.array_equal(rank._append(more, 0), np.arange(len(rows), len(rows) + 7))
+    assert all(np.array_equal(a, b) for a, b in zip(rank.index, rk.row_index(rank.rows)))
+
+
+def test_image_changes_are_the_owned_rows_and_every_row_is_cleared():
+    """take_image_changes (one compiled pass) against numpy: the rows with an image-flag
+    change that `own` marks and their changes, every row's cleared, rows past n untouched."""
+    rng = np.random.default_rng(5)
+    t, _, _, _ = busy_tables(Qh=6.0)
+    n = len(t.rad) - 3
+    for trial in range(20):
+        t.imgdelta[:] = rng.integers(-1, 2, t.imgdelta.shape) * (rng.random((len(t.rad), 1))
+                                                                < 0.2)
+        own = rng.random(n) < 0.5
+        before = t.imgdelta.copy()
+        want = np.flatnonzero(own & np.any(before[:n] != 0, axis=1))
+        rows, deltas = rk.take_image_changes(t, own, n)
+        assert np.array_equal(rows, want) and np.array_equal(deltas, before[want]), trial
+        assert deltas.dtype == before.dtype and not np.any(t.imgdelta[:n])
+        assert np.array_equal(t.imgdelta[n:], before[n:])
+
+
 def test_tables_fields_are_each_in_one_size_group():
     """RankTables grows tables by these groups: every field of Tables in exactly one."""
     groups = rk.ROW_FIELDS + rk.POOL_FIELDS + rk.WHOLE_FIELDS
