@@ -140,7 +140,7 @@ class RankEngine:
         """After LAMMPS's reneighbouring (collective): the spheres this rank now owns and its
         ghosts (tag - 1). The rows it lacks are asked of the rank that owned each sphere
         before (it holds the row, current: every rank writes every set's rows it holds),
-        one allgather of the asks and, where any rank lacks one, one alltoall of the packed
+        one allgather of the asks and, where any rank lacks one, one alltoallv of the packed
         rows (_ask); then, in the same way, the id rows it lacks of those spheres' bodies (a
         body's record is on every rank that holds a member);
         then the rows no sphere needs any more are dropped once they are more than KEEP_SLACK
@@ -160,14 +160,14 @@ class RankEngine:
     def _ask(self, lacking):
         """(collective) The rows `lacking` (tag - 1, sorted) taken from the ranks that owned
         them before this reneighbouring (every sphere has one), one allgather of the asks and,
-        where some rank asks (every rank sees the same asks), one alltoall of the packed rows.
-        Returns how many."""
+        where some rank asks (every rank sees the same asks), one alltoallv of the packed rows
+        (pack_alltoall: no pickling). Returns how many."""
         asks = self.comm.allgather(lacking)
         if not any(len(a) for a in asks):
             return 0
         answers = [rk.pack_rows(self.rank, a[np.isin(a, self.own)]) for a in asks]
         self.asked += sum(len(pk[0]) for q, pk in enumerate(answers) if q != self.comm.rank)
-        packs = [pk for pk in self.comm.alltoall(answers) if len(pk[0])]
+        packs = [pk for pk in self.pack_alltoall(answers) if len(pk[0])]
         got = sum(len(pk[0]) for pk in packs)
         if got != len(lacking):
             raise RuntimeError(f"decomposed engine: {len(lacking) - got} of the rows a rank "

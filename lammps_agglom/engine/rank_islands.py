@@ -43,7 +43,7 @@ A step, for every rank (each arrow one collective):
      try's;
   3. when none asks: each rank names, of every other resolver's rows told, those it takes
      (RankTables.wanted: the rows it holds, and the records it lacks of bodies a sphere it
-     holds joined) -> an alltoallv; each resolver packs for each rank those rows alone
+     holds joined; their places in the tags told) -> an alltoallv; each resolver packs for each rank those rows alone
      (Logged.packed) -> an alltoallv (both skipped where no rank logged a row).
 Every rank then writes the rows it took, and a resolver those of its set that it holds
 (RankTables.write_packed), adds the counter increments, and adds every term to Tables.dL_img
@@ -62,6 +62,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import totals as exact
+from .jit import kernel
 from .islands import island_labels
 from .ranks import (as_rows, as_tags, body_change, logged, nothing_logged, own_members,
                     owned_members, pack_rows, packed_bytes, set_from_packed)
@@ -345,16 +346,28 @@ def local_islands(rank, mine, isl, me, whole_up_to, elsewhere=None):
     bad |= np.bincount(node, minlength=len(nodes)) != size
     island = isl.of_node[ours]
     at = island[node]
-    order = np.lexsort((rows[members], at))
-    r, a = members[order], at[order]
-    unordered = (a[1:] == a[:-1]) & (r[1:] <= r[:-1])
     out = np.zeros(len(isl.resolver), dtype=np.bool_)
+    unordered = np.zeros(len(isl.resolver), dtype=np.bool_)
+    _tags_fall(rows[members], at, unordered)
     out[isl.resolver == me] = True
     out[island[bad]] = False
-    out[a[1:][unordered]] = False
+    out[unordered] = False
     if elsewhere is not None:
         out &= ~elsewhere
     return out, members[out[at]]
+
+
+@kernel
+def _tags_fall(tags, at, out):
+    """out[i] set for each island i in which the tags of its members, taken in row order
+    (tags, at: each member's tag - 1 and island, the members in increasing row), do not
+    increase: where its rows are not in tag order."""
+    last = np.full(len(out), -1, dtype=np.int64)
+    for k in range(len(tags)):
+        i = at[k]
+        if tags[k] <= last[i]:
+            out[i] = True
+        last[i] = tags[k]
 
 
 def _resolve_at_home(rank, local, work, p):
@@ -574,13 +587,15 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
             figures)
 
 
-# RankTables.wanted's three arrays of tags when a rank takes nothing (of itself, in _share)
+# RankTables.wanted's three arrays when a rank takes nothing (of itself, in _share)
 _NONE_TAKEN = (np.zeros(0, dtype=np.int64),) * 3
 
 
 def _joined_logged(done, home, want):
     """The rows of a set's and the islands' at home's (ranks.Logged) that `want` names
-    (RankTables.wanted's) as one pack of nine arrays (logged_rows' three packs, each of
-    both)."""
-    return tuple(np.concatenate([x, y]) for a, b in zip(done.packed(want), home.packed(want))
-                 for x, y in zip(a, b))
+    (RankTables.wanted's places in their heads' told, the set's rows first: _sum_heads) as
+    one pack of nine arrays (logged_rows' three packs, each of both)."""
+    cut = [np.searchsorted(at, n) for at, n in zip(want, done.counts())]
+    first = done.packed(tuple(at[:c] for at, c in zip(want, cut)))
+    then = home.packed(tuple(at[c:] - n for at, c, n in zip(want, cut, done.counts())))
+    return tuple(np.concatenate([x, y]) for a, b in zip(first, then) for x, y in zip(a, b))

@@ -364,16 +364,17 @@ class RankTables:
         return took
 
     def wanted(self, told):
-        """Of the rows a resolver's events wrote (Logged.told's three arrays, tag - 1), the tags
-        of those this rank takes, as write_packed takes them: the logged spheres and slots it
-        holds a row of, and the bodies whose id row it lacks that a logged sphere it holds
-        joined."""
+        """Of the rows a resolver's events wrote (Logged.told's three arrays, tag - 1), those
+        this rank takes, as write_packed takes them: the logged spheres and slots it holds a
+        row of, and the bodies whose id row it lacks that a logged sphere it holds joined;
+        as their places in each of told's arrays (increasing: Logged.packed takes them so,
+        with no search of the tags)."""
         spheres, slots, bodies = told
         held = as_rows(spheres[:, 0], self.rows, self.index) >= 0
         lacking = ((as_rows(bodies, self.rows, self.index) < 0)
                    & np.isin(bodies, spheres[held, 1]))
-        return (spheres[held, 0], slots[as_rows(slots, self.rows, self.index) >= 0],
-                bodies[lacking])
+        return (np.flatnonzero(held), np.flatnonzero(as_rows(slots, self.rows, self.index) >= 0),
+                np.flatnonzero(lacking))
 
     def write_packed(self, shares):
         """What sets' events wrote (logged_rows' triples of packs, one for each set, of
@@ -514,13 +515,17 @@ class Logged(NamedTuple):
         return (np.stack([s[self.ks], as_tags(self.w.agg[self.ks], s)], axis=1),
                 s[self.ka], s[self.kb])
 
+    def counts(self):
+        """How many rows of each kind told names (logged spheres, slots, bodies)."""
+        return len(self.ks), len(self.ka), len(self.kb)
+
     def packed(self, want=None):
-        """logged_rows' three packs, of the rows whose tags `want` names (RankTables.wanted's
-        three arrays: spheres, slots, bodies) or, None, of all."""
+        """logged_rows' three packs, of the rows `want` names (RankTables.wanted's three
+        arrays: places in told's spheres, slots, bodies) or, None, of all."""
         w, s = self.w, self.spheres
         ks, ka, kb = self.ks, self.ka, self.kb
         if want is not None:
-            ks, ka, kb = (k[np.isin(s[k], tags)] for k, tags in zip((ks, ka, kb), want))
+            ks, ka, kb = (k[at] for k, at in zip((ks, ka, kb), want))
         return (_pack(w, s, ks, s[ks], slots=False), _pack(w, s, ka, s[ka], spheres=False),
                 _pack(w, s, kb, s[kb]))
 

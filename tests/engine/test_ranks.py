@@ -203,7 +203,9 @@ def test_each_rank_takes_only_the_logged_rows_it_holds_and_ends_as_the_replicate
         rows = rk.logged(w, spheres, agg)
         told = rows.told()
         for rank in ranks:
-            spheres_taken, slots_taken, bodies_taken = take = rank.wanted(told)
+            take = rank.wanted(told)
+            spheres_taken, slots_taken, bodies_taken = (told[0][take[0], 0], told[1][take[1]],
+                                                        told[2][take[2]])
             assert np.all(rk.as_rows(spheres_taken, rank.rows, rank.index) >= 0)
             assert np.all(rk.as_rows(slots_taken, rank.rows, rank.index) >= 0)
             assert np.all(rk.as_rows(bodies_taken, rank.rows, rank.index) < 0)
