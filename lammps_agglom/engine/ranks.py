@@ -41,7 +41,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import literal_unroll
 
-from .jit import inline, kernel
+from .jit import kernel
 from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
 from . import totals as exact
 from .working import bonds_in_tag_order, gather, whole_limit
@@ -170,48 +170,56 @@ def _bucket_starts(srt, starts):
         b += 1
 
 
-@inline
-def _row_of(s, order, srt, starts):
-    """The row of the sphere s >= 0 (tag - 1), or -1 where it has none: its bucket
-    (_bucket_starts) bisected in srt (the rows sorted; order, their rows)."""
-    n = len(srt)
-    if n == 0 or s < srt[0] or s > srt[n - 1]:
-        return -1
-    b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
-    lo, hi = starts[b], starts[b + 1]
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if srt[mid] < s:
-            lo = mid + 1
-        else:
-            hi = mid
-    if lo < n and srt[lo] == s:
-        return order[lo]
-    return -1
-
-
 @kernel
 def _rows_of(tags, order, srt, starts, out):
-    """as_rows of tags (flat) into out (row_index's order, srt, starts)."""
+    """as_rows of tags (flat) into out (row_index's order, srt, starts): the row of each
+    sphere s >= 0 (tag - 1) found by bisecting its bucket (_bucket_starts) in srt (the rows
+    sorted; order, their rows), -2 - s where it has none, -1 for -1. The lookup is written
+    out in the loop: as an inlined helper called for each tag it cost twice as much (61
+    against 29 ms for 10^6 tags in 55 000 rows, measured: numba keeps the arrays' reference
+    counts at every call)."""
+    n = len(srt)
     for k in range(len(tags)):
         s = tags[k]
         if s < 0:
             out[k] = -1
             continue
-        r = _row_of(s, order, srt, starts)
+        r = -1
+        if n > 0 and srt[0] <= s <= srt[n - 1]:
+            b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
+            lo, hi = starts[b], starts[b + 1]
+            while lo < hi:
+                mid = (lo + hi) >> 1
+                if srt[mid] < s:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            if lo < n and srt[lo] == s:
+                r = order[lo]
         out[k] = r if r >= 0 else -2 - s
 
 
 @kernel
 def _recoded(v, order, srt, starts):
     """The encoded indices -2 - s of v (flat, in place) whose sphere s has a row now (row_index's
-    order, srt, starts): that row."""
+    order, srt, starts): that row (_rows_of, which leaves the others as they are: a sphere
+    without a row is -2 - s again)."""
+    m = 0
     for k in range(len(v)):
-        x = v[k]
-        if x < -1:
-            r = _row_of(-2 - x, order, srt, starts)
-            if r >= 0:
-                v[k] = r
+        if v[k] < -1:
+            m += 1
+    at = np.empty(m, dtype=np.int64)
+    tags = np.empty(m, dtype=np.int64)
+    m = 0
+    for k in range(len(v)):
+        if v[k] < -1:
+            at[m] = k
+            tags[m] = -2 - v[k]
+            m += 1
+    rows = np.empty(m, dtype=np.int64)
+    _rows_of(tags, order, srt, starts, rows)
+    for q in range(m):
+        v[at[q]] = rows[q]
 
 
 def _frame_rows(t, slots):

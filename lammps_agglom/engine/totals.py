@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from .jit import inline, kernel
+from .jit import kernel
 
 LIMB_BITS = 32
 OFFSET = 1126
@@ -108,66 +108,79 @@ def limbs_of(terms):
 
 @kernel
 def _add_rows(terms, out):
-    """Each row of terms added into the row's limbs of out, term by term (_add_term)."""
-    buf = np.empty(1)
-    bits = buf.view(np.int64)
-    for r in range(terms.shape[0]):
-        for k in range(terms.shape[1]):
-            _add_term(terms[r, k], out, r, buf, bits)
+    """Each row of terms added into the row's limbs of out (_add_columns)."""
+    _add_columns(terms, terms.shape[1], out)
+
+
+#: slots whose terms _add_slot_terms computes before it adds them (a scratch of 5 x 1024
+#: doubles, 40 kB: in cache, and no terms array of every slot)
+_BLOCK = 1024
 
 
 @kernel
 def _add_slot_terms(M, V, W, L, slots, first, end, out):
     """slot_terms' rows first..end - 1 of each of `slots`, computed in slot_terms' operations
-    (the same doubles), added into out's rows 0..end - first (_add_term). Returns False at
-    the first term that is not finite."""
-    buf = np.empty(1)
-    bits = buf.view(np.int64)
-    for k in slots:
-        for r in range(first, end):
-            if r < 3:
-                x = M[k] * V[k, r]
-            elif r == KE:
-                v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
-                x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
-                                             + L[k, 2] * W[k, 2])
-            else:
-                x = M[k]
-            if not math.isfinite(x):
-                return False
-            _add_term(x, out, r - first, buf, bits)
+    (the same doubles), added into out's rows 0..end - first, a block of slots at a time
+    (_add_columns). Returns False at the first term that is not finite."""
+    block = np.empty((end - first, _BLOCK))
+    for b0 in range(0, len(slots), _BLOCK):
+        m = min(_BLOCK, len(slots) - b0)
+        for q in range(m):
+            k = slots[b0 + q]
+            for r in range(first, end):
+                if r < 3:
+                    x = M[k] * V[k, r]
+                elif r == KE:
+                    v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
+                    x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
+                                                 + L[k, 2] * W[k, 2])
+                else:
+                    x = M[k]
+                if not math.isfinite(x):
+                    return False
+                block[r - first, q] = x
+        _add_columns(block, m, out)
     return True
 
 
-@inline
-def _add_term(x, out, r, buf, bits):
-    """x (finite) added into the limbs out[r] (integer additions: the order changes no limb's
-    value). A finite x is +-M 2^(b - 1075) exactly, read from its bits (buf: a (1,) float64
-    scratch, bits its int64 view; no libm call): M the 52 fraction bits with the implicit
-    leading 1 of a normal number, b its biased exponent (1 for a subnormal's). E = b - 1075 +
-    OFFSET >= 52, so the limb and the shift are the shifts of a non-negative integer.
-    M 2^shift = lo 2^shift + hi 2^(32 + shift), lo < 2^32 and hi < 2^21: each shifted part
-    fits an int64 and is split at the limb boundary, so each limb takes the bits of |x| in
-    its range, whatever the representation of x."""
-    if x != 0.0:
-        buf[0] = x
-        b = bits[0]
-        biased = (b >> 52) & 0x7ff
-        M = b & _FRACTION
-        if biased == 0:  # a subnormal: no implicit bit, the smallest exponent
-            biased = 1
-        else:
-            M |= np.int64(1) << 52
-        E = biased - 1075 + OFFSET
-        limb = E >> _LIMB_SHIFT
-        shift = E & (LIMB_BITS - 1)
-        sign = np.int64(-1) if b < 0 else np.int64(1)
-        lo = (M & _MASK) << shift
-        hi = (M >> LIMB_BITS) << shift
-        out[r, limb] += sign * (lo & _MASK)
-        out[r, limb + 1] += sign * (lo >> LIMB_BITS)
-        out[r, limb + 1] += sign * (hi & _MASK)
-        out[r, limb + 2] += sign * (hi >> LIMB_BITS)
+@kernel
+def _add_columns(terms, m, out):
+    """The first m terms of each row of terms (finite) added into that row's limbs of out
+    (integer additions: the order changes no limb's value). A finite x is +-M 2^(b - 1075)
+    exactly, read from its bits (buf: a (1,) float64 scratch, bits its int64 view; no libm
+    call): M the 52 fraction bits with the implicit leading 1 of a normal number, b its
+    biased exponent (1 for a subnormal's). E = b - 1075 + OFFSET >= 52, so the limb and the
+    shift are the shifts of a non-negative integer. M 2^shift = lo 2^shift + hi 2^(32 +
+    shift), lo < 2^32 and hi < 2^21: each shifted part fits an int64 and is split at the
+    limb boundary, so each limb takes the bits of |x| in its range, whatever the
+    representation of x. Written out in the loop: as an inlined helper called for each term
+    the same code cost 14 times as much (4.0 against 0.28 ms for 95 000 terms, measured:
+    numba keeps the arrays' reference counts at every call)."""
+    buf = np.empty(1)
+    bits = buf.view(np.int64)
+    for r in range(terms.shape[0]):
+        for k in range(m):
+            x = terms[r, k]
+            if x == 0.0:
+                continue
+            buf[0] = x
+            b = bits[0]
+            biased = (b >> 52) & 0x7ff
+            M = b & _FRACTION
+            if biased == 0:  # a subnormal: no implicit bit, the smallest exponent
+                biased = 1
+            else:
+                M |= np.int64(1) << 52
+            E = biased - 1075 + OFFSET
+            limb = E >> _LIMB_SHIFT
+            shift = E & (LIMB_BITS - 1)
+            sign = np.int64(-1) if b < 0 else np.int64(1)
+            lo = (M & _MASK) << shift
+            hi = (M >> LIMB_BITS) << shift
+            out[r, limb] += sign * (lo & _MASK)
+            out[r, limb + 1] += sign * (lo >> LIMB_BITS)
+            out[r, limb + 1] += sign * (hi & _MASK)
+            out[r, limb + 2] += sign * (hi >> LIMB_BITS)
 
 
 def _in_slot_order(slots, terms):

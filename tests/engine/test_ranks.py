@@ -369,7 +369,8 @@ def test_tables_grow_by_the_group_that_lacks_room():
 def test_tags_are_looked_up_among_rows_in_any_order_as_a_sorted_search_gives_them():
     """as_rows (a compiled bisection within one bucket of the sorted rows, row_index) against
     a plain search of the sorted rows: rows in any order or sorted (sorted_index), one row,
-    none, tags outside the rows' range, -1; and as_tags undoes it."""
+    none, tags outside the rows' range, -1; as_tags undoes it, and _recoded gives the rows
+    of encoded indices (-2 - s) in place."""
     def searched(tags, rows):
         order = np.argsort(rows, kind="stable")
         srt = rows[order]
@@ -394,6 +395,10 @@ def test_tags_are_looked_up_among_rows_in_any_order_as_a_sorted_search_gives_the
         assert np.array_equal(rk.as_rows(tags, srt, rk.sorted_index(srt)),
                               searched(tags, srt)), trial
         assert np.array_equal(rk.as_tags(want, rows), np.where(tags >= 0, tags, -1)), trial
+        # _recoded: the encoded indices of spheres that have a row become it, in place
+        encoded = np.where(tags >= 0, -2 - tags, -1).astype(np.int32)
+        rk._recoded(encoded.reshape(-1), *rk.row_index(rows))
+        assert np.array_equal(encoded, want), trial
 
 
 def test_rows_appended_keep_the_index_row_index_would_make():

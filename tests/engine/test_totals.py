@@ -116,8 +116,8 @@ def test_the_limbs_of_rows_are_each_rows_exact_sum():
 
 
 def test_partial_totals_are_the_limbs_of_slot_terms():
-    """partial_totals (terms made and added in one compiled pass) gives limbs_of(slot_terms)
-    limb for limb, over slots in any order, for the kinetic energy's row alone, over the
+    """partial_totals (terms made a block of slots at a time and added in one compiled pass)
+    gives limbs_of(slot_terms) limb for limb, over slots in any order and several blocks, for the kinetic energy's row alone, over the
     whole exponent range (values of both signs, subnormals, zeros), and None where a term
     of the rows asked for is not finite."""
     t, p, cand, dt = busy_tables(Qh=6.0)
@@ -137,8 +137,13 @@ def test_partial_totals_are_the_limbs_of_slot_terms():
     assert np.array_equal(ke, want[totals.KE:totals.KE + 1])
     assert np.array_equal(totals.ke_terms(t, slots), totals.slot_terms(t, slots)[totals.KE])
     assert totals.partial_totals(t, slots[:0]).shape == (totals.NTOTALS, totals.NLIMBS)
+    # terms are made a block of slots at a time: slots over several blocks, the last part
+    many = np.tile(slots, 3 * totals._BLOCK // len(slots) + 1)[:3 * totals._BLOCK + 17]
+    assert np.array_equal(totals.partial_totals(t, many),
+                          totals.limbs_of(totals.slot_terms(t, many)))
     t.M[slots[3]] = np.nan  # no row is finite for this slot
     assert totals.partial_totals(t, slots) is None
+    assert totals.partial_totals(t, np.concatenate([many, slots[3:4]])) is None  # a late block
     t.M[slots[3]] = 1.0
     t.W[slots[4], 1] = np.inf  # only the kinetic energy is not finite
     assert totals.partial_totals(t, slots, (0, 3)) is not None
