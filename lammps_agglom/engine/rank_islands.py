@@ -558,11 +558,8 @@ def _share(rank, isl, done, home, heads, sent, exchange, me, exchanged, messages
         messages += sum(1 for q, w in enumerate(wants) if q != me and any(len(a) for a in w))
         # none for itself (its own set's rows are written below, its islands' at home are
         # written already): an empty pack of the same layout
-        packs = [_joined_logged(done, home, w) if q != me else None
+        packs = [_joined_logged(done, home, w if q != me else _NONE_TAKEN)
                  for q, w in enumerate(asked)]
-        like = next((pk for pk in packs if pk is not None), None)
-        packs[me] = (_no_rows(like) if like is not None
-                     else _joined_logged(done, home, _NONE_TAKEN))
         # the rows of this rank's own set that it holds: written from the set, not sent
         mine = done.packed(rank.wanted(done.told()))
         exchanged += sum(packed_bytes([pk]) for q, pk in enumerate(packs) if q != me)

@@ -176,8 +176,8 @@ def _rows_of(tags, order, srt, starts, out):
     sphere s >= 0 (tag - 1) found by bisecting its bucket (_bucket_starts) in srt (the rows
     sorted; order, their rows), -2 - s where it has none, -1 for -1. The lookup is written
     out in the loop: as an inlined helper called for each tag it cost twice as much (61
-    against 29 ms for 10^6 tags in 55 000 rows, measured: numba keeps the arrays' reference
-    counts at every call)."""
+    against 29 ms for 10^6 tags in 55 000 rows, measured; likely numba's reference counts of
+    the arrays at every call)."""
     n = len(srt)
     for k in range(len(tags)):
         s = tags[k]

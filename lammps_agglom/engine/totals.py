@@ -84,7 +84,8 @@ def partial_totals(t, slots, rows=(0, NTOTALS)):
     the ranks (each slot on one of them) and turned into totals by totals_of; None where a
     term is not finite. rows (first, end): only those rows of slot_terms' (KE, KE + 1: the
     kinetic energy's alone). limbs_of(slot_terms(t, slots)[first:end]), limb for limb, in one
-    compiled pass that makes no terms array (_add_slot_terms)."""
+    compiled call that makes no terms array of all the slots, only a block's
+    (_add_slot_terms)."""
     slots = np.ascontiguousarray(slots, dtype=np.int64)
     out = np.zeros((rows[1] - rows[0], NLIMBS), dtype=np.int64)
     if not _add_slot_terms(t.M, t.V, t.W, t.L, slots, rows[0], rows[1], out):
@@ -154,8 +155,8 @@ def _add_columns(terms, m, out):
     shift), lo < 2^32 and hi < 2^21: each shifted part fits an int64 and is split at the
     limb boundary, so each limb takes the bits of |x| in its range, whatever the
     representation of x. Written out in the loop: as an inlined helper called for each term
-    the same code cost 14 times as much (4.0 against 0.28 ms for 95 000 terms, measured:
-    numba keeps the arrays' reference counts at every call)."""
+    the same code cost 14 times as much (4.0 against 0.28 ms for 95 000 terms, measured;
+    likely numba's reference counts of the arrays at every call)."""
     buf = np.empty(1)
     bits = buf.view(np.int64)
     for r in range(terms.shape[0]):
