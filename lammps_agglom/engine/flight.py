@@ -5,33 +5,20 @@ from .jit import inline, kernel
 from .tables import FREE_SPHERE_ROTATIONS, frame_row
 
 @inline
-def _place(t, origin, o, linear, f, s):
-    """Centre of sphere s as origin[o] + linear[f] off[s] (m), written to pos (o: a slot for
-    X, the frame pool row for h; f: the frame pool row of Q or G); returns the squared
-    distance it moved, m^2."""
+def place_sphere(t, a, s):
+    """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
+    h = X - G c, kept by update_frame; in its frame pool row; for a plain frame G = Q and
+    h = X). Returns the squared distance it moved, m^2. One formula and no branch: a second
+    one for plain frames (X + Q off, which gives the same bits), chosen per sphere, made the
+    placement sweep of _rotate_bodies cost 1.35 against 0.46 ms at 55 000 rows (measured)."""
+    f = t.frame[a]
     moved = 0.0
     for r in range(3):
-        c = origin[o, r] + (linear[f, r, 0] * t.off[s, 0] + linear[f, r, 1] * t.off[s, 1]
-                            + linear[f, r, 2] * t.off[s, 2])
+        c = t.h[f, r] + (t.G[f, r, 0] * t.off[s, 0] + t.G[f, r, 1] * t.off[s, 1]
+                         + t.G[f, r, 2] * t.off[s, 2])
         moved += (c - t.pos[s, r]) ** 2
         t.pos[s, r] = c
     return moved
-
-
-@inline
-def place_sphere(t, a, s):
-    """Centre of sphere s of aggregate slot a from its body's frame: c = h + G off (G = Q P,
-    h = X - G c, kept by update_frame; in its frame pool row). Returns the squared distance it
-    moved, m^2."""
-    f = t.frame[a]
-    return _place(t, t.h, f, t.G, f, s)
-
-
-@inline
-def place_sphere_plain(t, a, s):
-    """place_sphere for a body whose frame is plain (Tables.plain: G = Q, h = X to the last
-    bit): c = X + Q off, without reading G and h. Returns the squared distance it moved, m^2."""
-    return _place(t, t.X, a, t.Q, t.frame[a], s)
 
 
 @inline
@@ -162,7 +149,8 @@ def advance(t, dt):
 @kernel
 def _rotate_bodies(t, dt):
     """The rotation half of advance, each body's frame updated (G, h: one affine map per body;
-    none for a plain frame, whose map is Q and X themselves) and its members placed; returns
+    a plain frame's is its Q and X copied, so that one formula places every member) and its
+    members placed; returns
     the largest distance a member moved in this placement (m), measured, not bounded. The
     members are placed in sphere order, not by walking each body's member list: each centre
     is h + G off on its own, so the order changes no bit, and the sweep through the sphere
@@ -187,8 +175,7 @@ def _rotate_bodies(t, dt):
             _rotate_body(t.Q, f, Lb, 1, 0.5 * dt * Lb[1] / t.Ib[a, 1])
             _rotate_body(t.Q, f, Lb, 0, 0.5 * dt * Lb[0] / t.Ib[a, 0])
             omega_from_L(t, a)
-        if not t.plain[a]:
-            update_frame(t, a)
+        update_frame(t, a)
     t.count[FREE_SPHERE_ROTATIONS] += t.agg.shape[0] - members
     worst = 0.0
     if nbodies == 0:
@@ -197,10 +184,7 @@ def _rotate_bodies(t, dt):
         a = t.agg[s]
         if t.size[a] < 2:
             continue
-        if t.plain[a]:
-            moved = place_sphere_plain(t, a, s)
-        else:
-            moved = place_sphere(t, a, s)
+        moved = place_sphere(t, a, s)
         if moved > worst:
             worst = moved
     return np.sqrt(worst)

@@ -90,9 +90,10 @@ def as_tags(v, rows):
 
 
 def row_index(rows):
-    """What as_rows looks tags up in: (np.argsort(rows), rows sorted, bucket starts: the
-    sorted rows cut into len(rows) buckets of equal tag range, so that a lookup bisects one
-    bucket, about one row for tags spread over their range, not all of them)."""
+    """What as_rows looks tags up in: (np.argsort(rows), rows sorted, bucket starts, bucket
+    shift: the sorted rows cut into at most len(rows) buckets of 2^shift tags each, so that
+    a lookup bisects one bucket, at most about two rows for tags spread over their range,
+    not all of them)."""
     order = np.argsort(rows, kind="stable")
     return order, *_buckets(np.asarray(rows, dtype=np.int64)[order])
 
@@ -102,10 +103,27 @@ def _index_appended(index, tags, n):
     spheres `tags` (none among the first): the same arrays as row_index would make (the
     rows are distinct, so their sorted order is one), the tags merged into the sorted
     rows rather than all sorted again."""
-    order, srt, _ = index
+    order, srt = index[:2]
     add = np.argsort(tags, kind="stable")
-    at = np.searchsorted(srt, tags[add])
-    return (np.insert(order, at, n + add), *_buckets(np.insert(srt, at, tags[add])))
+    out_order = np.empty(len(srt) + len(tags), dtype=np.int64)
+    out_srt = np.empty_like(out_order)
+    _merge_rows(order, srt, n + add, np.asarray(tags, dtype=np.int64)[add], out_order, out_srt)
+    return (out_order, *_buckets(out_srt))
+
+
+@kernel
+def _merge_rows(order, srt, more_order, more_srt, out_order, out_srt):
+    """The sorted rows srt (their rows order) and the sorted new ones more_srt (rows
+    more_order), none the same, merged in one pass into out_srt and out_order (two
+    np.insert after a searchsorted gave the same arrays at about twice the cost)."""
+    i = j = 0
+    for k in range(len(out_srt)):
+        if j == len(more_srt) or (i < len(srt) and srt[i] < more_srt[j]):
+            out_srt[k], out_order[k] = srt[i], order[i]
+            i += 1
+        else:
+            out_srt[k], out_order[k] = more_srt[j], more_order[j]
+            j += 1
 
 
 def sorted_index(srt):
@@ -114,10 +132,23 @@ def sorted_index(srt):
 
 
 def _buckets(srt):
-    starts = np.empty(len(srt) + 2, dtype=np.int64)
-    if len(srt):
-        _bucket_starts(srt, starts)
-    return srt, starts
+    """(srt, starts, shift) of the sorted rows srt: the smallest shift that cuts their tag
+    range into at most len(srt) buckets of 2^shift tags (bucket (s - srt[0]) >> shift: a
+    shift, where a division of the tag range into len(srt) equal buckets cost an integer
+    division per row and per lookup: 0.54 ms for 55 000 rows, measured), and starts[b], the
+    first row in bucket b or later (one more entry than there are buckets)."""
+    n = len(srt)
+    shift = 0
+    if n:
+        span = int(srt[-1] - srt[0])
+        while (span >> shift) + 1 > n:
+            shift += 1
+    starts = np.empty(((int(srt[-1] - srt[0]) >> shift) + 2) if n else 1, dtype=np.int64)
+    if n:
+        _bucket_starts(srt, shift, starts)
+    else:
+        starts[0] = 0
+    return srt, starts, np.int64(shift)
 
 
 def as_rows(tags, rows, index=None):
@@ -125,9 +156,11 @@ def as_rows(tags, rows, index=None):
     not among them is encoded -2 - s. index: row_index(rows), where the caller keeps it
     (RankTables.index)."""
     tags = np.asarray(tags, dtype=np.int64)
-    order, srt, starts = row_index(np.asarray(rows, dtype=np.int64)) if index is None else index
+    order, srt, starts, shift = (row_index(np.asarray(rows, dtype=np.int64)) if index is None
+                                 else index)
     out = np.empty(tags.shape, dtype=np.int64)
-    _rows_of(np.ascontiguousarray(tags).reshape(-1), order, srt, starts, out.reshape(-1))
+    _rows_of(np.ascontiguousarray(tags).reshape(-1), order, srt, starts, shift,
+             out.reshape(-1))
     return out
 
 
@@ -154,25 +187,26 @@ def tags_in_place(a, rows):
 
 
 @kernel
-def _bucket_starts(srt, starts):
-    """starts[b], b = 0..n: the first of the sorted rows srt (n > 0) in bucket b or later,
-    bucket (s - srt[0]) n // (srt[-1] - srt[0] + 1); starts[n + 1] = n."""
-    n = len(srt)
-    lo, span = srt[0], srt[n - 1] - srt[0] + 1
-    b = 0
-    for k in range(n):
-        bk = (srt[k] - lo) * n // span
-        while b <= bk:
-            starts[b] = k
-            b += 1
-    while b <= n + 1:
-        starts[b] = n
-        b += 1
+def _bucket_starts(srt, shift, starts):
+    """starts[b]: the first of the sorted rows srt (n > 0) in bucket b or later, bucket
+    (s - srt[0]) >> shift, i.e. the number of rows in the buckets before b; its last entry,
+    after the last bucket, n. Counted and summed, with no branch on the rows (a walk that
+    filled the starts bucket by bucket cost 0.23 against 0.08 ms for 55 000 rows, measured:
+    a bucket holds 0, 1 or 2 rows at random)."""
+    for b in range(len(starts)):
+        starts[b] = 0
+    lo = srt[0]
+    for k in range(len(srt)):
+        starts[((srt[k] - lo) >> shift) + 1] += 1
+    acc = 0
+    for b in range(len(starts)):
+        acc += starts[b]
+        starts[b] = acc
 
 
 @kernel
-def _rows_of(tags, order, srt, starts, out):
-    """as_rows of tags (flat) into out (row_index's order, srt, starts): the row of each
+def _rows_of(tags, order, srt, starts, shift, out):
+    """as_rows of tags (flat) into out (row_index's order, srt, starts, shift): the row of each
     sphere s >= 0 (tag - 1) found by bisecting its bucket (_bucket_starts) in srt (the rows
     sorted; order, their rows), -2 - s where it has none, -1 for -1. The lookup is written
     out in the loop: as an inlined helper called for each tag it cost twice as much (61
@@ -186,7 +220,7 @@ def _rows_of(tags, order, srt, starts, out):
             continue
         r = -1
         if n > 0 and srt[0] <= s <= srt[n - 1]:
-            b = (s - srt[0]) * n // (srt[n - 1] - srt[0] + 1)
+            b = (s - srt[0]) >> shift
             lo, hi = starts[b], starts[b + 1]
             while lo < hi:
                 mid = (lo + hi) >> 1
@@ -200,24 +234,23 @@ def _rows_of(tags, order, srt, starts, out):
 
 
 @kernel
-def _recoded(v, order, srt, starts):
+def _recoded(v, order, srt, starts, shift):
     """The encoded indices -2 - s of v (flat, in place) whose sphere s has a row now (row_index's
-    order, srt, starts): that row (_rows_of, which leaves the others as they are: a sphere
+    order, srt, starts, shift): that row (_rows_of, which leaves the others as they are: a sphere
     without a row is -2 - s again)."""
-    m = 0
-    for k in range(len(v)):
-        if v[k] < -1:
-            m += 1
-    at = np.empty(m, dtype=np.int64)
-    tags = np.empty(m, dtype=np.int64)
+    # one pass over v: `at` is sized for all of v but only its first m entries are written
+    # (the memory of the rest is never touched); counting first cost a second pass
+    at = np.empty(len(v), dtype=np.int64)
     m = 0
     for k in range(len(v)):
         if v[k] < -1:
             at[m] = k
-            tags[m] = -2 - v[k]
             m += 1
+    tags = np.empty(m, dtype=np.int64)
+    for q in range(m):
+        tags[q] = -2 - v[at[q]]
     rows = np.empty(m, dtype=np.int64)
-    _rows_of(tags, order, srt, starts, rows)
+    _rows_of(tags, order, srt, starts, shift, rows)
     for q in range(m):
         v[at[q]] = rows[q]
 

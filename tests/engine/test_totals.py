@@ -135,7 +135,11 @@ def test_partial_totals_are_the_limbs_of_slot_terms():
     assert np.array_equal(totals.partial_totals(t, slots), want)
     ke = totals.partial_totals(t, slots, (totals.KE, totals.KE + 1))
     assert np.array_equal(ke, want[totals.KE:totals.KE + 1])
-    assert np.array_equal(totals.ke_terms(t, slots), totals.slot_terms(t, slots)[totals.KE])
+    # ke_terms (compiled, slot_terms' row) against flight._sums' formula in numpy
+    M, V, W, L = t.M[slots], t.V[slots], t.W[slots], t.L[slots]
+    v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
+    ke_numpy = 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
+    assert np.array_equal(totals.ke_terms(t, slots), ke_numpy)
     assert totals.partial_totals(t, slots[:0]).shape == (totals.NTOTALS, totals.NLIMBS)
     # terms are made a block of slots at a time: slots over several blocks, the last part
     many = np.tile(slots, 3 * totals._BLOCK // len(slots) + 1)[:3 * totals._BLOCK + 17]
