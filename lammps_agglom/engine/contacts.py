@@ -14,12 +14,48 @@ import numpy as np
 from .jit import inline, kernel
 from .tables import NEAR_PAIRS_LEFT_OUT
 
+#: candidate_pairs counts by tag (O(m + n) time, an (n + 1) array) where the n spheres are
+#: at most this many times the m pairs, and sorts the pairs' keys (O(m log m), no array of
+#: n) where they are more: a rank of a large box lists the pairs of its own few spheres
+DENSE_PAIRS = 4
+
+
 def candidate_pairs(pairs, n):
-    """(m, 2) tag pairs (any order, duplicates, 1-based floats from LAMMPS) -> sorted unique
-    (k, 2) int64 pairs of 0-based indices with i < j."""
+    """(m, 2) tag pairs (any order, duplicates, 1-based floats from LAMMPS; tags <= n) ->
+    sorted unique (k, 2) int64 pairs of 0-based indices with i < j. The same pairs by either
+    path (DENSE_PAIRS)."""
     if len(pairs) == 0:
         return np.zeros((0, 2), dtype=np.int64)
-    return _unique_pairs(np.asarray(pairs, dtype=np.float64), n)
+    pairs = np.asarray(pairs, dtype=np.float64)
+    if n <= DENSE_PAIRS * len(pairs):
+        return _unique_pairs(pairs, n)
+    return _unique_pair_keys(pairs)
+
+
+@kernel
+def _unique_pair_keys(pairs):
+    """candidate_pairs by sorting one int64 key a pair, (i << 32) | j (tags < 2^31, as
+    LAMMPS's 32-bit tags are): memory O(m), whatever the number of spheres."""
+    m = pairs.shape[0]
+    keys = np.empty(m, dtype=np.int64)
+    for q in range(m):
+        a = np.int64(pairs[q, 0]) - 1
+        b = np.int64(pairs[q, 1]) - 1
+        keys[q] = (min(a, b) << 32) | max(a, b)
+    keys.sort()
+    out = np.empty((m, 2), dtype=np.int64)
+    k = 0
+    for q in range(m):
+        i = keys[q] >> 32
+        j = keys[q] & 0xFFFFFFFF
+        if i == j or (q > 0 and keys[q] == keys[q - 1]):  # i == j and repeats dropped
+            continue
+        out[k, 0] = i
+        out[k, 1] = j
+        k += 1
+    if k == m:
+        return out
+    return out[:k].copy()
 
 
 @kernel

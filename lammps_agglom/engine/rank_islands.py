@@ -102,8 +102,9 @@ class Islands:
         self.of_node = np.empty(nn, dtype=np.int64)
         self.of_node[pairs[:, 0]] = self.of_pair
         self.of_node[pairs[:, 1]] = self.of_pair
-        # islands are numbered in the order of their first pairs
-        first = np.unique(self.of_pair, return_index=True)[1]
+        # islands are numbered in the order of their first pairs (island_labels), so island
+        # k's first pair is where the running largest label reaches k: no sort
+        first = np.flatnonzero(np.diff(np.maximum.accumulate(self.of_pair), prepend=-1) > 0)
         self.resolver = found[first]
         size = np.asarray(sizes).ravel()[at]
         self.spheres = np.bincount(self.of_node, weights=size, minlength=n).astype(np.int64)

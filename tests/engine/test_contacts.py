@@ -1,6 +1,6 @@
 """The near-pair list (contacts.NearPairs) on a busy scene, without LAMMPS: it sees every
 contact that the full candidate list sees, in the same order; the merge of the ranks' touching
-pairs."""
+pairs; LAMMPS's pairs made the sorted unique candidates."""
 import numpy as np
 import pytest
 
@@ -69,3 +69,25 @@ def test_the_ranks_pairs_merge_into_one_sorted_list_each_pair_once(runs):
                           np.cumsum([0] + [len(p) for p in parts]))
     assert np.array_equal(got, want)
     assert len(want) < sum(len(p) for p in parts)  # some pair was on two ranks
+
+
+def test_candidate_pairs_are_the_sorted_unique_pairs_by_either_path():
+    """candidate_pairs counts by tag where the spheres are few for the pairs and sorts the
+    pairs' keys where they are many (a rank of a large box: no array of every sphere); both
+    give numpy's sorted unique (i < j) pairs, repeats, both orders and i == j dropped."""
+    from lammps_agglom.engine import contacts
+    rng = np.random.default_rng(29)
+    for trial in range(200):
+        n = int(rng.integers(1, 5000)) * (1 if trial % 2 else 1000)
+        m = int(rng.integers(1, 400))
+        tags = rng.integers(1, n + 1, (m, 2))
+        same = rng.random(m) < 0.1
+        tags[same, 1] = tags[same, 0]
+        tags = np.concatenate([tags, tags[: m // 3, ::-1]])  # each pair again, reversed
+        lo, hi = tags.min(axis=1) - 1, tags.max(axis=1) - 1
+        want = np.unique(np.stack([lo, hi], axis=1)[lo != hi], axis=0).reshape(-1, 2)
+        pairs = tags.astype(np.float64)
+        assert np.array_equal(contacts._unique_pairs(pairs, n), want), trial
+        assert np.array_equal(contacts._unique_pair_keys(pairs), want), trial
+        assert np.array_equal(contacts.candidate_pairs(pairs, n), want), trial
+    assert contacts.candidate_pairs(np.zeros((0, 2)), 10).shape == (0, 2)
