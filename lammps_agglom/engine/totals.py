@@ -42,39 +42,55 @@ def rounded(limbs):
 
 def slot_terms(t, slots, angular=False):
     """(NTOTALS, n) the terms of the slots `slots` of tables t (live slots: size > 0), as
-    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M; with angular
-    (NTOTALS + 4 rows) also the angular momentum about the origin, M X x V + L (3 rows), and
-    the momentum scale's M |V| (flight.totals')."""
-    M, V, L = t.M[slots], t.V[slots], t.L[slots]
-    rows = [M * V[:, 0], M * V[:, 1], M * V[:, 2], ke_terms(t, slots), M]
-    if angular:
-        X = t.X[slots]
-        v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
-        rows += [M * (X[:, 1] * V[:, 2] - X[:, 2] * V[:, 1]) + L[:, 0],
-                 M * (X[:, 2] * V[:, 0] - X[:, 0] * V[:, 2]) + L[:, 1],
-                 M * (X[:, 0] * V[:, 1] - X[:, 1] * V[:, 0]) + L[:, 2],
-                 M * np.sqrt(v2)]
-    return np.vstack(rows)
+    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M (compiled:
+    _terms_into); with angular (NTOTALS + 4 rows) also the angular momentum about the origin,
+    M X x V + L (3 rows), and the momentum scale's M |V| (flight.totals')."""
+    slots = np.ascontiguousarray(slots, dtype=np.int64)
+    out = np.empty((NTOTALS, len(slots)))
+    _terms_into(t.M, t.V, t.W, t.L, slots, 0, NTOTALS, out)
+    if not angular:
+        return out
+    M, V, L, X = t.M[slots], t.V[slots], t.L[slots], t.X[slots]
+    v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
+    return np.vstack([out, M * (X[:, 1] * V[:, 2] - X[:, 2] * V[:, 1]) + L[:, 0],
+                      M * (X[:, 2] * V[:, 0] - X[:, 0] * V[:, 2]) + L[:, 1],
+                      M * (X[:, 0] * V[:, 1] - X[:, 1] * V[:, 0]) + L[:, 2],
+                      M * np.sqrt(v2)])
 
 
 def ke_terms(t, slots):
     """(n,) slot_terms' kinetic-energy row alone, 0.5 M |V|^2 + 0.5 L . W (J) of each of
-    `slots`, flight._sums' doubles (flight leaves the bodies' other terms as they were:
-    RankEngine's snapshot of them). Compiled (_ke_terms): numpy's gathers of the four
-    arrays cost 0.56 against 0.03 ms for 9 558 bodies (measured)."""
+    `slots`, the same doubles (flight leaves the bodies' other terms as they were:
+    RankEngine's snapshot of them)."""
     slots = np.ascontiguousarray(slots, dtype=np.int64)
-    out = np.empty(len(slots))
-    _ke_terms(t.M, t.V, t.W, t.L, slots, out)
-    return out
+    out = np.empty((1, len(slots)))
+    _terms_into(t.M, t.V, t.W, t.L, slots, KE, KE + 1, out)
+    return out[0]
 
 
 @kernel
-def _ke_terms(M, V, W, L, slots, out):
+def _terms_into(M, V, W, L, slots, first, end, out):
+    """Rows first..end - 1 of slot_terms of each of `slots` into out[r - first, q], in
+    flight._sums' operations (the same doubles): the one place these terms are made, for
+    slot_terms, ke_terms and the exact sums (_add_slot_terms). Compiled: numpy's gathers of
+    the four arrays cost 0.56 against 0.05 ms for the kinetic energy of 9 558 bodies, and
+    slot_terms about 1.6 ms for 45 000 slots (measured). Returns whether every term is
+    finite."""
+    finite = True
     for q in range(len(slots)):
         k = slots[q]
-        v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
-        out[q] = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
-                                          + L[k, 2] * W[k, 2])
+        for r in range(first, end):
+            if r < 3:
+                x = M[k] * V[k, r]
+            elif r == KE:
+                v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
+                x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
+                                             + L[k, 2] * W[k, 2])
+            else:
+                x = M[k]
+            finite = finite and math.isfinite(x)
+            out[r - first, q] = x
+    return finite
 
 
 def angular_scale_terms(t, slots=slice(None)):
@@ -126,26 +142,14 @@ _BLOCK = 1024
 
 @kernel
 def _add_slot_terms(M, V, W, L, slots, first, end, out):
-    """slot_terms' rows first..end - 1 of each of `slots`, computed in slot_terms' operations
-    (the same doubles), added into out's rows 0..end - first, a block of slots at a time
-    (_add_columns). Returns False at the first term that is not finite."""
+    """slot_terms' rows first..end - 1 of each of `slots` (_terms_into) added into out's rows
+    0..end - first, a block of slots at a time (_add_columns). Returns False where a term is
+    not finite (nothing more is added then)."""
     block = np.empty((end - first, _BLOCK))
     for b0 in range(0, len(slots), _BLOCK):
         m = min(_BLOCK, len(slots) - b0)
-        for q in range(m):
-            k = slots[b0 + q]
-            for r in range(first, end):
-                if r < 3:
-                    x = M[k] * V[k, r]
-                elif r == KE:
-                    v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
-                    x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
-                                                 + L[k, 2] * W[k, 2])
-                else:
-                    x = M[k]
-                if not math.isfinite(x):
-                    return False
-                block[r - first, q] = x
+        if not _terms_into(M, V, W, L, slots[b0:b0 + m], first, end, block):
+            return False
         _add_columns(block, m, out)
     return True
 

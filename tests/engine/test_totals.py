@@ -135,10 +135,12 @@ def test_partial_totals_are_the_limbs_of_slot_terms():
     assert np.array_equal(totals.partial_totals(t, slots), want)
     ke = totals.partial_totals(t, slots, (totals.KE, totals.KE + 1))
     assert np.array_equal(ke, want[totals.KE:totals.KE + 1])
-    # ke_terms (compiled, slot_terms' row) against flight._sums' formula in numpy
+    # the compiled terms (slot_terms, ke_terms) against flight._sums' formulas in numpy
     M, V, W, L = t.M[slots], t.V[slots], t.W[slots], t.L[slots]
     v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
     ke_numpy = 0.5 * M * v2 + 0.5 * (L[:, 0] * W[:, 0] + L[:, 1] * W[:, 1] + L[:, 2] * W[:, 2])
+    terms_numpy = np.vstack([M * V[:, 0], M * V[:, 1], M * V[:, 2], ke_numpy, M])
+    assert np.array_equal(totals.slot_terms(t, slots), terms_numpy)
     assert np.array_equal(totals.ke_terms(t, slots), ke_numpy)
     assert totals.partial_totals(t, slots[:0]).shape == (totals.NTOTALS, totals.NLIMBS)
     # terms are made a block of slots at a time: slots over several blocks, the last part
