@@ -43,17 +43,31 @@ def one_run(nranks, decomposed, variables, cwd):
     return sec, digest, summary
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--size", type=int, default=10000)
-    ap.add_argument("--steps", type=int, default=600)
-    ap.add_argument("--rep", type=int, default=2)
+def scene_parser(doc, size, steps):
+    """The options of the decomposed benchmarks' scene: --size, --steps, --var NAME VALUE
+    (repeatable), --json FILE."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--size", type=int, default=size)
+    ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--var", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"))
     ap.add_argument("--json")
+    return ap
+
+
+def scene_variables(a):
+    """The -var values of the scene scene_parser's options `a` name: the literal scene's Q_v
+    at the paper's radius, no time limit, no thermo output but the last."""
+    n = a.size
+    return dict(Ns=n, L=2e-3 * (n / 1000) ** (1 / 3), steps=a.steps, Tmax=1e9,
+                thermo_every=10 ** 9, **{k: v for k, v in a.var})
+
+
+def main(argv=None):
+    ap = scene_parser(__doc__, 10000, 600)
+    ap.add_argument("--rep", type=int, default=2)
     a = ap.parse_args(argv)
     n = a.size
-    variables = dict(Ns=n, L=2e-3 * (n / 1000) ** (1 / 3), steps=a.steps, Tmax=1e9,
-                     thermo_every=10 ** 9, **{k: v for k, v in a.var})
+    variables = scene_variables(a)
     best = {m[0]: float("inf") for m in MODES}
     digests, figures = set(), None
     with tempfile.TemporaryDirectory() as tmp:

@@ -138,16 +138,14 @@ def _buckets(srt):
     division per row and per lookup: 0.54 ms for 55 000 rows, measured), and starts[b], the
     first row in bucket b or later (one more entry than there are buckets)."""
     n = len(srt)
+    if n == 0:
+        return srt, np.zeros(1, dtype=np.int64), np.int64(0)
+    span = int(srt[-1] - srt[0])
     shift = 0
-    if n:
-        span = int(srt[-1] - srt[0])
-        while (span >> shift) + 1 > n:
-            shift += 1
-    starts = np.empty(((int(srt[-1] - srt[0]) >> shift) + 2) if n else 1, dtype=np.int64)
-    if n:
-        _bucket_starts(srt, shift, starts)
-    else:
-        starts[0] = 0
+    while (span >> shift) + 1 > n:
+        shift += 1
+    starts = np.empty((span >> shift) + 2, dtype=np.int64)
+    _bucket_starts(srt, shift, starts)
     return srt, starts, np.int64(shift)
 
 
@@ -235,9 +233,9 @@ def _rows_of(tags, order, srt, starts, shift, out):
 
 @kernel
 def _recoded(v, order, srt, starts, shift):
-    """The encoded indices -2 - s of v (flat, in place) whose sphere s has a row now (row_index's
-    order, srt, starts, shift): that row (_rows_of, which leaves the others as they are: a sphere
-    without a row is -2 - s again)."""
+    """The encoded indices -2 - s of v (flat, in place) whose sphere s has a row now
+    (row_index's order, srt, starts, shift): that row (_rows_of, which leaves the others as
+    they are: a sphere without a row is -2 - s again)."""
     # one pass over v: `at` is sized for all of v but only its first m entries are written
     # (the memory of the rest is never touched); counting first cost a second pass
     at = np.empty(len(v), dtype=np.int64)
