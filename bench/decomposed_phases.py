@@ -7,9 +7,9 @@ rank's wall time in each, in ms a step, with LAMMPS's loop time.
 
 The timers are installed from outside the package: a sitecustomize.py in a temporary folder
 on the run's PYTHONPATH wraps the functions named in PHASES (module, attribute) before the
-run starts, and each rank writes its sums there at exit. Nothing in the package changes, and the
-wrappers cost about a microsecond a call. A phase's time includes the phases it calls (the
-indented names) and its waits in collectives for the slower rank.
+run starts, and each rank writes its sums there at exit. Nothing in the package changes (the
+wrappers' own cost, two clock reads a call, is not measured here). A phase's time includes
+the phases it calls (the indented names) and its waits in collectives for the slower rank.
 """
 import json
 import os

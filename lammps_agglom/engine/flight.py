@@ -150,12 +150,11 @@ def advance(t, dt):
 def _rotate_bodies(t, dt):
     """The rotation half of advance, each body's frame updated (G, h: one affine map per body;
     a plain frame's is its Q and X copied, so that one formula places every member) and its
-    members placed; returns
-    the largest distance a member moved in this placement (m), measured, not bounded. The
-    members are placed in sphere order, not by walking each body's member list: each centre
-    is h + G off on its own, so the order changes no bit, and the sweep through the sphere
-    arrays is cache-friendly (measured 232 against 317 us a step on a 3e4-sphere aggregating
-    state). No body, no pass. Counts the free spheres, which are not rotated, as the
+    members placed; returns the largest distance a member moved in this placement (m),
+    measured, not bounded. The members are placed in sphere order, not by walking each
+    body's member list: each centre is h + G off on its own, so the order changes no bit,
+    and the sweep through the sphere arrays is cache-friendly (measured 232 against 317 us a
+    step on a 3e4-sphere aggregating state). No body, no pass. Counts the free spheres, which are not rotated, as the
     spheres outside the bodies (tables.SKIPS): no work in the translation loop."""
     Lb = np.empty(3)
     nbodies = 0

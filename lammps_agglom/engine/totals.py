@@ -73,9 +73,9 @@ def _terms_into(M, V, W, L, slots, first, end, out):
     """Rows first..end - 1 of slot_terms of each of `slots` into out[r - first, q], in
     flight._sums' operations (the same doubles): the one place these terms are made, for
     slot_terms, ke_terms and the exact sums (_add_slot_terms). Compiled: numpy's gathers of
-    the four arrays cost 0.56 against 0.05 ms for the kinetic energy of 9 558 bodies, and
-    slot_terms about 1.6 ms for 45 000 slots (measured). Returns whether every term is
-    finite."""
+    the four arrays cost 0.56 against 0.08 ms for the kinetic energy of 9 558 bodies, and
+    0.70 against 0.15 ms for slot_terms of 20 685 slots (measured). Returns whether every
+    term is finite."""
     finite = True
     for q in range(len(slots)):
         k = slots[q]
