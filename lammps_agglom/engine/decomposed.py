@@ -96,6 +96,7 @@ class RankEngine:
         self.snap_tags = np.zeros(0, dtype=np.int64)
         self.snap_ke = np.zeros(0)
         self.snap_limbs = None
+        self._snap_at = (None, self.snap_tags)  # (the rows they were found in, their rows)
         self.snap_bodies = 0
         self.snap_members = 0
         # the scene's bodies by size (bodies[s]: how many of s >= 2 spheres), the same on
@@ -497,14 +498,19 @@ class RankEngine:
         its id sphere's owner)."""
         b = self._own_bodies()
         self.snap_tags = self.rank.rows[b]
+        self._snap_at = (self.rank.rows, b)  # their rows, until the rows change
         self.snap_ke = exact.ke_terms(self.rank.tables, b)
         self.snap_limbs = exact.limbs_of(self.snap_ke[None, :])
         self.snap_bodies, self.snap_members = int(self.bodies.sum()), self.members()
 
     def _snapshot_rows(self):
         """The rows of the bodies of this rank's snapshot (they are the bodies still, and no
-        other is: no event since changed one), or an error where that does not hold."""
-        j = rk.as_rows(self.snap_tags, self.rank.rows, self.rank.index)
+        other is: no event since changed one), or an error where that does not hold. Their
+        rows as the snapshot found them while the rank's rows stay those (an append or a keep
+        makes them again), looked up otherwise."""
+        rows, at = self._snap_at
+        j = at if rows is self.rank.rows else rk.as_rows(self.snap_tags, self.rank.rows,
+                                                         self.rank.index)
         if (np.any(j < 0) or np.any(self.rank.tables.size[j] < 2)
                 or int(self.bodies.sum()) != self.snap_bodies):
             raise RuntimeError("decomposed engine: the bodies changed since the last step "

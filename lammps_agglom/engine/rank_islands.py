@@ -109,9 +109,57 @@ class Islands:
         size = np.asarray(sizes).ravel()[at]
         self.spheres = np.bincount(self.of_node, weights=size, minlength=n).astype(np.int64)
 
+    @classmethod
+    def at_home(cls, rank, rows, me):
+        """The islands of this rank's (me) touching pairs `rows` ((k, 2), rows of its tables,
+        (min tag, max tag) order), every one resolved by it, from its own tables: the nodes
+        found through the rows' aggregates (_row_islands, scratch indexed by row: no sort),
+        in the order first met; node_rows their rows. The same islands, pairs and spheres as
+        Islands(tags, aggregates, sizes, [me] * k), node for node but in another order (which
+        local_islands, the one reader, does not depend on); resolver_of_slots is not for
+        them (nodes unsorted)."""
+        t = rank.tables
+        n = len(t.agg)
+        self = cls.__new__(cls)
+        rows = np.ascontiguousarray(rows, dtype=np.int64).reshape(-1, 2)
+        if np.any(t.agg[rows] < 0):  # the finder holds every record it holds a member of
+            raise RuntimeError("rank_islands: a pair's sphere whose body's record the rank "
+                               "lacks")
+        self.of_pair, self.pairs, nisl, self.node_rows, self.of_node = _row_islands(
+            t.agg, rows, len(rows), np.full(n, -1, dtype=np.int64),
+            np.full(n, -1, dtype=np.int64))
+        self.nodes = rank.rows[self.node_rows]
+        self.resolver = np.full(nisl, me, dtype=np.int64)
+        self.spheres = np.bincount(self.of_node, weights=t.size[self.node_rows],
+                                   minlength=nisl).astype(np.int64)
+        return self
+
     def resolver_of_slots(self, slots):
         """The resolver of the island of each of `slots` (nodes, tag - 1)."""
         return self.resolver[self.of_node[np.searchsorted(self.nodes, slots)]]
+
+
+@kernel
+def _row_islands(agg, pairs, m, parent, label):
+    """island_labels of pairs[:m] (rows; agg: each row's aggregate row) and their nodes, the
+    aggregates' rows in the order first met, with the island of each. parent and label:
+    scratch indexed by row, -1 on entry and on exit. Returns (island of each pair, pairs of
+    each island, islands, nodes, island of each node)."""
+    island, npairs, nisl = island_labels(agg, pairs, m, parent, label)
+    nodes = np.empty(2 * m, dtype=np.int64)
+    of_node = np.empty(2 * m, dtype=np.int64)
+    nn = 0
+    for q in range(m):
+        for e in range(2):
+            a = agg[pairs[q, e]]
+            if label[a] < 0:
+                label[a] = nn
+                nodes[nn] = a
+                of_node[nn] = island[q]
+                nn += 1
+    for k in range(nn):
+        label[nodes[k]] = -1
+    return island, npairs, nisl, nodes[:nn], of_node[:nn]
 
 
 def pair_keys(pairs):
@@ -123,9 +171,11 @@ def pair_keys(pairs):
 
 class LocalIslands(NamedTuple):
     """The islands a rank resolves at home whose pairs no other rank is told of (share_pairs):
-    their touching pairs (tag - 1, (min tag, max tag) order), their spheres' rows in the
-    rank's tables, how many, and the largest one's spheres and pairs."""
+    their touching pairs (tag - 1, (min tag, max tag) order) and the same pairs as rows of the
+    rank's tables (the finder's: no lookup again), their spheres' rows, how many, and the
+    largest one's spheres and pairs."""
     pairs: np.ndarray
+    rows: np.ndarray
     spheres: np.ndarray
     islands: int
     largest_spheres: int
@@ -135,7 +185,8 @@ class LocalIslands(NamedTuple):
 def no_local_islands():
     """LocalIslands of none (a rank that kept no pair)."""
     e = np.zeros(0, dtype=np.int64)
-    return LocalIslands(np.zeros((0, 2), dtype=np.int64), e, 0, 0, 0)
+    return LocalIslands(np.zeros((0, 2), dtype=np.int64), np.zeros((0, 2), dtype=np.int64), e,
+                        0, 0, 0)
 
 
 class SharedPairs(NamedTuple):
@@ -198,7 +249,7 @@ def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to, 
         named = np.unique(np.concatenate([k[:, 1] for k in rows]))
         promoted = inner.copy()
         if np.any(inner):
-            local, keep = _keep_local(rank, mine, found[inner], ends[inner], named, me,
+            local, keep = _keep_local(rank, mine, found[inner], j[inner], named, me,
                                       whole_up_to)
             promoted[np.flatnonzero(inner)[keep]] = False
         second = comm.allgather((found[promoted], ends[promoted].reshape(-1, 3)))
@@ -215,19 +266,18 @@ def share_pairs(rank, mine, found, known, left_out, comm, divided, whole_up_to, 
                        int(sent), int(told))
 
 
-def _keep_local(rank, mine, pairs, ends, named, me, whole_up_to):
-    """Of this rank's touching pairs with both ends its own (pairs; ends: their ends' known
-    rows, (k, 2, 3)), those of the islands it resolves at home without telling another rank
+def _keep_local(rank, mine, pairs, rows, named, me, whole_up_to):
+    """Of this rank's touching pairs with both ends its own (pairs; rows: the same as rows of
+    its tables), those of the islands it resolves at home without telling another rank
     (share_pairs' step 2): local_islands' islands of them whose aggregates no shared pair
     names (`named`, tag - 1). Returns (LocalIslands, bool over the pairs kept)."""
-    found = np.full(len(pairs), me, dtype=np.int64)
-    isl = Islands(pairs, ends[:, :, 1], ends[:, :, 2], found)
+    isl = Islands.at_home(rank, rows, me)
     elsewhere = np.zeros(len(isl.resolver), dtype=np.bool_)
     elsewhere[isl.of_node[np.isin(isl.nodes, named)]] = True
     ok, spheres = local_islands(rank, mine, isl, me, whole_up_to, elsewhere)
     keep = ok[isl.of_pair]
     return LocalIslands(
-        pairs[keep], spheres, int(np.count_nonzero(ok)),
+        pairs[keep], rows[keep], spheres, int(np.count_nonzero(ok)),
         int(isl.spheres[ok].max()) if np.any(ok) else 0,
         int(isl.pairs[ok].max()) if np.any(ok) else 0), keep
 
@@ -333,7 +383,8 @@ def local_islands(rank, mine, isl, me, whole_up_to, elsewhere=None):
     rows, t, n = rank.rows, rank.tables, len(rank)
     ours = isl.resolver[isl.of_node] == me
     nodes = isl.nodes[ours]
-    j = as_rows(nodes, rows, rank.index)
+    at_rows = getattr(isl, "node_rows", None)  # Islands.at_home's: no lookup
+    j = as_rows(nodes, rows, rank.index) if at_rows is None else at_rows[ours]
     size = np.where(j >= 0, t.size[np.maximum(j, 0)], 0).astype(np.int64)
     bad = (j < 0) | (size > whole_up_to)
     flag = np.zeros(n, dtype=np.bool_)
@@ -393,12 +444,12 @@ def _resolve_at_home(rank, local, work, p):
     if rank.work is None or rank.work.tables is not t or rank.work.kind != work.kind:
         rank.work = entry.Work(t, p)
     live = spheres[t.size[spheres] > 0]
-    before = exact.partial_totals(t, live)
+    before = exact.slot_terms(t, live)
     size, agg = t.size.copy(), t.agg.copy()
     count0 = t.count.copy()
-    code, nimp, dlog = entry.resolve_logged(t, as_rows(pairs, rank.rows, rank.index),
-                                            rank.work, p)
-    after = exact.partial_totals(t, spheres[t.size[spheres] > 0])
+    code, nimp, dlog = entry.resolve_logged(t, local.rows, rank.work, p)
+    # the change of the exact totals from the slots the events wrote alone (the log's)
+    change = exact.logged_change(t, live, before, t.slot_log[:int(t.changes[1])])
     bonds_in_tag_order(t, rank.rows, t.sphere_log[:int(t.changes[0])])
     rows = logged(t, rank.rows, agg)
     bodies = body_change(t, size)
@@ -410,8 +461,7 @@ def _resolve_at_home(rank, local, work, p):
                  term_key=pair_keys(pairs[terms]), terms=dlog[terms], crossing=0,
                  at_home=local.islands, largest_spheres=local.largest_spheres,
                  largest_pairs=local.largest_pairs, tries=0, resolved=True,
-                 change=None if before is None or after is None else after - before,
-                 bodies=bodies, told=rows.told()), rows
+                 change=change, bodies=bodies, told=rows.told()), rows
 
 
 def _no_head(t):

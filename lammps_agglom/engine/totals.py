@@ -115,6 +115,27 @@ def partial_totals(t, slots, rows=(0, NTOTALS)):
     return out
 
 
+def logged_change(t, live, before, logged):
+    """(NTOTALS, NLIMBS) int64: the exact change of partial_totals over a resolution's slots
+    from `before` (slot_terms of the live slots `live`, increasing, taken before its events)
+    to tables t after them, summed over the slots the events wrote alone (`logged`: the
+    change log's slots, each once; every slot whose terms changed is among them, and no other
+    slot's terms changed, so they add nothing): their terms now where live, less their terms
+    before where they were live. The same limbs as partial_totals after less before over
+    every live slot (integer limbs: exact), without a second pass over the unchanged ones.
+    None where a term before or after is not finite."""
+    if not np.all(np.isfinite(before)):
+        return None
+    logged = np.asarray(logged, dtype=np.int64)
+    after = partial_totals(t, logged[t.size[logged] > 0])
+    if after is None:
+        return None
+    if len(live) == 0:
+        return after
+    k = np.minimum(np.searchsorted(live, logged), len(live) - 1)
+    return after - limbs_of(before[:, k[live[k] == logged]])
+
+
 def limbs_of(terms):
     """(rows, NLIMBS) int64: the exact sum of each row of terms (one compiled pass:
     _add_rows), or None where a term is not finite (the totals are then not finite: the

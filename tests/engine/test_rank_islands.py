@@ -85,3 +85,60 @@ def test_an_island_is_resolved_at_home_only_where_its_resolver_holds_it_whole_in
     at_home = [[0, 1], [2, 5, 6, 7]]
     assert sorted(rank.rows[spheres].tolist()) == sorted(
         sum((a for a, w in zip(at_home, want) if w), []))
+
+
+@pytest.mark.parametrize("case", ["all", "member elsewhere", "too big", "rows out of order"])
+def test_the_islands_at_home_from_rows_are_the_islands_from_tags(case):
+    """Islands.at_home (a finder's own pairs as rows of its tables, nodes met through the rows'
+    aggregates, no sort) gives the islands of Islands from the tags, node for node in another
+    order, and local_islands the same answer from either."""
+    rows = [0, 1, 2, 3, 4, 6, 5, 7] if case == "rows out of order" else list(range(8))
+    rank = _body_of_three(rows)
+    mine = np.ones(8, dtype=bool)
+    if case == "member elsewhere":
+        mine[rk.as_rows([5], rank.rows)[0]] = False
+    contacts = np.array([[0, 1], [1, 3], [2, 7], [4, 6]])  # free 0, 1, 3; body 2 with 7 and 4
+    at = rk.as_rows(contacts, rank.rows)
+    aggs = rank.rows[rank.tables.agg[at]]
+    whole_up_to = 2 if case == "too big" else 64
+    by_tags = Islands(contacts, aggs, rank.tables.size[rk.as_rows(aggs, rank.rows)],
+                      np.zeros(len(contacts), dtype=np.int64))
+    by_rows = Islands.at_home(rank, at, 0)
+    for f in ("of_pair", "pairs", "resolver", "spheres"):
+        assert getattr(by_rows, f).tolist() == getattr(by_tags, f).tolist(), f
+    assert sorted(zip(by_rows.nodes.tolist(), by_rows.of_node.tolist())) == \
+        list(zip(by_tags.nodes.tolist(), by_tags.of_node.tolist()))
+    assert by_rows.node_rows.tolist() == rk.as_rows(by_rows.nodes, rank.rows).tolist()
+    a = local_islands(rank, mine, by_rows, 0, whole_up_to)
+    b = local_islands(rank, mine, by_tags, 0, whole_up_to)
+    assert a[0].tolist() == b[0].tolist() and a[1].tolist() == b[1].tolist()
+    assert a[0].tolist() == [True, case == "all"]
+
+
+def test_the_islands_at_home_of_random_bodies_are_the_islands_from_tags():
+    """The same over random bodies and pairs (300 spheres in 200 aggregates, rows shuffled)."""
+    rng = np.random.default_rng(7)
+    n = 300
+    rows = rng.permutation(n)
+    t = state.free_spheres(np.zeros((n, 3)), np.full(n, 0.5), np.zeros((n, 3)), None, 2500.0,
+                           np.full(3, 100.0), 4)
+    rank = rk.RankTables.from_rows(rows, t)
+    body = rng.integers(0, 200, n)  # sphere -> body; the body's id its smallest sphere
+    ids = np.array([np.flatnonzero(body == b).min() if np.any(body == b) else -1
+                    for b in range(200)])
+    at = rk.as_rows(np.arange(n), rank.rows)
+    t.agg[at] = at[ids[body]]
+    t.size[at] = 0
+    t.size[at[ids[ids >= 0]]] = np.bincount(body, minlength=200)[ids >= 0]
+    pairs = np.sort(rng.integers(0, n, (80, 2)), axis=1)
+    pairs = np.unique(pairs[pairs[:, 0] != pairs[:, 1]], axis=0)
+    prow = rk.as_rows(pairs, rank.rows)
+    aggs = rank.rows[t.agg[prow]]
+    by_tags = Islands(pairs, aggs, t.size[rk.as_rows(aggs, rank.rows)],
+                      np.zeros(len(pairs), dtype=np.int64))
+    by_rows = Islands.at_home(rank, prow, 0)
+    assert len(by_tags.resolver) > 5  # several islands
+    for f in ("of_pair", "pairs", "spheres"):
+        assert getattr(by_rows, f).tolist() == getattr(by_tags, f).tolist(), f
+    assert sorted(zip(by_rows.nodes.tolist(), by_rows.of_node.tolist())) == \
+        list(zip(by_tags.nodes.tolist(), by_tags.of_node.tolist()))

@@ -154,3 +154,34 @@ def test_partial_totals_are_the_limbs_of_slot_terms():
     t.W[slots[4], 1] = np.inf  # only the kinetic energy is not finite
     assert totals.partial_totals(t, slots, (0, 3)) is not None
     assert totals.partial_totals(t, slots, (totals.KE, totals.KE + 1)) is None
+
+
+def test_the_change_from_the_logged_slots_is_the_change_over_every_live_slot():
+    """logged_change (terms before of every live slot kept, summed after over the slots the
+    events wrote alone) gives partial_totals after less before over every live slot, limb for
+    limb: a slot changed, one killed (size 0), one made live (a split's new id), and None
+    where a term before or after is not finite."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    rng = np.random.default_rng(11)
+    born = np.flatnonzero(t.size > 0)[9]
+    t.size[born] = 0  # unused before the events
+    live = np.flatnonzero(t.size > 0)
+    before = totals.slot_terms(t, live)
+    full_before = totals.partial_totals(t, live)
+    changed, killed = live[[2, 7, 40]], live[5]
+    t.V[changed] += rng.standard_normal((3, 3))
+    t.W[changed[0]] *= 1.5
+    t.size[killed] = 0
+    t.size[born], t.M[born], t.V[born] = 1, 2.0, (1.0, -2.0, 0.5)
+    logged = np.array([born, changed[1], killed, changed[0], changed[2]])
+    now = np.flatnonzero(t.size > 0)
+    want = totals.partial_totals(t, now) - full_before
+    assert np.any(want != 0)
+    assert np.array_equal(totals.logged_change(t, live, before, logged), want)
+    assert np.array_equal(totals.logged_change(t, live, before, logged[:0]),
+                          np.zeros_like(want))
+    t.V[changed[1], 0] = np.nan  # after
+    assert totals.logged_change(t, live, before, logged) is None
+    t.V[changed[1], 0] = 0.0
+    before[0, 3] = np.inf  # before
+    assert totals.logged_change(t, live, before, logged) is None
