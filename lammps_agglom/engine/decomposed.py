@@ -263,24 +263,22 @@ class RankEngine:
         (the live slots' terms gathered there and added in slot order: transient I/O of a
         summary); None on the other ranks."""
         live = self.live_own()
-        got = self.comm.gather((self.rank.rows[live],
-                                exact.slot_terms(self.rank.tables, live, angular=True)), root=0)
+        slots, terms = terms_to_root(self.comm, self.rank.rows[live],
+                                     exact.slot_terms(self.rank.tables, live, angular=True))
         if self.comm.rank != 0:
             return None
-        return exact.slot_order_totals(np.concatenate([s for s, _ in got]),
-                                       np.hstack([x for _, x in got]))
+        return exact.slot_order_totals(slots, terms)
 
     def angular_scale(self):
         """(collective) np.sum of totals.angular_scale_terms over every live slot in slot
         order, on rank 0 (the replicated tables' sum over their rows where every slot is live,
         as in a new scene); None on the other ranks."""
         live = self.live_own()
-        got = self.comm.gather((self.rank.rows[live],
-                                exact.angular_scale_terms(self.rank.tables, live)), root=0)
+        slots, terms = terms_to_root(self.comm, self.rank.rows[live],
+                                     exact.angular_scale_terms(self.rank.tables, live)[None, :])
         if self.comm.rank != 0:
             return None
-        slots = np.concatenate([q for q, _ in got])
-        return float(np.sum(np.concatenate([x for _, x in got])[np.argsort(slots)]))
+        return float(np.sum(terms[0][np.argsort(slots)]))
 
     def largest_sizes(self, k=10):
         """The k largest aggregates' sizes, largest first, free spheres as aggregates of one
@@ -436,10 +434,9 @@ class RankEngine:
             self.exact = exact.totals_of(added)
             # the printed totals' way (docs/engine.md, Decisions): every rank's live slots and
             # their terms to rank 0, added there in slot order
-            got = comm.gather((rank.rows[live], exact.slot_terms(t, live)), root=0)
+            slots, terms = terms_to_root(comm, rank.rows[live], exact.slot_terms(t, live))
             if comm.rank == 0:
-                printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
-                                                np.hstack([x for _, x in got]))
+                printed = exact.slot_order_sums(slots, terms)
             printed = comm.bcast(printed, root=0)
         return moved, contacts, res, images, printed
 
@@ -581,11 +578,11 @@ class RankEngine:
         b = self._snapshot_rows()
         terms = exact.slot_terms(t, np.concatenate([free, b]))
         terms[exact.KE, len(free):] = self.snap_ke
-        got = self.comm.gather((np.concatenate([rows[free], self.snap_tags]), terms), root=0)
+        slots, terms = terms_to_root(self.comm, np.concatenate([rows[free], self.snap_tags]),
+                                     terms)
         printed = None
         if self.comm.rank == 0:
-            printed = exact.slot_order_sums(np.concatenate([s for s, _ in got]),
-                                            np.hstack([x for _, x in got]))
+            printed = exact.slot_order_sums(slots, terms)
         return self.comm.bcast(printed, root=0)
 
     def compare_totals(self, P, ke, mass):
@@ -628,6 +625,31 @@ class RankEngine:
                     messages_per_rank_step_mean=f["messages_total"] / per)
 
 
+def terms_to_root(comm, slots, terms):
+    """(collective) Every rank's slots (n,) and their terms (rows, n) on rank 0, in rank order,
+    as one array of slots and one (rows, N) array of terms; (None, None) on the other ranks.
+    One small gather of the counts, then one Gatherv of the slots and one of each row of
+    terms straight into rank 0's arrays: no pickled copy on either side and no joining copy
+    (a pickled gather of every live slot's nine terms at 10^6 spheres raised rank 0's peak
+    by about 120 MB over the run's)."""
+    from mpi4py import MPI
+    slots = np.ascontiguousarray(slots, dtype=np.int64)
+    terms = np.ascontiguousarray(terms, dtype=np.float64)
+    counts = comm.gather(len(slots), root=0)
+    root = comm.rank == 0
+    if root:
+        counts = np.asarray(counts, dtype=np.int64)
+        displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        every = np.empty(int(counts.sum()), dtype=np.int64)
+        rows = np.empty((terms.shape[0], len(every)))
+    comm.Gatherv([slots, MPI.INT64_T], [every, counts, displs, MPI.INT64_T] if root else None,
+                 root=0)
+    for r in range(terms.shape[0]):
+        comm.Gatherv([terms[r], MPI.DOUBLE],
+                     [rows[r], counts, displs, MPI.DOUBLE] if root else None, root=0)
+    return (every, rows) if root else (None, None)
+
+
 def differences(rank, t):
     """The fields in which the rank's tables differ from the replicated tables t on the rows
     the rank holds (index fields as as_rows gives them for its rows; an unused slot's fields
@@ -668,4 +690,5 @@ def differences(rank, t):
     return bad
 
 
-__all__ = ["DECOMPOSED_ENV", "DECOMPOSED_RUN_ENV", "RankEngine", "differences"]
+__all__ = ["DECOMPOSED_ENV", "DECOMPOSED_RUN_ENV", "RankEngine", "differences",
+           "terms_to_root"]
