@@ -16,8 +16,8 @@ from . import checks, lock, output, rank_driver, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, owned_and_ghosts, sync_atoms
 from .fix import error_text
-from .lib import (AgglomError, comm_of, fail_setup, lmp_of, rank, read_vars, say,
-                  string_variable)
+from .lib import (AgglomError, comm_of, fail_setup, give_back_large_blocks, lmp_of, rank,
+                  read_vars, say, string_variable)
 
 
 def _api_run(lmp):
@@ -31,6 +31,7 @@ def _api_run(lmp):
 def setup(ptr):
     """`python agglom_setup invoke`: validate every -var and define the agglom_* variables."""
     lmp = lmp_of(ptr)
+    give_back_large_blocks()  # before the scene's arrays: the run's peak memory
     r = _api_run(lmp)
     api = r is not None
     err = None

@@ -90,3 +90,34 @@ def test_words_are_the_arrays_bytes_and_refuse_other_widths():
     assert back[0].tobytes() == ints.tobytes() and back[1].shape == (1, 2)
     with pytest.raises(TypeError, match="8-byte"):
         lib._words([np.zeros(3, dtype=np.int32)])
+
+
+_FREED = r"""
+import sys
+import numpy as np
+from lammps_agglom.lammps import lib
+if sys.argv[1] == "1":
+    assert lib.give_back_large_blocks()
+def rss():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmRSS"):
+            return int(line.split()[1])
+big = np.ones(3_000_000)
+del big  # a 24 MB mapped block freed: glibc raises its threshold past the next array
+a = np.ones(1_000_000)  # 8 MB, touched
+before = rss()
+del a
+print(before - rss())
+"""
+
+
+@pytest.mark.skipif(not (sys.platform.startswith("linux")
+                         and getattr(lib._LIBC, "mallopt", None) is not None),
+                    reason="glibc's mallopt and /proc")
+def test_a_freed_large_array_goes_back_to_the_system_once_the_threshold_is_fixed():
+    """give_back_large_blocks (called at agglom_setup) fixes glibc's mmap threshold: an 8 MB
+    array freed after a 24 MB one gives its pages back (RSS falls by about 8 MB), where
+    glibc's own rising threshold keeps them on the heap (RSS stays)."""
+    got = [int(subprocess.run([sys.executable, "-c", _FREED, arg], capture_output=True,
+                              text=True, check=True).stdout) for arg in ("0", "1")]
+    assert got[0] < 2000 and got[1] > 6000, got  # kB
