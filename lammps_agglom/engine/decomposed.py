@@ -263,11 +263,11 @@ class RankEngine:
         (the live slots' terms gathered there and added in slot order: transient I/O of a
         summary); None on the other ranks."""
         live = self.live_own()
-        slots, terms = terms_to_root(self.comm, self.rank.rows[live],
-                                     exact.slot_terms(self.rank.tables, live, angular=True))
+        v = sums_to_root(self.comm, self.rank.rows[live],
+                         exact.slot_terms(self.rank.tables, live, angular=True))
         if self.comm.rank != 0:
             return None
-        return exact.slot_order_totals(slots, terms)
+        return exact.totals_of_sums(v)
 
     def angular_scale(self):
         """(collective) np.sum of totals.angular_scale_terms over every live slot in slot
@@ -434,9 +434,9 @@ class RankEngine:
             self.exact = exact.totals_of(added)
             # the printed totals' way (docs/engine.md, Decisions): every rank's live slots and
             # their terms to rank 0, added there in slot order
-            slots, terms = terms_to_root(comm, rank.rows[live], exact.slot_terms(t, live))
+            v = sums_to_root(comm, rank.rows[live], exact.slot_terms(t, live))
             if comm.rank == 0:
-                printed = exact.slot_order_sums(slots, terms)
+                printed = exact.kinetic_of_sums(v)
             printed = comm.bcast(printed, root=0)
         return moved, contacts, res, images, printed
 
@@ -578,11 +578,10 @@ class RankEngine:
         b = self._snapshot_rows()
         terms = exact.slot_terms(t, np.concatenate([free, b]))
         terms[exact.KE, len(free):] = self.snap_ke
-        slots, terms = terms_to_root(self.comm, np.concatenate([rows[free], self.snap_tags]),
-                                     terms)
+        v = sums_to_root(self.comm, np.concatenate([rows[free], self.snap_tags]), terms)
         printed = None
         if self.comm.rank == 0:
-            printed = exact.slot_order_sums(slots, terms)
+            printed = exact.kinetic_of_sums(v)
         return self.comm.bcast(printed, root=0)
 
     def compare_totals(self, P, ke, mass):
@@ -625,6 +624,16 @@ class RankEngine:
                     messages_per_rank_step_mean=f["messages_total"] / per)
 
 
+def _placed(comm, n):
+    """(collective) Every rank's count n gathered on rank 0 as (counts, displacements) of a
+    Gatherv in rank order; (None, None) on the other ranks."""
+    counts = comm.gather(int(n), root=0)
+    if comm.rank != 0:
+        return None, None
+    counts = np.asarray(counts, dtype=np.int64)
+    return counts, np.concatenate([[0], np.cumsum(counts)[:-1]])
+
+
 def terms_to_root(comm, slots, terms):
     """(collective) Every rank's slots (n,) and their terms (rows, n) on rank 0, in rank order,
     as one array of slots and one (rows, N) array of terms; (None, None) on the other ranks.
@@ -635,11 +644,9 @@ def terms_to_root(comm, slots, terms):
     from mpi4py import MPI
     slots = np.ascontiguousarray(slots, dtype=np.int64)
     terms = np.ascontiguousarray(terms, dtype=np.float64)
-    counts = comm.gather(len(slots), root=0)
-    root = comm.rank == 0
+    counts, displs = _placed(comm, len(slots))
+    root = counts is not None
     if root:
-        counts = np.asarray(counts, dtype=np.int64)
-        displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
         every = np.empty(int(counts.sum()), dtype=np.int64)
         rows = np.empty((terms.shape[0], len(every)))
     comm.Gatherv([slots, MPI.INT64_T], [every, counts, displs, MPI.INT64_T] if root else None,
@@ -648,6 +655,33 @@ def terms_to_root(comm, slots, terms):
         comm.Gatherv([terms[r], MPI.DOUBLE],
                      [rows[r], counts, displs, MPI.DOUBLE] if root else None, root=0)
     return (every, rows) if root else (None, None)
+
+
+def sums_to_root(comm, slots, terms):
+    """(collective) Each row of every rank's terms (rows, n) of its slots `slots` (n,) added
+    over every rank's slots in increasing slot order (totals.slot_order, add_in_order:
+    flight._sums' order, bit for bit), on rank 0: (rows,) sums, None where no rank has a
+    slot; None on the other ranks. The slots go first (terms_to_root), then each row in turn
+    into one buffer of rank 0's, added there: rank 0 holds the slots, their order and one
+    row of every rank's terms at a time (all nine rows of the summary's totals at once were
+    72 MB at 10^6 spheres)."""
+    from mpi4py import MPI
+    terms = np.ascontiguousarray(terms, dtype=np.float64)
+    every, _ = terms_to_root(comm, slots, terms[:0])
+    counts, displs = _placed(comm, terms.shape[1])
+    root = counts is not None
+    if root:
+        order = exact.slot_order(every)
+        row = np.empty(int(counts.sum()))
+        sums = np.empty(terms.shape[0])
+    for r in range(terms.shape[0]):
+        comm.Gatherv([terms[r], MPI.DOUBLE],
+                     [row, counts, displs, MPI.DOUBLE] if root else None, root=0)
+        if root and order is not None:
+            sums[r] = exact.add_in_order(row, order)
+    if not root or order is None:
+        return None
+    return sums
 
 
 def differences(rank, t):
@@ -691,4 +725,4 @@ def differences(rank, t):
 
 
 __all__ = ["DECOMPOSED_ENV", "DECOMPOSED_RUN_ENV", "RankEngine", "differences",
-           "terms_to_root"]
+           "terms_to_root", "sums_to_root"]

@@ -29,6 +29,7 @@ assert 1 << _LIMB_SHIFT == LIMB_BITS
 _FRACTION = (1 << 52) - 1  # a double's 52 fraction bits (IEEE 754 binary64)
 NTOTALS = 5  # P (3 components), kinetic energy, mass
 KE = 3       # the kinetic energy's row of slot_terms
+NANGULAR = NTOTALS + 4  # with angular: the angular momentum (3 components), M |V|
 
 
 def rounded(limbs):
@@ -40,42 +41,35 @@ def rounded(limbs):
     return value / (1 << OFFSET)
 
 
-def slot_terms(t, slots, angular=False):
+def slot_terms(t, slots, angular=False, rows=None):
     """(NTOTALS, n) the terms of the slots `slots` of tables t (live slots: size > 0), as
-    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M (compiled:
-    _terms_into); with angular (NTOTALS + 4 rows) also the angular momentum about the origin,
-    M X x V + L (3 rows), and the momentum scale's M |V| (flight.totals')."""
+    flight._sums computes them: M V (3 rows), 0.5 M |V|^2 + 0.5 L . W, M; with angular
+    (NANGULAR rows) also the angular momentum about the origin, M X x V + L (3 rows), and
+    the momentum scale's M |V| (flight.totals'). rows (first, end): those rows alone.
+    Compiled, one pass (_terms_into): no gathered copy of the arrays it reads."""
     slots = np.ascontiguousarray(slots, dtype=np.int64)
-    out = np.empty((NTOTALS, len(slots)))
-    _terms_into(t.M, t.V, t.W, t.L, slots, 0, NTOTALS, out)
-    if not angular:
-        return out
-    M, V, L, X = t.M[slots], t.V[slots], t.L[slots], t.X[slots]
-    v2 = V[:, 0] * V[:, 0] + V[:, 1] * V[:, 1] + V[:, 2] * V[:, 2]
-    return np.vstack([out, M * (X[:, 1] * V[:, 2] - X[:, 2] * V[:, 1]) + L[:, 0],
-                      M * (X[:, 2] * V[:, 0] - X[:, 0] * V[:, 2]) + L[:, 1],
-                      M * (X[:, 0] * V[:, 1] - X[:, 1] * V[:, 0]) + L[:, 2],
-                      M * np.sqrt(v2)])
+    first, end = rows if rows is not None else (0, NANGULAR if angular else NTOTALS)
+    out = np.empty((end - first, len(slots)))
+    _terms_into(t.M, t.V, t.W, t.L, t.X, slots, first, end, out)
+    return out
 
 
 def ke_terms(t, slots):
     """(n,) slot_terms' kinetic-energy row alone, 0.5 M |V|^2 + 0.5 L . W (J) of each of
     `slots`, the same doubles (flight leaves the bodies' other terms as they were:
     RankEngine's snapshot of them)."""
-    slots = np.ascontiguousarray(slots, dtype=np.int64)
-    out = np.empty((1, len(slots)))
-    _terms_into(t.M, t.V, t.W, t.L, slots, KE, KE + 1, out)
-    return out[0]
+    return slot_terms(t, slots, rows=(KE, KE + 1))[0]
 
 
 @kernel
-def _terms_into(M, V, W, L, slots, first, end, out):
+def _terms_into(M, V, W, L, X, slots, first, end, out):
     """Rows first..end - 1 of slot_terms of each of `slots` into out[r - first, q], in
     flight._sums' operations (the same doubles): the one place these terms are made, for
     slot_terms, ke_terms and the exact sums (_add_slot_terms). Compiled: numpy's gathers of
     the four arrays cost 0.56 against 0.08 ms for the kinetic energy of 9 558 bodies, and
-    0.70 against 0.15 ms for slot_terms of 20 685 slots (measured). Returns whether every
-    term is finite."""
+    0.70 against 0.15 ms for slot_terms of 20 685 slots (measured); the angular rows' numpy
+    held five temporaries of every slot (about 75 MB a rank at 10^6 spheres and np 2, the
+    summary's peak). Returns whether every term is finite."""
     finite = True
     for q in range(len(slots)):
         k = slots[q]
@@ -86,8 +80,16 @@ def _terms_into(M, V, W, L, slots, first, end, out):
                 v2 = V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2]
                 x = 0.5 * M[k] * v2 + 0.5 * (L[k, 0] * W[k, 0] + L[k, 1] * W[k, 1]
                                              + L[k, 2] * W[k, 2])
-            else:
+            elif r == KE + 1:
                 x = M[k]
+            elif r == NTOTALS:
+                x = M[k] * (X[k, 1] * V[k, 2] - X[k, 2] * V[k, 1]) + L[k, 0]
+            elif r == NTOTALS + 1:
+                x = M[k] * (X[k, 2] * V[k, 0] - X[k, 0] * V[k, 2]) + L[k, 1]
+            elif r == NTOTALS + 2:
+                x = M[k] * (X[k, 0] * V[k, 1] - X[k, 1] * V[k, 0]) + L[k, 2]
+            else:
+                x = M[k] * np.sqrt(V[k, 0] * V[k, 0] + V[k, 1] * V[k, 1] + V[k, 2] * V[k, 2])
             finite = finite and math.isfinite(x)
             out[r - first, q] = x
     return finite
@@ -110,7 +112,7 @@ def partial_totals(t, slots, rows=(0, NTOTALS)):
     (_add_slot_terms)."""
     slots = np.ascontiguousarray(slots, dtype=np.int64)
     out = np.zeros((rows[1] - rows[0], NLIMBS), dtype=np.int64)
-    if not _add_slot_terms(t.M, t.V, t.W, t.L, slots, rows[0], rows[1], out):
+    if not _add_slot_terms(t.M, t.V, t.W, t.L, t.X, slots, rows[0], rows[1], out):
         return None
     return out
 
@@ -162,14 +164,14 @@ _BLOCK = 1024
 
 
 @kernel
-def _add_slot_terms(M, V, W, L, slots, first, end, out):
+def _add_slot_terms(M, V, W, L, X, slots, first, end, out):
     """slot_terms' rows first..end - 1 of each of `slots` (_terms_into) added into out's rows
     0..end - first, a block of slots at a time (_add_columns). Returns False where a term is
     not finite (nothing more is added then)."""
     block = np.empty((end - first, _BLOCK))
     for b0 in range(0, len(slots), _BLOCK):
         m = min(_BLOCK, len(slots) - b0)
-        if not _terms_into(M, V, W, L, slots[b0:b0 + m], first, end, block):
+        if not _terms_into(M, V, W, L, X, slots[b0:b0 + m], first, end, block):
             return False
         _add_columns(block, m, out)
     return True
@@ -215,17 +217,30 @@ def _add_columns(terms, m, out):
             out[r, limb + 2] += sign * (hi >> LIMB_BITS)
 
 
-def _in_slot_order(slots, terms):
-    """Each row of terms (rows, n) over the slots `slots` (any order) added one after another
-    from zero in increasing slot order, as flight._sums adds them (not pairwise, as np.sum
-    would), or None where there are no slots. One compiled pass along the order: no permuted
-    copy of the terms (a summary's gather holds every slot's terms on rank 0)."""
+def slot_order(slots):
+    """The order that takes the slots `slots` (any order, each once) in increasing slot
+    order, as flight._sums adds their terms, or None where there are none."""
     slots = np.asarray(slots, dtype=np.int64)
-    if len(slots) == 0:
+    return np.argsort(slots, kind="stable") if len(slots) else None
+
+
+def add_in_order(row, order):
+    """The terms `row` (n,) added one after another from zero in `order` (slot_order's), as
+    flight._sums adds them (not pairwise, as np.sum would): one compiled pass along the
+    order, no permuted copy."""
+    out = np.zeros(1)
+    _add_in_order(np.ascontiguousarray(row, dtype=np.float64).reshape(1, -1), order, out)
+    return float(out[0])
+
+
+def _in_slot_order(slots, terms):
+    """Each row of terms (rows, n) over the slots `slots` (any order) added in increasing
+    slot order (add_in_order), or None where there are no slots."""
+    order = slot_order(slots)
+    if order is None:
         return None
     out = np.zeros(len(terms))
-    _add_in_order(np.ascontiguousarray(terms, dtype=np.float64),
-                  np.argsort(slots, kind="stable"), out)
+    _add_in_order(np.ascontiguousarray(terms, dtype=np.float64), order, out)
     return out
 
 
@@ -238,25 +253,36 @@ def _add_in_order(terms, order, out):
         out[r] = acc
 
 
+def kinetic_of_sums(v):
+    """(P (3,), kinetic energy, mass) from the slot-order sums v of slot_terms' rows (None:
+    no slots)."""
+    if v is None:
+        return np.zeros(3), 0.0, 0.0
+    return np.array(v[:3], dtype=np.float64), float(v[3]), float(v[4])
+
+
+def totals_of_sums(v):
+    """(P (3,), angular momentum about the origin (3,), kinetic energy, mass, momentum scale)
+    from the slot-order sums v of slot_terms(..., angular=True)'s rows (None: no slots)."""
+    if v is None:
+        return np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0
+    return (np.array(v[:3], dtype=np.float64), np.array(v[5:8], dtype=np.float64),
+            float(v[3]), float(v[4]), float(v[8]))
+
+
 def slot_order_sums(slots, terms):
     """(P (3,), kinetic energy, mass): the terms (slot_terms' rows, (NTOTALS, n)) of the live
     slots `slots` (in any order: every rank's, gathered where a value is printed) added in
     increasing slot order, as flight.kinetic_totals adds them: its values bit for bit,
     whatever partition the terms came from."""
-    v = _in_slot_order(slots, terms)
-    if v is None:
-        return np.zeros(3), 0.0, 0.0
-    return v[:3].copy(), float(v[3]), float(v[4])
+    return kinetic_of_sums(_in_slot_order(slots, terms))
 
 
 def slot_order_totals(slots, terms):
     """(P (3,), angular momentum about the origin (3,), kinetic energy, mass, momentum scale):
     flight.totals' values bit for bit from the terms of slot_terms(..., angular=True) of the
     live slots `slots` (any order, any partition), added in increasing slot order."""
-    v = _in_slot_order(slots, terms)
-    if v is None:
-        return np.zeros(3), np.zeros(3), 0.0, 0.0, 0.0
-    return v[:3].copy(), v[5:8].copy(), float(v[3]), float(v[4]), float(v[8])
+    return totals_of_sums(_in_slot_order(slots, terms))
 
 
 def totals_of(limbs):
@@ -270,4 +296,5 @@ def totals_of(limbs):
 
 
 __all__ = ["rounded", "slot_terms", "ke_terms", "angular_scale_terms", "partial_totals", "limbs_of", "totals_of",
-           "slot_order_sums", "slot_order_totals", "NLIMBS"]
+           "slot_order_sums", "slot_order_totals", "slot_order", "add_in_order",
+           "kinetic_of_sums", "totals_of_sums", "logged_change", "NLIMBS"]
