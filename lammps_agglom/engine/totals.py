@@ -67,9 +67,10 @@ def _terms_into(M, V, W, L, X, slots, first, end, out):
     flight._sums' operations (the same doubles): the one place these terms are made, for
     slot_terms, ke_terms and the exact sums (_add_slot_terms). Compiled: numpy's gathers of
     the four arrays cost 0.56 against 0.08 ms for the kinetic energy of 9 558 bodies, and
-    0.70 against 0.15 ms for slot_terms of 20 685 slots (measured); the angular rows' numpy
-    held five temporaries of every slot (about 75 MB a rank at 10^6 spheres and np 2, the
-    summary's peak). Returns whether every term is finite."""
+    0.70 against 0.15 ms for slot_terms of 20 685 slots (measured); the angular rows in numpy
+    held gathered copies of M, V, L and X and a stacked copy of every slot's terms (about 40
+    and 36 MB a rank at 10^6 spheres and np 2, from their sizes). Returns whether every term
+    is finite."""
     finite = True
     for q in range(len(slots)):
         k = slots[q]
