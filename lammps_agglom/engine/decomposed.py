@@ -624,33 +624,37 @@ class RankEngine:
                     messages_per_rank_step_mean=f["messages_total"] / per)
 
 
-def _placed(comm, n):
-    """(collective) Every rank's count n gathered on rank 0 as (counts, displacements) of a
-    Gatherv in rank order; (None, None) on the other ranks."""
-    counts = comm.gather(int(n), root=0)
-    if comm.rank != 0:
-        return None, None
-    counts = np.asarray(counts, dtype=np.int64)
-    return counts, np.concatenate([[0], np.cumsum(counts)[:-1]])
+def _slots_to_root(comm, slots):
+    """(collective) Every rank's slots (n,) on rank 0 in rank order (one small gather of the
+    counts, one Gatherv of the slots): (slots, counts, displacements) there, the counts and
+    displacements those of every Gatherv of a row of their terms; (None, None, None) on the
+    other ranks."""
+    from mpi4py import MPI
+    slots = np.ascontiguousarray(slots, dtype=np.int64)
+    counts = comm.gather(len(slots), root=0)
+    root = comm.rank == 0
+    if root:
+        counts = np.asarray(counts, dtype=np.int64)
+        displs = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        every = np.empty(int(counts.sum()), dtype=np.int64)
+    comm.Gatherv([slots, MPI.INT64_T], [every, counts, displs, MPI.INT64_T] if root else None,
+                 root=0)
+    return (every, counts, displs) if root else (None, None, None)
 
 
 def terms_to_root(comm, slots, terms):
     """(collective) Every rank's slots (n,) and their terms (rows, n) on rank 0, in rank order,
     as one array of slots and one (rows, N) array of terms; (None, None) on the other ranks.
-    One small gather of the counts, then one Gatherv of the slots and one of each row of
-    terms straight into rank 0's arrays: no pickled copy on either side and no joining copy
-    (a pickled gather of every live slot's nine terms at 10^6 spheres raised rank 0's peak
-    by about 120 MB over the run's)."""
+    The slots (_slots_to_root), then one Gatherv of each row of terms straight into rank 0's
+    array: no pickled copy on either side and no joining copy (a pickled gather of every
+    live slot's nine terms at 10^6 spheres raised rank 0's peak by about 120 MB over the
+    run's)."""
     from mpi4py import MPI
-    slots = np.ascontiguousarray(slots, dtype=np.int64)
     terms = np.ascontiguousarray(terms, dtype=np.float64)
-    counts, displs = _placed(comm, len(slots))
-    root = counts is not None
+    every, counts, displs = _slots_to_root(comm, slots)
+    root = every is not None
     if root:
-        every = np.empty(int(counts.sum()), dtype=np.int64)
         rows = np.empty((terms.shape[0], len(every)))
-    comm.Gatherv([slots, MPI.INT64_T], [every, counts, displs, MPI.INT64_T] if root else None,
-                 root=0)
     for r in range(terms.shape[0]):
         comm.Gatherv([terms[r], MPI.DOUBLE],
                      [rows[r], counts, displs, MPI.DOUBLE] if root else None, root=0)
@@ -661,18 +665,17 @@ def sums_to_root(comm, slots, terms):
     """(collective) Each row of every rank's terms (rows, n) of its slots `slots` (n,) added
     over every rank's slots in increasing slot order (totals.slot_order, add_in_order:
     flight._sums' order, bit for bit), on rank 0: (rows,) sums, None where no rank has a
-    slot; None on the other ranks. The slots go first (terms_to_root), then each row in turn
-    into one buffer of rank 0's, added there: rank 0 holds the slots, their order and one
-    row of every rank's terms at a time (all nine rows of the summary's totals at once were
-    72 MB at 10^6 spheres)."""
+    slot; None on the other ranks. The slots go first (_slots_to_root), then each row in
+    turn into one buffer of rank 0's, added there: rank 0 holds the slots, their order and
+    one row of every rank's terms at a time (all nine rows of the summary's totals at once
+    were 72 MB at 10^6 spheres)."""
     from mpi4py import MPI
     terms = np.ascontiguousarray(terms, dtype=np.float64)
-    every, _ = terms_to_root(comm, slots, terms[:0])
-    counts, displs = _placed(comm, terms.shape[1])
-    root = counts is not None
+    every, counts, displs = _slots_to_root(comm, slots)
+    root = every is not None
     if root:
         order = exact.slot_order(every)
-        row = np.empty(int(counts.sum()))
+        row = np.empty(len(every))
         sums = np.empty(terms.shape[0])
     for r in range(terms.shape[0]):
         comm.Gatherv([terms[r], MPI.DOUBLE],

@@ -154,8 +154,9 @@ def _rotate_bodies(t, dt):
     measured, not bounded. The members are placed in sphere order, not by walking each
     body's member list: each centre is h + G off on its own, so the order changes no bit,
     and the sweep through the sphere arrays is cache-friendly (measured 232 against 317 us a
-    step on a 3e4-sphere aggregating state). No body, no pass. Counts the free spheres, which are not rotated, as the
-    spheres outside the bodies (tables.SKIPS): no work in the translation loop."""
+    step on a 3e4-sphere aggregating state). No body, no pass. Counts the free spheres,
+    which are not rotated, as the spheres outside the bodies (tables.SKIPS): no work in the
+    translation loop."""
     Lb = np.empty(3)
     nbodies = 0
     members = 0

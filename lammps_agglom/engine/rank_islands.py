@@ -108,6 +108,7 @@ class Islands:
         self.resolver = found[first]
         size = np.asarray(sizes).ravel()[at]
         self.spheres = np.bincount(self.of_node, weights=size, minlength=n).astype(np.int64)
+        self.node_rows = None  # the nodes' rows in a rank's tables: Islands.at_home's alone
 
     @classmethod
     def at_home(cls, rank, rows, me):
@@ -383,8 +384,7 @@ def local_islands(rank, mine, isl, me, whole_up_to, elsewhere=None):
     rows, t, n = rank.rows, rank.tables, len(rank)
     ours = isl.resolver[isl.of_node] == me
     nodes = isl.nodes[ours]
-    at_rows = getattr(isl, "node_rows", None)  # Islands.at_home's: no lookup
-    j = as_rows(nodes, rows, rank.index) if at_rows is None else at_rows[ours]
+    j = as_rows(nodes, rows, rank.index) if isl.node_rows is None else isl.node_rows[ours]
     size = np.where(j >= 0, t.size[np.maximum(j, 0)], 0).astype(np.int64)
     bad = (j < 0) | (size > whole_up_to)
     flag = np.zeros(n, dtype=np.bool_)

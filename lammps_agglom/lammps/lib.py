@@ -243,11 +243,12 @@ def give_back_large_blocks():
     freed. glibc otherwise raises the threshold to the largest mapped block freed (up to 32
     MB), so a run's later arrays of up to that size come from the heap, which keeps their
     pages once they are freed: the decomposed run at 10^6 spheres and np 2 (20 steps,
-    bench/memory.py) peaked at 2002 B a sphere so, 1798 with the threshold fixed (1777 at
-    128 kB, 1902 at 4 MB). An array above the threshold costs a mapping and its page faults
-    (17 us for 4 MB, measured; 440 kB arrays, a rank's per-row temporaries at 10^5, stay
-    below it). Called once a process, at agglom_setup. Returns whether it was set (False
-    without glibc's mallopt: nothing changes there)."""
+    bench/memory.py) peaked at 2002 B a sphere so, 1802 with the threshold fixed (1777 at
+    128 kB, 1902 at 4 MB, set through glibc's environment). An array above the threshold
+    costs a mapping and its page faults (17 us for 4 MB, measured; 440 kB arrays, a rank's
+    per-row temporaries at 10^5, stay below it). Called at every agglom_setup (setting it
+    again changes nothing). Returns whether it was set (False without glibc's mallopt:
+    nothing changes there)."""
     f = getattr(_LIBC, "mallopt", None) if _LIBC is not None else None
     if f is None:
         return False
