@@ -20,7 +20,8 @@ a run and one call per LAMMPS callback, so that the driver moves arrays and pick
                 of Tables.dL_img booked apart for the ranks to add in the order of all
                 contacts
     apply_image_changes   post_force, after adhesions: image flags of the spheres a merge moved
-    warm_up     before a `run`: the kernels of the steps loaded from numba's cache
+    warm_up     before a `run`: the kernels of the run's path (PATHS) loaded from numba's
+                cache
 with what the driver moves between the calls: NearPairs (contacts.py; the pairs `step` is
 given).
 
@@ -56,9 +57,15 @@ __all__ = ["Work", "StepResult", "Share", "step", "touching", "merged_pairs", "r
            "divides", "resolve_own", "apply_shares", "resolve_logged", "fly", "warm_up",
            "NearPairs",
            "apply_image_changes",
-           "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED"]
+           "ERR_BONDS_FULL", "OK", "LITERAL", "READING", "PRESTEP", "CHECKED",
+           "SERIAL", "RANKS", "DECOMPOSED", "PATHS"]
 
 LITERAL, READING, PRESTEP, CHECKED = "literal", "reading", "prestep", "checked"
+# the driver's paths through a step, for warm_up: one rank (step), replicated tables on
+# several ranks (touching, merged_pairs, then resolve_own and apply_shares, or resolve), the
+# decomposed engine (engine/decomposed.py: resolve_logged, or resolve)
+SERIAL, RANKS, DECOMPOSED = "serial", "ranks", "decomposed"
+PATHS = (SERIAL, RANKS, DECOMPOSED)
 ENERGY_ROUNDOFF = 1e-12  # relative KE rise of one impact that counts as a rise, not round-off
 
 
@@ -291,31 +298,46 @@ def apply_image_changes(tables, work, tag, image, nlocal):
     apply_image_changes_ref(_ref(tables, work), tag, image, nlocal)
 
 
-def warm_up(tables, work, p, x=None, tag=None, image=None):
-    """Call the run's per-step kernels once on a two-sphere dummy before the run: numba loads
-    their machine code from its cache at the first call (0.1-0.3 s together, measured), which
-    would otherwise land in the first step, inside LAMMPS's loop time. The run's tables and
-    work are not touched (the dummy has its own Work, of the same kind); x, tag, image:
-    LAMMPS's arrays, for the flight's and the image writer's variants (None: not loaded)."""
+def warm_up(tables, work, p, x=None, tag=None, image=None, path=None):
+    """Call the per-step kernels of the run's path once on a two-sphere dummy before the run:
+    numba loads their machine code from its cache at the first call (0.1-0.3 s together,
+    measured), which would otherwise land in the first step, inside LAMMPS's loop time. The
+    run's tables and work are not touched (the dummy has its own Work, of the same kind); x,
+    tag, image: LAMMPS's arrays, for the flight's and the image writer's variants (None: not
+    loaded). path: which calls the driver's steps make (PATHS), so that only their kernels
+    are loaded: each resolver loaded from the cache holds about 20 MB (a process's resident
+    size, measured), so loading every path's cost a decomposed np 2 run 64 MB a rank for
+    kernels it never calls. None: every path's (a caller that does not say)."""
+    paths = PATHS if path is None else (path,)
+    if not set(paths) <= set(PATHS):
+        raise ValueError(f"warm_up: path {path!r} is not one of {PATHS}")
     d = empty_tables(2, tables.bonds.shape[1], tables.box)
     d.M[:], d.mass[:], d.rad[:], d.Ib[:] = 1.0, 1.0, 1e-9, 1.0
     scratch = Work(d, p, work.kind == CHECKED)
-    if x is not None and tag is not None and image is not None:
+    none = np.zeros((0, 2), dtype=np.int64)
+    islands = divides(d, scratch)
+    replicated = SERIAL in paths or RANKS in paths
+    if replicated and x is not None and tag is not None and image is not None:
         fly(d, scratch, 0.0, x, tag, image, 0)
         apply_image_changes(d, scratch, tag, image, 0)
-    none = np.zeros((0, 2), dtype=np.int64)
-    step(d, none, scratch, p)  # no pairs: loads the kernel and returns
-    resolve(d, none, scratch, p)
-    scratch.reserve(1)
-    touching(d, scratch, np.zeros((1, 2), dtype=np.int64))  # a pair within one sphere: none
-    if scratch.kind == CHECKED:  # step calls its kernels only once pairs touch
+    if SERIAL in paths:
+        step(d, none, scratch, p)  # no pairs: loads the kernel and returns
+    if RANKS in paths or (DECOMPOSED in paths and not islands):
+        resolve(d, none, scratch, p)  # also a replicated step's whose contacts are none
+    if RANKS in paths:
+        scratch.reserve(1)
+        touching(d, scratch, np.zeros((1, 2), dtype=np.int64))  # a pair within one sphere
+    if scratch.kind == CHECKED or DECOMPOSED in paths:  # the rank tables' touching pairs
         touching_kernel(d, none, scratch.buf)
+    if scratch.kind == CHECKED:  # step and resolve call their kernels only once pairs touch
         resolve_checked(d, scratch.buf, 0, p, scratch.broken, scratch.log, scratch.members,
                         scratch.mark, scratch.energy, ENERGY_ROUNDOFF)
         kinetic_totals(d)
-    if divides(d, scratch):  # np > 1 resolves by islands (islands.py): its kernels too
+    if islands and RANKS in paths:  # np > 1 resolves by islands (islands.py): its kernels
         apply_shares(d, scratch, [resolve_own(d, none, scratch, p, 0, 1)], 0)
+    if islands and DECOMPOSED in paths:
         resolve_logged(d, none, scratch, p)  # the decomposed engine's islands
-    merged_pairs([np.array([[0, 1]]), np.array([[0, 1]])], 2)  # np > 1: the ranks' pairs
-    near_pairs(d, none, 0.0, none.copy())
+    if RANKS in paths or DECOMPOSED in paths:
+        merged_pairs([np.array([[0, 1]]), np.array([[0, 1]])], 2)  # the ranks' pairs
+    near_pairs(d, none, 0.0, none.copy())  # every path's near-pair list and candidates
     candidate_pairs(np.array([[1.0, 2.0]]), 2)

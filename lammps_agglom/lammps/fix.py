@@ -143,8 +143,18 @@ def init_run(lmp, r):
         output.history_row(r, r.step0)
     npy = lmp.numpy
     entry.warm_up(t, r.work, r.params, npy.extract_atom("x"), npy.extract_atom("id"),
-                  npy.extract_atom("image"))
+                  npy.extract_atom("image"), _path(r))
     r.freeze_heap()  # no full garbage collection of the set-up's objects in the time loop
+
+
+def _path(r):
+    """The run's path through its steps (entry.PATHS), as post_force takes it; None for the
+    decomposed check, which takes the replicated and the decomposed one."""
+    if r.decomposed_run:
+        return entry.DECOMPOSED
+    if r.nranks == 1:
+        return entry.SERIAL
+    return None if r.decomposed_on else entry.RANKS
 
 
 def error_text(exc):

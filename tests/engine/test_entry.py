@@ -190,6 +190,55 @@ def test_warm_up_leaves_the_run_alone(kind):
     assert not x.any()  # the dummy has no local atoms
 
 
+# the compiled calls entry makes, by the name it imports them under
+KERNELS = ("fly_ref", "apply_image_changes_ref", "contact_step_ref", "reading_contact_step_ref",
+           "prestep_contact_step_ref", "resolve_step_ref", "reading_resolve_step_ref",
+           "prestep_resolve_step_ref", "touching_ref", "touching_kernel", "resolve_checked",
+           "kinetic_totals", "resolve_own_ref", "reading_resolve_own_ref", "apply_shares_ref",
+           "resolve_logged_ref", "reading_resolve_logged_ref", "merge_pair_runs", "near_pairs",
+           "candidate_pairs")
+# a literal run's kernels on each path (entry.PATHS), as the driver calls them in its steps
+LITERAL_PATHS = {
+    entry.SERIAL: {"fly_ref", "apply_image_changes_ref", "contact_step_ref", "near_pairs",
+                   "candidate_pairs"},
+    entry.RANKS: {"fly_ref", "apply_image_changes_ref", "resolve_step_ref", "touching_ref",
+                  "resolve_own_ref", "apply_shares_ref", "merge_pair_runs", "near_pairs",
+                  "candidate_pairs"},
+    entry.DECOMPOSED: {"touching_kernel", "resolve_logged_ref", "merge_pair_runs", "near_pairs",
+                       "candidate_pairs"},
+}
+
+
+@pytest.mark.parametrize("path", [None] + list(entry.PATHS))
+def test_warm_up_loads_the_kernels_of_the_path_alone(path, monkeypatch):
+    """warm_up calls a path's kernels and no other path's (each resolver loaded holds about
+    20 MB); without a path, every path's."""
+    called = set()
+
+    def recorder(name, f):
+        def call(*a, **k):
+            called.add(name)
+            return f(*a, **k)
+        return call
+
+    for name in KERNELS:
+        monkeypatch.setattr(entry, name, recorder(name, getattr(entry, name)))
+    t, p, _, _ = busy_tables()
+    work = entry.Work(t, p)
+    n = len(t.rad)
+    x, tag = np.zeros((n, 3)), np.arange(1, n + 1, dtype=np.int32)
+    image = np.full(n, (512 << 20) | (512 << 10) | 512, dtype=np.int32)
+    entry.warm_up(t, work, p, x, tag, image, path)
+    want = set().union(*LITERAL_PATHS.values()) if path is None else LITERAL_PATHS[path]
+    assert called == want
+
+
+def test_warm_up_refuses_an_unknown_path():
+    t, p, _, _ = busy_tables()
+    with pytest.raises(ValueError, match="path 'serial2'"):
+        entry.warm_up(t, entry.Work(t, p), p, path="serial2")
+
+
 LAYER = Path(entry.__file__).resolve().parents[1] / "lammps"
 
 
