@@ -38,8 +38,16 @@ DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
 DECOMPOSED_RUN_ENV = "AGGLOM_DECOMPOSED"
 # a reneighbouring drops the rows no sphere needs any more, and puts the rows in tag order
 # again, only when those rows, or those taken after the ordered ones, are more than this share
-# of the rank's rows (RankTables.keep: it makes the tables again, O(rows))
+# of the rank's rows (RankTables.keep: in place, O(rows))
 KEEP_SLACK = 0.1
+
+
+def first_rows(n):
+    """Rows of a rank's first tables for its n own spheres (state.free_spheres' capacity):
+    room for the ghosts its first reneighbouring brings (12 % more at 10^6 and np 2), so that
+    the tables do not grow then: a growth holds the old and the new tables at once, which
+    set the run's peak (docs/engine.md, "Memory per sphere")."""
+    return rk.roomy(n)
 
 
 class RankEngine:

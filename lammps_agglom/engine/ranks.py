@@ -56,8 +56,9 @@ SLOT_INDICES = ("head", "tail")
 FRAME_FIELDS = FRAME_POOL
 # Tables' fields by what they are sized by, for RankTables' growth: a row (sphere or slot, and
 # the work arrays by row), a frame pool row, neither (copied whole)
-ROW_FIELDS = (SPHERE_VALUES + SPHERE_INDICES + SLOT_VALUES + SLOT_INDICES
-              + ("frame", "scratch", "search", "logged", "sphere_log", "slot_log"))
+WORK_FIELDS = ("scratch", "search", "logged", "sphere_log", "slot_log")  # the kernels' scratch
+ROW_FIELDS = (SPHERE_VALUES + SPHERE_INDICES + SLOT_VALUES + SLOT_INDICES + ("frame",)
+              + WORK_FIELDS)
 POOL_FIELDS = FRAME_POOL + ("frame_free",)
 WHOLE_FIELDS = tuple(f for f in Tables._fields if f not in ROW_FIELDS + POOL_FIELDS)
 
@@ -450,13 +451,15 @@ class RankTables:
     def keep(self, spheres, slack=0.0):
         """Only the rows of the spheres `spheres` (tag - 1: the rank's own and ghost atoms, as
         LAMMPS's reneighbouring leaves them, and any the caller still reads) and the id rows
-        of their bodies kept, in increasing tag order, in tables made again with room to grow
-        (_roomy): ghosts that no candidate needs any more are dropped, and the records of
-        bodies no sphere kept is a member of, their frames given back to the pool. slack: the
-        tables are made again only when more than this share of the rows could be dropped, or
-        were taken after the ordered ones (at O(rows) cost; a row held beyond need is kept
-        current as every row is, by flight and by every set's write-back, so holding it
-        changes no value). Returns how many rows were dropped."""
+        of their bodies kept, in increasing tag order, in the tables' own arrays (one field's
+        copy at a time; tables made again with room to grow, roomy, only where they have more
+        than twice that): ghosts that no candidate needs any more are dropped, and the
+        records of bodies no sphere kept is a member of, their frames given back to the pool.
+        The rows no longer used are left blank (blank_rows), and every row's work arrays as
+        new tables have them. slack: the rows are put in order again only when more than this
+        share of them could be dropped, or were taken after the ordered ones (at O(rows) cost;
+        a row held beyond need is kept current as every row is, by flight and by every set's
+        write-back, so holding it changes no value). Returns how many rows were dropped."""
         t, n = self.tables, len(self.rows)
         keep = np.isin(self.rows, spheres)
         a = t.agg[:n][keep]
@@ -469,10 +472,15 @@ class RankTables:
         _drop_frames(t, np.flatnonzero(dropped))
         keep = keep[np.argsort(self.rows[keep], kind="stable")]
         rows, m = self.rows[keep], len(keep)
-        g = empty_tables(_roomy(m), t.bonds.shape[1], t.box, t.mass_unit[0], pool=1)
-        # field by field (one field's copy at a time): the values and each slot's pool row
-        # as they are, the indices through the old row -> new row map (a row dropped becomes
-        # -2 - s); the frame pool is the old tables' own, the dropped bodies' rows given back
+        # in place while the tables are not much larger than the rows kept need: one field's
+        # copy at a time, no second tables beside these (made again, old and new would be held
+        # at once, the run's peak at a first reneighbouring: engine.md "Memory per sphere")
+        here = len(t.rad) <= 2 * roomy(m)
+        g = t if here else empty_tables(roomy(m), t.bonds.shape[1], t.box, t.mass_unit[0],
+                                        pool=1)
+        # field by field: the values and each slot's pool row as they are, the indices
+        # through the old row -> new row map (a row dropped becomes -2 - s); the frame pool is
+        # the old tables' own, the dropped bodies' rows given back
         to_new = np.full(n, -1, dtype=np.int64)
         to_new[keep] = np.arange(m)
         for f in SPHERE_VALUES + SLOT_VALUES + ("frame",):
@@ -482,9 +490,14 @@ class RankTables:
             out = np.empty_like(a)
             _through(a.reshape(-1), to_new, self.rows, out.reshape(-1))
             getattr(g, f)[:m] = out
-        g = g._replace(**{f: getattr(t, f) for f in POOL_FIELDS + ("frames",)})
-        for f in ("count", "dL_img", "mass_unit", "audit"):
-            getattr(g, f)[:] = getattr(t, f)
+        if here:  # the rows no longer used, and every row's work arrays, as made afresh
+            blank_rows(t, m, n, ROW_FIELDS)
+            blank_rows(t, 0, m, WORK_FIELDS)
+        else:
+            g = g._replace(**{f: getattr(t, f) for f in POOL_FIELDS + ("frames",)})
+            for f in ("count", "dL_img", "mass_unit", "audit"):
+                getattr(g, f)[:] = getattr(t, f)
+            self.work = None  # its Work holds the old tables
         g.size[m:] = 0
         self.rows, self.tables = rows, g
         self.ordered = len(rows)
@@ -498,7 +511,8 @@ class RankTables:
         t = self.tables
         need = int(t.frames[0]) - int(t.frames[1]) + frames
         if need > len(t.Q):
-            self.tables = _grown(t, len(t.rad), _roomy(need))
+            self.tables = _grown(t, len(t.rad), roomy(need))
+            self.work = None  # its Work holds the old tables: they go once the caller's do
 
     def _append(self, tags, frames):
         """Rows for the spheres `tags` after the last, the tables grown to hold them and
@@ -510,8 +524,9 @@ class RankTables:
         cap, pool = len(t.rad), len(t.Q)
         need = int(t.frames[0]) + frames  # pool rows in use at most after the frames
         if n + m > cap or need > pool:
-            self.tables = _grown(t, max(cap, _roomy(n + m)) if n + m > cap else cap,
-                                 max(pool, _roomy(need)) if need > pool else pool)
+            self.tables = _grown(t, max(cap, roomy(n + m)) if n + m > cap else cap,
+                                 max(pool, roomy(need)) if need > pool else pool)
+            self.work = None  # its Work holds the old tables: they go once the caller's do
         if m == 0:  # the rows, and so their index and what is kept of them, stay
             return np.arange(n, n)
         index = self._index
@@ -618,7 +633,7 @@ def _some(pack, keep, slots=True):
     return ints[keep], floats[keep], frames[at[keep & flag]]
 
 
-def _roomy(n):
+def roomy(n):
     """Rows for tables that hold n and grow: a quarter more (geometric, so that the copies of
     growth stay O(1) a row, without the doubling's idle half of the largest tables)."""
     return n + n // 4 + 16
@@ -674,6 +689,15 @@ def _image_rows(imgdelta, own, n, out):
                 for r in range(3):
                     imgdelta[i, r] = 0
     return k
+
+
+def blank_rows(t, first, end, fields):
+    """Rows first..end - 1 of the per-row `fields` of t as empty_tables makes them (a free
+    sphere at rest, its own aggregate), in place: from tables of those rows alone."""
+    if end > first:
+        e = empty_tables(end - first, t.bonds.shape[1], t.box, pool=1, first=first)
+        for f in fields:
+            getattr(t, f)[first:end] = getattr(e, f)
 
 
 def _grown(t, cap, pool):

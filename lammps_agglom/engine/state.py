@@ -16,28 +16,31 @@ from .tables import (ADHESIONS, BONDS_BROKEN, FREE_SPHERE_ROTATIONS,  # noqa: F4
 from .topology import set_body_from_members
 
 
-def free_spheres(pos, rad, vel, omega, rho, box, max_bonds, rows=None):
+def free_spheres(pos, rad, vel, omega, rho, box, max_bonds, rows=None, capacity=None):
     """Tables of free spheres (every sphere its own aggregate). SI units; omega None: no
     sphere spins. rows: the tables of these spheres only (tag - 1, in their order; a rank's
     own, ranks.RankTables), row k holding sphere rows[k], with the mass unit of every
     sphere's mass, as the tables of all would have it: their rows are those tables' rows,
-    field for field."""
+    field for field. capacity: tables of this many rows (at least the spheres'), the rows
+    past the spheres' holding none (size 0, as RankTables leaves its unused rows): room
+    for a decomposed rank's ghosts to come without growing its tables."""
     mass = 4.0 / 3.0 * np.pi * np.asarray(rad) ** 3 * rho
     unit = mass_unit_of(mass)
     if rows is not None:
         pos, rad, vel, mass = (np.asarray(a)[rows] for a in (pos, rad, vel, mass))
         omega = None if omega is None else np.asarray(omega)[rows]
     n = len(rad)
-    t = empty_tables(n, max_bonds, box, unit)
-    t.pos[:] = pos
-    t.rad[:] = rad
-    t.mass[:] = mass
-    t.X[:] = pos
-    t.V[:] = vel
+    t = empty_tables(n if capacity is None else max(n, int(capacity)), max_bonds, box, unit)
+    t.size[n:] = 0  # no sphere: free_records leaves them
+    t.pos[:n] = pos
+    t.rad[:n] = rad
+    t.mass[:n] = mass
+    t.X[:n] = pos
+    t.V[:n] = vel
     if omega is not None:  # None: at rest (the tables' zeros)
-        t.W[:] = omega
-    t.Ib[:] = (0.4 * t.mass * rad ** 2)[:, None]
-    t.L[:] = t.Ib * t.W
+        t.W[:n] = omega
+    t.Ib[:n] = (0.4 * t.mass[:n] * rad ** 2)[:, None]
+    t.L[:n] = t.Ib[:n] * t.W[:n]
     free_records(t)
     return t
 

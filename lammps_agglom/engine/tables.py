@@ -226,21 +226,24 @@ def mass_unit_of(masses):
     return float(np.ldexp(1.0, int(e) - 53))
 
 
-def empty_tables(n, max_bonds, box, mass_unit=1.0, pool=None):
+def empty_tables(n, max_bonds, box, mass_unit=1.0, pool=None, first=0):
     """Allocate tables for n free spheres; O(n) memory (338 B a sphere at max_bonds 12, and
     the frame pool's 264 B a body, touched as bodies form). pool: the frame pool's rows, by
     default n // 2 + 1, room for every body that n spheres can make (a decomposed rank's
-    tables, which hold bodies by their id row alone, size it themselves: engine/ranks.py)."""
+    tables, which hold bodies by their id row alone, size it themselves: engine/ranks.py).
+    first: the rows are rows first..first + n - 1 of larger tables (each its own aggregate:
+    agg, head and tail name that row), for a caller that blanks rows in place."""
     rows = n // 2 + 1 if pool is None else int(pool)  # a body has two spheres or more
     audit = np.zeros(NAUDIT)
+    own = np.arange(first, first + n, dtype=INDEX)
     return Tables(
         pos=np.zeros((n, 3)), rad=np.zeros(n), mass=np.zeros(n),
-        agg=np.arange(n, dtype=INDEX), off=np.zeros((n, 3)),
+        agg=own, off=np.zeros((n, 3)),
         nxt=np.full(n, -1, dtype=INDEX), prv=np.full(n, -1, dtype=INDEX),
         bonds=np.full((n, max_bonds), -1, dtype=INDEX),
         nbond=np.zeros(n, dtype=INDEX), imgdelta=np.zeros((n, 3), dtype=INDEX),
-        size=np.ones(n, dtype=INDEX), head=np.arange(n, dtype=INDEX),
-        tail=np.arange(n, dtype=INDEX), Mq=np.zeros((n, 2), dtype=np.uint64),
+        size=np.ones(n, dtype=INDEX), head=own.copy(), tail=own.copy(),
+        Mq=np.zeros((n, 2), dtype=np.uint64),
         M=np.zeros(n), X=np.zeros((n, 3)), V=np.zeros((n, 3)), W=np.zeros((n, 3)),
         L=np.zeros((n, 3)), Ib=np.zeros((n, 3)),
         frame=np.full(n, -1, dtype=INDEX), Q=np.zeros((rows, 3, 3)),

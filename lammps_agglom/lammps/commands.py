@@ -9,6 +9,7 @@ import numpy as np
 
 from ..chain import chain_scene
 from ..engine import state as kstate
+from ..engine.decomposed import first_rows
 from ..formats import RESTART_FILE, RESTART_PART, dump_columns_text
 from ..options import OptionError, RunOptions, specs
 from ..scene import generate, scene_of
@@ -183,7 +184,7 @@ def create_scene(ptr):
         r.radius_range = (float(rad.min()), float(rad.max()))
         own = np.sort(owned_and_ghosts(lmp)[0])
         t = kstate.free_spheres(pos, rad, vel, None, scene.rho, [scene.L] * 3,
-                                opts.max_bonds, rows=own)
+                                opts.max_bonds, rows=own, capacity=first_rows(len(own)))
         del pos, rad, vel
         rank_driver.start_scene(lmp, r, own, t)
     else:

@@ -255,7 +255,7 @@ def test_a_rank_kept_to_few_spheres_has_a_frame_for_every_body():
     rank = rk.RankTables(t, np.union1d(np.arange(40), ids))
     assert rank.keep(np.union1d(np.arange(2), ids)) > 0
     assert len(rank) == len(np.union1d(np.arange(2), ids))
-    assert bodies > len(rank.tables.rad) // 2 + 1  # what the default pool would hold
+    assert bodies > len(rank) // 2 + 1  # what the default pool of tables of its rows holds
     assert int(rank.tables.frames[0]) - int(rank.tables.frames[1]) == bodies
     assert int(rank.tables.frames[0]) <= len(rank.tables.Q)
     assert_rank_is_replicated(rank, t, "kept")
@@ -339,6 +339,48 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
     assert ghosts > 0 and bodies > 0 and dropped > 0  # rows taken of both kinds, and dropped
     assert (tries > resolved) == (whole_up_to == 1)  # tries that needed a body whole
     assert sum(len(rank) for rank in ranks) == sum(first) + ghosts + bodies - dropped
+
+
+def blank_past(tables, m):
+    """Rows m.. of tables' per-row fields as RankTables leaves its unused rows: a free sphere
+    at rest, its own aggregate at its row (empty_tables of those rows), holding none (size 0)."""
+    k = len(tables.rad) - m
+    blank = rk.empty_tables(k, tables.bonds.shape[1], tables.box, pool=1, first=m)
+    blank.size[:] = 0
+    return all(np.array_equal(getattr(tables, f)[m:], getattr(blank, f)) for f in rk.ROW_FIELDS)
+
+
+def test_keep_in_place_leaves_what_tables_made_again_hold():
+    """RankTables.keep puts the rows kept in tag order within the tables it has (one field's
+    copy at a time) while they are not much larger than the rows need; made again (tables
+    with far more rows than that), the same rows and the same values. The rows no longer used
+    are blank in both, the frame pool is the same, and the rows are the replicated ones."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    for _ in range(NSTEPS // 2):
+        _, contacts = step_pairs(t, cand, near)
+        advance(t, dt)
+        entry.resolve(t, contacts, work, p)
+    n = len(t.rad)
+    every = rk.RankTables(t, np.arange(n))
+    rank = rk.RankTables(t, np.arange(0, n, 2))
+    rank.take(np.arange(1, n, 6)[::-1], every)  # ghosts after the ordered rows
+    big = rk.RankTables.from_rows(rank.rows.copy(),
+                                  rk._grown(state.Tables(*[a.copy() for a in rank.tables]),
+                                            8 * len(rank.tables.rad), len(rank.tables.Q)))
+    need = np.union1d(np.arange(0, n, 4), np.arange(1, n, 12))
+    before, made = rank.tables, big.tables
+    assert rank.keep(need) > 0 and big.keep(need) > 0
+    assert rank.tables is before and big.tables is not made  # in place; made again
+    assert np.array_equal(rank.rows, big.rows) and np.all(np.diff(rank.rows) > 0)
+    m = len(rank)
+    for f in rk.ROW_FIELDS:
+        assert np.array_equal(getattr(rank.tables, f)[:m], getattr(big.tables, f)[:m]), f
+    for f in rk.POOL_FIELDS + ("frames",):
+        assert np.array_equal(getattr(rank.tables, f), getattr(big.tables, f)), f
+    assert blank_past(rank.tables, m) and blank_past(big.tables, m)
+    assert_rank_is_replicated(rank, t, "kept in place")
 
 
 def test_tables_grow_by_the_group_that_lacks_room():

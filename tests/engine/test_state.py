@@ -102,3 +102,23 @@ def test_a_ranks_free_spheres_are_the_rows_of_the_scenes_tables():
         assert np.array_equal(getattr(mine, f), getattr(every, f)[rows]), f
     for f in rk.SPHERE_INDICES + rk.SLOT_INDICES:
         assert np.array_equal(getattr(mine, f), rk.as_rows(getattr(every, f)[rows], rows)), f
+
+
+def test_free_spheres_with_room_hold_the_same_rows_and_blank_rows_past_them():
+    """free_spheres(capacity=): the same rows as without, and rows past them that hold no
+    sphere (size 0), as a decomposed rank's tables leave their unused rows."""
+    from lammps_agglom.engine import ranks as rk
+    rng = np.random.default_rng(6)
+    n = 40
+    pos, vel = rng.random((n, 3)) * 1e-3, rng.normal(size=(n, 3))
+    rad = 1e-4 * (1 + rng.random(n))
+    exact = kstate.free_spheres(pos, rad, vel, None, 6000.0, [1e-3] * 3, 4)
+    roomy = kstate.free_spheres(pos, rad, vel, None, 6000.0, [1e-3] * 3, 4, capacity=n + 13)
+    assert len(roomy.rad) == n + 13
+    for f in rk.ROW_FIELDS:
+        assert np.array_equal(getattr(roomy, f)[:n], getattr(exact, f)), f
+    blank = rk.empty_tables(13, 4, roomy.box, pool=1, first=n)
+    blank.size[:] = 0
+    for f in rk.ROW_FIELDS:
+        assert np.array_equal(getattr(roomy, f)[n:], getattr(blank, f)), f
+    assert np.array_equal(roomy.mass_unit, exact.mass_unit)
