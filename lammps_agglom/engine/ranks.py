@@ -691,13 +691,20 @@ def _image_rows(imgdelta, own, n, out):
     return k
 
 
+# the rows blank_rows makes at a time: tables of 22 MB at most (338 B a row at max_bonds 12),
+# of which the fields that are not zeros are written
+BLANK_ROWS = 1 << 16
+
+
 def blank_rows(t, first, end, fields):
     """Rows first..end - 1 of the per-row `fields` of t as empty_tables makes them (a free
-    sphere at rest, its own aggregate), in place: from tables of those rows alone."""
-    if end > first:
-        e = empty_tables(end - first, t.bonds.shape[1], t.box, pool=1, first=first)
+    sphere at rest, its own aggregate), in place: from tables of BLANK_ROWS rows at a time
+    (empty_tables makes every field, so a chunk at a time keeps that transient small)."""
+    for lo in range(first, end, BLANK_ROWS):
+        hi = min(end, lo + BLANK_ROWS)
+        e = empty_tables(hi - lo, t.bonds.shape[1], t.box, pool=1, first=lo)
         for f in fields:
-            getattr(t, f)[first:end] = getattr(e, f)
+            getattr(t, f)[lo:hi] = getattr(e, f)
 
 
 def _grown(t, cap, pool):

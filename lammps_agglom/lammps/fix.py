@@ -121,7 +121,7 @@ def init_run(lmp, r):
                             energy)
     if r.decomposed_run and r.decomposed is not None:
         r.decomposed.work = r.work  # a new scene's engine, made by agglom_scene
-    r.cand = None
+    r.cand = r.nbuild = None  # a new `run`: the list read again at its first step
     if r.near is not None:  # the previous `run`'s list: its count into the tables first
         r.near.flush(t)
     r.near = entry.NearPairs(NEAR_MARGIN * r.rmax)
@@ -377,7 +377,7 @@ def refresh_candidates(lmp, r):
     is rebuilt before any sphere has moved skin/2: read this rank's part of it again after
     each build (nbuild is LAMMPS's global count, so every rank reads at the same steps)."""
     nbuild = lmp.get_thermo("nbuild")
-    if r.cand is None or nbuild != r.nbuild:
+    if r.nbuild is None or nbuild != r.nbuild:
         rebuild_candidates(lmp, r)
         r.nbuild = nbuild
         r.rebuilt = True  # the decomposed check's reneighbouring (check_ranks.step)

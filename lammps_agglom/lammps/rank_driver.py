@@ -130,6 +130,7 @@ def step(lmp, r):
     if r.rebuilt:
         d.reneighbour(*owned_and_ghosts(lmp))
         r.cand_rows = d.rows_of(r.cand)
+        r.cand = None  # read: its rows alone are kept (10 MB a rank at 10^6 spheres, np 2)
         r.atoms = None
         r.rebuilt = False
     _local_atoms(lmp, r)

@@ -77,8 +77,11 @@ class Run:
         self.rank, self.nranks = 0, 1
         self.wall_prev = 0.0         # wall seconds of the runs this one resumes
         self.wall0 = None
+        # this rank's candidate pairs (tag - 1) from LAMMPS's last neighbor build (a decomposed
+        # run keeps only their rows, cand_rows, once it has read them), the near-pair list, the
+        # views of LAMMPS's per-atom arrays
         self.cand = self.near = self.atoms = None
-        self.nbuild = None
+        self.nbuild = None           # LAMMPS's build count when the candidates were read
         self.reimaged_seen = 0       # tables.REIMAGED when image changes were last passed on
         self.P0 = self.L0 = None     # totals at the start: momentum, angular momentum
         self.ke0 = self.ke = self.mtot = self.pscale = self.lscale = None

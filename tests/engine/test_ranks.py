@@ -350,11 +350,14 @@ def blank_past(tables, m):
     return all(np.array_equal(getattr(tables, f)[m:], getattr(blank, f)) for f in rk.ROW_FIELDS)
 
 
-def test_keep_in_place_leaves_what_tables_made_again_hold():
+@pytest.mark.parametrize("blank", [rk.BLANK_ROWS, 5])
+def test_keep_in_place_leaves_what_tables_made_again_hold(blank, monkeypatch):
     """RankTables.keep puts the rows kept in tag order within the tables it has (one field's
     copy at a time) while they are not much larger than the rows need; made again (tables
     with far more rows than that), the same rows and the same values. The rows no longer used
-    are blank in both, the frame pool is the same, and the rows are the replicated ones."""
+    are blank in both (blanked BLANK_ROWS at a time: 5, more than one chunk), the frame pool
+    is the same, and the rows are the replicated ones."""
+    monkeypatch.setattr(rk, "BLANK_ROWS", blank)
     t, p, cand, dt = busy_tables(Qh=6.0)
     work = entry.Work(t, p)
     near = np.zeros_like(cand)
