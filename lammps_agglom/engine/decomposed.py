@@ -42,6 +42,11 @@ DECOMPOSED_RUN_ENV = "AGGLOM_DECOMPOSED"
 KEEP_SLACK = 0.1
 
 
+# the slot ids of one part of sums_to_root's slot-order sums: rank 0 holds the slots, their
+# order and a row of terms of about this many slots at a time (6 MB)
+SUM_CHUNK = 1 << 18
+
+
 def first_rows(n):
     """Rows of a rank's first tables for its n own spheres (state.free_spheres' capacity):
     room for the ghosts its first reneighbouring brings (12 % more at 10^6 and np 2), so that
@@ -669,30 +674,37 @@ def terms_to_root(comm, slots, terms):
     return (every, rows) if root else (None, None)
 
 
-def sums_to_root(comm, slots, terms):
+def sums_to_root(comm, slots, terms, chunk=None):
     """(collective) Each row of every rank's terms (rows, n) of its slots `slots` (n,) added
     over every rank's slots in increasing slot order (totals.slot_order, add_in_order:
     flight._sums' order, bit for bit), on rank 0: (rows,) sums, None where no rank has a
-    slot; None on the other ranks. The slots go first (_slots_to_root), then each row in
-    turn into one buffer of rank 0's, added there: rank 0 holds the slots, their order and
-    one row of every rank's terms at a time (all nine rows of the summary's totals at once
-    were 72 MB at 10^6 spheres)."""
+    slot; None on the other ranks. The slots are taken in parts by slot id (chunk ids a
+    part, SUM_CHUNK by default), each part's slots first (_slots_to_root), then each row in
+    turn into one buffer of rank 0's, added there onto the parts before: rank 0 holds the
+    slots, their order and one row of terms of one part at a time, however many slots the
+    ranks have (all of them at once were 24 B a slot on rank 0, its peak at 10^6 spheres
+    np 2 by some 37 MB)."""
     from mpi4py import MPI
     terms = np.ascontiguousarray(terms, dtype=np.float64)
-    every, counts, displs = _slots_to_root(comm, slots)
-    root = every is not None
-    if root:
-        order = exact.slot_order(every)
-        row = np.empty(len(every))
-        sums = np.empty(terms.shape[0])
-    for r in range(terms.shape[0]):
-        comm.Gatherv([terms[r], MPI.DOUBLE],
-                     [row, counts, displs, MPI.DOUBLE] if root else None, root=0)
-        if root and order is not None:
-            sums[r] = exact.add_in_order(row, order)
-    if not root or order is None:
-        return None
-    return sums
+    slots = np.ascontiguousarray(slots, dtype=np.int64)
+    chunk = SUM_CHUNK if chunk is None else int(chunk)
+    top = comm.allreduce(int(slots.max()) + 1 if len(slots) else 0, op=MPI.MAX)
+    root = comm.rank == 0
+    sums = np.zeros(terms.shape[0]) if root else None
+    found = False
+    for lo in range(0, top, chunk):
+        take = np.flatnonzero((slots >= lo) & (slots < lo + chunk))
+        every, counts, displs = _slots_to_root(comm, slots[take])
+        if root:
+            order = exact.slot_order(every)
+            found = found or order is not None
+            row = np.empty(len(every))
+        for r in range(terms.shape[0]):
+            comm.Gatherv([np.ascontiguousarray(terms[r, take]), MPI.DOUBLE],
+                         [row, counts, displs, MPI.DOUBLE] if root else None, root=0)
+            if root and order is not None:
+                sums[r] = exact.add_in_order(row, order, sums[r])
+    return sums if root and found else None
 
 
 def differences(rank, t):

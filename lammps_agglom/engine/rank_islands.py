@@ -126,9 +126,10 @@ class Islands:
         if np.any(t.agg[rows] < 0):  # the finder holds every record it holds a member of
             raise RuntimeError("rank_islands: a pair's sphere whose body's record the rank "
                                "lacks")
+        # the union-find's parents in a row array of the tables' index type, the labels in
+        # the tables' own scratch (-1 between uses): a step allocated 16 B a row before
         self.of_pair, self.pairs, nisl, self.node_rows, self.of_node = _row_islands(
-            t.agg, rows, len(rows), np.full(n, -1, dtype=np.int64),
-            np.full(n, -1, dtype=np.int64))
+            t.agg, rows, len(rows), np.full(n, -1, dtype=t.scratch.dtype), t.scratch)
         self.nodes = rank.rows[self.node_rows]
         self.resolver = np.full(nisl, me, dtype=np.int64)
         self.spheres = np.bincount(self.of_node, weights=t.size[self.node_rows],

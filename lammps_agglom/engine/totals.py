@@ -225,11 +225,12 @@ def slot_order(slots):
     return np.argsort(slots, kind="stable") if len(slots) else None
 
 
-def add_in_order(row, order):
+def add_in_order(row, order, start=0.0):
     """The terms `row` (n,) added one after another from zero in `order` (slot_order's), as
     flight._sums adds them (not pairwise, as np.sum would): one compiled pass along the
-    order, no permuted copy."""
-    out = np.zeros(1)
+    order, no permuted copy. start: the sum so far of terms before these in slot order (a
+    sum taken in parts, each part's slots after the last's: the same bits as in one pass)."""
+    out = np.array([float(start)])
     _add_in_order(np.ascontiguousarray(row, dtype=np.float64).reshape(1, -1), order, out)
     return float(out[0])
 
@@ -247,8 +248,9 @@ def _in_slot_order(slots, terms):
 
 @kernel
 def _add_in_order(terms, order, out):
+    """Each row of terms added in `order` onto out's value for it."""
     for r in range(terms.shape[0]):
-        acc = 0.0
+        acc = out[r]
         for k in order:
             acc += terms[r, k]
         out[r] = acc

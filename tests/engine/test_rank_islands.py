@@ -137,6 +137,7 @@ def test_the_islands_at_home_of_random_bodies_are_the_islands_from_tags():
     by_tags = Islands(pairs, aggs, t.size[rk.as_rows(aggs, rank.rows)],
                       np.zeros(len(pairs), dtype=np.int64))
     by_rows = Islands.at_home(rank, prow, 0)
+    assert np.all(t.scratch == -1)  # the tables' scratch, its labels, left as it found it
     assert len(by_tags.resolver) > 5  # several islands
     for f in ("of_pair", "pairs", "spheres"):
         assert getattr(by_rows, f).tolist() == getattr(by_tags, f).tolist(), f

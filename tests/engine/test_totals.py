@@ -185,3 +185,23 @@ def test_the_change_from_the_logged_slots_is_the_change_over_every_live_slot():
     t.V[changed[1], 0] = 0.0
     before[0, 3] = np.inf  # before
     assert totals.logged_change(t, live, before, logged) is None
+
+
+@pytest.mark.parametrize("chunk", [1, 3, 17, None])
+def test_slot_order_sums_in_parts_are_the_sums_in_one_pass(chunk):
+    """decomposed.sums_to_root adds the slots in parts by slot id, each part onto the parts
+    before (add_in_order's start): the same doubles as one pass in slot order (every part
+    size, one slot a part included), and None where there are no slots."""
+    from mpi4py import MPI
+    from lammps_agglom.engine.decomposed import sums_to_root
+    rng = np.random.default_rng(11)
+    slots = rng.permutation(200)[:120] * 3  # any order, gaps between the ids
+    terms = np.stack([wide_doubles(rng, len(slots)), rng.standard_normal(len(slots))])
+    want = totals._in_slot_order(slots, terms)
+    got = sums_to_root(MPI.COMM_SELF, slots, terms, chunk)
+    assert got.tobytes() == want.tobytes()
+    order = totals.slot_order(slots)
+    half = order[:50]
+    part = totals.add_in_order(terms[1], half)
+    assert totals.add_in_order(terms[1], order[50:], part) == want[1]
+    assert sums_to_root(MPI.COMM_SELF, np.zeros(0, dtype=np.int64), np.zeros((2, 0)), chunk) is None
