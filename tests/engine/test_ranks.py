@@ -230,6 +230,18 @@ def aggs_of(ranks, owner, contacts):
     return out, size
 
 
+def stepped_tables(steps):
+    """The busy Qh 6 scene's replicated tables after `steps` resolved steps."""
+    t, p, cand, dt = busy_tables(Qh=6.0)
+    work = entry.Work(t, p)
+    near = np.zeros_like(cand)
+    for _ in range(steps):
+        _, contacts = step_pairs(t, cand, near)
+        advance(t, dt)
+        entry.resolve(t, contacts, work, p)
+    return t
+
+
 def members(t):
     """The spheres in bodies of the replicated tables t (count_free_rotations' members)."""
     return int(t.size[t.size >= 2].sum())
@@ -243,13 +255,7 @@ def test_a_rank_kept_to_few_spheres_has_a_frame_for_every_body():
     copies). Kept to a few spheres alone, it drops the records of the bodies they are no
     member of, their frames given back to the pool; a ghost taken later (take) brings its
     body's id row."""
-    t, p, cand, dt = busy_tables(Qh=6.0)
-    work = entry.Work(t, p)
-    near = np.zeros_like(cand)
-    for _ in range(NSTEPS):
-        _, contacts = step_pairs(t, cand, near)
-        advance(t, dt)
-        entry.resolve(t, contacts, work, p)
+    t = stepped_tables(NSTEPS)
     ids = np.flatnonzero(t.size >= 2)
     bodies = len(ids)
     rank = rk.RankTables(t, np.union1d(np.arange(40), ids))
@@ -358,13 +364,7 @@ def test_keep_in_place_leaves_what_tables_made_again_hold(blank, monkeypatch):
     are blank in both (blanked BLANK_ROWS at a time: 5, more than one chunk), the frame pool
     is the same, and the rows are the replicated ones."""
     monkeypatch.setattr(rk, "BLANK_ROWS", blank)
-    t, p, cand, dt = busy_tables(Qh=6.0)
-    work = entry.Work(t, p)
-    near = np.zeros_like(cand)
-    for _ in range(NSTEPS // 2):
-        _, contacts = step_pairs(t, cand, near)
-        advance(t, dt)
-        entry.resolve(t, contacts, work, p)
+    t = stepped_tables(NSTEPS // 2)
     n = len(t.rad)
     every = rk.RankTables(t, np.arange(n))
     rank = rk.RankTables(t, np.arange(0, n, 2))
@@ -390,13 +390,7 @@ def test_tables_grow_by_the_group_that_lacks_room():
     """RankTables.frame_room grows the frame pool alone (the rows' arrays kept, not copied)
     and _append the rows (the pool's kept where it has room): in both the rows and the
     frames are the replicated tables' still."""
-    t, p, cand, dt = busy_tables(Qh=6.0)
-    work = entry.Work(t, p)
-    near = np.zeros_like(cand)
-    for _ in range(NSTEPS // 2):
-        _, contacts = step_pairs(t, cand, near)
-        advance(t, dt)
-        entry.resolve(t, contacts, work, p)
+    t = stepped_tables(NSTEPS // 2)
     rank = rk.RankTables(t, np.arange(60))
     before = rank.tables
     pool = len(before.Q)
