@@ -346,3 +346,13 @@ def one_error_line(proc):
     assert len(errors) == 1, out[-3000:]
     assert "Traceback" not in out
     return errors[0], out
+
+
+def unused_rows(like, first, k):
+    """k rows from row `first` on as a decomposed rank's tables leave the rows they do not use
+    (ranks.RankTables): empty_tables' rows, each its own aggregate at its row, size 0.
+    like: tables of the same bond slots and box."""
+    from lammps_agglom.engine.tables import empty_tables
+    blank = empty_tables(k, like.bonds.shape[1], like.box, pool=1, first=first)
+    blank.size[:] = 0
+    return blank

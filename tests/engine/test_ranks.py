@@ -23,7 +23,7 @@ from lammps_agglom.engine.contacts import near_pairs, touching
 from lammps_agglom.engine.flight import advance
 from lammps_agglom.engine.tables import LOG_ON, Tables
 
-from helpers import busy_tables
+from helpers import busy_tables, unused_rows
 from test_entry import NSTEPS
 
 RANKS = 3
@@ -350,9 +350,7 @@ def test_rank_tables_carried_over_the_steps_stay_the_replicated_ones(whole_up_to
 def blank_past(tables, m):
     """Rows m.. of tables' per-row fields as RankTables leaves its unused rows: a free sphere
     at rest, its own aggregate at its row (empty_tables of those rows), holding none (size 0)."""
-    k = len(tables.rad) - m
-    blank = rk.empty_tables(k, tables.bonds.shape[1], tables.box, pool=1, first=m)
-    blank.size[:] = 0
+    blank = unused_rows(tables, m, len(tables.rad) - m)
     return all(np.array_equal(getattr(tables, f)[m:], getattr(blank, f)) for f in rk.ROW_FIELDS)
 
 

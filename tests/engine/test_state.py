@@ -7,6 +7,8 @@ import pytest
 from lammps_agglom.engine import state as kstate
 from lammps_agglom.engine.exchange import write_atoms
 
+from helpers import unused_rows
+
 
 def _scrambled_tables():
     """Six spheres: a chain {0, 1, 4} with member list 0, 4, 1 (not in tag order, as merges
@@ -117,8 +119,7 @@ def test_free_spheres_with_room_hold_the_same_rows_and_blank_rows_past_them():
     assert len(roomy.rad) == n + 13
     for f in rk.ROW_FIELDS:
         assert np.array_equal(getattr(roomy, f)[:n], getattr(exact, f)), f
-    blank = rk.empty_tables(13, 4, roomy.box, pool=1, first=n)
-    blank.size[:] = 0
+    blank = unused_rows(roomy, n, 13)
     for f in rk.ROW_FIELDS:
         assert np.array_equal(getattr(roomy, f)[n:], getattr(blank, f)), f
     assert np.array_equal(roomy.mass_unit, exact.mass_unit)
