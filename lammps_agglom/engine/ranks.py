@@ -42,7 +42,7 @@ import numpy as np
 from numba import literal_unroll
 
 from .jit import kernel
-from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, Tables, empty_tables
+from .tables import FRAME_POOL, FREE_SPHERE_ROTATIONS, INDEX, Tables, empty_tables
 from . import totals as exact
 from .working import bonds_in_tag_order, gather, whole_limit
 
@@ -94,9 +94,11 @@ def row_index(rows):
     """What as_rows looks tags up in: (np.argsort(rows), rows sorted, bucket starts, bucket
     shift: the sorted rows cut into at most len(rows) buckets of 2^shift tags each, so that
     a lookup bisects one bucket, at most about two rows for tags spread over their range,
-    not all of them)."""
-    order = np.argsort(rows, kind="stable")
-    return order, *_buckets(np.asarray(rows, dtype=np.int64)[order])
+    not all of them). The three arrays are INDEX (32 bits, as the tables' indices: a row,
+    a tag - 1 and a bucket's start all fit), 6 MB a rank less than 64 bits at 10^6 spheres
+    and np 2."""
+    order = np.argsort(rows, kind="stable").astype(INDEX)
+    return order, *_buckets(np.asarray(rows, dtype=INDEX)[order])
 
 
 def _index_appended(index, tags, n):
@@ -106,9 +108,10 @@ def _index_appended(index, tags, n):
     rows rather than all sorted again."""
     order, srt = index[:2]
     add = np.argsort(tags, kind="stable")
-    out_order = np.empty(len(srt) + len(tags), dtype=np.int64)
+    out_order = np.empty(len(srt) + len(tags), dtype=INDEX)
     out_srt = np.empty_like(out_order)
-    _merge_rows(order, srt, n + add, np.asarray(tags, dtype=np.int64)[add], out_order, out_srt)
+    _merge_rows(order, srt, (n + add).astype(INDEX), np.asarray(tags, dtype=INDEX)[add],
+                out_order, out_srt)
     return (out_order, *_buckets(out_srt))
 
 
@@ -129,7 +132,7 @@ def _merge_rows(order, srt, more_order, more_srt, out_order, out_srt):
 
 def sorted_index(srt):
     """row_index of rows that are sorted already."""
-    return np.arange(len(srt)), *_buckets(np.asarray(srt, dtype=np.int64))
+    return np.arange(len(srt), dtype=INDEX), *_buckets(np.asarray(srt, dtype=INDEX))
 
 
 def _buckets(srt):
@@ -140,12 +143,12 @@ def _buckets(srt):
     first row in bucket b or later (one more entry than there are buckets)."""
     n = len(srt)
     if n == 0:
-        return srt, np.zeros(1, dtype=np.int64), np.int64(0)
-    span = int(srt[-1] - srt[0])
+        return srt, np.zeros(1, dtype=INDEX), np.int64(0)
+    span = int(srt[-1]) - int(srt[0])
     shift = 0
     while (span >> shift) + 1 > n:
         shift += 1
-    starts = np.empty((span >> shift) + 2, dtype=np.int64)
+    starts = np.empty((span >> shift) + 2, dtype=INDEX)
     _bucket_starts(srt, shift, starts)
     return srt, starts, np.int64(shift)
 
@@ -155,8 +158,7 @@ def as_rows(tags, rows, index=None):
     not among them is encoded -2 - s. index: row_index(rows), where the caller keeps it
     (RankTables.index)."""
     tags = np.asarray(tags, dtype=np.int64)
-    order, srt, starts, shift = (row_index(np.asarray(rows, dtype=np.int64)) if index is None
-                                 else index)
+    order, srt, starts, shift = row_index(rows) if index is None else index
     out = np.empty(tags.shape, dtype=np.int64)
     _rows_of(np.ascontiguousarray(tags).reshape(-1), order, srt, starts, shift,
              out.reshape(-1))

@@ -29,9 +29,9 @@ BASE_BYTES = 450e6     # a rank
 SPHERE_BYTES = 600     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 8         # a bond slot of a sphere, in every rank
 ATOM_BYTES = 720       # an atom of LAMMPS's storage, shared out over the ranks
-# LAMMPS's neighbor bins and atom-sort bins, an int each (bins of half the neighbor cutoff
-# over the box): 1.5 GB measured for the 1.9e8 bins of Ns 1000 at -var Qv 1e-5 (7.9 bytes a
-# bin). Its atom sort refuses more than MAX_BINS.
+# LAMMPS's neighbor bins and atom-sort bins (lammps_bin), an int each: 1.5 GB measured for
+# the 1.9e8 bins of Ns 1000 at -var Qv 1e-5 when they were half the neighbor cutoff (7.9 bytes
+# a bin). Its atom sort refuses more than MAX_BINS.
 BIN_BYTES = 10
 MAX_BINS = 2 ** 31 - 1
 
@@ -261,14 +261,22 @@ def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0):
         (n * ATOM_BYTES + bins * BIN_BYTES) * ranks_here / ranks
 
 
+def lammps_bin(run):
+    """The side of LAMMPS's neighbor bins and atom-sort bins, m (the input's `agglom_bin`,
+    wiring.NEIGHBOR): the whole neighbor cutoff, 2 a_max + skin. LAMMPS's default bin, half the
+    cutoff, makes eight times as many bins, an int or two each: at Qv 0.2 that is about ten
+    bins a sphere, 65 B a sphere of the run's peak at 10^6 spheres (docs/engine.md, Memory per
+    sphere), for the same pairs (the engine orders them by tags)."""
+    return run.cut + run.opts.contact_skin * run.rmax
+
+
 def lammps_bins(run):
-    """LAMMPS's neighbor bins of the box (and as many atom-sort bins): its default bin is half
-    the neighbor cutoff, 2 a_max + skin, so a dilute box (-var Qv 1e-5) holds many. Their
-    number grows as Ns / Qv. The chain scene's box is its own (inputs/chain_impact.in): 0."""
+    """LAMMPS's neighbor bins of the box (and as many atom-sort bins), of side lammps_bin: a
+    dilute box (-var Qv 1e-5) holds many. Their number grows as Ns / Qv. The chain scene's box
+    is its own (inputs/chain_impact.in): 0."""
     if run.opts.scene == "chain":
         return 0.0
-    half = 0.5 * (run.cut + run.opts.contact_skin * run.rmax)
-    return (run.scene.L / half) ** 3
+    return (run.scene.L / lammps_bin(run)) ** 3
 
 
 def too_dilute(run):
@@ -283,7 +291,7 @@ def too_dilute(run):
            f"give -var Qv {qv:.2g} or more" + (f", or at most about {fewer} spheres"
                                                  if fewer >= 2 else ""))
     return (f"-var Qv {opts.Qv:g} with -var Ns {opts.Ns} makes a box of {bins:.3g} neighbor bins "
-            f"(half the cutoff; their number grows as Ns / Qv), over LAMMPS's limit of "
+            f"(one neighbor cutoff wide; their number grows as Ns / Qv), over LAMMPS's limit of "
             f"{MAX_BINS}; {fix}")
 
 

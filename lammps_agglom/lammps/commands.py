@@ -62,7 +62,8 @@ def setup(ptr):
     r.install_signals()
     opts, scene, d = r.opts, r.scene, r.scene.derived
     for name, value in [("agglom_dt", d["dt"]), ("agglom_cut", r.cut),
-                        ("agglom_skin", opts.contact_skin * r.rmax), ("agglom_nsteps", r.nsteps),
+                        ("agglom_skin", opts.contact_skin * r.rmax),
+                        ("agglom_bin", checks.lammps_bin(r)), ("agglom_nsteps", r.nsteps),
                         ("agglom_dump_every", opts.dump_every), ("agglom_Vo", d["V_o"]),
                         ("agglom_r", d["r"]), ("agglom_thermo", opts.thermo_every),
                         ("agglom_L", scene.L)]:

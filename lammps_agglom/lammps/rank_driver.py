@@ -98,8 +98,10 @@ def _local_atoms(lmp, r):
         r.atoms = atom_views(lmp)
         tag, nlocal = r.atoms[1], r.atoms[3]
         r.local_rows = r.decomposed.local_rows(tag[:nlocal], tag.dtype)
-        spheres = np.asarray(tag[:nlocal], dtype=np.int64) - 1
-        order = np.argsort(spheres)
+        # in LAMMPS's own integer types (tagint, int), not 64 bits: 4 MB a rank less at 10^6
+        # spheres and np 2
+        spheres = tag[:nlocal] - 1
+        order = np.argsort(spheres).astype(np.intc)
         r.local_order = (order, spheres[order])
 
 

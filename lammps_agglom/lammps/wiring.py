@@ -91,7 +91,8 @@ NEW_BOX = ("region          box block 0 ${agglom_L} 0 ${agglom_L} 0 ${agglom_L}"
 NEIGHBOR = """pair_style      zero ${agglom_cut}
 pair_coeff      * *
 neighbor        ${agglom_skin} bin
-neigh_modify    every 1 delay 0 check yes
+neigh_modify    every 1 delay 0 check yes binsize ${agglom_bin}
+atom_modify     sort 1000 ${agglom_bin}
 timestep        ${agglom_dt}"""
 
 PAIRS = f"compute         {PAIRS_COMPUTE} all property/local natom1 natom2"

@@ -69,9 +69,9 @@ CASES = {
     "memory_Ns": ("agglom.in", dict(Ns=2000000000),
         f"ERROR: -var Ns 2000000000 needs about … GB of memory on this node (2 {_MEMORY}"),
     "box_too_dilute": ("agglom.in", dict(Qv=1e-9),
-        "ERROR: -var Qv 1e-09 with -var Ns 200 makes a box of 3.81e+11 neighbor bins (half the "
-        "cutoff; their number grows as Ns / Qv), over LAMMPS's limit of 2147483647; give -var "
-        "Qv 1.8e-07 or more"),
+        "ERROR: -var Qv 1e-09 with -var Ns 200 makes a box of 4.77e+10 neighbor bins (one "
+        "neighbor cutoff wide; their number grows as Ns / Qv), over LAMMPS's limit of "
+        "2147483647; give -var Qv 2.2e-08 or more, or at most about 9 spheres"),
     "memory_chain_N": ("chain_impact.in", dict(N="1e8"),
         f"ERROR: -var N 100000000 needs about … GB of memory on this node (2 {_MEMORY}"),
     "history_is_summary": ("agglom.in", dict(history="x.csv", summary="x.csv"),
