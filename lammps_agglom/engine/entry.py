@@ -51,6 +51,7 @@ from .contacts import NearPairs, candidate_pairs, merge_pair_runs, near_pairs
 from .contacts import touching as touching_kernel
 from .energy_check import resolve_checked
 from .flight import kinetic_totals
+from .jit import on_disk
 from .tables import AUDIT_ON, ERR_BONDS_FULL, INDEX, OK, as_ref, empty_tables, empty_workspace
 
 __all__ = ["Work", "StepResult", "Share", "step", "touching", "merged_pairs", "resolve",
@@ -296,6 +297,14 @@ def apply_image_changes(tables, work, tag, image, nlocal):
     """After a step whose merges re-imaged spheres: their pending image-flag changes
     (Tables.imgdelta) added to the local atoms' flags."""
     apply_image_changes_ref(_ref(tables, work), tag, image, nlocal)
+
+
+def compiled():
+    """Whether numba's cache holds the machine code of the engine's largest kernels, those of
+    every path's step (jit.on_disk): False means that the run compiles them (about 1.5 GB a
+    process at its peak, measured: lammps/checks.py COMPILE_BYTES)."""
+    return on_disk(contact_step_ref, resolve_step_ref, resolve_own_ref, resolve_logged_ref,
+                   touching_kernel, near_pairs)
 
 
 def warm_up(tables, work, p, x=None, tag=None, image=None, path=None):

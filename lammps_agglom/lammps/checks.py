@@ -26,6 +26,11 @@ LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
 # touch (the frame pool's 264 B a body: up to 132 B a sphere in a scene of dimers) and 14 %
 # more for LAMMPS's share; bench/results/memory-fit-1e6.json holds the runs.
 BASE_BYTES = 450e6     # a rank
+# A rank whose kernels numba compiles (a first run on a machine, or after an engine source
+# changed: engine.entry.compiled is False) holds LLVM's compilation besides: a first run of Ns
+# 1000 peaked at 0.85 GB (Qv 0.2) and 1.04 GB (Qv 1e-5) against 0.40 GB with the kernels
+# cached, and 1.92 GB in a run of the test suite, 1.5 GB more than cached.
+COMPILE_BYTES = 1.6e9  # a rank, while numba compiles
 SPHERE_BYTES = 600     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 8         # a bond slot of a sphere, in every rank
 ATOM_BYTES = 720       # an atom of LAMMPS's storage, shared out over the ranks
@@ -252,12 +257,14 @@ def mem_available():
     return None
 
 
-def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0):
+def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0, compiling=False):
     """Estimated bytes of n spheres on a node that holds ranks_here of the run's `ranks`
-    ranks (default: all of them): each rank's base and replicated tables, and the node's
-    share of LAMMPS's per-atom storage and of its `bins` neighbor and sort bins."""
+    ranks (default: all of them): each rank's base (and COMPILE_BYTES where numba compiles
+    the kernels: compiling) and replicated tables, and the node's share of LAMMPS's per-atom
+    storage and of its `bins` neighbor and sort bins."""
     ranks = ranks_here if ranks is None else ranks
-    return ranks_here * (BASE_BYTES + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
+    base = BASE_BYTES + (COMPILE_BYTES if compiling else 0.0)
+    return ranks_here * (base + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
         (n * ATOM_BYTES + bins * BIN_BYTES) * ranks_here / ranks
 
 
@@ -299,23 +306,27 @@ def too_big(run, ranks_here, ranks):
     """The memory, or the bins a dilute box needs beyond LAMMPS's limit: the bins first where
     they are most of the memory (the fix is Qv), else the memory first (the fix is Ns)."""
     bins = lammps_bins(run)
-    need = memory_needed(run.scene.N_s, run.opts.max_bonds, ranks_here, ranks, bins)
+    need = memory_needed(run.scene.N_s, run.opts.max_bonds, ranks_here, ranks, bins,
+                         run.compiling)
     first = too_dilute(run) if bins * BIN_BYTES * ranks_here / ranks > 0.5 * need else None
     return first or too_much_memory(run.opts, run.scene.N_s, ranks_here, ranks,
-                                    bins=bins) or too_dilute(run)
+                                    bins=bins, compiling=run.compiling) or too_dilute(run)
 
 
-def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None, bins=0):
-    """The message when n spheres need more memory than this node has available."""
+def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None, bins=0,
+                    compiling=False):
+    """The message when n spheres need more memory than this node has available (compiling:
+    numba compiles the kernels, COMPILE_BYTES a rank more)."""
     ranks = ranks_here if ranks is None else ranks
     available = mem_available() if available is None else available
-    need = memory_needed(n, opts.max_bonds, ranks_here, ranks, bins)
+    need = memory_needed(n, opts.max_bonds, ranks_here, ranks, bins, compiling)
     if available is None or need <= available:
         return None
     name, value = ("N", opts.N) if opts.scene == "chain" else ("Ns", opts.Ns)
     per = SPHERE_BYTES + BOND_BYTES * opts.max_bonds
     share = ATOM_BYTES + BIN_BYTES * bins / n  # bins grow with Ns at a given Qv
-    fit = max(0, int((available - ranks_here * BASE_BYTES) /
+    base = BASE_BYTES + (COMPILE_BYTES if compiling else 0.0)
+    fit = max(0, int((available - ranks_here * base) /
                      (ranks_here * per + share * ranks_here / ranks)))
     binned = bins * BIN_BYTES * ranks_here / ranks
     in_bins = (f", and {binned / 1e9:.3g} GB for LAMMPS's {bins:.3g} neighbor and sort bins of "

@@ -8,6 +8,7 @@ import signal
 import numpy as np
 
 from ..chain import chain_scene
+from ..engine import entry
 from ..engine import state as kstate
 from ..engine.decomposed import first_rows
 from ..formats import RESTART_FILE, RESTART_PART, dump_columns_text
@@ -86,8 +87,9 @@ def _run_checks(lmp, r):
     that are one file, resume."""
     opts = r.opts
     here, ranks = _ranks_on_node(lmp)
+    r.compiling = not entry.compiled()  # numba's compilation counts where it will happen
     r.memory_estimate = checks.memory_needed(r.scene.N_s, opts.max_bonds, here, ranks,
-                                             checks.lammps_bins(r))
+                                             checks.lammps_bins(r), r.compiling)
     err = checks.too_big(r, here, ranks)
     if err is None:
         err = checks.unwritable_output(opts, rank(lmp))

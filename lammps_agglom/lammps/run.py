@@ -122,6 +122,7 @@ class Run:
         self.restart_file = None     # the restart an interrupted run wrote at its last step
         self.stop_step = None        # the step the run ended at (agglom_finish)
         self.memory_estimate = None  # checks.memory_needed for this node (bytes)
+        self.compiling = False       # numba compiles the kernels (engine.entry.compiled)
         self.memory_peak = None      # the sum of this node's ranks' largest resident sizes
         self._prev_signals = None
         self._frozen = False         # the heap is frozen for the garbage collector (below)
