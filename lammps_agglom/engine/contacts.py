@@ -191,10 +191,9 @@ class NearPairs:
         self.left = 0               # candidates left out since the last flush
 
     def new_candidates(self, ncand):
-        """The candidates changed: the list is void."""
+        """The candidates changed: the list is void (pairs makes the next one, in an array of
+        the candidates' own integer type: the decomposed run's rows are 32-bit)."""
         self.n = -1
-        if self.rows.shape[0] < ncand:
-            self.rows = np.zeros((ncand, 2), dtype=np.int64)
 
     def moved(self, bound):
         """A step's free flight moved no sphere more than bound (m)."""
@@ -209,6 +208,8 @@ class NearPairs:
         if self.last * self.min_life > self.limit or len(cand) == 0:
             self.n = -1
             return cand
+        if self.rows.shape[0] < len(cand) or self.rows.dtype != cand.dtype:
+            self.rows = np.zeros((len(cand), 2), dtype=cand.dtype)
         self.n = near_pairs(t, cand, self.margin, self.rows)
         self.drift = 0.0
         self.gap = len(cand) - self.n

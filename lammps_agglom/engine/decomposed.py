@@ -29,7 +29,7 @@ from .exchange import fly as fly_and_write
 from .exchange import write_atoms
 from .flight import advance
 from .rank_islands import resolve_by_islands, resolvers, share_pairs
-from .tables import NEAR_PAIRS_LEFT_OUT
+from .tables import INDEX, NEAR_PAIRS_LEFT_OUT
 from .working import WHOLE_UP_TO, whole_limit
 
 DECOMPOSED_ENV = "AGGLOM_CHECK_DECOMPOSED"
@@ -341,7 +341,10 @@ class RankEngine:
         if np.any(rows < 0):
             raise RuntimeError("decomposed engine: a candidate pair names a sphere the rank "
                                "holds no row of")
-        return rows
+        # 32-bit, as the tables' indices (step, touching and the near-pair list keep them
+        # so): 7 MB a rank less at 10^6 spheres and np 2, and as much again in the near-pair
+        # list once it is made
+        return rows.astype(INDEX)
 
     def step(self, pairs, p, local=False, left_out=0):
         """The step (collective): the bound on the distance moved reduced over the ranks, the
@@ -376,9 +379,12 @@ class RankEngine:
                 raise RuntimeError("decomposed check: a candidate pair names a sphere the "
                                    "rank holds no row of")
             pairs = local
-        local = np.asarray(pairs, dtype=np.int64)
+        # rows as rows_of gives them (INDEX): one compiled touching test, no 64-bit copy
+        local = np.ascontiguousarray(pairs, dtype=INDEX)
         out = np.zeros_like(local)
-        at = out[:touching(rank.tables, local, out)]
+        # the touching pairs' rows in 64 bits again, as every kernel after this takes them
+        # (a few thousand a step: one loaded specialization of each, the one warm_up loads)
+        at = out[:touching(rank.tables, local, out)].astype(np.int64)
         found = rank.rows[at]
         ends = found.ravel()
         # each end's aggregate and that aggregate's size (the finder holds its record: a

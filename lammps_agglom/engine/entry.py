@@ -336,8 +336,12 @@ def warm_up(tables, work, p, x=None, tag=None, image=None, path=None):
     if RANKS in paths:
         scratch.reserve(1)
         touching(d, scratch, np.zeros((1, 2), dtype=np.int64))  # a pair within one sphere
-    if scratch.kind == CHECKED or DECOMPOSED in paths:  # the rank tables' touching pairs
+    rows = np.zeros((0, 2), dtype=INDEX)  # the decomposed run's pairs: rows, 32-bit
+    if scratch.kind == CHECKED and replicated:  # the checked kernels' touching pairs
         touching_kernel(d, none, scratch.buf)
+    if DECOMPOSED in paths:  # the rank tables' touching pairs and near-pair list
+        touching_kernel(d, rows, rows.copy())
+        near_pairs(d, rows, 0.0, rows.copy())
     if scratch.kind == CHECKED:  # step and resolve call their kernels only once pairs touch
         resolve_checked(d, scratch.buf, 0, p, scratch.broken, scratch.log, scratch.members,
                         scratch.mark, scratch.energy, ENERGY_ROUNDOFF)
@@ -348,5 +352,7 @@ def warm_up(tables, work, p, x=None, tag=None, image=None, path=None):
         resolve_logged(d, none, scratch, p)  # the decomposed engine's islands
     if RANKS in paths or DECOMPOSED in paths:
         merged_pairs([np.array([[0, 1]]), np.array([[0, 1]])], 2)  # the ranks' pairs
-    near_pairs(d, none, 0.0, none.copy())  # every path's near-pair list and candidates
+    if replicated:  # the replicated paths' near-pair list (of tags)
+        near_pairs(d, none, 0.0, none.copy())
+    # every path's candidates
     candidate_pairs(np.array([[1.0, 2.0]]), 2)
