@@ -301,8 +301,8 @@ def apply_image_changes(tables, work, tag, image, nlocal):
 
 def compiled():
     """Whether numba's cache holds the machine code of the engine's largest kernels, those of
-    every path's step (jit.on_disk): False means that the run compiles them (about 1.5 GB a
-    process at its peak, measured: lammps/checks.py COMPILE_BYTES)."""
+    every path's step (jit.on_disk): False means that the run compiles them (0.45-0.64 GB a
+    process more at its peak, measured: lammps/checks.py COMPILE_BYTES)."""
     return on_disk(contact_step_ref, resolve_step_ref, resolve_own_ref, resolve_logged_ref,
                    touching_kernel, near_pairs)
 

@@ -29,8 +29,8 @@ BASE_BYTES = 450e6     # a rank
 # A rank whose kernels numba compiles (a first run on a machine, or after an engine source
 # changed: engine.entry.compiled is False) holds LLVM's compilation besides: a first run of Ns
 # 1000 peaked at 0.85 GB (Qv 0.2) and 1.04 GB (Qv 1e-5) against 0.40 GB with the kernels
-# cached, and 1.92 GB in a run of the test suite, 1.5 GB more than cached.
-COMPILE_BYTES = 1.6e9  # a rank, while numba compiles
+# cached, 0.45-0.64 GB more.
+COMPILE_BYTES = 0.8e9  # a rank, while numba compiles
 SPHERE_BYTES = 600     # a sphere, in every rank (replicated tables)
 BOND_BYTES = 8         # a bond slot of a sphere, in every rank
 ATOM_BYTES = 720       # an atom of LAMMPS's storage, shared out over the ranks

@@ -18,8 +18,8 @@ from . import checks, lock, output, rank_driver, restart
 from . import run as runs
 from .atoms import check_input, new_atoms, owned_and_ghosts, sync_atoms
 from .fix import error_text
-from .lib import (AgglomError, comm_of, fail_setup, give_back_large_blocks, lmp_of, rank,
-                  read_vars, say, string_variable)
+from .lib import (AgglomError, comm_of, fail_setup, give_back_large_blocks, lmp_of,
+                  peak_resident, rank, read_vars, say, string_variable)
 
 
 def _api_run(lmp):
@@ -339,9 +339,8 @@ def _interrupt_restart(lmp, r, step):
 
 def _node_peak(lmp, r):
     """Every rank: the sum of the largest resident sizes of the ranks on rank 0's node."""
-    import resource
     import socket
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = peak_resident()
     if r.nranks == 1:
         return peak
     got = comm_of(lmp).allgather((socket.gethostname(), peak))

@@ -255,6 +255,23 @@ def give_back_large_blocks():
     return bool(f(M_MMAP_THRESHOLD, MMAP_THRESHOLD))
 
 
+def peak_resident():
+    """This process's largest resident size, bytes: VmHWM of /proc/self/status, the high-water
+    mark of this program's own memory. getrusage's ru_maxrss keeps the largest size of the
+    process before its exec as well: an lmp that a large Python process starts (the test
+    suite's pytest, 1.9 GB late in the suite) reported the parent's size, not its own.
+    ru_maxrss where /proc cannot be read."""
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
 def say(text, run=None):
     """Print whole lines beside LAMMPS's own screen output. LAMMPS writes through C stdio,
     which buffers when stdout is a file or a pipe, while Python writes through its own

@@ -121,3 +121,18 @@ def test_a_freed_large_array_goes_back_to_the_system_once_the_threshold_is_fixed
     got = [int(subprocess.run([sys.executable, "-c", _FREED, arg], capture_output=True,
                               text=True, check=True).stdout) for arg in ("0", "1")]
     assert got[0] < 2000 and got[1] > 6000, got  # kB
+
+
+def test_peak_resident_is_this_programs_own_not_its_parents():
+    """lib.peak_resident (the summary's memory.peak_bytes): a program started by a process
+    that holds 400 MB reports its own peak. getrusage's ru_maxrss keeps the parent's size
+    across the exec (an lmp started by the test suite's pytest reported 1.9 GB)."""
+    child = ("from lammps_agglom.lammps.lib import peak_resident; import resource; "
+             "print(peak_resident(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024)")
+    parent = ("import subprocess, sys, numpy as np; big = np.ones(50_000_000); "
+              f"print(subprocess.run([sys.executable, '-c', {child!r}], capture_output=True, "
+              "text=True, check=True).stdout)")
+    out = subprocess.run([sys.executable, "-c", parent], capture_output=True, text=True,
+                         check=True, timeout=120).stdout.split()
+    own, inherited = int(out[0]), int(out[1])
+    assert 0 < own < 200e6, (own, inherited)  # the parent holds 400 MB
