@@ -11,6 +11,7 @@ import re
 
 from ..formats import RESTART_BODIES, RESTART_FILE
 from ..options import repeated_message, specs, unknown_message
+from .lib import proc_bytes
 
 # -vars of the layer itself: Simulation's marker and the bench inputs' root folder
 LAYER_VARS = ("agglom_api", "agglom_own_vars", "agglom_root")
@@ -247,14 +248,7 @@ def _free_name(name, files):
 
 def mem_available():
     """MemAvailable of /proc/meminfo in bytes, or None."""
-    try:
-        with open("/proc/meminfo") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
+    return proc_bytes("/proc/meminfo", "MemAvailable")
 
 
 def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0, compiling=False):

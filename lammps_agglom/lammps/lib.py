@@ -255,21 +255,30 @@ def give_back_large_blocks():
     return bool(f(M_MMAP_THRESHOLD, MMAP_THRESHOLD))
 
 
+def proc_bytes(path, key):
+    """The `key:` line of a /proc file that gives a size in kB (/proc/meminfo,
+    /proc/self/status) in bytes, or None where it cannot be read."""
+    try:
+        with open(path) as fh:
+            for line in fh:
+                if line.startswith(key + ":"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
 def peak_resident():
     """This process's largest resident size, bytes: VmHWM of /proc/self/status, the high-water
     mark of this program's own memory. getrusage's ru_maxrss keeps the largest size of the
     process before its exec as well: an lmp that a large Python process starts (the test
     suite's pytest, 1.9 GB late in the suite) reported the parent's size, not its own.
     ru_maxrss where /proc cannot be read."""
-    try:
-        with open("/proc/self/status") as fh:
-            for line in fh:
-                if line.startswith("VmHWM:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    import resource
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = proc_bytes("/proc/self/status", "VmHWM")
+    if peak is None:
+        import resource
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return peak
 
 
 def say(text, run=None):
