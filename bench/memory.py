@@ -7,7 +7,8 @@ short run with its set-up.
 For each N_s (box scaled to keep the paper's Q_v = 0.2 and radius, as bench/scale.py) and
 rank count, in this one invocation:
   set-up  bench/setup.in: inputs/agglom.in's set-up to the end of agglom_scene (scene, atoms,
-          tables, durable per-atom state), then each rank's peak RSS (VmHWM, lammps/lib.py peak_resident), summed;
+          tables, durable per-atom state), then each rank's peak RSS (VmHWM,
+          lammps/lib.py peak_resident), summed;
   run     inputs/agglom.in -var steps STEPS: the summary's memory.peak_bytes, the sum of the
           peak RSS of the ranks on rank 0's node at the end of the run, set-up included
           (lammps/commands.py _node_peak).

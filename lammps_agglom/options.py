@@ -202,9 +202,10 @@ class RunOptions:
                                "LAMMPS's neighbor list, pair cutoff 2 a_max plus this skin (speed "
                                "knob; results do not depend on it). Keep the input's `neigh_modify "
                                "every 1 delay 0 check yes`: the engine relies on LAMMPS rebuilding "
-                               "the list before any sphere has moved half the skin. Its neighbor and atom-sort "
-                               "bins are one neighbor cutoff (2 a_max + skin) wide, not LAMMPS's "
-                               "default of half: eight times fewer bins, the same pairs",
+                               "the list before any sphere has moved half the skin. Its "
+                               "neighbor and atom-sort bins are one neighbor cutoff (2 a_max + "
+                               "skin) wide, not LAMMPS's default of half: eight times fewer "
+                               "bins, the same pairs",
                                unit="largest radii", lo=0, hi=4, lo_open=True,
                                note="(in largest radii)")
     max_bonds: int = _opt(12, INT, "bond slots per sphere (an ERROR says when to raise it)", lo=1,

@@ -251,14 +251,18 @@ def mem_available():
     return proc_bytes("/proc/meminfo", "MemAvailable")
 
 
+def _rank_base(compiling):
+    """A rank's bytes before its spheres: BASE_BYTES, and COMPILE_BYTES while numba compiles."""
+    return BASE_BYTES + (COMPILE_BYTES if compiling else 0.0)
+
+
 def memory_needed(n, max_bonds, ranks_here=1, ranks=None, bins=0, compiling=False):
     """Estimated bytes of n spheres on a node that holds ranks_here of the run's `ranks`
     ranks (default: all of them): each rank's base (and COMPILE_BYTES where numba compiles
     the kernels: compiling) and replicated tables, and the node's share of LAMMPS's per-atom
     storage and of its `bins` neighbor and sort bins."""
     ranks = ranks_here if ranks is None else ranks
-    base = BASE_BYTES + (COMPILE_BYTES if compiling else 0.0)
-    return ranks_here * (base + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
+    return ranks_here * (_rank_base(compiling) + n * (SPHERE_BYTES + BOND_BYTES * max_bonds)) + \
         (n * ATOM_BYTES + bins * BIN_BYTES) * ranks_here / ranks
 
 
@@ -319,8 +323,7 @@ def too_much_memory(opts, n, ranks_here=1, ranks=None, available=None, bins=0,
     name, value = ("N", opts.N) if opts.scene == "chain" else ("Ns", opts.Ns)
     per = SPHERE_BYTES + BOND_BYTES * opts.max_bonds
     share = ATOM_BYTES + BIN_BYTES * bins / n  # bins grow with Ns at a given Qv
-    base = BASE_BYTES + (COMPILE_BYTES if compiling else 0.0)
-    fit = max(0, int((available - ranks_here * base) /
+    fit = max(0, int((available - ranks_here * _rank_base(compiling)) /
                      (ranks_here * per + share * ranks_here / ranks)))
     binned = bins * BIN_BYTES * ranks_here / ranks
     in_bins = (f", and {binned / 1e9:.3g} GB for LAMMPS's {bins:.3g} neighbor and sort bins of "
